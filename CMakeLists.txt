@@ -1,0 +1,77 @@
+cmake_minimum_required(VERSION 3.21)
+project(guard VERSION 0.1.0 LANGUAGES C CXX)
+
+# GUARD: runtime failure monitor for flow-matching VLA policies.
+# The library is split into one static target per area of the data flow
+# (simulator -> policy -> probe -> diagnostic stream -> detector -> report);
+# guard::guard links all of them.
+
+set(CMAKE_CXX_STANDARD 17)
+set(CMAKE_CXX_STANDARD_REQUIRED ON)
+set(CMAKE_CXX_EXTENSIONS OFF)
+set(CMAKE_EXPORT_COMPILE_COMMANDS ON)
+if(NOT CMAKE_BUILD_TYPE AND NOT CMAKE_CONFIGURATION_TYPES)
+  set(CMAKE_BUILD_TYPE Release CACHE STRING "Build type" FORCE)
+endif()
+
+option(GUARD_BUILD_TESTS "Build the GoogleTest suite" ${PROJECT_IS_TOP_LEVEL})
+option(GUARD_BUILD_BENCH "Build the Google Benchmark programs" ${PROJECT_IS_TOP_LEVEL})
+option(GUARD_BUILD_APPS "Build the guard command-line tool" ${PROJECT_IS_TOP_LEVEL})
+option(GUARD_SANITIZE "Build with AddressSanitizer and UndefinedBehaviorSanitizer" OFF)
+option(GUARD_USE_PCH "Precompile <torch/torch.h> once and reuse it" ON)
+set(GUARD_GL_BACKEND "EGL" CACHE STRING "Offscreen OpenGL for MuJoCo rendering: EGL or OSMESA (never both in one binary)")
+set_property(CACHE GUARD_GL_BACKEND PROPERTY STRINGS EGL OSMESA)
+
+list(APPEND CMAKE_MODULE_PATH ${CMAKE_CURRENT_SOURCE_DIR}/cmake)
+include(GuardHelpers)
+
+# lld links in a fraction of ld.bfd's time when it is there.
+include(CheckCXXSourceCompiles)
+find_program(GUARD_LLD ld.lld)
+if(GUARD_LLD)
+  add_link_options(-fuse-ld=lld)
+endif()
+
+if(GUARD_SANITIZE)
+  add_compile_options(-fsanitize=address,undefined -fno-omit-frame-pointer)
+  add_link_options(-fsanitize=address,undefined)
+endif()
+
+find_package(Torch REQUIRED)
+find_package(nlohmann_json 3.9 REQUIRED)
+
+# One static library per area; an area is built when its folder exists.
+set(GUARD_AREAS core probe io sim detect policies baselines eval)
+set(GUARD_AREA_TARGETS)
+foreach(area IN LISTS GUARD_AREAS)
+  if(EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/src/${area}/CMakeLists.txt)
+    add_subdirectory(src/${area})
+    if(TARGET guard_${area})
+      list(APPEND GUARD_AREA_TARGETS guard_${area})
+    endif()
+  endif()
+endforeach()
+
+add_library(guard INTERFACE)
+add_library(guard::guard ALIAS guard)
+target_link_libraries(guard INTERFACE ${GUARD_AREA_TARGETS})
+
+if(GUARD_BUILD_APPS)
+  add_subdirectory(apps/guard)
+endif()
+
+if(GUARD_BUILD_TESTS)
+  enable_testing()
+  find_package(GTest REQUIRED)
+  include(GoogleTest)
+  configure_file(tests/test_config.h.in ${PROJECT_BINARY_DIR}/tests/guard_test_config.h @ONLY)
+  foreach(area IN LISTS GUARD_AREAS)
+    if(EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/tests/${area}/CMakeLists.txt)
+      add_subdirectory(tests/${area})
+    endif()
+  endforeach()
+endif()
+
+if(GUARD_BUILD_BENCH)
+  add_subdirectory(bench)
+endif()

@@ -1,0 +1,7 @@
+# The guard CLI: main.cpp plus one cmd_*.cpp per subcommand (self-registering).
+find_package(CLI11 REQUIRED)
+file(GLOB GUARD_CLI_COMMANDS CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/cmd_*.cpp)
+add_executable(guard_cli main.cpp ${GUARD_CLI_COMMANDS})
+set_target_properties(guard_cli PROPERTIES OUTPUT_NAME guard)
+target_link_libraries(guard_cli PRIVATE guard::guard CLI11::CLI11)
+guard_warnings(guard_cli)
