@@ -1,0 +1,18 @@
+# guard_policies: SmolVLA in C++ (VLM prefix, action expert, checkpoints,
+# tokenizer, training, FLOP counts). Sources are listed explicitly.
+add_library(guard_policies STATIC
+  smolvla/layers.cpp
+  smolvla/expert.cpp
+)
+add_library(guard::policies ALIAS guard_policies)
+target_include_directories(guard_policies
+  PUBLIC ${PROJECT_SOURCE_DIR}/include
+  PRIVATE ${PROJECT_SOURCE_DIR}/src)
+target_link_libraries(guard_policies PUBLIC guard_core)
+# The reused PCH must see the same PIC/PIE flags as guard_core's own compile.
+get_target_property(GUARD_CORE_PIC guard_core POSITION_INDEPENDENT_CODE)
+if(GUARD_CORE_PIC)
+  set_target_properties(guard_policies PROPERTIES POSITION_INDEPENDENT_CODE ON)
+endif()
+guard_torch_pch(guard_policies)
+guard_warnings(guard_policies)

@@ -1,0 +1,11 @@
+# Tests of guard_policies (tiny dimensions; the whole area runs in well under two minutes).
+# When guard_core is PIC, its torch PCH is too, and clang rejects it in a PIE
+# compile ("is pie differs in PCH file"): compile the tests with -fPIC then.
+function(policies_test name)
+  guard_add_test(${name} TORCH ${ARGN})
+  get_target_property(core_pic guard_core POSITION_INDEPENDENT_CODE)
+  if(core_pic)
+    target_compile_options(${name} PRIVATE -fPIC)
+  endif()
+endfunction()
+policies_test(test_smolvla_expert SOURCES smolvla/test_expert.cpp LIBS guard::policies LABELS unit)
