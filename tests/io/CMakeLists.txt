@@ -2,3 +2,6 @@
 if(TARGET guard_io)
   guard_add_test(test_io_hdf5 SOURCES test_hdf5.cpp LIBS guard::io LABELS unit)
 endif()
+if(TARGET guard_io)
+  guard_add_test(test_io_safetensors SOURCES test_safetensors.cpp LIBS guard::io LABELS unit)
+endif()
