@@ -1,0 +1,63 @@
+// Training of the window classifier: from_first_lse targets on (w, n) windows,
+// masked BCE, AdamW with weight decay, optional gradient clipping, mini-batches,
+// early stopping on a stratified validation split of the training episodes.
+#pragma once
+
+#include <cstddef>
+#include <cstdint>
+#include <string>
+#include <vector>
+
+#include "guard/detect/classifier.h"
+#include "guard/detect/episode.h"
+#include "guard/detect/normalization.h"
+#include "guard/detect/targets.h"
+#include "guard/detect/windows.h"
+
+namespace guard {
+
+// Optimisation settings. Defaults follow the paper's search space midpoints.
+struct TrainConfig {
+  double lr = 1e-3;             // AdamW learning rate
+  double weight_decay = 1e-4;   // AdamW decoupled weight decay
+  int batch_size = 128;         // windows per mini-batch
+  double grad_clip = 0.0;       // max global gradient norm; 0 = clipping off
+  int max_epochs = 60;          // upper bound on epochs
+  int patience = 8;             // epochs without validation improvement before stopping
+  double val_fraction = 0.2;    // share of training episodes (per label) held out for early stopping; 0 = none
+  uint64_t seed = 0;            // seeds initialisation, split, shuffling and dropout
+  WindowConfig window;          // (w, n) training windows; w is also the detector's window L
+  TargetConfig targets;         // from_first_lse options
+
+  // Every problem with the settings for streams of n_features features.
+  std::vector<std::string> problems(int n_features) const;
+};
+
+// What training did.
+struct TrainHistory {
+  std::vector<double> train_loss;   // mean masked BCE per epoch
+  std::vector<double> val_loss;     // validation BCE per epoch (empty without validation)
+  int best_epoch = -1;              // epoch whose weights were kept (0-based)
+  std::size_t n_train_episodes = 0, n_val_episodes = 0;  // after the split
+  std::size_t n_train_windows = 0, n_val_windows = 0;    // sampled windows
+  std::size_t n_short_episodes = 0;    // episodes with T < w (handled by window.short_episodes)
+  std::size_t n_no_lse_failures = 0;   // failures without LSE (handled by targets.no_lse)
+  std::size_t n_excluded = 0;          // episodes left out by the no-LSE rule
+  double seconds = 0.0;                // wall time
+};
+
+// A trained classifier with the normaliser fitted on its training split.
+struct TrainedClassifier {
+  Classifier model;              // in eval mode
+  FeatureNormalizer normalizer;  // fitted on the training episodes (not validation)
+  TrainHistory history;          // losses and counts
+};
+
+// Trains on the episodes set.episodes[train_indices]. The global libtorch generator is
+// seeded with cfg.seed (dropout); everything else uses generators seeded from it, so the
+// same inputs, seed and thread count give bit-identical weights. Throws on an empty split,
+// invalid settings, non-finite features, or a window longer than every training episode.
+TrainedClassifier train_classifier(const EpisodeSet& set, const std::vector<std::size_t>& train_indices,
+                                   const ClassifierConfig& model_cfg, const TrainConfig& cfg);
+
+}  // namespace guard

@@ -1,0 +1,225 @@
+// Classifiers, training and search on synthetic problems: separation on held-out
+// episodes, chance level on shuffled labels, determinism, bad input.
+#include <gtest/gtest.h>
+#include <torch/torch.h>
+
+#include <cmath>
+#include <filesystem>
+#include <fstream>
+#include <nlohmann/json.hpp>
+#include <numeric>
+#include <random>
+
+#include "guard/detect/metrics.h"
+#include "guard/detect/scoring.h"
+#include "guard/detect/search.h"
+#include "guard/detect/training.h"
+#include "guard_test_config.h"
+#include "synthetic.h"
+
+namespace guard {
+namespace {
+
+std::vector<std::size_t> iota(std::size_t n) {
+  std::vector<std::size_t> v(n);
+  std::iota(v.begin(), v.end(), 0);
+  return v;
+}
+
+TrainConfig small_train(int w = 10, int n = 6) {
+  TrainConfig t;
+  t.lr = 3e-3;
+  t.batch_size = 64;
+  t.max_epochs = 25;
+  t.patience = 6;
+  t.window.length = w;
+  t.window.per_episode = n;
+  t.seed = 1;
+  return t;
+}
+
+ClassifierConfig small_model(ClassifierType type) {
+  ClassifierConfig m;
+  m.type = type;
+  m.hidden = 16;
+  m.layers = 1;
+  m.dropout = 0.0;
+  m.heads = 2;
+  m.ff_dim = 32;
+  m.max_len = 16;
+  return m;
+}
+
+double held_out_auc(const TrainedClassifier& tc, const EpisodeSet& test, const WindowConfig& w) {
+  std::vector<double> s;
+  for (const auto& e : test.episodes) s.push_back(episode_score(tc.model, tc.normalizer, w, e));
+  return roc_auc(s, test.labels());
+}
+
+TEST(Classifier, ShapesAndPaddingDoNotLeakIntoValidSteps) {
+  for (auto type : {ClassifierType::kGRU, ClassifierType::kLSTM, ClassifierType::kTransformer}) {
+    Classifier c(small_model(type), 3);
+    auto x = torch::randn({2, 8, 7});
+    auto valid = torch::ones({2, 8}, torch::kBool);
+    valid.index_put_({1, torch::indexing::Slice(5, 8)}, false);
+    auto p = c.probabilities(x, valid);
+    ASSERT_EQ(p.sizes(), (std::vector<int64_t>{2, 8}));
+    // row 1 evaluated alone on its 5 valid steps gives the same probabilities
+    auto alone = c.probabilities(x.slice(0, 1, 2).slice(1, 0, 5), torch::Tensor());
+    EXPECT_TRUE(torch::allclose(alone, p.slice(0, 1, 2).slice(1, 0, 5), 1e-5, 1e-6)) << to_string(type);
+    // changing padded values changes nothing on valid steps
+    auto x2 = x.clone();
+    x2.index_put_({1, torch::indexing::Slice(5, 8)}, 100.0);
+    EXPECT_TRUE(torch::allclose(c.probabilities(x2, valid).slice(1, 0, 5), p.slice(1, 0, 5), 1e-5, 1e-6));
+    EXPECT_TRUE((p >= 0).all().item<bool>() && (p <= 1).all().item<bool>());
+  }
+  ClassifierConfig bad = small_model(ClassifierType::kTransformer);
+  bad.heads = 3;  // does not divide 16
+  bad.dropout = 1.5;
+  EXPECT_EQ(bad.problems().size(), 2u);
+  EXPECT_THROW(Classifier(bad, 0), std::invalid_argument);
+}
+
+TEST(Training, SeparatesLseDropOnHeldOutEpisodes) {
+  const auto train = testing::synthetic_set(60, 1);
+  const auto test = testing::synthetic_set(40, 2);
+  for (auto type : {ClassifierType::kGRU, ClassifierType::kTransformer}) {
+    const auto cfg = small_train();
+    const auto tc = train_classifier(train, iota(train.size()), small_model(type), cfg);
+    const double auc = held_out_auc(tc, test, cfg.window);
+    std::printf("%s: held-out AUC %.4f after %zu epochs (%.2f s)\n", to_string(type).c_str(), auc,
+                tc.history.train_loss.size(), tc.history.seconds);
+    EXPECT_GT(auc, 0.95) << to_string(type);
+    EXPECT_EQ(tc.history.n_val_episodes, 12u);
+    EXPECT_EQ(tc.history.n_no_lse_failures, 0u);
+    EXPECT_GE(tc.history.best_epoch, 0);
+  }
+}
+
+TEST(Training, NearChanceOnShuffledLabels) {
+  // labels independent of the features (both in training and in the held-out set):
+  // the held-out AUC must stay near 1/2 (std ~0.06 for 50/50 episodes; bound 0.2)
+  auto train = testing::synthetic_set(60, 3, 40, 60, 0.0f);
+  auto test = testing::synthetic_set(100, 4, 40, 60, 0.0f);
+  std::mt19937_64 rng(5);
+  for (auto* s : {&train, &test}) {
+    auto y = s->labels();
+    std::shuffle(y.begin(), y.end(), rng);
+    for (std::size_t i = 0; i < s->size(); ++i) {
+      s->episodes[i].failed = y[i] == 1;
+      for (std::size_t t = 0; t < s->episodes[i].length(); ++t) s->episodes[i].x[t * 7 + 6] = 0.f;  // no LSE
+    }
+  }
+  const auto cfg = small_train();
+  const auto tc = train_classifier(train, iota(train.size()), small_model(ClassifierType::kGRU), cfg);
+  EXPECT_EQ(tc.history.n_no_lse_failures, 30u);  // every failure lacks an LSE: rule applied and counted
+  const double auc = held_out_auc(tc, test, cfg.window);
+  std::printf("shuffled labels: held-out AUC %.4f\n", auc);
+  EXPECT_NEAR(auc, 0.5, 0.2);
+}
+
+TEST(Training, SameSeedSameWeightsDifferentSeedDifferent) {
+  const auto train = testing::synthetic_set(20, 6);
+  auto cfg = small_train();
+  cfg.max_epochs = 3;
+  const auto m = small_model(ClassifierType::kLSTM);
+  const auto a = train_classifier(train, iota(20), m, cfg);
+  const auto b = train_classifier(train, iota(20), m, cfg);
+  cfg.seed = 2;
+  const auto c = train_classifier(train, iota(20), m, cfg);
+  const auto ta = a.model.named_tensors(), tb = b.model.named_tensors(), tcn = c.model.named_tensors();
+  ASSERT_EQ(ta.size(), tb.size());
+  bool any_diff = false;
+  for (std::size_t k = 0; k < ta.size(); ++k) {
+    EXPECT_TRUE(torch::equal(ta[k].second, tb[k].second)) << ta[k].first;
+    any_diff = any_diff || !torch::equal(ta[k].second, tcn[k].second);
+  }
+  EXPECT_TRUE(any_diff);
+  EXPECT_EQ(a.history.train_loss, b.history.train_loss);
+}
+
+TEST(Training, BadInputGivesClearErrors) {
+  auto set = testing::synthetic_set(10, 7, 10, 12);
+  const auto m = small_model(ClassifierType::kGRU);
+  auto expect_msg = [&](const std::vector<std::size_t>& idx, const TrainConfig& cfg, const std::string& part) {
+    try {
+      train_classifier(set, idx, m, cfg);
+      FAIL() << "expected an error containing " << part;
+    } catch (const std::exception& e) {
+      EXPECT_NE(std::string(e.what()).find(part), std::string::npos) << e.what();
+    }
+  };
+  expect_msg({}, small_train(), "empty training split");
+  expect_msg(iota(10), small_train(20, 4), "longer than every training episode");
+  auto cfg = small_train();
+  cfg.lr = -1;
+  cfg.batch_size = 0;
+  expect_msg(iota(10), cfg, "lr must be");
+  expect_msg(iota(10), cfg, "batch_size");
+  set.episodes[3].x[5] = NAN;
+  expect_msg(iota(10), small_train(), "episode 'ep3', field x: non-finite");
+  // a short episode (T < w) becomes one whole-episode window, counted
+  auto mixed = testing::synthetic_set(12, 8, 20, 30);
+  mixed.episodes[0].x.resize(5 * 7);
+  mixed.episodes[0].calib.resize(5);
+  auto c2 = small_train(10, 2);
+  c2.max_epochs = 1;
+  const auto tc = train_classifier(mixed, iota(12), m, c2);
+  EXPECT_EQ(tc.history.n_short_episodes, 1u);
+  EXPECT_EQ(tc.history.n_train_windows + tc.history.n_val_windows, 11u * 2u + 1u);
+}
+
+TEST(Search, LogsEveryTrialAndSelectsTheBestEvalAuc) {
+  const auto set = testing::synthetic_set(40, 9);
+  std::vector<std::size_t> train, eval;
+  for (std::size_t i = 0; i < set.size(); ++i) (i < 28 ? train : eval).push_back(i);
+  SearchSpace space = SearchSpace::paper_manipulation({{5, 4}, {10, 4}});
+  space.hidden = {16};
+  space.layers = {1};
+  space.batch_size = {64};
+  EXPECT_EQ(space.size(), 3u * 5 * 5 * 4 * 4 * 2);
+  SearchConfig cfg;
+  cfg.budget = 3;
+  cfg.seed = 4;
+  cfg.base = small_train();
+  cfg.base.max_epochs = 4;
+  const auto dir = std::filesystem::path(GUARD_BINARY_DIR) / "tests" / "detect_tmp";
+  std::filesystem::create_directories(dir);
+  cfg.log_path = (dir / "search.jsonl").string();
+  std::filesystem::remove(cfg.log_path);
+  const auto res = hyperparameter_search(set, train, eval, space, cfg);
+  ASSERT_EQ(res.trials.size(), 3u);
+  ASSERT_GE(res.best, 0);
+  for (const auto& t : res.trials) {
+    EXPECT_TRUE(t.error.empty()) << t.error;
+    EXPECT_LE(t.eval_auc, res.trials[res.best].eval_auc);
+  }
+  std::ifstream in(cfg.log_path);
+  std::string line;
+  int n = 0;
+  while (std::getline(in, line)) {
+    const auto j = nlohmann::json::parse(line);
+    EXPECT_EQ(j.at("index").get<std::size_t>(), res.trials[n].trial.index);
+    EXPECT_NEAR(j.at("eval_auc").get<double>(), res.trials[n].eval_auc, 1e-12);
+    EXPECT_TRUE(j.contains("lr") && j.contains("window") && j.contains("model"));
+    ++n;
+  }
+  EXPECT_EQ(n, 3);
+  // same seed -> same subset; grid mode is strided and in order
+  EXPECT_EQ(search_indices(space, cfg), search_indices(space, cfg));
+  cfg.grid = true;
+  cfg.budget = 4;
+  const auto g = search_indices(space, cfg);
+  EXPECT_EQ(g, (std::vector<std::size_t>{0, space.size() / 4, space.size() / 2, 3 * space.size() / 4}));
+  // decoding covers every list: the last index is the last value of each
+  const auto last = search_trial(space, space.size() - 1, cfg);
+  EXPECT_EQ(last.model.type, ClassifierType::kTransformer);
+  EXPECT_EQ(last.train.window.length, 10);
+  EXPECT_DOUBLE_EQ(last.train.grad_clip, 2.0);
+  EXPECT_DOUBLE_EQ(last.train.lr, 3e-3);
+  EXPECT_EQ(SearchSpace::windows_metaworld().size(), 20u);
+  EXPECT_EQ(SearchSpace::paper_alpamayo().windows.size(), 8u);
+}
+
+}  // namespace
+}  // namespace guard
