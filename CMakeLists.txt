@@ -41,7 +41,7 @@ find_package(Torch REQUIRED)
 find_package(nlohmann_json 3.9 REQUIRED)
 
 # One static library per area; an area is built when its folder exists.
-set(GUARD_AREAS core probe io sim detect policies baselines eval)
+set(GUARD_AREAS core probe io sim detect policies baselines rollout eval)
 set(GUARD_AREA_TARGETS)
 foreach(area IN LISTS GUARD_AREAS)
   if(EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/src/${area}/CMakeLists.txt)

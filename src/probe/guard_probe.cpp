@@ -61,11 +61,18 @@ ProbeStep GuardProbe::observe(FlowActionHead& head, const KVCache& cache, const 
     ++warnings_.nonfinite_cache;
     return failed_step("non-finite (NaN or Inf) entries in the KV cache");
   }
-  if (!xi_.defined()) xi_ = gaussian_noise(pass.actions.sizes().vec(), xi_seed_);
-
   Selection sel = select_salient(pass.saliency, cache, config_, &rng_);
   KVCache batch4 = counterfactual_batch(cache, sel);
-  ProbeResponses r = counterfactual_probe(head, batch4, pass.actions, xi_, config_.lambda_p);
+  ProbeResponses r = counterfactual_probe(head, batch4, pass.actions, probe_noise_for(pass.actions), config_.lambda_p);
+  return observe_responses(r, std::move(sel));
+}
+
+const at::Tensor& GuardProbe::probe_noise_for(const at::Tensor& actions) {
+  if (!xi_.defined()) xi_ = gaussian_noise(actions.sizes().vec(), xi_seed_);
+  return xi_;
+}
+
+ProbeStep GuardProbe::observe_responses(const ProbeResponses& r, Selection sel) {
   if (!std::isfinite(r.norm_plus) || !std::isfinite(r.diff_vis) || !std::isfinite(r.diff_lang) ||
       !std::isfinite(r.diff_both)) {
     ++warnings_.nonfinite_response;

@@ -66,6 +66,14 @@ class GuardProbe {
   // step with ok = false, NaN diagnostics and b = 0, counted in warnings().
   ProbeStep observe(FlowActionHead& head, const KVCache& cache, const SaliencyPass& pass);
 
+  // Diagnostics and calibration of responses computed elsewhere (e.g. the
+  // token-embedding target, whose counterfactual caches come from re-running
+  // the VLM), with the selection that produced them.
+  ProbeStep observe_responses(const ProbeResponses& responses, Selection selection);
+
+  // The episode's probe noise xi, drawn on first use with the chunk's shape.
+  const at::Tensor& probe_noise_for(const at::Tensor& actions);
+
   const ProbeConfig& config() const { return config_; }
   const ProbeWarnings& warnings() const { return warnings_; }
   const OnlineCalibration& calibration() const { return calibration_; }

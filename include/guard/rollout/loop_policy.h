@@ -1,0 +1,60 @@
+// What the closed loop needs from a frozen VLA policy: encode an observation
+// into the prefix KV cache (with modality labels), the flow action head that
+// reads it, the features the baselines consume, and the conversion of a chunk
+// into simulator actions. SmolVLA implements it (smolvla_loop_policy.h); the
+// tests use small doubles.
+#pragma once
+
+#include <ATen/core/Tensor.h>
+
+#include <cstdint>
+#include <vector>
+
+#include "guard/core/action_head.h"
+#include "guard/core/kv_cache.h"
+#include "guard/sim/env.h"
+
+namespace guard::rollout {
+
+// One observation, encoded by the VLM prefix.
+struct EncodedObservation {
+  KVCache cache;          // batch 1, every layer (1, H_kv, N, D), labelled positions
+  at::Tensor pooled;      // (1, E) pooled prefix hidden state: the baselines' observation embedding
+  at::Tensor embeddings;  // (1, N, E) token embeddings entering the VLM (embedding target); may be undefined
+};
+
+// The expert's outputs at one flow step, with the baselines' features.
+struct HeadFeatures {
+  at::Tensor velocity;      // (B, H, A)
+  at::Tensor pre_velocity;  // (B, H, W) final hidden state before the output projection
+};
+
+class LoopPolicy {
+ public:
+  virtual ~LoopPolicy() = default;
+
+  // Runs the VLM prefix on an observation (no autograd).
+  virtual EncodedObservation encode(const sim::Observation& obs) = 0;
+  // The prefix cache (B, ...) recomputed from embeddings (B, N, E), e.g. with
+  // mean-ablated token embeddings; differentiable with respect to them.
+  // Only called when supports_embedding_target().
+  virtual KVCache cache_from_embeddings(const at::Tensor& embeddings, const std::vector<TokenKind>& kinds) = 0;
+  // True when encode() fills embeddings and cache_from_embeddings works.
+  virtual bool supports_embedding_target() const = 0;
+
+  // The flow action head reading the cache (frozen).
+  virtual FlowActionHead& head() = 0;
+  // velocity and pre-velocity features at (x_t, t) under cache (no autograd).
+  virtual HeadFeatures head_features(const at::Tensor& x_t, const at::Tensor& t, const KVCache& cache) = 0;
+
+  // Simulator actions of the first n of a chunk (1, H, A) in the policy's
+  // (normalised, padded) action space: unnormalised, unpadded, clipped to [-1, 1].
+  virtual std::vector<sim::Action> to_env_actions(const at::Tensor& chunk, int n) = 0;
+
+  // Actions executed from each chunk before the next policy call.
+  virtual int n_action_steps() const = 0;
+  // Euler steps K of action generation.
+  virtual int n_flow_steps() const = 0;
+};
+
+}  // namespace guard::rollout

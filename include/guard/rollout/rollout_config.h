@@ -1,0 +1,51 @@
+// What a monitored rollout collection records: which GUARD variants (the
+// paper's Table 2 and the embedding-target appendix), how many extra action
+// samples for the baselines, frames, and how the work is split.
+#pragma once
+
+#include <cstdint>
+#include <string>
+#include <vector>
+
+#include "guard/probe/config.h"
+#include "guard/sim/tasks.h"
+
+namespace guard::rollout {
+
+// A probe variant recorded next to the default one.
+struct ProbeVariant {
+  std::string name;            // HDF5 group name, e.g. "kv_top_10"
+  double rho = 0.1;            // rho_vis = rho_lang
+  SelectionMode selection = SelectionMode::kTop;
+  bool embedding_target = false;  // saliency/ablation on the token embeddings instead of the KV cache
+};
+
+// The default variant first, then Table 2 (rho 30/50 % top, 10 % random/least)
+// and the token-embedding target.
+std::vector<ProbeVariant> default_variants();
+
+struct RolloutConfig {
+  std::vector<std::string> tasks;         // task ids (sim::resolve_task_list)
+  int episodes_per_task = 50;
+  std::uint64_t seed = 0;                 // fixes resets, sampling noise and probe noise
+  sim::VariationConfig variation = sim::VariationConfig::harder();
+  int image_size = 64;
+  ProbeConfig probe;                      // shared settings of every variant (rho/selection overridden)
+  std::vector<ProbeVariant> variants = default_variants();
+  int n_samples = 16;                     // B extra chunks per step for FIPER/STAC (0 = none)
+  bool record_frames = false;             // store both camera frames of every chunk step
+  int shard_index = 0;                    // this process runs episodes with global index % n == i
+  int shard_count = 1;
+
+  // Every problem, one line each (empty when valid).
+  std::vector<std::string> problems() const;
+  // Throws std::invalid_argument listing every problem.
+  void validate() const;
+  // Total episodes over all shards.
+  int total_episodes() const { return static_cast<int>(tasks.size()) * episodes_per_task; }
+};
+
+// The seed of episode `global_index` (same in every shard).
+std::uint64_t episode_seed(std::uint64_t seed, int global_index);
+
+}  // namespace guard::rollout

@@ -1,0 +1,50 @@
+// The monitored closed loop: the simulator renders, the frozen policy encodes
+// and samples a chunk with GUARD's saliency pass, every probe variant
+// observes the same policy call, the baselines' extra samples are drawn, and
+// n_action_steps actions are executed. Episodes are written to HDF5 one group
+// each, flushed per episode; --resume skips complete episodes and drops an
+// incomplete one; shards split the episodes by global index.
+#pragma once
+
+#include <cstdint>
+#include <functional>
+#include <string>
+#include <vector>
+
+#include "guard/rollout/episode_record.h"
+#include "guard/rollout/loop_policy.h"
+#include "guard/rollout/rollout_config.h"
+
+namespace guard::rollout {
+
+// Runs episode `global_index` of the collection (task = index / episodes_per_task).
+EpisodeRecord run_episode(LoopPolicy& policy, const RolloutConfig& config, int global_index);
+
+// Progress of a collection, passed to the callback after every episode.
+struct Progress {
+  int done = 0;          // episodes finished by this process (including resumed ones)
+  int total = 0;         // episodes of this shard
+  int successes = 0;     // among done
+  double elapsed_s = 0;  // wall time of this process
+  const EpisodeRecord* last = nullptr;  // null for resumed episodes
+};
+
+// Totals of a collection.
+struct CollectionSummary {
+  int episodes = 0, successes = 0, resumed = 0, dropped_incomplete = 0;
+  double stage_ms[kNumTimings] = {0, 0, 0, 0, 0};  // summed over chunk steps
+  int chunk_steps = 0;
+  double wall_s = 0;
+};
+
+// Collects this shard's episodes into out_path (created, or appended to with
+// resume). Throws std::invalid_argument on a bad config and io::Hdf5Error on
+// a file whose header does not match the config.
+CollectionSummary collect_rollouts(LoopPolicy& policy, const RolloutConfig& config, const std::string& out_path,
+                                   bool resume, const std::function<void(const Progress&)>& on_progress = {});
+
+// Joins shard files (same collection) into out_path; throws when a global
+// index appears twice or the headers differ.
+int merge_rollouts(const std::vector<std::string>& shards, const std::string& out_path);
+
+}  // namespace guard::rollout

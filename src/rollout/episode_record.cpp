@@ -1,0 +1,184 @@
+#include "guard/rollout/episode_record.h"
+
+#include <cstdio>
+#include <sstream>
+
+namespace guard::rollout {
+
+const char* const kTimingNames[kNumTimings] = {"sim", "encode", "sample_saliency", "probe", "baselines"};
+
+namespace {
+
+using I = std::int64_t;
+
+void size_check(std::vector<std::string>& out, const char* field, std::size_t got, std::size_t want) {
+  if (got == want) return;
+  std::ostringstream os;
+  os << "episode record: " << field << " has " << got << " values, expected " << want;
+  out.push_back(os.str());
+}
+
+// gzip for non-empty arrays (HDF5 cannot chunk a zero extent).
+io::DatasetOptions compressed(const std::vector<I>& shape) {
+  io::DatasetOptions o;
+  bool empty = false;
+  for (auto d : shape) empty = empty || d == 0;
+  if (!empty) o.gzip_level = 4;
+  return o;
+}
+
+template <class T>
+std::vector<T> read_as(const io::Hdf5Group& g, const std::string& path, int rank, std::vector<I>* shape = nullptr) {
+  auto ds = g.open_dataset(path, io::dtype_of<T>(), rank);
+  auto a = ds.template read<T>();
+  if (shape) *shape = a.shape;
+  return std::move(a.data);
+}
+
+}  // namespace
+
+std::vector<std::string> EpisodeRecord::problems() const {
+  std::vector<std::string> out;
+  const auto T = static_cast<std::size_t>(n_chunks);
+  const auto N = static_cast<std::size_t>(n_positions);
+  size_check(out, "kinds", kinds.size(), N);
+  size_check(out, "saliency", saliency.size(), T * N);
+  if (!embedding_saliency.empty()) size_check(out, "embedding_saliency", embedding_saliency.size(), T * N);
+  for (const auto& v : variants) {
+    size_check(out, ("variant " + v.name + " features").c_str(), v.features.size(), T * 7);
+    size_check(out, ("variant " + v.name + " norms").c_str(), v.norms.size(), T * 4);
+    size_check(out, ("variant " + v.name + " selected_visual").c_str(), v.selected_visual.size(), T * v.k_vis);
+    size_check(out, ("variant " + v.name + " selected_language").c_str(), v.selected_language.size(), T * v.k_lang);
+    size_check(out, ("variant " + v.name + " ok").c_str(), v.ok.size(), T);
+  }
+  size_check(out, "prefix_embedding", prefix_embedding.size(), T * embed_dim);
+  size_check(out, "pre_velocity", pre_velocity.size(), T * flow_steps * expert_width);
+  size_check(out, "sampled_chunks", sampled_chunks.size(), T * n_samples * horizon * 4);
+  size_check(out, "sampled_ee", sampled_ee.size(), T * n_samples * horizon * 3);
+  size_check(out, "executed_chunk", executed_chunk.size(), T * horizon * 4);
+  size_check(out, "tcp", tcp.size(), T * 3);
+  size_check(out, "timing_ms", timing_ms.size(), T * kNumTimings);
+  if (!agentview_rgb.empty()) size_check(out, "agentview_rgb", agentview_rgb.size(), T * image_size * image_size * 3);
+  if (!eye_in_hand_rgb.empty()) size_check(out, "eye_in_hand_rgb", eye_in_hand_rgb.size(), T * image_size * image_size * 3);
+  return out;
+}
+
+std::string episode_group_name(int global_index) {
+  char buf[32];
+  std::snprintf(buf, sizeof buf, "ep_%05d", global_index);
+  return buf;
+}
+
+void write_episode(io::Hdf5Group& data, const EpisodeRecord& r) {
+  const auto p = r.problems();
+  if (!p.empty()) throw std::invalid_argument(p.front());
+  const I T = r.n_chunks;
+  auto g = data.create_group(episode_group_name(r.global_index));
+  g.set_attr("global_index", r.global_index);
+  g.set_attr("task_name", r.task_name);
+  g.set_attr("task_id", r.task_id);
+  g.set_attr("instruction", r.instruction);
+  g.set_attr("seed", static_cast<std::int64_t>(r.seed));
+  g.set_attr("success", static_cast<std::int64_t>(r.success ? 1 : 0));
+  g.set_attr("length", r.length);
+  g.set_attr("n_chunks", r.n_chunks);
+  g.set_attr("sim_nonfinite_actions", r.sim_nonfinite_actions);
+  g.set_attr("sim_physics_warnings", r.sim_physics_warnings);
+
+  auto guard = g.create_group("guard");
+  std::string order;
+  for (const auto& v : r.variants) order += (order.empty() ? "" : ",") + v.name;
+  guard.set_attr("variants", order);  // HDF5 lists groups by name; this keeps the recorded order
+  guard.write("kinds", r.kinds);
+  guard.write("saliency", r.saliency, {T, r.n_positions}, compressed({T, r.n_positions}));
+  if (!r.embedding_saliency.empty()) guard.write("embedding_saliency", r.embedding_saliency, {T, r.n_positions}, compressed({T, r.n_positions}));
+  for (const auto& v : r.variants) {
+    auto vg = guard.create_group(v.name);
+    vg.write("features", v.features, {T, 7});
+    vg.write("norms", v.norms, {T, 4});
+    vg.write("selected_visual", v.selected_visual, {T, v.k_vis});
+    vg.write("selected_language", v.selected_language, {T, v.k_lang});
+    vg.write("ok", v.ok, {T});
+    vg.set_attr("warnings", v.warnings.summary());
+  }
+  auto b = g.create_group("baselines");
+  b.write("prefix_embedding", r.prefix_embedding, {T, r.embed_dim}, compressed({T, r.embed_dim}));
+  b.write("pre_velocity", r.pre_velocity, {T, r.flow_steps, r.expert_width}, compressed({T, r.flow_steps, r.expert_width}));
+  b.write("sampled_chunks", r.sampled_chunks, {T, r.n_samples, r.horizon, 4}, compressed({T, r.n_samples, r.horizon, 4}));
+  b.write("sampled_ee", r.sampled_ee, {T, r.n_samples, r.horizon, 3}, compressed({T, r.n_samples, r.horizon, 3}));
+  b.write("executed_chunk", r.executed_chunk, {T, r.horizon, 4});
+  b.write("tcp", r.tcp, {T, 3});
+  auto tg = g.write("timing_ms", r.timing_ms, {T, static_cast<I>(kNumTimings)});
+  std::string names;
+  for (int i = 0; i < kNumTimings; ++i) names += (i ? "," : "") + std::string(kTimingNames[i]);
+  tg.set_attr("columns", names);
+  if (!r.agentview_rgb.empty()) {
+    auto o = g.create_group("obs");
+    const I S = r.image_size;
+    o.write("agentview_rgb", r.agentview_rgb, {T, S, S, 3}, compressed({T, S, S, 3}));
+    o.write("eye_in_hand_rgb", r.eye_in_hand_rgb, {T, S, S, 3}, compressed({T, S, S, 3}));
+  }
+  g.mark_complete();
+}
+
+EpisodeRecord read_episode(const io::Hdf5Group& g) {
+  EpisodeRecord r;
+  r.global_index = static_cast<int>(g.attr_int64("global_index"));
+  r.task_name = g.attr_string("task_name");
+  r.task_id = static_cast<int>(g.attr_int64("task_id"));
+  r.instruction = g.attr_string("instruction");
+  r.seed = static_cast<std::uint64_t>(g.attr_int64("seed"));
+  r.success = g.attr_int64("success") != 0;
+  r.length = static_cast<int>(g.attr_int64("length"));
+  r.n_chunks = static_cast<int>(g.attr_int64("n_chunks"));
+  r.sim_nonfinite_actions = g.attr_int64("sim_nonfinite_actions");
+  r.sim_physics_warnings = g.attr_int64("sim_physics_warnings");
+  std::vector<I> shape;
+  r.kinds = read_as<std::uint8_t>(g, "guard/kinds", 1);
+  r.n_positions = static_cast<int>(r.kinds.size());
+  r.saliency = read_as<float>(g, "guard/saliency", 2);
+  if (g.has_dataset("guard/embedding_saliency")) r.embedding_saliency = read_as<float>(g, "guard/embedding_saliency", 2);
+  auto guard = g.open_group("guard");
+  std::vector<std::string> names;
+  {
+    std::stringstream ss(guard.attr_string("variants"));
+    std::string name;
+    while (std::getline(ss, name, ',')) names.push_back(name);
+  }
+  for (const auto& name : names) {
+    VariantStream v;
+    v.name = name;
+    auto vg = guard.open_group(name);
+    v.features = read_as<double>(vg, "features", 2);
+    v.norms = read_as<double>(vg, "norms", 2);
+    v.selected_visual = read_as<std::int32_t>(vg, "selected_visual", 2, &shape);
+    v.k_vis = static_cast<int>(shape[1]);
+    v.selected_language = read_as<std::int32_t>(vg, "selected_language", 2, &shape);
+    v.k_lang = static_cast<int>(shape[1]);
+    v.ok = read_as<std::uint8_t>(vg, "ok", 1);
+    r.variants.push_back(std::move(v));
+  }
+  r.prefix_embedding = read_as<float>(g, "baselines/prefix_embedding", 2, &shape);
+  r.embed_dim = static_cast<int>(shape[1]);
+  r.pre_velocity = read_as<float>(g, "baselines/pre_velocity", 3, &shape);
+  r.flow_steps = static_cast<int>(shape[1]);
+  r.expert_width = static_cast<int>(shape[2]);
+  r.sampled_chunks = read_as<float>(g, "baselines/sampled_chunks", 4, &shape);
+  r.n_samples = static_cast<int>(shape[1]);
+  r.horizon = static_cast<int>(shape[2]);
+  r.sampled_ee = read_as<float>(g, "baselines/sampled_ee", 4);
+  r.executed_chunk = read_as<float>(g, "baselines/executed_chunk", 3, &shape);
+  r.horizon = static_cast<int>(shape[1]);
+  r.tcp = read_as<float>(g, "baselines/tcp", 2);
+  r.timing_ms = read_as<double>(g, "timing_ms", 2);
+  if (g.has_group("obs")) {
+    r.agentview_rgb = read_as<std::uint8_t>(g, "obs/agentview_rgb", 4, &shape);
+    r.image_size = static_cast<int>(shape[1]);
+    r.eye_in_hand_rgb = read_as<std::uint8_t>(g, "obs/eye_in_hand_rgb", 4);
+  }
+  const auto p = r.problems();
+  if (!p.empty()) throw io::Hdf5Error(g.file_name() + ": " + g.path() + ": " + p.front());
+  return r;
+}
+
+}  // namespace guard::rollout

@@ -1,0 +1,68 @@
+#include "guard/rollout/rollout_config.h"
+
+#include <set>
+#include <sstream>
+#include <stdexcept>
+
+#include "guard/probe/guard_probe.h"
+
+namespace guard::rollout {
+
+std::vector<ProbeVariant> default_variants() {
+  return {
+      {"kv_top_10", 0.1, SelectionMode::kTop, false},
+      {"kv_top_30", 0.3, SelectionMode::kTop, false},
+      {"kv_top_50", 0.5, SelectionMode::kTop, false},
+      {"kv_random_10", 0.1, SelectionMode::kRandom, false},
+      {"kv_least_10", 0.1, SelectionMode::kLeast, false},
+      {"emb_top_10", 0.1, SelectionMode::kTop, true},
+  };
+}
+
+std::vector<std::string> RolloutConfig::problems() const {
+  std::vector<std::string> out;
+  auto add = [&](const std::string& s) { out.push_back("rollout config: " + s); };
+  if (tasks.empty()) add("tasks is empty, expected at least one task id");
+  for (const auto& t : tasks) {
+    try {
+      sim::find_task(t);
+    } catch (const std::exception& e) {
+      add(e.what());
+    }
+  }
+  if (episodes_per_task < 1) add("episodes_per_task = " + std::to_string(episodes_per_task) + ", expected >= 1");
+  if (n_samples < 0) add("n_samples = " + std::to_string(n_samples) + ", expected >= 0");
+  if (shard_count < 1 || shard_index < 0 || shard_index >= shard_count) {
+    std::ostringstream os;
+    os << "shard " << shard_index << "/" << shard_count << ", expected 0 <= i < n";
+    add(os.str());
+  }
+  if (variants.empty()) add("variants is empty, expected at least the default GUARD probe");
+  std::set<std::string> names;
+  for (const auto& v : variants) {
+    if (!names.insert(v.name).second) add("variant name '" + v.name + "' repeated");
+    if (v.name.empty()) add("a variant has an empty name");
+    ProbeConfig pc = probe;
+    pc.rho_vis = pc.rho_lang = v.rho;
+    pc.selection = v.selection;
+    for (const auto& p : pc.problems()) add("variant " + v.name + ": " + p);
+    if (v.embedding_target && v.selection == SelectionMode::kRandom)
+      add("variant " + v.name + ": the embedding target supports top and least selection only");
+  }
+  for (const auto& p : variation.problems()) add(p);
+  return out;
+}
+
+void RolloutConfig::validate() const {
+  const auto p = problems();
+  if (p.empty()) return;
+  std::string msg = p.front();
+  for (std::size_t i = 1; i < p.size(); ++i) msg += "; " + p[i];
+  throw std::invalid_argument(msg);
+}
+
+std::uint64_t episode_seed(std::uint64_t seed, int global_index) {
+  return mix_seed(seed, static_cast<std::uint64_t>(global_index) + 0x5eed);
+}
+
+}  // namespace guard::rollout

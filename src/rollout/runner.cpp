@@ -1,0 +1,297 @@
+#include "guard/rollout/runner.h"
+
+#include <torch/torch.h>
+
+#include <algorithm>
+#include <chrono>
+#include <filesystem>
+#include <map>
+#include <memory>
+#include <set>
+#include <sstream>
+#include <stdexcept>
+
+#include "guard/core/flow_sampler.h"
+#include "guard/probe/guard_probe.h"
+#include "guard/rollout/embedding_target.h"
+
+namespace guard::rollout {
+
+namespace {
+
+using Clock = std::chrono::steady_clock;
+
+double ms_since(Clock::time_point a) {
+  return std::chrono::duration<double, std::milli>(Clock::now() - a).count();
+}
+
+ProbeConfig variant_config(const RolloutConfig& cfg, const ProbeVariant& v) {
+  ProbeConfig pc = cfg.probe;
+  pc.rho_vis = pc.rho_lang = v.rho;
+  pc.selection = v.selection;
+  return pc;
+}
+
+void append_step(VariantStream& v, const ProbeStep& s) {
+  for (double x : s.features()) v.features.push_back(x);
+  for (double x : {s.norm_plus, s.diff_vis, s.diff_lang, s.diff_both}) v.norms.push_back(x);
+  if (v.ok.empty()) {
+    v.k_vis = static_cast<int>(s.selection.visual.size());
+    v.k_lang = static_cast<int>(s.selection.language.size());
+  }
+  // A failed step may carry no selection: pad with -1 to keep the row width.
+  for (int i = 0; i < v.k_vis; ++i)
+    v.selected_visual.push_back(i < static_cast<int>(s.selection.visual.size()) ? static_cast<std::int32_t>(s.selection.visual[i]) : -1);
+  for (int i = 0; i < v.k_lang; ++i)
+    v.selected_language.push_back(i < static_cast<int>(s.selection.language.size()) ? static_cast<std::int32_t>(s.selection.language[i]) : -1);
+  v.ok.push_back(s.ok ? 1 : 0);
+}
+
+// Commanded end-effector positions of a chunk of simulator actions from tcp.
+void chunk_ee(const std::vector<sim::Action>& actions, const sim::Vec3& tcp, std::vector<float>& out) {
+  double p[3] = {tcp[0], tcp[1], tcp[2]};
+  for (const auto& a : actions) {
+    for (int d = 0; d < 3; ++d) {
+      p[d] += std::clamp(static_cast<double>(a[d]), -1.0, 1.0) * sim::kActionScale;
+      out.push_back(static_cast<float>(p[d]));
+    }
+  }
+}
+
+void check_header(const io::Hdf5File& f, const RolloutConfig& cfg, const std::string& path) {
+  auto expect = [&](const char* key, std::int64_t want) {
+    const auto got = f.attr_int64(key);
+    if (got != want) {
+      std::ostringstream os;
+      os << path << ": /" << key << " = " << got << ", expected " << want << " (the file belongs to another collection)";
+      throw io::Hdf5Error(os.str());
+    }
+  };
+  expect("seed", static_cast<std::int64_t>(cfg.seed));
+  expect("episodes_per_task", cfg.episodes_per_task);
+  expect("n_tasks", static_cast<std::int64_t>(cfg.tasks.size()));
+}
+
+void write_header(io::Hdf5File& f, const RolloutConfig& cfg) {
+  f.set_attr("format", "guard-rollouts");
+  f.set_attr("version", 1);
+  f.set_attr("suite", "tabletop");
+  f.set_attr("seed", static_cast<std::int64_t>(cfg.seed));
+  f.set_attr("episodes_per_task", cfg.episodes_per_task);
+  f.set_attr("n_tasks", static_cast<std::int64_t>(cfg.tasks.size()));
+  std::string tasks;
+  for (const auto& t : cfg.tasks) tasks += (tasks.empty() ? "" : ",") + t;
+  f.set_attr("tasks", tasks);
+  f.set_attr("variation", cfg.variation.to_json());
+  std::string variants;
+  for (const auto& v : cfg.variants) variants += (variants.empty() ? "" : ",") + v.name;
+  f.set_attr("variants", variants);
+  f.set_attr("n_samples", cfg.n_samples);
+  f.set_attr("calib_start", cfg.probe.calib_start);
+  f.set_attr("calib_end", cfg.probe.calib_end);
+}
+
+}  // namespace
+
+EpisodeRecord run_episode(LoopPolicy& policy, const RolloutConfig& config, int global_index) {
+  torch::NoGradGuard no_grad;  // the probes switch autograd on where they need it
+  RolloutConfig cfg = config;
+  cfg.probe.n_flow_steps = policy.n_flow_steps();  // the probes follow the policy's K
+  if (cfg.probe.saliency_steps > cfg.probe.n_flow_steps) cfg.probe.saliency_steps = cfg.probe.n_flow_steps;
+  const int task_slot = global_index / cfg.episodes_per_task;
+  const std::string& task_name = cfg.tasks.at(static_cast<std::size_t>(task_slot));
+  sim::EnvConfig ec;
+  ec.task_id = task_name;
+  ec.image_size = cfg.image_size;
+  ec.variation = cfg.variation;
+  sim::Env env(ec);
+
+  EpisodeRecord r;
+  r.global_index = global_index;
+  r.task_name = task_name;
+  r.task_id = sim::task_index(task_name);
+  r.seed = episode_seed(cfg.seed, global_index);
+  r.instruction = env.instruction();
+  r.image_size = cfg.image_size;
+
+  std::vector<std::unique_ptr<GuardProbe>> probes;
+  for (const auto& v : cfg.variants) {
+    probes.push_back(std::make_unique<GuardProbe>(variant_config(cfg, v)));
+    probes.back()->reset(r.seed);
+    VariantStream vs;
+    vs.name = v.name;
+    r.variants.push_back(std::move(vs));
+  }
+  const int K = policy.n_flow_steps();
+  const int n_exec = policy.n_action_steps();
+  const auto H = policy.head().chunk_size(), A = policy.head().action_dim();
+  r.flow_steps = K;
+  r.horizon = static_cast<int>(H);
+  r.n_samples = cfg.n_samples;
+  const int grad_steps = cfg.probe.grad_steps();
+
+  auto t_sim = Clock::now();
+  sim::Observation obs = env.reset(r.seed);
+  double sim_ms = ms_since(t_sim);
+  int t = 0;
+  while (!env.done()) {
+    double timing[kNumTimings] = {sim_ms, 0, 0, 0, 0};
+    const std::uint64_t step_seed = mix_seed(r.seed, static_cast<std::uint64_t>(t));
+    // policy: prefix, then the chunk with GUARD's saliency pass
+    auto t0 = Clock::now();
+    EncodedObservation enc = policy.encode(obs);
+    timing[kTimeEncode] = ms_since(t0);
+    if (t == 0) {
+      r.n_positions = static_cast<int>(enc.cache.n_positions());
+      for (auto k : enc.cache.kinds) r.kinds.push_back(static_cast<std::uint8_t>(k));
+      r.embed_dim = static_cast<int>(enc.pooled.size(-1));
+    } else if (enc.cache.n_positions() != r.n_positions) {
+      throw std::runtime_error("rollout: the cache changed from " + std::to_string(r.n_positions) + " to " +
+                               std::to_string(enc.cache.n_positions()) + " positions within an episode");
+    }
+    const auto noise = gaussian_noise({1, H, A}, mix_seed(step_seed, 1));
+    t0 = Clock::now();
+    ProbeWarnings pass_warnings;
+    SaliencyPass pass = saliency_pass(policy.head(), enc.cache, noise, K, grad_steps, &pass_warnings);
+    timing[kTimeSample] = ms_since(t0);
+
+    // every variant observes the same policy call
+    t0 = Clock::now();
+    for (std::size_t v = 0; v < cfg.variants.size(); ++v) {
+      ProbeStep s;
+      if (cfg.variants[v].embedding_target) {
+        const auto pc = variant_config(cfg, cfg.variants[v]);
+        auto ep = embedding_probe(policy, enc, noise, pass.actions, probes[v]->probe_noise_for(pass.actions), pc);
+        s = probes[v]->observe_responses(ep.responses, ep.selection);
+        if (r.embedding_saliency.size() < static_cast<std::size_t>(t + 1) * r.n_positions) {
+          auto g = ep.saliency.to(torch::kFloat).contiguous();
+          r.embedding_saliency.insert(r.embedding_saliency.end(), g.data_ptr<float>(), g.data_ptr<float>() + g.numel());
+        }
+      } else {
+        s = probes[v]->observe(policy.head(), enc.cache, pass);
+      }
+      append_step(r.variants[v], s);
+    }
+    {
+      auto g = pass.saliency.to(torch::kFloat).contiguous();
+      r.saliency.insert(r.saliency.end(), g.data_ptr<float>(), g.data_ptr<float>() + g.numel());
+    }
+    timing[kTimeProbe] = ms_since(t0);
+
+    // baselines: B chunks with independent noise plus the executed noise in
+    // slot 0, whose flow-step features are SAFE's pre-velocity
+    t0 = Clock::now();
+    {
+      auto pooled = enc.pooled.to(torch::kFloat).contiguous();
+      r.prefix_embedding.insert(r.prefix_embedding.end(), pooled.data_ptr<float>(), pooled.data_ptr<float>() + pooled.numel());
+      const std::int64_t Bp = cfg.n_samples + 1;
+      auto x = gaussian_noise({Bp, H, A}, mix_seed(step_seed, 2));
+      x[0].copy_(noise[0]);
+      const KVCache cacheB = enc.cache.repeat_batch(Bp);
+      for (int k = 0; k < K; ++k) {
+        auto tt = torch::full({Bp}, flow_step_time(k, K));
+        HeadFeatures hf = policy.head_features(x, tt, cacheB);
+        auto pv = hf.pre_velocity[0].mean(0).to(torch::kFloat).contiguous();  // (W)
+        if (t == 0 && k == 0) r.expert_width = static_cast<int>(pv.numel());
+        r.pre_velocity.insert(r.pre_velocity.end(), pv.data_ptr<float>(), pv.data_ptr<float>() + pv.numel());
+        x = x + (-1.0 / K) * hf.velocity;
+      }
+      const auto ws = env.world_state();
+      for (int d = 0; d < 3; ++d) r.tcp.push_back(static_cast<float>(ws.tcp_pos[d]));
+      for (std::int64_t b = 1; b < Bp; ++b) {
+        auto acts = policy.to_env_actions(x.narrow(0, b, 1), static_cast<int>(H));
+        for (const auto& a : acts) r.sampled_chunks.insert(r.sampled_chunks.end(), a.begin(), a.end());
+        chunk_ee(acts, ws.tcp_pos, r.sampled_ee);
+      }
+    }
+    timing[kTimeBaselines] = ms_since(t0);
+
+    // execute
+    auto full_chunk = policy.to_env_actions(pass.actions, static_cast<int>(H));
+    for (const auto& a : full_chunk) r.executed_chunk.insert(r.executed_chunk.end(), a.begin(), a.end());
+    if (cfg.record_frames) {
+      r.agentview_rgb.insert(r.agentview_rgb.end(), obs.agentview_rgb.begin(), obs.agentview_rgb.end());
+      r.eye_in_hand_rgb.insert(r.eye_in_hand_rgb.end(), obs.eye_in_hand_rgb.begin(), obs.eye_in_hand_rgb.end());
+    }
+    t_sim = Clock::now();
+    for (int i = 0; i < std::min<int>(n_exec, static_cast<int>(full_chunk.size())) && !env.done(); ++i)
+      obs = env.step(full_chunk[static_cast<std::size_t>(i)]);
+    sim_ms = ms_since(t_sim);
+    r.timing_ms.insert(r.timing_ms.end(), timing, timing + kNumTimings);
+    ++t;
+  }
+  r.n_chunks = t;
+  r.length = env.steps();
+  r.success = env.success();
+  for (std::size_t v = 0; v < probes.size(); ++v) r.variants[v].warnings = probes[v]->warnings();
+  const auto counters = env.counters();
+  r.sim_nonfinite_actions = counters.nonfinite_actions;
+  r.sim_physics_warnings = counters.physics_warnings;
+  return r;
+}
+
+CollectionSummary collect_rollouts(LoopPolicy& policy, const RolloutConfig& cfg, const std::string& out_path,
+                                   bool resume, const std::function<void(const Progress&)>& on_progress) {
+  cfg.validate();
+  const auto t_start = Clock::now();
+  CollectionSummary sum;
+  std::set<int> have;
+  {
+    const bool exists = std::filesystem::exists(out_path);
+    if (exists && !resume)
+      throw std::invalid_argument(out_path + ": exists; pass --resume to continue it or choose another --out");
+    auto f = io::Hdf5File::open(out_path, exists ? io::FileMode::kReadWrite : io::FileMode::kCreate);
+    if (exists) {
+      check_header(f, cfg, out_path);
+    } else {
+      write_header(f, cfg);
+    }
+    auto data = f.require_group("data");
+    for (const auto& name : data.list_groups()) {
+      auto g = data.open_group(name);
+      if (!g.is_complete()) {
+        data.remove(name);
+        ++sum.dropped_incomplete;
+        continue;
+      }
+      have.insert(static_cast<int>(g.attr_int64("global_index")));
+      sum.successes += g.attr_int64("success") != 0;
+    }
+    f.close();
+  }
+  std::vector<int> mine;
+  for (int i = 0; i < cfg.total_episodes(); ++i)
+    if (i % cfg.shard_count == cfg.shard_index) mine.push_back(i);
+  Progress prog;
+  prog.total = static_cast<int>(mine.size());
+  for (int i : mine) {
+    if (have.count(i)) {
+      ++sum.resumed;
+      ++prog.done;
+      prog.successes = sum.successes;
+      continue;
+    }
+    EpisodeRecord rec = run_episode(policy, cfg, i);
+    {
+      auto f = io::Hdf5File::open(out_path, io::FileMode::kReadWrite);
+      auto data = f.require_group("data");
+      write_episode(data, rec);
+      f.close();
+    }
+    ++sum.episodes;
+    sum.successes += rec.success;
+    sum.chunk_steps += rec.n_chunks;
+    for (int t = 0; t < rec.n_chunks; ++t)
+      for (int c = 0; c < kNumTimings; ++c) sum.stage_ms[c] += rec.timing_ms[static_cast<std::size_t>(t * kNumTimings + c)];
+    ++prog.done;
+    prog.successes = sum.successes;
+    prog.elapsed_s = std::chrono::duration<double>(Clock::now() - t_start).count();
+    prog.last = &rec;
+    if (on_progress) on_progress(prog);
+    prog.last = nullptr;
+  }
+  sum.wall_s = std::chrono::duration<double>(Clock::now() - t_start).count();
+  return sum;
+}
+
+}  // namespace guard::rollout

@@ -1,0 +1,204 @@
+// The monitored closed loop end to end on a tiny random policy: every field
+// present with the right shapes, determinism, resume after a kill, shards.
+#include <gtest/gtest.h>
+#include <torch/torch.h>
+
+#include <cmath>
+#include <filesystem>
+
+#include "guard/io/hdf5.h"
+#include "guard/rollout/runner.h"
+#include "guard_test_config.h"
+#include "tiny_loop_policy.h"
+
+namespace fs = std::filesystem;
+using guard::rollout::EpisodeRecord;
+
+namespace {
+
+guard::rollout::RolloutConfig tiny_config() {
+  guard::rollout::RolloutConfig c;
+  c.tasks = {"pick_place_bowl", "press_button"};
+  c.episodes_per_task = 2;
+  c.seed = 17;
+  c.n_samples = 3;
+  c.probe.calib_start = 2;
+  c.probe.calib_end = 4;
+  c.record_frames = true;
+  return c;
+}
+
+std::string tmp_path(const std::string& name) {
+  auto dir = fs::temp_directory_path() / ("guard_rollout_test_" + std::to_string(::getpid()));
+  fs::create_directories(dir);
+  return (dir / name).string();
+}
+
+std::vector<EpisodeRecord> read_all(const std::string& path) {
+  auto f = guard::io::Hdf5File::open(path, guard::io::FileMode::kReadOnly);
+  auto data = f.open_group("data");
+  std::vector<EpisodeRecord> out;
+  for (const auto& name : data.list_groups()) out.push_back(guard::rollout::read_episode(data.open_group(name)));
+  return out;
+}
+
+// Field-wise equality of everything but the wall-clock timings.
+void expect_same(const EpisodeRecord& a, const EpisodeRecord& b) {
+  EXPECT_EQ(a.global_index, b.global_index);
+  EXPECT_EQ(a.seed, b.seed);
+  EXPECT_EQ(a.success, b.success);
+  EXPECT_EQ(a.length, b.length);
+  EXPECT_EQ(a.saliency, b.saliency);
+  EXPECT_EQ(a.embedding_saliency, b.embedding_saliency);
+  ASSERT_EQ(a.variants.size(), b.variants.size());
+  for (std::size_t v = 0; v < a.variants.size(); ++v) {
+    EXPECT_EQ(a.variants[v].features, b.variants[v].features) << a.variants[v].name;
+    EXPECT_EQ(a.variants[v].selected_visual, b.variants[v].selected_visual);
+  }
+  EXPECT_EQ(a.prefix_embedding, b.prefix_embedding);
+  EXPECT_EQ(a.pre_velocity, b.pre_velocity);
+  EXPECT_EQ(a.sampled_chunks, b.sampled_chunks);
+  EXPECT_EQ(a.executed_chunk, b.executed_chunk);
+  EXPECT_EQ(a.agentview_rgb, b.agentview_rgb);
+}
+
+class RolloutTest : public ::testing::Test {
+ protected:
+  static void SetUpTestSuite() {
+    at::set_num_threads(1);
+    policy_ = new guard::testing::TinyLoopPolicy(3);
+    full_ = tmp_path("full.h5");
+    fs::remove(full_);
+    guard::rollout::collect_rollouts(*policy_, tiny_config(), full_, false);
+  }
+  static void TearDownTestSuite() {
+    delete policy_;
+    fs::remove_all(fs::path(full_).parent_path());
+  }
+  static guard::testing::TinyLoopPolicy* policy_;
+  static std::string full_;
+};
+guard::testing::TinyLoopPolicy* RolloutTest::policy_ = nullptr;
+std::string RolloutTest::full_;
+
+}  // namespace
+
+TEST_F(RolloutTest, EveryFieldIsPresentWithTheRightShapes) {
+  auto eps = read_all(full_);
+  ASSERT_EQ(eps.size(), 4u);
+  const auto cfg = tiny_config();
+  for (const auto& r : eps) {
+    EXPECT_TRUE(r.problems().empty());
+    EXPECT_EQ(r.task_name, cfg.tasks[r.global_index / 2]);
+    EXPECT_FALSE(r.instruction.empty());
+    EXPECT_GT(r.n_chunks, cfg.probe.calib_end);
+    EXPECT_EQ(r.n_chunks, (r.length + 9) / 10);  // 10 actions per chunk
+    EXPECT_EQ(r.n_positions, 16 + 16 + 8 + 1);
+    EXPECT_EQ(r.embed_dim, guard::testing::TinyLoopPolicy::kE);
+    EXPECT_EQ(r.flow_steps, 4);
+    EXPECT_EQ(r.expert_width, 32);
+    EXPECT_EQ(r.n_samples, 3);
+    EXPECT_EQ(r.horizon, 10);
+    EXPECT_EQ(r.image_size, 64);
+    EXPECT_EQ(r.embedding_saliency.size(), r.saliency.size());
+    ASSERT_EQ(r.variants.size(), 6u);
+    EXPECT_EQ(r.variants[0].name, "kv_top_10");
+    EXPECT_EQ(r.variants[0].k_vis, 4);    // ceil(0.1 * 32)
+    EXPECT_EQ(r.variants[2].k_vis, 16);   // 50 %
+    for (const auto& v : r.variants) {
+      for (int t = 0; t < r.n_chunks; ++t) {
+        const double* x = &v.features[static_cast<std::size_t>(t) * 7];
+        EXPECT_EQ(v.ok[t], 1);
+        EXPECT_TRUE(std::isfinite(x[0]) && x[0] >= 0) << v.name << " S at " << t;
+        EXPECT_GE(x[2], 0.0);                           // E
+        EXPECT_LE(x[2], std::log(double(r.n_positions)));
+        EXPECT_EQ(x[5], t <= 4 ? 1.0 : 0.0);              // c
+        if (t <= 4) EXPECT_EQ(x[6], 0.0);                 // b
+      }
+    }
+    // Saliency is zero at padding and positive somewhere in each modality.
+    double vis = 0, pad = 0;
+    for (int i = 0; i < r.n_positions; ++i) {
+      const auto k = static_cast<guard::TokenKind>(r.kinds[i]);
+      if (k == guard::TokenKind::kVisual) vis += r.saliency[i];
+      if (k == guard::TokenKind::kPadding) pad += r.saliency[i];
+    }
+    EXPECT_GT(vis, 0.0);
+    EXPECT_EQ(pad, 0.0);
+    // Commanded end-effector positions start from the tcp and move <= 1.5 cm per step.
+    for (int t = 0; t < r.n_chunks; ++t) {
+      const float* ee = &r.sampled_ee[static_cast<std::size_t>(t) * 3 * 10 * 3];
+      const float* tcp = &r.tcp[static_cast<std::size_t>(t) * 3];
+      for (int d = 0; d < 3; ++d) EXPECT_LE(std::abs(ee[d] - tcp[d]), 0.015 + 1e-5);
+    }
+    for (auto v : r.executed_chunk) EXPECT_LE(std::abs(v), 1.0f);
+  }
+}
+
+TEST_F(RolloutTest, SameSeedGivesTheSameEpisode) {
+  auto again = guard::rollout::run_episode(*policy_, tiny_config(), 1);
+  auto eps = read_all(full_);
+  expect_same(eps[1], again);
+}
+
+TEST_F(RolloutTest, ResumeAfterAKillGivesTheSameFile) {
+  const auto path = tmp_path("resumed.h5");
+  fs::copy_file(full_, path, fs::copy_options::overwrite_existing);
+  {
+    // A kill after episode 1: episodes 2 and 3 missing, and episode 2 half written.
+    auto f = guard::io::Hdf5File::open(path, guard::io::FileMode::kReadWrite);
+    auto data = f.open_group("data");
+    data.remove("ep_00002");
+    data.remove("ep_00003");
+    auto partial = data.create_group("ep_00002");
+    partial.set_attr("global_index", 2);
+    std::vector<float> junk(10, 1.0f);
+    partial.write("guard/saliency", junk);
+  }
+  EXPECT_THROW(guard::rollout::collect_rollouts(*policy_, tiny_config(), path, /*resume=*/false), std::invalid_argument);
+  auto sum = guard::rollout::collect_rollouts(*policy_, tiny_config(), path, /*resume=*/true);
+  EXPECT_EQ(sum.resumed, 2);
+  EXPECT_EQ(sum.dropped_incomplete, 1);
+  EXPECT_EQ(sum.episodes, 2);
+  auto a = read_all(full_), b = read_all(path);
+  ASSERT_EQ(a.size(), b.size());
+  for (std::size_t i = 0; i < a.size(); ++i) expect_same(a[i], b[i]);
+  // A file from another collection is refused.
+  auto other = tiny_config();
+  other.seed = 18;
+  EXPECT_THROW(guard::rollout::collect_rollouts(*policy_, other, path, true), guard::io::Hdf5Error);
+}
+
+TEST_F(RolloutTest, MergedShardsEqualOneRun) {
+  std::vector<std::string> shards;
+  for (int i = 0; i < 2; ++i) {
+    auto cfg = tiny_config();
+    cfg.shard_index = i;
+    cfg.shard_count = 2;
+    shards.push_back(tmp_path("shard" + std::to_string(i) + ".h5"));
+    fs::remove(shards.back());
+    auto sum = guard::rollout::collect_rollouts(*policy_, cfg, shards.back(), false);
+    EXPECT_EQ(sum.episodes, 2);
+  }
+  const auto merged = tmp_path("merged.h5");
+  EXPECT_EQ(guard::rollout::merge_rollouts(shards, merged), 4);
+  auto a = read_all(full_), b = read_all(merged);
+  ASSERT_EQ(a.size(), b.size());
+  for (std::size_t i = 0; i < a.size(); ++i) expect_same(a[i], b[i]);
+  EXPECT_THROW(guard::rollout::merge_rollouts({shards[0], shards[0]}, tmp_path("dup.h5")), guard::io::Hdf5Error);
+}
+
+TEST(RolloutConfig, ProblemsAreListed) {
+  guard::rollout::RolloutConfig c;
+  EXPECT_FALSE(c.problems().empty());  // no tasks
+  c.tasks = {"pick_place_bowl", "no_such_task"};
+  c.shard_index = 2;
+  c.shard_count = 2;
+  c.variants.push_back(c.variants.front());
+  auto p = c.problems();
+  std::string all;
+  for (auto& s : p) all += s + "\n";
+  EXPECT_NE(all.find("no_such_task"), std::string::npos) << all;
+  EXPECT_NE(all.find("shard 2/2"), std::string::npos) << all;
+  EXPECT_NE(all.find("repeated"), std::string::npos) << all;
+}
