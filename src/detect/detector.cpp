@@ -9,7 +9,7 @@
 #include <nlohmann/json.hpp>
 #include <stdexcept>
 
-#include "weights_io.h"
+#include "guard/io/safetensors.h"
 
 namespace guard {
 
@@ -79,15 +79,16 @@ T get_field(const nlohmann::json& j, const char* key, const std::string& file, c
 
 void Detector::save(const std::string& prefix) const {
   const std::string weights = prefix + ".safetensors", config = prefix + ".json";
-  std::map<std::string, detail::F32Tensor> tensors;
+  std::map<std::string, io::StTensor> tensors;
   for (const auto& [name, t] : model_.named_tensors()) {
     auto c = t.detach().to(torch::kFloat32).contiguous();
-    detail::F32Tensor f;
+    io::StTensor f;
+    f.dtype = "F32";
     f.shape.assign(c.sizes().begin(), c.sizes().end());
     f.data.assign(c.data_ptr<float>(), c.data_ptr<float>() + c.numel());
     tensors.emplace(name, std::move(f));
   }
-  detail::write_safetensors_f32(weights, tensors, {{"format", kFormat}});
+  io::write_safetensors(weights, tensors, {{"format", kFormat}});
   const auto& mc = model_.config();
   nlohmann::json j;
   j["format"] = kFormat;
@@ -175,10 +176,16 @@ Detector Detector::load(const std::string& prefix) {
   const std::string wname = get_field<std::string>(j, "weights", config, "");
   const auto slash = prefix.find_last_of('/');
   const std::string weights = (slash == std::string::npos ? std::string() : prefix.substr(0, slash + 1)) + wname;
-  const auto stored = detail::read_safetensors_f32(weights);
+  io::Safetensors stored;
+  try {
+    stored = io::read_safetensors(weights);
+  } catch (const io::SafetensorsError& e) {
+    throw std::runtime_error(e.what());
+  }
   Classifier model(mc, 0);
   std::vector<std::pair<std::string, at::Tensor>> tensors;
-  for (const auto& [name, t] : stored) {
+  for (const auto& [name, t] : stored.tensors) {
+    if (t.dtype != "F32") throw std::runtime_error(weights + ": tensor '" + name + "': expected dtype F32, got " + t.dtype);
     auto v = torch::from_blob(const_cast<float*>(t.data.data()), t.shape, torch::kFloat32).clone();
     tensors.emplace_back(name, v);
   }

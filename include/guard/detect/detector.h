@@ -52,7 +52,7 @@ class Detector {
   // The alarm rule at level alpha (default: alpha()) with the episode's true length.
   AlarmResult alarm(const Episode& ep, double alpha = -1.0) const;
 
-  // Writes <prefix>.safetensors and <prefix>.json; throws naming the file on failure.
+  // Writes <prefix>.safetensors (F32 weights, guard/io/safetensors.h) and <prefix>.json; throws naming the file.
   void save(const std::string& prefix) const;
   // Reads what save() wrote; every error names the file and the field.
   static Detector load(const std::string& prefix);
