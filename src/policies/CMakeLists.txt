@@ -3,12 +3,16 @@
 add_library(guard_policies STATIC
   smolvla/layers.cpp
   smolvla/expert.cpp
+  smolvla/vlm.cpp
+  smolvla/policy.cpp
+  smolvla/checkpoint.cpp
+  tensor_io.cpp
 )
 add_library(guard::policies ALIAS guard_policies)
 target_include_directories(guard_policies
   PUBLIC ${PROJECT_SOURCE_DIR}/include
   PRIVATE ${PROJECT_SOURCE_DIR}/src)
-target_link_libraries(guard_policies PUBLIC guard_core)
+target_link_libraries(guard_policies PUBLIC guard_core guard_io nlohmann_json::nlohmann_json)
 # The reused PCH must see the same PIC/PIE flags as guard_core's own compile.
 get_target_property(GUARD_CORE_PIC guard_core POSITION_INDEPENDENT_CODE)
 if(GUARD_CORE_PIC)

@@ -1,0 +1,402 @@
+#include "guard/policies/smolvla/vlm.h"
+
+#include <ATen/CPUGeneratorImpl.h>
+#include <torch/torch.h>
+
+#include <cmath>
+#include <sstream>
+#include <stdexcept>
+
+#include "policies/smolvla/layers.h"
+
+namespace guard {
+namespace smolvla {
+
+namespace {
+
+void positive(std::vector<std::string>& out, const char* where, const char* name, std::int64_t v) {
+  if (v <= 0) {
+    std::ostringstream os;
+    os << where << ": " << name << " = " << v << ", expected > 0";
+    out.push_back(os.str());
+  }
+}
+
+std::string shape_str(const at::Tensor& t) {
+  std::ostringstream os;
+  os << t.sizes();
+  return os.str();
+}
+
+}  // namespace
+
+std::vector<std::string> VisionConfig::problems() const {
+  std::vector<std::string> out;
+  const char* w = "vision config";
+  positive(out, w, "image_size", image_size);
+  positive(out, w, "patch_size", patch_size);
+  positive(out, w, "width", width);
+  positive(out, w, "n_layers", n_layers);
+  positive(out, w, "n_heads", n_heads);
+  positive(out, w, "mlp_dim", mlp_dim);
+  positive(out, w, "scale_factor", scale_factor);
+  if (!out.empty()) return out;
+  if (image_size % patch_size != 0) out.push_back("vision config: image_size must be a multiple of patch_size");
+  if ((image_size / patch_size) % scale_factor != 0)
+    out.push_back("vision config: patches per row (image_size / patch_size) must be a multiple of scale_factor");
+  if (width % n_heads != 0) out.push_back("vision config: width must be a multiple of n_heads");
+  if (!(layer_norm_eps > 0)) out.push_back("vision config: layer_norm_eps must be > 0");
+  return out;
+}
+
+std::vector<std::string> TextConfig::problems() const {
+  std::vector<std::string> out;
+  const char* w = "text config";
+  positive(out, w, "width", width);
+  positive(out, w, "n_layers", n_layers);
+  positive(out, w, "n_heads", n_heads);
+  positive(out, w, "n_kv_heads", n_kv_heads);
+  positive(out, w, "head_dim", head_dim);
+  positive(out, w, "mlp_dim", mlp_dim);
+  positive(out, w, "vocab_size", vocab_size);
+  if (n_heads > 0 && n_kv_heads > 0 && n_heads % n_kv_heads != 0)
+    out.push_back("text config: n_heads must be a multiple of n_kv_heads");
+  if (head_dim > 0 && head_dim % 2 != 0) out.push_back("text config: head_dim must be even (rotate-half RoPE)");
+  if (!(rms_norm_eps > 0)) out.push_back("text config: rms_norm_eps must be > 0");
+  if (!(rope_base > 1)) out.push_back("text config: rope_base must be > 1");
+  return out;
+}
+
+std::vector<std::string> PrefixConfig::problems() const {
+  auto out = vision.problems();
+  for (auto& p : text.problems()) out.push_back(p);
+  positive(out, "prefix config", "n_cameras", n_cameras);
+  positive(out, "prefix config", "max_state_dim", max_state_dim);
+  return out;
+}
+
+void PrefixConfig::validate() const {
+  auto p = problems();
+  if (p.empty()) return;
+  std::string msg = p[0];
+  for (std::size_t i = 1; i < p.size(); ++i) msg += "; " + p[i];
+  throw std::invalid_argument(msg);
+}
+
+namespace {
+
+using detail::LlamaLayer;
+using detail::RmsNorm;
+
+struct VisionAttnImpl : torch::nn::Module {
+  explicit VisionAttnImpl(std::int64_t w) {
+    q_proj = register_module("q_proj", torch::nn::Linear(w, w));
+    k_proj = register_module("k_proj", torch::nn::Linear(w, w));
+    v_proj = register_module("v_proj", torch::nn::Linear(w, w));
+    out_proj = register_module("out_proj", torch::nn::Linear(w, w));
+  }
+  torch::nn::Linear q_proj{nullptr}, k_proj{nullptr}, v_proj{nullptr}, out_proj{nullptr};
+};
+TORCH_MODULE(VisionAttn);
+
+struct VisionMlpImpl : torch::nn::Module {
+  VisionMlpImpl(std::int64_t w, std::int64_t h) {
+    fc1 = register_module("fc1", torch::nn::Linear(w, h));
+    fc2 = register_module("fc2", torch::nn::Linear(h, w));
+  }
+  torch::nn::Linear fc1{nullptr}, fc2{nullptr};
+};
+TORCH_MODULE(VisionMlp);
+
+struct VisionLayerImpl : torch::nn::Module {
+  explicit VisionLayerImpl(const VisionConfig& c) {
+    auto ln = [&] { return torch::nn::LayerNorm(torch::nn::LayerNormOptions({c.width}).eps(c.layer_norm_eps)); };
+    layer_norm1 = register_module("layer_norm1", ln());
+    self_attn = register_module("self_attn", VisionAttn(c.width));
+    layer_norm2 = register_module("layer_norm2", ln());
+    mlp = register_module("mlp", VisionMlp(c.width, c.mlp_dim));
+  }
+  torch::nn::LayerNorm layer_norm1{nullptr}, layer_norm2{nullptr};
+  VisionAttn self_attn{nullptr};
+  VisionMlp mlp{nullptr};
+};
+TORCH_MODULE(VisionLayer);
+
+struct VisionEmbeddingsImpl : torch::nn::Module {
+  explicit VisionEmbeddingsImpl(const VisionConfig& c) {
+    patch_embedding = register_module(
+        "patch_embedding", torch::nn::Conv2d(torch::nn::Conv2dOptions(3, c.width, c.patch_size).stride(c.patch_size)));
+    position_embedding = register_module("position_embedding", torch::nn::Embedding(c.n_patches(), c.width));
+  }
+  torch::nn::Conv2d patch_embedding{nullptr};
+  torch::nn::Embedding position_embedding{nullptr};
+};
+TORCH_MODULE(VisionEmbeddings);
+
+struct VisionEncoderImpl : torch::nn::Module {
+  explicit VisionEncoderImpl(const VisionConfig& c) {
+    layers = register_module("layers", torch::nn::ModuleList());
+    for (std::int64_t i = 0; i < c.n_layers; ++i) {
+      auto l = VisionLayer(c);
+      layers->push_back(l);
+      typed.push_back(l);
+    }
+  }
+  torch::nn::ModuleList layers{nullptr};
+  std::vector<VisionLayer> typed;
+};
+TORCH_MODULE(VisionEncoder);
+
+struct VisionModelImpl : torch::nn::Module {
+  explicit VisionModelImpl(const VisionConfig& c) {
+    embeddings = register_module("embeddings", VisionEmbeddings(c));
+    encoder = register_module("encoder", VisionEncoder(c));
+    post_layernorm = register_module(
+        "post_layernorm", torch::nn::LayerNorm(torch::nn::LayerNormOptions({c.width}).eps(c.layer_norm_eps)));
+  }
+  VisionEmbeddings embeddings{nullptr};
+  VisionEncoder encoder{nullptr};
+  torch::nn::LayerNorm post_layernorm{nullptr};
+};
+TORCH_MODULE(VisionModel);
+
+struct ModalityProjectionImpl : torch::nn::Module {
+  ModalityProjectionImpl(std::int64_t in, std::int64_t out) {
+    proj = register_module("proj", torch::nn::Linear(torch::nn::LinearOptions(in, out).bias(false)));
+  }
+  torch::nn::Linear proj{nullptr};
+};
+TORCH_MODULE(ModalityProjection);
+
+struct ConnectorImpl : torch::nn::Module {
+  ConnectorImpl(std::int64_t in, std::int64_t out) {
+    modality_projection = register_module("modality_projection", ModalityProjection(in, out));
+  }
+  ModalityProjection modality_projection{nullptr};
+};
+TORCH_MODULE(Connector);
+
+struct TextModelImpl : torch::nn::Module {
+  explicit TextModelImpl(const TextConfig& c) {
+    embed_tokens = register_module("embed_tokens", torch::nn::Embedding(c.vocab_size, c.width));
+    layers = register_module("layers", torch::nn::ModuleList());
+    for (std::int64_t i = 0; i < c.n_layers; ++i) {
+      auto l = LlamaLayer(c.width, c.n_heads, c.n_kv_heads, c.head_dim, c.width, c.mlp_dim, c.rms_norm_eps);
+      layers->push_back(l);
+      typed.push_back(l);
+    }
+    norm = register_module("norm", RmsNorm(c.width, c.rms_norm_eps));
+  }
+  torch::nn::Embedding embed_tokens{nullptr};
+  torch::nn::ModuleList layers{nullptr};
+  std::vector<LlamaLayer> typed;
+  RmsNorm norm{nullptr};
+};
+TORCH_MODULE(TextModel);
+
+// LeRobot's vlm_with_expert.vlm.model.
+struct VlmModelImpl : torch::nn::Module {
+  explicit VlmModelImpl(const PrefixConfig& c) {
+    const auto& v = c.vision;
+    vision_model = register_module("vision_model", VisionModel(v));
+    connector = register_module("connector", Connector(v.width * v.scale_factor * v.scale_factor, c.text.width));
+    text_model = register_module("text_model", TextModel(c.text));
+  }
+  VisionModel vision_model{nullptr};
+  Connector connector{nullptr};
+  TextModel text_model{nullptr};
+};
+TORCH_MODULE(VlmModel);
+
+struct PrefixRootImpl : torch::nn::Module {
+  explicit PrefixRootImpl(const PrefixConfig& c) {
+    vlm = register_module("vlm", VlmModel(c));
+    state_proj = register_module("state_proj", torch::nn::Linear(c.max_state_dim, c.text.width));
+  }
+  VlmModel vlm{nullptr};
+  torch::nn::Linear state_proj{nullptr};
+};
+TORCH_MODULE(PrefixRoot);
+
+// Idefics3 pixel shuffle: (B, P, D) -> (B, P / s^2, D s^2).
+torch::Tensor idefics_pixel_shuffle(const torch::Tensor& x, std::int64_t s) {
+  const auto B = x.size(0), P = x.size(1), D = x.size(2);
+  const auto h = static_cast<std::int64_t>(std::llround(std::sqrt(static_cast<double>(P))));
+  const auto w = h;
+  auto y = x.view({B, h, w, D}).view({B, h, w / s, D * s}).permute({0, 2, 1, 3});
+  y = y.reshape({B, w / s, h / s, D * s * s}).permute({0, 2, 1, 3});
+  return y.reshape({B, P / (s * s), D * s * s});
+}
+
+}  // namespace
+
+struct VlmPrefix::Impl {
+  PrefixConfig config;
+  PrefixRoot root{nullptr};
+};
+
+VlmPrefix::VlmPrefix(const PrefixConfig& config, std::uint64_t seed) : impl_(std::make_unique<Impl>()) {
+  config.validate();
+  impl_->config = config;
+  impl_->root = PrefixRoot(config);
+  auto gen = at::detail::createCPUGenerator(seed);
+  detail::init_uniform(*impl_->root, gen);
+  detail::set_requires_grad(*impl_->root, false);
+}
+
+VlmPrefix::~VlmPrefix() = default;
+
+const PrefixConfig& VlmPrefix::config() const { return impl_->config; }
+torch::nn::Module& VlmPrefix::module() { return *impl_->root; }
+void VlmPrefix::set_trainable(bool trainable) { detail::set_requires_grad(*impl_->root, trainable); }
+
+std::vector<std::pair<std::string, at::Tensor>> VlmPrefix::named_parameters() const {
+  std::vector<std::pair<std::string, at::Tensor>> out;
+  for (const auto& p : impl_->root->vlm->named_parameters(true))
+    out.emplace_back("model.vlm_with_expert.vlm.model." + p.key(), p.value());
+  for (const auto& p : impl_->root->state_proj->named_parameters(true))
+    out.emplace_back("model.state_proj." + p.key(), p.value());
+  return out;
+}
+
+std::int64_t VlmPrefix::parameter_count() const {
+  std::int64_t n = 0;
+  for (auto& p : named_parameters()) n += p.second.numel();
+  return n;
+}
+
+at::Tensor VlmPrefix::embed_images(const at::Tensor& images) {
+  const auto& c = impl_->config;
+  const auto& vc = c.vision;
+  if (images.dim() != 5 || images.size(1) != c.n_cameras || images.size(2) != 3 || images.size(3) != vc.image_size ||
+      images.size(4) != vc.image_size)
+    throw std::invalid_argument("smolvla prefix: images have shape " + shape_str(images) + ", expected [B, " +
+                                std::to_string(c.n_cameras) + ", 3, " + std::to_string(vc.image_size) + ", " +
+                                std::to_string(vc.image_size) + "]");
+  const auto B = images.size(0), C = images.size(1);
+  auto& vm = impl_->root->vlm->vision_model;
+  auto x = images.reshape({B * C, 3, vc.image_size, vc.image_size}).to(torch::kFloat);
+  x = vm->embeddings->patch_embedding(x).flatten(2).transpose(1, 2);        // (BC, P, Dv)
+  x = x + vm->embeddings->position_embedding->weight.unsqueeze(0);
+  const auto hd = vc.width / vc.n_heads;
+  for (auto& layer : vm->encoder->typed) {
+    auto r = x;
+    auto h = layer->layer_norm1(x);
+    auto& a = layer->self_attn;
+    auto q = detail::split_heads(a->q_proj(h), vc.n_heads, hd);
+    auto k = detail::split_heads(a->k_proj(h), vc.n_heads, hd);
+    auto v = detail::split_heads(a->v_proj(h), vc.n_heads, hd);
+    auto att = detail::gqa_attention(q, k, v, torch::Tensor(), nullptr);   // (BC, P, Dv)
+    x = r + a->out_proj(att);
+    x = x + layer->mlp->fc2(torch::gelu(layer->mlp->fc1(layer->layer_norm2(x)), "tanh"));
+  }
+  x = vm->post_layernorm(x);
+  x = idefics_pixel_shuffle(x, vc.scale_factor);                                    // (BC, T, Dv s^2)
+  x = impl_->root->vlm->connector->modality_projection->proj(x);           // (BC, T, E)
+  x = x * std::sqrt(static_cast<double>(c.text.width));
+  return x.reshape({B, C * x.size(1), c.text.width});
+}
+
+PrefixEmbedding VlmPrefix::embed(const PrefixInputs& in) {
+  const auto& c = impl_->config;
+  auto img = embed_images(in.images);
+  const auto B = img.size(0);
+  if (in.tokens.dim() != 2 || in.tokens.size(0) != B)
+    throw std::invalid_argument("smolvla prefix: tokens have shape " + shape_str(in.tokens) + ", expected [" +
+                                std::to_string(B) + ", L]");
+  if (!in.token_mask.defined() || in.token_mask.sizes() != in.tokens.sizes())
+    throw std::invalid_argument("smolvla prefix: token_mask must have the shape of tokens " + shape_str(in.tokens));
+  if (in.state.dim() != 2 || in.state.size(0) != B || in.state.size(1) != c.max_state_dim)
+    throw std::invalid_argument("smolvla prefix: state has shape " + shape_str(in.state) + ", expected [" +
+                                std::to_string(B) + ", " + std::to_string(c.max_state_dim) + "]");
+  if (!in.camera_present.empty() && static_cast<std::int64_t>(in.camera_present.size()) != c.n_cameras)
+    throw std::invalid_argument("smolvla prefix: camera_present has " + std::to_string(in.camera_present.size()) +
+                                " entries, expected " + std::to_string(c.n_cameras));
+  auto mask = in.token_mask.to(torch::kBool);
+  if (B > 1 && !torch::equal(mask, mask.narrow(0, 0, 1).expand_as(mask)))
+    throw std::invalid_argument("smolvla prefix: token_mask rows differ across the batch (the cache labels are shared)");
+  const auto L = in.tokens.size(1);
+  auto& tm = impl_->root->vlm->text_model;
+  const auto ids = in.tokens.to(torch::kLong);
+  if (L > 0 && (ids.min().item<std::int64_t>() < 0 || ids.max().item<std::int64_t>() >= c.text.vocab_size))
+    throw std::invalid_argument("smolvla prefix: token ids outside [0, " + std::to_string(c.text.vocab_size) + ")");
+  auto lang = tm->embed_tokens(ids) * std::sqrt(static_cast<double>(c.text.width));   // (B, L, E)
+  auto state = impl_->root->state_proj(in.state.to(torch::kFloat)).unsqueeze(1);      // (B, 1, E)
+
+  PrefixEmbedding out;
+  out.embeddings = torch::cat({img, lang, state}, 1);
+  const auto T = c.vision.tokens_per_camera();
+  for (std::int64_t cam = 0; cam < c.n_cameras; ++cam) {
+    const bool present = in.camera_present.empty() || in.camera_present[cam];
+    for (std::int64_t i = 0; i < T; ++i) out.kinds.push_back(present ? TokenKind::kVisual : TokenKind::kPadding);
+  }
+  auto m0 = mask.narrow(0, 0, 1).reshape({L});
+  auto acc = m0.accessor<bool, 1>();
+  for (std::int64_t i = 0; i < L; ++i) out.kinds.push_back(acc[i] ? TokenKind::kLanguage : TokenKind::kPadding);
+  out.kinds.push_back(TokenKind::kOther);
+  return out;
+}
+
+at::Tensor VlmPrefix::attention_mask(const std::vector<TokenKind>& kinds) {
+  const auto N = static_cast<std::int64_t>(kinds.size());
+  std::vector<std::uint8_t> valid(N), is_state(N);
+  for (std::int64_t i = 0; i < N; ++i) {
+    valid[i] = kinds[i] != TokenKind::kPadding;
+    is_state[i] = kinds[i] == TokenKind::kOther;
+  }
+  auto v = torch::from_blob(valid.data(), {N}, torch::kUInt8).to(torch::kBool);
+  auto s = torch::from_blob(is_state.data(), {N}, torch::kUInt8).to(torch::kBool);
+  // Row i may see column j when both are valid and j is not a state token unless i is one.
+  auto pair_valid = v.unsqueeze(1) & v.unsqueeze(0);
+  auto blocked = s.unsqueeze(0) & s.logical_not().unsqueeze(1);
+  return pair_valid & blocked.logical_not();
+}
+
+at::Tensor VlmPrefix::position_ids(const std::vector<TokenKind>& kinds) {
+  std::vector<std::int64_t> pos(kinds.size());
+  std::int64_t c = 0;
+  for (std::size_t i = 0; i < kinds.size(); ++i) {
+    c += kinds[i] != TokenKind::kPadding;
+    pos[i] = c - 1;
+  }
+  return torch::tensor(pos, torch::kLong);
+}
+
+PrefixOutput VlmPrefix::run(const PrefixEmbedding& e) {
+  const auto& tc = impl_->config.text;
+  const auto N = static_cast<std::int64_t>(e.kinds.size());
+  if (e.embeddings.dim() != 3 || e.embeddings.size(1) != N || e.embeddings.size(2) != tc.width)
+    throw std::invalid_argument("smolvla prefix: embeddings have shape " + shape_str(e.embeddings) + ", expected [B, " +
+                                std::to_string(N) + ", " + std::to_string(tc.width) + "]");
+  const auto B = e.embeddings.size(0);
+  auto mask = attention_mask(e.kinds);
+  auto tables = detail::rope_tables(position_ids(e.kinds), tc.head_dim, tc.rope_base);
+  PrefixOutput out;
+  out.cache.kinds = e.kinds;
+  auto& tm = impl_->root->vlm->text_model;
+  auto h = e.embeddings;
+  for (auto& layer : tm->typed) {
+    auto& a = layer->self_attn;
+    auto x = layer->input_layernorm(h);
+    auto q = detail::rope_apply(detail::split_heads(a->q_proj(x), tc.n_heads, tc.head_dim), tables.first, tables.second);
+    auto k = detail::rope_apply(detail::split_heads(a->k_proj(x), tc.n_kv_heads, tc.head_dim), tables.first,
+                                tables.second);                             // (B, Hkv, N, D) post-RoPE
+    auto v = detail::split_heads(a->v_proj(x), tc.n_kv_heads, tc.head_dim);
+    out.cache.keys.push_back(k);
+    out.cache.values.push_back(v);
+    h = h + a->o_proj(detail::gqa_attention(q, k, v, mask, nullptr));
+    h = h + layer->mlp(layer->post_attention_layernorm(h));
+  }
+  out.hidden = tm->norm(h);
+  std::vector<float> w(N);
+  for (std::int64_t i = 0; i < N; ++i) w[i] = e.kinds[i] != TokenKind::kPadding;
+  auto wt = torch::tensor(w).view({1, N, 1});
+  out.pooled = (out.hidden * wt).sum(1) / wt.sum().clamp_min(1.0);
+  (void)B;
+  return out;
+}
+
+PrefixOutput VlmPrefix::forward(const PrefixInputs& inputs) { return run(embed(inputs)); }
+
+}  // namespace smolvla
+}  // namespace guard
