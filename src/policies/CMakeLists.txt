@@ -6,6 +6,8 @@ add_library(guard_policies STATIC
   smolvla/vlm.cpp
   smolvla/policy.cpp
   smolvla/checkpoint.cpp
+  smolvla/flops.cpp
+  smolvla/overhead.cpp
   tensor_io.cpp
 )
 add_library(guard::policies ALIAS guard_policies)

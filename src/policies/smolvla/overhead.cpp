@@ -1,0 +1,87 @@
+#include "guard/policies/smolvla/overhead.h"
+
+#include <torch/torch.h>
+
+#include <algorithm>
+#include <chrono>
+#include <vector>
+
+#include "guard/core/flow_sampler.h"
+#include "guard/probe/guard_probe.h"
+
+namespace guard {
+namespace smolvla {
+
+namespace {
+
+template <typename F>
+double median_ms(int reps, F f) {
+  std::vector<double> t;
+  f();  // warm-up
+  for (int r = 0; r < reps; ++r) {
+    const auto a = std::chrono::steady_clock::now();
+    f();
+    t.push_back(std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - a).count());
+  }
+  std::sort(t.begin(), t.end());
+  return t[t.size() / 2];
+}
+
+}  // namespace
+
+PrefixInputs random_prefix_inputs(const SmolVLAConfig& c, std::int64_t n_language, std::uint64_t seed) {
+  PrefixInputs in;
+  const auto S = c.prefix.vision.image_size;
+  in.images = torch::tanh(gaussian_noise({1, c.prefix.n_cameras, 3, S, S}, seed));
+  const auto L = c.tokenizer_max_length;
+  const auto n = std::min<std::int64_t>(n_language, L);
+  auto gen = at::detail::createCPUGenerator(seed + 1);
+  in.tokens = torch::zeros({1, L}, torch::kLong);
+  in.tokens.narrow(1, 0, n).copy_(torch::randint(c.prefix.text.vocab_size, {1, n}, gen, torch::kLong));
+  in.token_mask = torch::zeros({1, L}, torch::kBool);
+  in.token_mask.narrow(1, 0, n).fill_(true);
+  in.state = gaussian_noise({1, c.prefix.max_state_dim}, seed + 2);
+  return in;
+}
+
+OverheadTiming time_action_generation(SmolVLA& policy, const PrefixInputs& inputs, ProbeConfig probe, int reps,
+                                      std::uint64_t seed) {
+  const auto& c = policy.config();
+  probe.n_flow_steps = static_cast<int>(c.num_steps);
+  probe.validate();
+  OverheadTiming out;
+  out.reps = reps;
+  const auto noise = gaussian_noise({1, c.expert.chunk_size, c.expert.max_action_dim}, seed);
+  at::Tensor plain_chunk, guard_chunk;
+  {
+    torch::NoGradGuard no_grad;
+    out.prefix_ms = median_ms(reps, [&] { policy.encode(inputs); });
+    out.plain_ms = median_ms(reps, [&] {
+      auto cache = policy.encode(inputs).cache;
+      plain_chunk = policy.sample(cache, noise);
+    });
+  }
+  GuardProbe guard_probe(probe);
+  guard_probe.reset(seed);
+  out.guard_ms = median_ms(reps, [&] {
+    KVCache cache;
+    {
+      torch::NoGradGuard no_grad;  // the prefix is not differentiated: saliency is w.r.t. the cache
+      cache = policy.encode(inputs).cache;
+    }
+    SaliencyPass pass;
+    guard_probe.step(policy.expert(), cache, noise, &pass);
+    guard_chunk = pass.actions;
+  });
+  out.ratio = out.guard_ms / out.plain_ms;
+  out.chunk_max_abs_diff = (guard_chunk - plain_chunk).abs().max().item<double>();
+  std::int64_t n_lang = inputs.token_mask.defined() ? inputs.token_mask[0].sum().item<std::int64_t>() : 0;
+  // FLOPs for the layout actually run (padding positions are computed too).
+  out.flops = smolvla_flops(c, c.tokenizer_max_length, probe.saliency_steps, 4);
+  (void)n_lang;
+  out.flop_ratio = out.flops.ratio();
+  return out;
+}
+
+}  // namespace smolvla
+}  // namespace guard
