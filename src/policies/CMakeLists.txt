@@ -7,6 +7,8 @@ add_library(guard_policies STATIC
   smolvla/policy.cpp
   smolvla/checkpoint.cpp
   smolvla/flops.cpp
+  smolvla/tokenizer.cpp
+  smolvla/preprocess.cpp
   smolvla/overhead.cpp
   tensor_io.cpp
 )

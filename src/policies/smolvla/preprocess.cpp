@@ -1,0 +1,44 @@
+#include "guard/policies/smolvla/preprocess.h"
+
+#include <torch/torch.h>
+
+#include <algorithm>
+#include <sstream>
+#include <stdexcept>
+
+namespace guard {
+namespace smolvla {
+
+at::Tensor preprocess_images(const at::Tensor& images, std::int64_t side) {
+  if (images.dim() != 4 || images.size(1) != 3) {
+    std::ostringstream os;
+    os << "smolvla preprocess: images have shape " << images.sizes() << ", expected [B, 3, h, w]";
+    throw std::invalid_argument(os.str());
+  }
+  const auto h = images.size(2), w = images.size(3);
+  const double ratio = std::max(static_cast<double>(w) / side, static_cast<double>(h) / side);
+  const auto rh = static_cast<std::int64_t>(h / ratio), rw = static_cast<std::int64_t>(w / ratio);
+  namespace F = torch::nn::functional;
+  auto x = images.to(torch::kFloat);
+  if (rh != h || rw != w)
+    x = F::interpolate(x, F::InterpolateFuncOptions()
+                              .size(std::vector<std::int64_t>{rh, rw})
+                              .mode(torch::kBilinear)
+                              .align_corners(false));
+  x = torch::constant_pad_nd(x, {std::max<std::int64_t>(0, side - rw), 0, std::max<std::int64_t>(0, side - rh), 0}, 0.0);
+  return x * 2.0 - 1.0;
+}
+
+at::Tensor preprocess_frames_u8(const at::Tensor& frames, std::int64_t side) {
+  if (frames.dim() != 4 || frames.size(3) != 3) {
+    std::ostringstream os;
+    os << "smolvla preprocess: frames have shape " << frames.sizes() << ", expected [B, h, w, 3] uint8";
+    throw std::invalid_argument(os.str());
+  }
+  return preprocess_images(frames.permute({0, 3, 1, 2}).to(torch::kFloat) / 255.0, side);
+}
+
+at::Tensor missing_camera(std::int64_t batch, std::int64_t side) { return torch::full({batch, 3, side, side}, -1.0); }
+
+}  // namespace smolvla
+}  // namespace guard

@@ -1,0 +1,289 @@
+#include "guard/policies/smolvla/tokenizer.h"
+
+#include <nlohmann/json.hpp>
+
+#include <algorithm>
+#include <climits>
+#include <fstream>
+#include <sstream>
+#include <stdexcept>
+
+namespace guard {
+namespace smolvla {
+
+using json = nlohmann::json;
+
+namespace {
+
+[[noreturn]] void fail(const std::string& what, const std::string& msg) { throw std::runtime_error(what + ": " + msg); }
+
+// GPT-2's reversible byte -> unicode-codepoint table, as UTF-8 strings.
+const std::vector<std::string>& byte_to_unicode() {
+  static const std::vector<std::string> table = [] {
+    std::vector<int> cps(256, -1);
+    int n = 0;
+    for (int b = 0; b < 256; ++b) {
+      const bool printable = (b >= '!' && b <= '~') || (b >= 0xA1 && b <= 0xAC) || (b >= 0xAE && b <= 0xFF);
+      cps[b] = printable ? b : 256 + n++;
+    }
+    std::vector<std::string> out(256);
+    for (int b = 0; b < 256; ++b) {
+      const int cp = cps[b];
+      std::string s;
+      if (cp < 0x80) {
+        s.push_back(static_cast<char>(cp));
+      } else {
+        s.push_back(static_cast<char>(0xC0 | (cp >> 6)));
+        s.push_back(static_cast<char>(0x80 | (cp & 0x3F)));
+      }
+      out[b] = s;
+    }
+    return out;
+  }();
+  return table;
+}
+
+// Splits a UTF-8 string into code-point strings.
+std::vector<std::string> utf8_chars(const std::string& s) {
+  std::vector<std::string> out;
+  for (std::size_t i = 0; i < s.size();) {
+    const auto c = static_cast<unsigned char>(s[i]);
+    const std::size_t n = c < 0x80 ? 1 : (c >> 5) == 6 ? 2 : (c >> 4) == 14 ? 3 : (c >> 3) == 30 ? 4 : 1;
+    out.push_back(s.substr(i, n));
+    i += n;
+  }
+  return out;
+}
+
+bool is_space(unsigned char c) { return c == ' ' || c == '\t' || c == '\n' || c == '\r' || c == '\v' || c == '\f'; }
+bool is_digit(unsigned char c) { return c >= '0' && c <= '9'; }
+bool is_letter(unsigned char c) { return (c >= 'a' && c <= 'z') || (c >= 'A' && c <= 'Z') || c >= 0x80; }
+bool is_word(unsigned char c) { return is_letter(c) || is_digit(c) || c == '_'; }
+
+}  // namespace
+
+Tokenizer Tokenizer::from_file(const std::string& path) {
+  std::ifstream f(path);
+  if (!f) fail(path, "cannot open the file");
+  std::stringstream ss;
+  ss << f.rdbuf();
+  return from_json(ss.str(), path);
+}
+
+Tokenizer Tokenizer::from_json(const std::string& text, const std::string& what) {
+  json j;
+  try {
+    j = json::parse(text);
+  } catch (const std::exception& e) {
+    fail(what, std::string("not valid JSON (") + e.what() + ")");
+  }
+  if (!j.contains("model") || !j["model"].is_object()) fail(what, "missing object field 'model'");
+  const json& m = j["model"];
+  Tokenizer t;
+  t.type_ = m.value("type", "");
+  if (t.type_ != "BPE" && t.type_ != "WordLevel")
+    fail(what, "model.type = '" + t.type_ + "', expected \"BPE\" or \"WordLevel\"");
+  if (!m.contains("vocab") || !m["vocab"].is_object()) fail(what, "missing object field 'model.vocab'");
+  for (auto it = m["vocab"].begin(); it != m["vocab"].end(); ++it) {
+    if (!it.value().is_number_integer()) fail(what, "model.vocab['" + it.key() + "'] is not an integer id");
+    const auto id = it.value().get<std::int64_t>();
+    t.vocab_[it.key()] = id;
+    t.max_id_ = std::max(t.max_id_, id);
+  }
+  if (t.type_ == "BPE") {
+    if (!m.contains("merges") || !m["merges"].is_array()) fail(what, "missing array field 'model.merges'");
+    std::int64_t rank = 0;
+    for (const auto& mg : m["merges"]) {
+      std::string a, b;
+      if (mg.is_string()) {
+        const auto s = mg.get<std::string>();
+        const auto sp = s.find(' ');
+        if (sp == std::string::npos) fail(what, "model.merges entry '" + s + "' is not \"a b\"");
+        a = s.substr(0, sp);
+        b = s.substr(sp + 1);
+      } else if (mg.is_array() && mg.size() == 2) {
+        a = mg[0].get<std::string>();
+        b = mg[1].get<std::string>();
+      } else {
+        fail(what, "model.merges entry " + mg.dump() + " is neither \"a b\" nor [a, b]");
+      }
+      t.merge_rank_.emplace(std::make_pair(a, b), rank++);
+    }
+  }
+  auto find_type = [](const json& pt, const std::string& type, auto& self) -> const json* {
+    if (pt.is_null()) return nullptr;
+    if (pt.value("type", "") == type) return &pt;
+    if (pt.contains("pretokenizers"))
+      for (const auto& p : pt["pretokenizers"])
+        if (auto r = self(p, type, self)) return r;
+    return nullptr;
+  };
+  const json pre = j.value("pre_tokenizer", json());
+  t.byte_level_ = t.type_ == "BPE" && (find_type(pre, "ByteLevel", find_type) != nullptr ||
+                                       j.value("decoder", json()).value("type", "") == "ByteLevel");
+  if (auto d = find_type(pre, "Digits", find_type)) t.individual_digits_ = d->value("individual_digits", false);
+  if (j.contains("added_tokens") && j["added_tokens"].is_array())
+    for (const auto& a : j["added_tokens"]) {
+      const auto content = a.value("content", "");
+      const auto id = a.value("id", static_cast<std::int64_t>(-1));
+      if (content.empty() || id < 0) fail(what, "added_tokens entry " + a.dump() + " lacks content or id");
+      t.added_.emplace_back(content, id);
+      t.vocab_[content] = id;
+      t.max_id_ = std::max(t.max_id_, id);
+    }
+  std::sort(t.added_.begin(), t.added_.end(), [](const auto& x, const auto& y) { return x.first.size() > y.first.size(); });
+  if (m.contains("unk_token") && m["unk_token"].is_string()) t.unk_id_ = t.token_to_id(m["unk_token"].get<std::string>());
+  t.pad_id_ = 0;
+  if (j.contains("padding") && j["padding"].is_object() && j["padding"].contains("pad_id")) {
+    t.pad_id_ = j["padding"]["pad_id"].get<std::int64_t>();
+  } else {
+    for (const char* name : {"<pad>", "[PAD]", "<|im_end|>"})
+      if (t.token_to_id(name) >= 0) {
+        t.pad_id_ = t.token_to_id(name);
+        break;
+      }
+  }
+  return t;
+}
+
+std::int64_t Tokenizer::vocab_size() const { return max_id_ + 1; }
+
+std::int64_t Tokenizer::token_to_id(const std::string& token) const {
+  auto it = vocab_.find(token);
+  return it == vocab_.end() ? -1 : it->second;
+}
+
+std::vector<std::string> Tokenizer::pre_tokenize(const std::string& s) const {
+  std::vector<std::string> out;
+  const std::size_t n = s.size();
+  auto u = [&](std::size_t i) { return static_cast<unsigned char>(s[i]); };
+  std::size_t i = 0;
+  if (!byte_level_) {  // "Whitespace": \w+ | [^\w\s]+
+    while (i < n) {
+      if (is_space(u(i))) { ++i; continue; }
+      std::size_t j = i;
+      const bool word = is_word(u(i));
+      while (j < n && !is_space(u(j)) && is_word(u(j)) == word) ++j;
+      out.push_back(s.substr(i, j - i));
+      i = j;
+    }
+    return out;
+  }
+  while (i < n) {
+    // contractions
+    if (s[i] == '\'' && i + 1 < n) {
+      bool matched = false;
+      for (const char* c : {"re", "ve", "ll", "s", "t", "m", "d"}) {
+        const std::size_t len = std::char_traits<char>::length(c);
+        if (s.compare(i + 1, len, c) == 0) {
+          out.push_back(s.substr(i, len + 1));
+          i += len + 1;
+          matched = true;
+          break;
+        }
+      }
+      if (matched) continue;
+    }
+    std::size_t j = i;
+    const bool lead_space = s[i] == ' ' && i + 1 < n && !is_space(u(i + 1));
+    std::size_t k = lead_space ? i + 1 : i;
+    if (is_letter(u(k))) {
+      j = k;
+      while (j < n && is_letter(u(j))) ++j;
+    } else if (is_digit(u(k))) {
+      j = k + 1;
+      if (!individual_digits_)
+        while (j < n && is_digit(u(j))) ++j;
+    } else if (!is_space(u(k))) {
+      j = k;
+      while (j < n && !is_space(u(j)) && !is_letter(u(j)) && !is_digit(u(j))) ++j;
+    } else {
+      // whitespace run: \s+(?!\S) keeps the last space for the next word
+      j = i;
+      while (j < n && is_space(u(j))) ++j;
+      if (j < n && j - i > 1) --j;
+    }
+    out.push_back(s.substr(i, j - i));
+    i = j;
+  }
+  return out;
+}
+
+std::vector<std::int64_t> Tokenizer::encode_piece(const std::string& piece) const {
+  std::vector<std::int64_t> out;
+  if (type_ == "WordLevel") {
+    const auto id = token_to_id(piece);
+    if (id >= 0) out.push_back(id);
+    else if (unk_id_ >= 0) out.push_back(unk_id_);
+    else throw std::runtime_error("tokenizer: '" + piece + "' is not in the vocabulary and there is no unk_token");
+    return out;
+  }
+  std::vector<std::string> sym;
+  if (byte_level_) {
+    for (unsigned char c : piece) sym.push_back(byte_to_unicode()[c]);
+  } else {
+    sym = utf8_chars(piece);
+  }
+  while (sym.size() > 1) {
+    std::int64_t best = LLONG_MAX;
+    std::size_t at = 0;
+    for (std::size_t i = 0; i + 1 < sym.size(); ++i) {
+      auto it = merge_rank_.find({sym[i], sym[i + 1]});
+      if (it != merge_rank_.end() && it->second < best) {
+        best = it->second;
+        at = i;
+      }
+    }
+    if (best == LLONG_MAX) break;
+    sym[at] += sym[at + 1];
+    sym.erase(sym.begin() + static_cast<std::ptrdiff_t>(at) + 1);
+  }
+  for (const auto& s : sym) {
+    const auto id = token_to_id(s);
+    if (id >= 0) out.push_back(id);
+    else if (unk_id_ >= 0) out.push_back(unk_id_);
+    else throw std::runtime_error("tokenizer: symbol '" + s + "' has no id and there is no unk_token");
+  }
+  return out;
+}
+
+std::vector<std::int64_t> Tokenizer::encode(const std::string& text) const {
+  std::vector<std::int64_t> out;
+  // Split around added tokens (longest match first), then pre-tokenise and encode the rest.
+  std::size_t start = 0, i = 0;
+  auto flush = [&](std::size_t end) {
+    if (end <= start) return;
+    for (const auto& p : pre_tokenize(text.substr(start, end - start)))
+      for (auto id : encode_piece(p)) out.push_back(id);
+  };
+  while (i < text.size()) {
+    bool hit = false;
+    for (const auto& a : added_)
+      if (text.compare(i, a.first.size(), a.first) == 0) {
+        flush(i);
+        out.push_back(a.second);
+        i += a.first.size();
+        start = i;
+        hit = true;
+        break;
+      }
+    if (!hit) ++i;
+  }
+  flush(text.size());
+  return out;
+}
+
+TokenizedText Tokenizer::encode_task(const std::string& task, std::int64_t max_length, bool append_newline) const {
+  auto ids = encode(append_newline ? task + "\n" : task);
+  TokenizedText out;
+  const auto L = static_cast<std::size_t>(max_length);
+  if (ids.size() > L) ids.resize(L);
+  out.ids = ids;
+  out.mask.assign(ids.size(), true);
+  out.ids.resize(L, pad_id_);
+  out.mask.resize(L, false);
+  return out;
+}
+
+}  // namespace smolvla
+}  // namespace guard
