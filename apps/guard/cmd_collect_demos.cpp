@@ -1,0 +1,105 @@
+// guard collect-demos: runs the scripted experts of the tabletop suite and
+// appends their successful episodes to an HDF5 file (robomimic/LIBERO layout,
+// see docs/sim.md), with a progress bar on stderr. A killed run loses at most
+// the episode in flight; --resume continues it.
+#include <chrono>
+#include <cstdio>
+#include <memory>
+#include <string>
+
+#include "command.h"
+#include "guard/sim/demos.h"
+
+namespace {
+
+struct Options {
+  std::string suite = "tabletop";
+  std::string tasks = "all";
+  int episodes = 10;
+  std::string out;
+  bool resume = false;
+  std::string video;
+  int video_episodes = 1;
+  int image_size = 64;
+  std::uint64_t seed = 0;
+  bool harder = false;
+  int gzip = 4;
+};
+
+std::string hms(double s) {
+  const int t = static_cast<int>(s + 0.5);
+  char buf[32];
+  if (t >= 3600) std::snprintf(buf, sizeof(buf), "%dh%02dm", t / 3600, (t / 60) % 60);
+  else if (t >= 60) std::snprintf(buf, sizeof(buf), "%dm%02ds", t / 60, t % 60);
+  else std::snprintf(buf, sizeof(buf), "%ds", t);
+  return buf;
+}
+
+void run(const Options& o) {
+  guard::sim::DemoCollectConfig cfg;
+  cfg.suite = o.suite;
+  cfg.tasks = guard::sim::resolve_task_list(o.tasks);
+  cfg.episodes_per_task = o.episodes;
+  cfg.out_path = o.out;
+  cfg.resume = o.resume;
+  cfg.seed = o.seed;
+  cfg.env.image_size = o.image_size;
+  if (o.harder) cfg.env.variation = guard::sim::VariationConfig::harder();
+  cfg.gzip_level = o.gzip;
+  cfg.video_dir = o.video;
+  cfg.video_episodes = o.video_episodes;
+  cfg.validate();
+
+  int start_total = -1;
+  auto progress = [&](const guard::sim::DemoProgress& p) {
+    if (start_total < 0) start_total = p.total_demos - (p.last_success ? 1 : 0);
+    const int width = 30;
+    const double frac = p.total_target ? static_cast<double>(p.total_demos) / p.total_target : 1.0;
+    const int filled = static_cast<int>(frac * width + 0.5);
+    std::string bar(static_cast<std::size_t>(filled), '#');
+    bar += std::string(static_cast<std::size_t>(width - filled), '.');
+    const int done_now = p.total_demos - start_total;
+    const double rate = p.elapsed_s > 0 ? done_now / p.elapsed_s : 0.0;
+    const double eta = rate > 0 ? (p.total_target - p.total_demos) / rate : 0.0;
+    std::fprintf(stderr, "\r[%s] %d/%d demos | %-16s %d/%d (expert %d/%d ok) | %.2f demos/s | ETA %s   ", bar.c_str(),
+                 p.total_demos, p.total_target, p.task_id.c_str(), p.task_demos, p.task_target, p.task_demos,
+                 p.task_attempts, rate, hms(eta).c_str());
+    std::fflush(stderr);
+  };
+  const auto t0 = std::chrono::steady_clock::now();
+  const auto result = guard::sim::collect_demos(cfg, progress);
+  const double secs = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  std::fprintf(stderr, "\n");
+  if (result.removed_incomplete > 0)
+    std::printf("removed %d incomplete demo group(s) left by an interrupted run\n", result.removed_incomplete);
+  std::printf("%-18s %7s %9s %13s\n", "task", "demos", "attempts", "expert_rate");
+  int demos = 0, attempts = 0;
+  for (const auto& t : result.tasks) {
+    std::printf("%-18s %7d %9d %12.1f%%\n", t.task_id.c_str(), t.demos, t.attempts, 100.0 * t.success_rate());
+    demos += t.demos;
+    attempts += t.attempts;
+  }
+  std::printf("%-18s %7d %9d %12.1f%%\n", "all", demos, attempts, attempts ? 100.0 * demos / attempts : 0.0);
+  std::printf("wrote %d demos to %s in %s\n", result.written, cfg.out_path.c_str(), hms(secs).c_str());
+}
+
+void setup(CLI::App& root) {
+  auto opts = std::make_shared<Options>();
+  auto* cmd = root.add_subcommand("collect-demos", "Record successful scripted-expert episodes into an HDF5 file");
+  cmd->add_option("--suite", opts->suite, "Task suite (tabletop)");
+  cmd->add_option("--tasks", opts->tasks, "'all' or comma-separated task ids");
+  cmd->add_option("--episodes", opts->episodes, "Successful episodes per task")->check(CLI::Range(1, 50000));
+  cmd->add_option("--out", opts->out, "Output HDF5 file")->required();
+  cmd->add_flag("--resume", opts->resume, "Continue an existing file (drops an episode cut off by a crash)");
+  cmd->add_option("--video", opts->video, "Directory for PNG frames and a contact sheet of the first episode(s) of each task");
+  cmd->add_option("--video-episodes", opts->video_episodes, "Episodes per task written to --video")->check(CLI::NonNegativeNumber);
+  cmd->add_option("--image-size", opts->image_size, "Square image size: 64, 96 or 128");
+  cmd->add_option("--seed", opts->seed, "Base seed (attempt k of task t uses seed + 100000 t + k)");
+  cmd->add_flag("--harder", opts->harder, "Use the harder-evaluation variation instead of the nominal one");
+  cmd->add_option("--gzip", opts->gzip, "Deflate level of the image datasets (-1 = none)")->check(CLI::Range(-1, 9));
+  cmd->callback([opts] { run(*opts); });
+}
+
+GUARD_REGISTER_COMMAND(setup);
+
+}  // namespace

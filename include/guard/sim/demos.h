@@ -1,0 +1,102 @@
+// Expert demonstrations in the robomimic/LIBERO HDF5 layout:
+//
+//   data/                       attrs: suite, env_args (JSON), tasks (JSON), total, format_version
+//     demo_<i>/                 attrs: task_id, instruction, seed, attempt, num_samples,
+//                                      env_config (JSON), success, complete (commit marker, written last)
+//       obs/agentview_rgb       (T, H, W, 3) uint8, gzip
+//       obs/eye_in_hand_rgb     (T, H, W, 3) uint8, gzip
+//       obs/robot_state         (T, 8) float32 (layout: Observation::robot_state)
+//       actions                 (T, 4) float32 in [-1, 1]
+//       rewards                 (T) float32, 1 at the final (successful) step
+//       dones                   (T) int64, 1 at the final step
+//
+// obs[t] is the observation before actions[t]. Only successful episodes are
+// kept. Crash safety: each episode is simulated in memory while the file is
+// closed, then written as one group whose "complete" attribute is set last,
+// and the file is closed (flushed) again; a killed run loses at most the
+// episode in flight, and resume deletes a group without the marker.
+#pragma once
+
+#include <cstdint>
+#include <functional>
+#include <string>
+#include <vector>
+
+#include "guard/sim/env.h"
+
+namespace guard::sim {
+
+// What collect_demos does. Defaults: nominal 64x64 demonstrations.
+struct DemoCollectConfig {
+  std::string suite = "tabletop";   // only "tabletop" exists
+  std::vector<std::string> tasks;   // task ids (see resolve_task_list)
+  int episodes_per_task = 10;       // successful episodes to keep per task, >= 1
+  std::string out_path;             // the HDF5 file
+  bool resume = false;              // continue an existing file (otherwise it must not exist)
+  std::uint64_t seed = 0;           // attempt k of task index t uses seed + 100000 * t + k
+  EnvConfig env;                    // image size and variation (task_id is set per task)
+  int gzip_level = 4;               // deflate level of the image datasets, 0..9 (-1: none)
+  std::string video_dir;            // if set, PNG frames and a contact sheet of some episodes go here
+  int video_episodes = 1;           // episodes per task written to video_dir
+
+  // Lists every problem; empty when valid.
+  std::vector<std::string> problems() const;
+  // Throws SimError naming every problem.
+  void validate() const;
+  // Attempts allowed per task before giving up: 2 * episodes_per_task + 10.
+  int max_attempts() const { return 2 * episodes_per_task + 10; }
+};
+
+// Progress of a collection (passed to the callback after every attempt).
+struct DemoProgress {
+  std::string task_id;
+  int task_demos = 0, task_target = 0;    // kept demos of this task / wanted
+  int task_attempts = 0;                  // attempts of this task so far (this run and earlier ones)
+  int total_demos = 0, total_target = 0;  // over all tasks
+  double elapsed_s = 0;                   // wall time of this run
+  bool last_success = false;              // outcome of the latest attempt
+};
+
+// Per-task outcome.
+struct TaskDemoStats {
+  std::string task_id;
+  int demos = 0;     // kept (successful) episodes in the file
+  int attempts = 0;  // expert episodes run for them (this run and earlier ones)
+  // Success rate of the expert, demos / attempts (0 when no attempt).
+  double success_rate() const { return attempts ? static_cast<double>(demos) / attempts : 0.0; }
+};
+
+// Outcome of collect_demos.
+struct DemoCollectResult {
+  std::vector<TaskDemoStats> tasks;
+  int written = 0;             // demos written by this run
+  int removed_incomplete = 0;  // groups without the commit marker deleted on resume
+};
+
+// Runs the scripted experts and appends their successful episodes to
+// cfg.out_path. Throws SimError / guard::io::Hdf5Error with the file and the
+// problem (existing file without resume, config mismatch on resume, ...).
+DemoCollectResult collect_demos(const DemoCollectConfig& cfg,
+                                const std::function<void(const DemoProgress&)>& progress = {});
+
+// One demonstration read back.
+struct DemoEpisode {
+  std::string name;         // "demo_3"
+  std::string task_id, instruction, env_config;
+  std::uint64_t seed = 0;
+  std::int64_t attempt = 0;
+  int steps = 0, height = 0, width = 0;
+  std::vector<std::uint8_t> agentview_rgb;    // (T, H, W, 3)
+  std::vector<std::uint8_t> eye_in_hand_rgb;  // (T, H, W, 3)
+  std::vector<float> robot_state;             // (T, 8)
+  std::vector<float> actions;                 // (T, 4)
+  std::vector<float> rewards;                 // (T)
+  std::vector<std::int64_t> dones;            // (T)
+};
+
+// Names of the complete demos of a file, sorted by their number.
+std::vector<std::string> list_demos(const std::string& path);
+// Reads one demo; throws naming the file, the dataset and what was expected.
+DemoEpisode read_demo(const std::string& path, const std::string& name);
+
+}  // namespace guard::sim

@@ -1,0 +1,461 @@
+// The ten tabletop tasks: placements, sampling and success predicates.
+#include "guard/sim/tasks.h"
+
+#include <nlohmann/json.hpp>
+
+#include <cmath>
+#include <set>
+#include <sstream>
+
+#include "guard/sim/sim_error.h"
+#include "sim/rng.h"
+
+namespace guard::sim {
+
+// ------------------------------------------------------------------ names
+
+const char* object_name(Object o) {
+  static const char* names[kNumObjects] = {"red_cube",        "green_cube", "blue_cube",  "yellow_cube",
+                                           "purple_cylinder", "orange_box", "white_block"};
+  return names[static_cast<int>(o)];
+}
+
+const char* fixture_name(Fixture f) {
+  static const char* names[kNumFixtures] = {"plate_left", "plate_right", "bowl", "basket",
+                                            "target",     "cabinet",     "button_base"};
+  return names[static_cast<int>(f)];
+}
+
+// ------------------------------------------------------------------ variation
+
+VariationConfig VariationConfig::nominal() { return VariationConfig{}; }
+
+VariationConfig VariationConfig::harder() {
+  VariationConfig v;
+  v.position_range_scale = 1.5;
+  v.n_distractors = 2;
+  v.color_jitter = 0.12;
+  v.light_jitter = 0.35;
+  v.action_noise = 0.1;
+  v.ee_start_jitter = 0.04;
+  return v;
+}
+
+std::vector<std::string> VariationConfig::problems() const {
+  std::vector<std::string> out;
+  auto bad = [&](bool cond, const std::string& what) {
+    if (cond) out.push_back(what);
+  };
+  std::ostringstream os;
+  bad(!(position_range_scale >= 0 && position_range_scale <= 4),
+      "variation.position_range_scale must be in [0, 4], got " + std::to_string(position_range_scale));
+  bad(n_distractors < 0 || n_distractors > static_cast<int>(kNumDistractors),
+      "variation.n_distractors must be in [0, 3], got " + std::to_string(n_distractors));
+  bad(!(color_jitter >= 0 && color_jitter <= 0.5),
+      "variation.color_jitter must be in [0, 0.5], got " + std::to_string(color_jitter));
+  bad(!(light_jitter >= 0 && light_jitter <= 0.9),
+      "variation.light_jitter must be in [0, 0.9], got " + std::to_string(light_jitter));
+  bad(!(action_noise >= 0 && action_noise <= 2), "variation.action_noise must be in [0, 2], got " + std::to_string(action_noise));
+  bad(!(ee_start_jitter >= 0 && ee_start_jitter <= 0.1),
+      "variation.ee_start_jitter must be in [0, 0.1], got " + std::to_string(ee_start_jitter));
+  return out;
+}
+
+void VariationConfig::validate() const {
+  const auto p = problems();
+  if (p.empty()) return;
+  std::string msg = "invalid variation config: ";
+  for (std::size_t i = 0; i < p.size(); ++i) msg += (i ? "; " : "") + p[i];
+  throw SimError(msg);
+}
+
+std::string VariationConfig::to_json() const {
+  nlohmann::json j = {{"position_range_scale", position_range_scale}, {"n_distractors", n_distractors},
+                      {"color_jitter", color_jitter},                 {"light_jitter", light_jitter},
+                      {"action_noise", action_noise},                 {"ee_start_jitter", ee_start_jitter}};
+  return j.dump();
+}
+
+VariationConfig VariationConfig::from_json(const std::string& text) {
+  nlohmann::json j;
+  try {
+    j = nlohmann::json::parse(text);
+  } catch (const std::exception& e) {
+    throw SimError(std::string("variation config: expected a JSON object: ") + e.what());
+  }
+  if (!j.is_object()) throw SimError("variation config: expected a JSON object");
+  VariationConfig v;
+  for (auto it = j.begin(); it != j.end(); ++it) {
+    const std::string& k = it.key();
+    auto num = [&](double* field) {
+      if (!it->is_number()) throw SimError("variation config: field '" + k + "' must be a number");
+      *field = it->get<double>();
+    };
+    if (k == "position_range_scale") num(&v.position_range_scale);
+    else if (k == "color_jitter") num(&v.color_jitter);
+    else if (k == "light_jitter") num(&v.light_jitter);
+    else if (k == "action_noise") num(&v.action_noise);
+    else if (k == "ee_start_jitter") num(&v.ee_start_jitter);
+    else if (k == "n_distractors") {
+      if (!it->is_number_integer()) throw SimError("variation config: field 'n_distractors' must be an integer");
+      v.n_distractors = it->get<int>();
+    } else {
+      throw SimError("variation config: unknown field '" + k + "'");
+    }
+  }
+  return v;
+}
+
+bool VariationConfig::operator==(const VariationConfig& o) const {
+  return position_range_scale == o.position_range_scale && n_distractors == o.n_distractors &&
+         color_jitter == o.color_jitter && light_jitter == o.light_jitter && action_noise == o.action_noise &&
+         ee_start_jitter == o.ee_start_jitter;
+}
+
+// ------------------------------------------------------------------ predicates
+
+namespace {
+
+using thresholds::kBasketHalf;
+
+double dxy(const Vec3& a, const Vec3& b) { return std::hypot(a[0] - b[0], a[1] - b[1]); }
+
+bool on_plate(const WorldState& ws, Object o, Fixture plate) {
+  const auto& s = ws.obj(o);
+  const auto& p = ws.fix(plate);
+  return s.active && p.active && dxy(s.pos, p.pos) < thresholds::kPlateRadius &&
+         s.pos[2] - p.pos[2] < thresholds::kPlateMaxHeight && !s.grasped();
+}
+
+bool in_bowl(const WorldState& ws, Object o) {
+  const auto& s = ws.obj(o);
+  const auto& b = ws.fix(Fixture::kBowl);
+  return s.active && b.active && dxy(s.pos, b.pos) < thresholds::kBowlRadius &&
+         s.pos[2] - b.pos[2] < thresholds::kBowlMaxHeight && !s.grasped();
+}
+
+bool in_basket(const WorldState& ws, Object o) {
+  const auto& s = ws.obj(o);
+  const auto& b = ws.fix(Fixture::kBasket);
+  return s.active && b.active && std::abs(s.pos[0] - b.pos[0]) < kBasketHalf &&
+         std::abs(s.pos[1] - b.pos[1]) < kBasketHalf && s.pos[2] - b.pos[2] < thresholds::kBasketMaxHeight &&
+         !s.grasped();
+}
+
+bool pushed_to_target(const WorldState& ws, Object o) {
+  const auto& s = ws.obj(o);
+  const auto& t = ws.fix(Fixture::kTarget);
+  return s.active && t.active && dxy(s.pos, t.pos) < thresholds::kPushRadius;
+}
+
+bool stacked(const WorldState& ws, Object top, Object bottom) {
+  const auto& a = ws.obj(top);
+  const auto& b = ws.obj(bottom);
+  const double dz = a.pos[2] - b.pos[2];
+  return a.active && b.active && dxy(a.pos, b.pos) < thresholds::kStackXY && dz > thresholds::kStackDzLo &&
+         dz < thresholds::kStackDzHi && !a.grasped();
+}
+
+bool in_drawer(const WorldState& ws, Object o) {
+  const auto& s = ws.obj(o);
+  if (!s.active || !ws.fix(Fixture::kCabinet).active) return false;
+  const double lx = s.pos[0] - ws.drawer_pos[0], ly = s.pos[1] - ws.drawer_pos[1], lz = s.pos[2] - ws.drawer_pos[2];
+  return ws.drawer_opening >= thresholds::kDrawerOpenForCube && std::abs(lx) < 0.075 && ly > -0.068 &&
+         ly < 0.063 && lz < 0.07 && !s.grasped();
+}
+
+Placement obj(Object o, Range x, Range y, Range yaw = {-0.3, 0.3}) {
+  return Placement{false, static_cast<int>(o), x, y, yaw};
+}
+Placement fix(Fixture f, Range x, Range y) { return Placement{true, static_cast<int>(f), x, y, {0, 0}}; }
+
+// the task table
+std::vector<TaskSpec> build_tasks() {
+  std::vector<TaskSpec> t;
+  const Range plate_l_x{-0.2, -0.12}, plate_r_x{0.12, 0.2}, plate_y{0.02, 0.14};
+  const Range cab_x{-0.12, 0.0}, cab_y{0.15, 0.18};
+  {
+    TaskSpec s;
+    s.id = "pick_place_bowl";
+    s.instruction = "put the red cube in the bowl";
+    s.skill = "pick_place";
+    s.max_steps = 160;
+    s.placements = {fix(Fixture::kBowl, {0.08, 0.2}, {-0.04, 0.14}), obj(Object::kRedCube, {-0.22, 0.05}, {-0.15, 0.12}),
+                    obj(Object::kGreenCube, {-0.22, 0.05}, {-0.15, 0.12})};
+    s.success_rule = "red cube centre within 0.05 m (xy) of the bowl centre, below 0.05 m, not held";
+    t.push_back(s);
+  }
+  {
+    TaskSpec s;
+    s.id = "pick_place_plate";
+    s.instruction = "put the green cube on the right plate";
+    s.skill = "pick_place";
+    s.max_steps = 160;
+    s.placements = {fix(Fixture::kPlateLeft, plate_l_x, plate_y), fix(Fixture::kPlateRight, plate_r_x, plate_y),
+                    obj(Object::kGreenCube, {-0.14, 0.14}, {-0.16, -0.02}),
+                    obj(Object::kRedCube, {-0.14, 0.14}, {-0.16, -0.02})};
+    s.success_rule = "green cube centre within 0.055 m (xy) of the right plate centre, below 0.045 m, not held";
+    t.push_back(s);
+  }
+  {
+    TaskSpec s;
+    s.id = "push_to_target";
+    s.instruction = "push the blue cube onto the green target";
+    s.skill = "push";
+    s.max_steps = 160;
+    s.placements = {obj(Object::kBlueCube, {-0.12, 0.12}, {-0.12, -0.04}), fix(Fixture::kTarget, {-0.15, 0.15}, {0.06, 0.14}),
+                    obj(Object::kYellowCube, {0.2, 0.27}, {-0.15, 0.15})};
+    s.success_rule = "blue cube centre within 0.03 m (xy) of the target centre";
+    t.push_back(s);
+  }
+  {
+    TaskSpec s;
+    s.id = "open_drawer";
+    s.instruction = "open the drawer";
+    s.skill = "open_drawer";
+    s.max_steps = 120;
+    s.placements = {fix(Fixture::kCabinet, cab_x, cab_y), obj(Object::kBlueCube, {0.12, 0.25}, {-0.15, 0.05})};
+    s.drawer_opening = {0, 0};
+    s.success_rule = "drawer opening >= 0.10 m";
+    t.push_back(s);
+  }
+  {
+    TaskSpec s;
+    s.id = "close_drawer";
+    s.instruction = "close the drawer";
+    s.skill = "close_drawer";
+    s.max_steps = 120;
+    s.placements = {fix(Fixture::kCabinet, cab_x, cab_y), obj(Object::kBlueCube, {0.12, 0.25}, {-0.15, 0.05})};
+    s.drawer_opening = {0.09, 0.12};
+    s.success_rule = "drawer opening <= 0.01 m";
+    t.push_back(s);
+  }
+  {
+    TaskSpec s;
+    s.id = "press_button";
+    s.instruction = "press the button";
+    s.skill = "press_button";
+    s.max_steps = 100;
+    s.placements = {fix(Fixture::kButton, {-0.15, 0.15}, {-0.05, 0.12}), obj(Object::kRedCube, {-0.22, 0.22}, {-0.15, 0.15})};
+    s.success_rule = "button cap pressed >= 0.008 m below its rest position";
+    t.push_back(s);
+  }
+  {
+    TaskSpec s;
+    s.id = "stack_cubes";
+    s.instruction = "stack the red cube on the blue cube";
+    s.skill = "stack";
+    s.max_steps = 160;
+    s.placements = {obj(Object::kBlueCube, {-0.2, 0.2}, {-0.14, 0.12}), obj(Object::kRedCube, {-0.2, 0.2}, {-0.14, 0.12}),
+                    obj(Object::kYellowCube, {-0.2, 0.2}, {-0.14, 0.12})};
+    s.success_rule = "red cube centre within 0.02 m (xy) of the blue cube centre and 0.03-0.05 m above it, not held";
+    t.push_back(s);
+  }
+  {
+    TaskSpec s;
+    s.id = "basket_two_cubes";
+    s.instruction = "put both the red cube and the yellow cube in the basket";
+    s.skill = "two_step";
+    s.n_subgoals = 2;
+    s.max_steps = 300;
+    s.placements = {fix(Fixture::kBasket, {0.1, 0.18}, {0.0, 0.12}), obj(Object::kRedCube, {-0.25, 0.0}, {-0.15, 0.14}),
+                    obj(Object::kYellowCube, {-0.25, 0.0}, {-0.15, 0.14}),
+                    obj(Object::kGreenCube, {-0.25, 0.0}, {-0.15, 0.14})};
+    s.success_rule = "each of the red and yellow cube centres within 0.07 m (|dx|, |dy|) of the basket centre, below 0.06 m, not held";
+    t.push_back(s);
+  }
+  {
+    TaskSpec s;
+    s.id = "drawer_put_cube";
+    s.instruction = "open the drawer and put the blue cube in it";
+    s.skill = "two_step";
+    s.n_subgoals = 2;
+    s.max_steps = 300;
+    s.placements = {fix(Fixture::kCabinet, cab_x, cab_y), obj(Object::kBlueCube, {0.12, 0.25}, {-0.15, 0.05}),
+                    obj(Object::kRedCube, {0.12, 0.25}, {-0.15, 0.05})};
+    s.drawer_opening = {0, 0};
+    s.success_rule = "drawer opening >= 0.08 m and the blue cube inside the drawer tray, not held";
+    t.push_back(s);
+  }
+  {
+    TaskSpec s;
+    s.id = "two_plates";
+    s.instruction = "put the red cube on the left plate and the green cube on the right plate";
+    s.skill = "two_step";
+    s.n_subgoals = 2;
+    s.max_steps = 300;
+    s.placements = {fix(Fixture::kPlateLeft, plate_l_x, plate_y), fix(Fixture::kPlateRight, plate_r_x, plate_y),
+                    obj(Object::kRedCube, {-0.14, 0.14}, {-0.16, -0.02}),
+                    obj(Object::kGreenCube, {-0.14, 0.14}, {-0.16, -0.02})};
+    s.success_rule = "red cube on the left plate and green cube on the right plate (plate rule: within 0.055 m xy, below 0.045 m, not held)";
+    t.push_back(s);
+  }
+  return t;
+}
+
+}  // namespace
+
+std::vector<bool> TaskSpec::subgoals(const WorldState& ws) const {
+  if (id == "pick_place_bowl") return {in_bowl(ws, Object::kRedCube)};
+  if (id == "pick_place_plate") return {on_plate(ws, Object::kGreenCube, Fixture::kPlateRight)};
+  if (id == "push_to_target") return {pushed_to_target(ws, Object::kBlueCube)};
+  if (id == "open_drawer") return {ws.fix(Fixture::kCabinet).active && ws.drawer_opening >= thresholds::kDrawerOpen};
+  if (id == "close_drawer") return {ws.fix(Fixture::kCabinet).active && ws.drawer_opening <= thresholds::kDrawerClosed};
+  if (id == "press_button") return {ws.fix(Fixture::kButton).active && ws.button_depth >= thresholds::kButtonPressed};
+  if (id == "stack_cubes") return {stacked(ws, Object::kRedCube, Object::kBlueCube)};
+  if (id == "basket_two_cubes") return {in_basket(ws, Object::kRedCube), in_basket(ws, Object::kYellowCube)};
+  if (id == "drawer_put_cube")
+    return {ws.fix(Fixture::kCabinet).active && ws.drawer_opening >= thresholds::kDrawerOpenForCube,
+            in_drawer(ws, Object::kBlueCube)};
+  if (id == "two_plates")
+    return {on_plate(ws, Object::kRedCube, Fixture::kPlateLeft), on_plate(ws, Object::kGreenCube, Fixture::kPlateRight)};
+  throw SimError("task '" + id + "': no success predicate");
+}
+
+bool TaskSpec::success(const WorldState& ws) const {
+  for (bool b : subgoals(ws))
+    if (!b) return false;
+  return true;
+}
+
+const std::vector<TaskSpec>& tabletop_tasks() {
+  static const std::vector<TaskSpec> tasks = build_tasks();
+  return tasks;
+}
+
+std::vector<std::string> task_ids() {
+  std::vector<std::string> ids;
+  for (const auto& t : tabletop_tasks()) ids.push_back(t.id);
+  return ids;
+}
+
+int task_index(const std::string& id) {
+  const auto& tasks = tabletop_tasks();
+  for (std::size_t i = 0; i < tasks.size(); ++i)
+    if (tasks[i].id == id) return static_cast<int>(i);
+  std::string known;
+  for (const auto& t : tasks) known += (known.empty() ? "" : ", ") + t.id;
+  throw SimError("unknown task id '" + id + "' (expected one of: " + known + ")");
+}
+
+const TaskSpec& find_task(const std::string& id) { return tabletop_tasks()[static_cast<std::size_t>(task_index(id))]; }
+
+std::vector<std::string> resolve_task_list(const std::string& list) {
+  if (list == "all") return task_ids();
+  std::vector<std::string> out;
+  std::set<std::string> seen;
+  std::stringstream ss(list);
+  std::string id;
+  while (std::getline(ss, id, ',')) {
+    while (!id.empty() && id.front() == ' ') id.erase(id.begin());
+    while (!id.empty() && id.back() == ' ') id.pop_back();
+    if (id.empty()) continue;
+    task_index(id);  // throws for unknown ids
+    if (!seen.insert(id).second) throw SimError("task list: task id '" + id + "' given twice");
+    out.push_back(id);
+  }
+  if (out.empty()) throw SimError("task list: expected 'all' or comma-separated task ids, got '" + list + "'");
+  return out;
+}
+
+// ------------------------------------------------------------------ sampling
+
+namespace {
+
+// A circle of the footprint of an item, relative to its origin.
+struct Circle {
+  double dx, dy, r;
+};
+
+std::vector<Circle> footprint(const Placement& p) {
+  if (!p.is_fixture) return {{0, 0, 0.045}};
+  switch (static_cast<Fixture>(p.item)) {
+    case Fixture::kPlateLeft:
+    case Fixture::kPlateRight: return {{0, 0, 0.07}};
+    case Fixture::kBowl: return {{0, 0, 0.08}};
+    case Fixture::kBasket: return {{0, 0, 0.12}};
+    case Fixture::kTarget: return {{0, 0, 0.04}};
+    case Fixture::kCabinet: return {{0, 0, 0.13}, {0, -0.19, 0.1}};  // body + pulled-out drawer and the gripper at its handle
+    case Fixture::kButton: return {{0, 0, 0.06}};
+  }
+  return {};
+}
+
+double resting_height(Object o) {
+  switch (o) {
+    case Object::kPurpleCylinder: return 0.025;
+    case Object::kOrangeBox: return 0.015;
+    case Object::kWhiteBlock: return 0.03;
+    default: return 0.02;
+  }
+}
+
+// table area in which item origins may be placed
+constexpr double kXMin = -0.3, kXMax = 0.3, kYMin = -0.22, kYMax = 0.26;
+
+Range widen(Range r, double scale, double lo, double hi) {
+  const double c = 0.5 * (r.lo + r.hi), h = 0.5 * (r.hi - r.lo) * scale;
+  return {std::max(lo, c - h), std::min(hi, c + h)};
+}
+
+}  // namespace
+
+InitialState sample_initial_state(const TaskSpec& task, const VariationConfig& variation, std::uint64_t seed) {
+  variation.validate();
+  detail::Rng rng(seed, /*stream=*/1);
+  std::vector<Placement> items = task.placements;
+  // distractors: anywhere on the table, any yaw
+  for (int i = 0; i < variation.n_distractors; ++i) {
+    const Object o = static_cast<Object>(kNumObjects - kNumDistractors + static_cast<std::size_t>(i));
+    items.push_back(obj(o, {-0.27, 0.27}, {-0.18, 0.22}, {-3.14159, 3.14159}));
+  }
+  for (int attempt = 0; attempt < 200; ++attempt) {
+    InitialState s;
+    struct Placed {
+      double x, y;
+      std::vector<Circle> fp;
+    };
+    std::vector<Placed> placed;
+    bool ok = true;
+    for (const Placement& p : items) {
+      const Range rx = widen(p.x, variation.position_range_scale, kXMin, kXMax);
+      const Range ry = widen(p.y, variation.position_range_scale, kYMin, kYMax);
+      const auto fp = footprint(p);
+      bool found = false;
+      double x = 0, y = 0;
+      for (int tries = 0; tries < 100 && !found; ++tries) {
+        x = rng.uniform(rx.lo, rx.hi);
+        y = rng.uniform(ry.lo, ry.hi);
+        found = true;
+        for (const Placed& q : placed)
+          for (const Circle& a : fp)
+            for (const Circle& b : q.fp)
+              if (std::hypot(x + a.dx - q.x - b.dx, y + a.dy - q.y - b.dy) < a.r + b.r + 0.01) found = false;
+      }
+      if (!found) {
+        ok = false;
+        break;
+      }
+      placed.push_back({x, y, fp});
+      if (p.is_fixture) {
+        s.fixture_active[static_cast<std::size_t>(p.item)] = true;
+        s.fixture_pos[static_cast<std::size_t>(p.item)] = {x, y, 0.0};
+      } else {
+        const Object o = static_cast<Object>(p.item);
+        s.object_active[static_cast<std::size_t>(p.item)] = true;
+        s.object_pos[static_cast<std::size_t>(p.item)] = {x, y, resting_height(o)};
+        s.object_yaw[static_cast<std::size_t>(p.item)] = rng.uniform(p.yaw.lo, p.yaw.hi);
+      }
+    }
+    if (!ok) continue;
+    s.drawer_opening = rng.uniform(task.drawer_opening.lo, task.drawer_opening.hi);
+    const double j = variation.ee_start_jitter;
+    s.tcp_start = {rng.uniform(-j, j), -0.15 + rng.uniform(-j, j), 0.2 + rng.uniform(-j, j)};
+    return s;
+  }
+  throw SimError("task '" + task.id + "': no overlap-free layout found for position_range_scale " +
+                 std::to_string(variation.position_range_scale) + " and " + std::to_string(variation.n_distractors) +
+                 " distractors (seed " + std::to_string(seed) + ")");
+}
+
+}  // namespace guard::sim

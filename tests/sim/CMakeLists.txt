@@ -1,0 +1,13 @@
+# Tests of the tabletop simulator (guard_sim, torch-free).
+if(TARGET guard_sim)
+  guard_add_test(test_sim_tasks SOURCES test_tasks.cpp LIBS guard::sim LABELS unit)
+  guard_add_test(test_sim_env SOURCES test_env.cpp LIBS guard::sim LABELS unit)
+  guard_add_test(test_sim_expert SOURCES test_expert.cpp LIBS guard::sim LABELS unit)
+  guard_add_test(test_sim_expert_slow SOURCES test_expert_slow.cpp LIBS guard::sim LABELS slow TIMEOUT 600)
+  guard_add_test(test_sim_demos SOURCES test_demos.cpp LIBS guard::sim guard::io LABELS unit)
+endif()
+if(TARGET test_sim_env)
+  find_package(mujoco 2.2 CONFIG REQUIRED)
+  target_link_libraries(test_sim_env PRIVATE mujoco::mujoco)
+  target_compile_definitions(test_sim_env PRIVATE GUARD_SIM_SCENE="${PROJECT_SOURCE_DIR}/assets/sim/tabletop.xml")
+endif()

@@ -1,0 +1,266 @@
+// Demonstration files: layout and round trip (read back in C++ and by h5py),
+// crash safety (a SIGKILLed collection resumes to the same file content as an
+// uninterrupted one), incomplete groups, and bad-input errors.
+#include <gtest/gtest.h>
+
+#include <signal.h>
+#include <sys/wait.h>
+#include <unistd.h>
+
+#include <chrono>
+#include <cstdlib>
+#include <filesystem>
+#include <fstream>
+#include <thread>
+
+#include "guard/io/hdf5.h"
+#include "guard/sim/demos.h"
+#include "guard/sim/image_io.h"
+#include "guard_test_config.h"
+
+using namespace guard::sim;
+namespace fs = std::filesystem;
+
+namespace {
+
+std::string temp_path(const std::string& name) {
+  const fs::path dir = fs::temp_directory_path() / ("guard_test_demos_" + std::to_string(::getpid()));
+  fs::create_directories(dir);
+  const fs::path p = dir / name;
+  fs::remove_all(p);
+  return p.string();
+}
+
+DemoCollectConfig small_config(const std::string& out) {
+  DemoCollectConfig c;
+  c.tasks = {"press_button", "close_drawer"};
+  c.episodes_per_task = 2;
+  c.out_path = out;
+  c.seed = 5;
+  return c;
+}
+
+}  // namespace
+
+TEST(Demos, RoundTripLayoutAndReplay) {
+  const std::string out = temp_path("demos.h5");
+  const std::string video = temp_path("video");
+  DemoCollectConfig cfg = small_config(out);
+  cfg.video_dir = video;
+  int calls = 0;
+  const DemoCollectResult r = collect_demos(cfg, [&](const DemoProgress& p) {
+    ++calls;
+    EXPECT_LE(p.total_demos, p.total_target);
+  });
+  EXPECT_EQ(r.written, 4);
+  ASSERT_EQ(r.tasks.size(), 2u);
+  for (const auto& t : r.tasks) {
+    EXPECT_EQ(t.demos, 2);
+    EXPECT_GE(t.attempts, 2);
+  }
+  EXPECT_GE(calls, 4);
+  const auto names = list_demos(out);
+  ASSERT_EQ(names, (std::vector<std::string>{"demo_0", "demo_1", "demo_2", "demo_3"}));
+
+  // read back and replay: the stored actions reproduce the stored observations
+  const DemoEpisode d = read_demo(out, "demo_2");
+  EXPECT_EQ(d.task_id, "close_drawer");
+  EXPECT_EQ(d.instruction, "close the drawer");
+  EXPECT_EQ(d.seed, 5u + 100000u * 4u + static_cast<std::uint64_t>(d.attempt));
+  EXPECT_EQ(d.height, 64);
+  ASSERT_GT(d.steps, 5);
+  EXPECT_EQ(d.dones.back(), 1);
+  EXPECT_EQ(d.dones.front(), 0);
+  EXPECT_FLOAT_EQ(d.rewards.back(), 1.f);
+  EnvConfig ec = EnvConfig::from_json(d.env_config);
+  EXPECT_EQ(ec.task_id, "close_drawer");
+  Env env(ec);
+  Observation o = env.reset(d.seed);
+  const std::size_t frame = 64 * 64 * 3;
+  for (int t = 0; t < d.steps; ++t) {
+    ASSERT_TRUE(std::equal(o.agentview_rgb.begin(), o.agentview_rgb.end(), d.agentview_rgb.begin() + static_cast<std::ptrdiff_t>(t * frame)))
+        << "step " << t;
+    ASSERT_TRUE(std::equal(o.robot_state.begin(), o.robot_state.end(), d.robot_state.begin() + t * 8)) << "step " << t;
+    Action a;
+    std::copy(d.actions.begin() + t * 4, d.actions.begin() + t * 4 + 4, a.begin());
+    o = env.step(a);
+  }
+  EXPECT_TRUE(env.success());
+
+  // video: one contact sheet and the frames of the first episode of each task
+  const RgbImage sheet = read_png(video + "/press_button_demo_0.png");
+  EXPECT_EQ(sheet.height % 64, 0);
+  EXPECT_EQ(sheet.width, 4 * 128);
+  EXPECT_TRUE(fs::exists(video + "/close_drawer_demo_2/frame_0000.png"));
+
+  // an independent reader: h5py sees the robomimic layout
+  const std::string script = temp_path("check_demos.py");
+  std::ofstream(script) << R"(import sys, json, h5py, numpy as np
+f = h5py.File(sys.argv[1], 'r')
+data = f['data']
+demos = sorted(data.keys(), key=lambda k: int(k.split('_')[1]))
+assert demos == ['demo_0', 'demo_1', 'demo_2', 'demo_3'], demos
+total = 0
+for k in demos:
+    g = data[k]
+    T = g['actions'].shape[0]
+    total += T
+    assert g['obs/agentview_rgb'].shape == (T, 64, 64, 3) and g['obs/agentview_rgb'].dtype == np.uint8
+    assert g['obs/eye_in_hand_rgb'].shape == (T, 64, 64, 3)
+    assert g['obs/robot_state'].shape == (T, 8) and g['obs/robot_state'].dtype == np.float32
+    assert g['actions'].dtype == np.float32 and np.abs(g['actions'][()]).max() <= 1.0
+    d = g['dones'][()]
+    assert d[-1] == 1 and d[:-1].sum() == 0
+    assert int(g.attrs['num_samples']) == T and int(g.attrs['complete']) == 1
+    cfg = json.loads(g.attrs['env_config'])
+    assert cfg['task_id'] == g.attrs['task_id'], cfg
+    # the wrist and front views differ and are not blank
+    a = g['obs/agentview_rgb'][0].astype(int)
+    assert a.std() > 10 and (a != g['obs/eye_in_hand_rgb'][0]).any()
+assert int(data.attrs['total']) == total, (int(data.attrs['total']), total)
+args = json.loads(data.attrs['env_args'])
+assert args['image_size'] == 64 and args['env_name'] == 'guard_tabletop'
+print('ok')
+)";
+  if (std::system(GUARD_SYSTEM_PYTHON " -c 'import h5py' 2>/dev/null") == 0) {
+    const std::string cmd = std::string(GUARD_SYSTEM_PYTHON) + " " + script + " " + out;
+    EXPECT_EQ(std::system(cmd.c_str()), 0) << cmd;
+  }
+}
+
+// A collection killed with SIGKILL in the middle of an episode resumes to a
+// file with the same demos (seeds, actions, images) as an uninterrupted run.
+TEST(Demos, KilledCollectionResumesToTheSameFile) {
+  const std::string killed = temp_path("killed.h5");
+  const std::string reference = temp_path("reference.h5");
+  DemoCollectConfig cfg = small_config(killed);
+  cfg.tasks = {"press_button"};
+  cfg.episodes_per_task = 6;
+
+  int pipefd[2];
+  ASSERT_EQ(pipe(pipefd), 0);
+  const pid_t child = fork();
+  ASSERT_GE(child, 0);
+  if (child == 0) {  // the collection to be killed: reports each finished episode on the pipe
+    close(pipefd[0]);
+    try {
+      collect_demos(cfg, [&](const DemoProgress& p) {
+        if (p.last_success) {
+          const char c = 'x';
+          if (write(pipefd[1], &c, 1) != 1) _exit(3);
+        }
+      });
+    } catch (...) {
+      _exit(2);
+    }
+    _exit(0);
+  }
+  close(pipefd[1]);
+  int seen = 0;
+  char c;
+  while (seen < 3 && read(pipefd[0], &c, 1) == 1) ++seen;
+  std::this_thread::sleep_for(std::chrono::milliseconds(40));  // inside the next episode
+  kill(child, SIGKILL);
+  int status = 0;
+  waitpid(child, &status, 0);
+  close(pipefd[0]);
+  ASSERT_EQ(seen, 3);
+  ASSERT_TRUE(WIFSIGNALED(status)) << "the child finished before it was killed";
+
+  const auto partial = list_demos(killed);
+  EXPECT_GE(partial.size(), 3u);
+  EXPECT_LT(partial.size(), 6u);
+
+  // without --resume an existing file is refused
+  try {
+    collect_demos(cfg);
+    FAIL() << "expected SimError";
+  } catch (const SimError& e) {
+    EXPECT_NE(std::string(e.what()).find("--resume"), std::string::npos) << e.what();
+  }
+  cfg.resume = true;
+  const DemoCollectResult r = collect_demos(cfg);
+  EXPECT_EQ(r.written, 6 - static_cast<int>(partial.size()));
+  EXPECT_EQ(r.tasks.at(0).demos, 6);
+
+  DemoCollectConfig ref = small_config(reference);
+  ref.tasks = {"press_button"};
+  ref.episodes_per_task = 6;
+  collect_demos(ref);
+  const auto a = list_demos(killed), b = list_demos(reference);
+  ASSERT_EQ(a, b);
+  for (const auto& name : a) {
+    const DemoEpisode x = read_demo(killed, name), y = read_demo(reference, name);
+    EXPECT_EQ(x.seed, y.seed) << name;
+    EXPECT_EQ(x.actions, y.actions) << name;
+    EXPECT_EQ(x.agentview_rgb, y.agentview_rgb) << name;
+    EXPECT_EQ(x.eye_in_hand_rgb, y.eye_in_hand_rgb) << name;
+  }
+}
+
+// A group without the commit marker (the episode in flight when a run died)
+// is invisible to readers and deleted by resume.
+TEST(Demos, IncompleteGroupIsIgnoredAndRemovedOnResume) {
+  const std::string out = temp_path("incomplete.h5");
+  DemoCollectConfig cfg = small_config(out);
+  cfg.tasks = {"press_button"};
+  cfg.episodes_per_task = 1;
+  collect_demos(cfg);
+  {
+    auto f = guard::io::Hdf5File::open(out, guard::io::FileMode::kReadWrite);
+    auto g = f.create_group("data/demo_1");
+    g.write("actions", std::vector<float>{0, 0, 0, 0}, {1, 4});
+    g.set_attr("task_id", "press_button");
+  }
+  EXPECT_EQ(list_demos(out), std::vector<std::string>{"demo_0"});
+  EXPECT_THROW(read_demo(out, "demo_1"), guard::io::Hdf5Error);
+  cfg.resume = true;
+  cfg.episodes_per_task = 2;
+  const DemoCollectResult r = collect_demos(cfg);
+  EXPECT_EQ(r.removed_incomplete, 1);
+  EXPECT_EQ(r.written, 1);
+  EXPECT_EQ(list_demos(out), (std::vector<std::string>{"demo_0", "demo_1"}));
+  EXPECT_GT(read_demo(out, "demo_1").steps, 0);
+}
+
+TEST(Demos, BadInputGivesClearErrors) {
+  DemoCollectConfig cfg;
+  cfg.tasks = {"no_such_task"};
+  cfg.episodes_per_task = 0;
+  cfg.env.image_size = 33;
+  const auto p = cfg.problems();
+  ASSERT_EQ(p.size(), 4u);  // task, episodes, out, image size
+  EXPECT_THROW(cfg.validate(), SimError);
+
+  // resuming with other settings is refused, naming the field
+  const std::string out = temp_path("mismatch.h5");
+  DemoCollectConfig a = small_config(out);
+  a.tasks = {"press_button"};
+  a.episodes_per_task = 1;
+  collect_demos(a);
+  a.resume = true;
+  a.env.image_size = 96;
+  try {
+    collect_demos(a);
+    FAIL() << "expected SimError";
+  } catch (const SimError& e) {
+    EXPECT_NE(std::string(e.what()).find("image_size"), std::string::npos) << e.what();
+  }
+  // a dataset with the wrong dtype names the file, the dataset and the dtypes
+  {
+    auto f = guard::io::Hdf5File::open(out, guard::io::FileMode::kReadWrite);
+    f.remove("data/demo_0/dones");
+    f.write("data/demo_0/dones", std::vector<float>{1.f});
+  }
+  try {
+    read_demo(out, "demo_0");
+    FAIL() << "expected Hdf5Error";
+  } catch (const guard::io::Hdf5Error& e) {
+    const std::string msg = e.what();
+    EXPECT_NE(msg.find("mismatch.h5: /data/demo_0/dones: expected dtype int64, found float32"), std::string::npos) << msg;
+  }
+  // not an HDF5 file
+  const std::string junk = temp_path("junk.h5");
+  std::ofstream(junk) << "junk";
+  EXPECT_THROW(list_demos(junk), guard::io::Hdf5Error);
+}

@@ -1,0 +1,128 @@
+// Task registry, variation config and initial-state sampling.
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <set>
+
+#include "guard/sim/env.h"
+#include "guard/sim/tasks.h"
+
+using namespace guard::sim;
+
+TEST(Tasks, RegistryHasTenDistinctTasksWithThreeTwoStepOnes) {
+  const auto& tasks = tabletop_tasks();
+  ASSERT_EQ(tasks.size(), 10u);
+  std::set<std::string> ids, instructions;
+  int two_step = 0;
+  for (const auto& t : tasks) {
+    ids.insert(t.id);
+    instructions.insert(t.instruction);
+    EXPECT_FALSE(t.success_rule.empty()) << t.id;
+    EXPECT_GT(t.max_steps, 0) << t.id;
+    if (t.n_subgoals == 2) ++two_step;
+  }
+  EXPECT_EQ(ids.size(), 10u);
+  EXPECT_EQ(instructions.size(), 10u);
+  EXPECT_GE(two_step, 3);
+  EXPECT_EQ(task_ids().front(), tasks.front().id);
+  EXPECT_EQ(task_index("two_plates"), 9);
+}
+
+TEST(Tasks, UnknownTaskIdNamesTheKnownOnes) {
+  try {
+    find_task("pick_place_moon");
+    FAIL() << "expected SimError";
+  } catch (const SimError& e) {
+    const std::string msg = e.what();
+    EXPECT_NE(msg.find("unknown task id 'pick_place_moon'"), std::string::npos) << msg;
+    EXPECT_NE(msg.find("open_drawer"), std::string::npos) << msg;
+  }
+  EXPECT_THROW(resolve_task_list("open_drawer,nope"), SimError);
+  EXPECT_THROW(resolve_task_list("open_drawer,open_drawer"), SimError);
+  EXPECT_THROW(resolve_task_list(" , "), SimError);
+  EXPECT_EQ(resolve_task_list("all").size(), 10u);
+  EXPECT_EQ(resolve_task_list("press_button, open_drawer"), (std::vector<std::string>{"press_button", "open_drawer"}));
+  EnvConfig c;
+  c.task_id = "nope";
+  c.image_size = 50;
+  const auto p = c.problems();
+  ASSERT_EQ(p.size(), 2u);
+  EXPECT_NE(p[0].find("task_id"), std::string::npos);
+  EXPECT_NE(p[1].find("image_size must be 64, 96 or 128, got 50"), std::string::npos);
+}
+
+TEST(Tasks, VariationValidationAndJsonRoundTrip) {
+  EXPECT_TRUE(VariationConfig::nominal().problems().empty());
+  EXPECT_TRUE(VariationConfig::harder().problems().empty());
+  VariationConfig bad;
+  bad.n_distractors = 4;
+  bad.color_jitter = -1;
+  bad.action_noise = std::nan("");
+  EXPECT_EQ(bad.problems().size(), 3u);
+  EXPECT_THROW(bad.validate(), SimError);
+  const VariationConfig h = VariationConfig::harder();
+  EXPECT_TRUE(VariationConfig::from_json(h.to_json()) == h);
+  EXPECT_THROW(VariationConfig::from_json("{\"colour_jitter\": 1}"), SimError);
+  EXPECT_THROW(VariationConfig::from_json("{\"n_distractors\": 1.5}"), SimError);
+  EnvConfig c;
+  c.task_id = "stack_cubes";
+  c.image_size = 96;
+  c.variation = h;
+  c.max_steps = 17;
+  const EnvConfig back = EnvConfig::from_json(c.to_json());
+  EXPECT_EQ(back.task_id, "stack_cubes");
+  EXPECT_EQ(back.image_size, 96);
+  EXPECT_EQ(back.max_steps, 17);
+  EXPECT_TRUE(back.variation == h);
+}
+
+// Layouts are deterministic in the seed, inside the widened ranges, and
+// overlap-free (cube footprints at least 0.1 m apart).
+TEST(Tasks, SamplingIsDeterministicInRangeAndOverlapFree) {
+  for (const auto& t : tabletop_tasks()) {
+    for (std::uint64_t seed = 0; seed < 30; ++seed) {
+      const InitialState a = sample_initial_state(t, VariationConfig::nominal(), seed);
+      const InitialState b = sample_initial_state(t, VariationConfig::nominal(), seed);
+      EXPECT_EQ(a.object_pos, b.object_pos);
+      EXPECT_EQ(a.fixture_pos, b.fixture_pos);
+      EXPECT_EQ(a.tcp_start, b.tcp_start);
+      for (const auto& p : t.placements) {
+        const Vec3 pos = p.is_fixture ? a.fixture_pos[static_cast<std::size_t>(p.item)] : a.object_pos[static_cast<std::size_t>(p.item)];
+        EXPECT_GE(pos[0], p.x.lo - 1e-12) << t.id;
+        EXPECT_LE(pos[0], p.x.hi + 1e-12) << t.id;
+        EXPECT_GE(pos[1], p.y.lo - 1e-12) << t.id;
+        EXPECT_LE(pos[1], p.y.hi + 1e-12) << t.id;
+      }
+      for (std::size_t i = 0; i < kNumObjects; ++i)
+        for (std::size_t j = i + 1; j < kNumObjects; ++j)
+          if (a.object_active[i] && a.object_active[j])
+            EXPECT_GE(std::hypot(a.object_pos[i][0] - a.object_pos[j][0], a.object_pos[i][1] - a.object_pos[j][1]), 0.1)
+                << t.id << " seed " << seed;
+    }
+    const InitialState s0 = sample_initial_state(t, VariationConfig::nominal(), 0);
+    const InitialState s1 = sample_initial_state(t, VariationConfig::nominal(), 1);
+    EXPECT_NE(s0.object_pos, s1.object_pos) << t.id;
+  }
+}
+
+TEST(Tasks, HarderVariationAddsDistractorsAndWidensRanges) {
+  const TaskSpec& t = find_task("pick_place_bowl");
+  const VariationConfig h = VariationConfig::harder();
+  double nominal_span = 0, harder_span = 0;
+  double lo_n = 1, hi_n = -1, lo_h = 1, hi_h = -1;
+  for (std::uint64_t seed = 0; seed < 200; ++seed) {
+    const InitialState n = sample_initial_state(t, VariationConfig::nominal(), seed);
+    const InitialState s = sample_initial_state(t, h, seed);
+    const int distractors = s.object_active[4] + s.object_active[5] + s.object_active[6];
+    EXPECT_EQ(distractors, 2);
+    EXPECT_EQ(n.object_active[4] + n.object_active[5] + n.object_active[6], 0);
+    const double xn = n.fixture_pos[static_cast<std::size_t>(Fixture::kBowl)][0];
+    const double xh = s.fixture_pos[static_cast<std::size_t>(Fixture::kBowl)][0];
+    lo_n = std::min(lo_n, xn), hi_n = std::max(hi_n, xn), lo_h = std::min(lo_h, xh), hi_h = std::max(hi_h, xh);
+  }
+  nominal_span = hi_n - lo_n;
+  harder_span = hi_h - lo_h;
+  // nominal bowl x range is [0.08, 0.2]; the harder one is 1.5x as wide
+  EXPECT_GT(harder_span, 1.3 * nominal_span);
+  EXPECT_LE(nominal_span, 0.12 + 1e-9);
+}
