@@ -117,4 +117,69 @@ EpisodeSet read_episode_set(const std::string& path, const EpisodeReadOptions& o
   return set;
 }
 
+EpisodeSet read_rollout_stream(const std::string& path, const RolloutStreamOptions& options) {
+  auto file = io::Hdf5File::open(path, io::FileMode::kReadOnly);
+  auto fail = [&](const std::string& msg) { throw std::runtime_error(path + ": " + msg); };
+  if (!file.has_attr("format") || file.attr_string("format") != "guard-rollouts")
+    fail("attribute format: expected 'guard-rollouts' (not a rollout file)");
+  if (!file.has_group("data")) fail("group /data: missing");
+  auto data = file.open_group("data");
+  EpisodeSet set;
+  for (const auto& id : data.list_groups()) {
+    auto g = data.open_group(id);
+    const std::string where = "episode '" + id + "'";
+    if (!g.is_complete()) {
+      if (options.skip_incomplete) continue;
+      fail(where + ": group is incomplete (no commit marker)");
+    }
+    for (const char* a : {"task_id", "success"})
+      if (!g.has_attr(a)) fail(where + ", attribute " + a + ": missing");
+    if (!g.has_dataset(options.dataset)) fail(where + ", field " + options.dataset + ": missing dataset");
+    auto d = g.open_dataset(options.dataset);
+    const auto shape = d.shape();
+    if (shape.empty()) fail(where + ", field " + options.dataset + ": expected (T, ...), got a scalar");
+    std::int64_t F = 1;
+    for (std::size_t k = 1; k < shape.size(); ++k) F *= shape[k];
+    if (F <= 0) fail(where + ", field " + options.dataset + ": no features per step");
+    Episode ep;
+    ep.id = id;
+    ep.task_id = static_cast<int>(g.attr_int64("task_id"));
+    ep.failed = g.attr_int64("success") == 0;
+    ep.n_features = static_cast<int>(F);
+    if (d.dtype() == io::DType::kFloat32) {
+      ep.x = d.read<float>().data;
+    } else if (d.dtype() == io::DType::kFloat64) {
+      const auto v = d.read<double>().data;
+      ep.x.assign(v.begin(), v.end());
+    } else {
+      fail(where + ", field " + options.dataset + ": expected float32 or float64, got " + io::dtype_name(d.dtype()));
+    }
+    const auto T = static_cast<std::size_t>(shape[0]);
+    ep.calib.assign(T, 0);
+    if (!options.calib_dataset.empty() && g.has_dataset(options.calib_dataset)) {
+      auto c = g.open_dataset(options.calib_dataset);
+      const auto cs = c.shape();
+      if (cs.size() != 2 || static_cast<std::size_t>(cs[0]) != T || options.calib_column < 0 ||
+          options.calib_column >= cs[1])
+        fail(where + ", field " + options.calib_dataset + ": expected (" + std::to_string(T) + ", > " +
+             std::to_string(options.calib_column) + ") for the calibration column");
+      std::vector<double> cv;
+      if (c.dtype() == io::DType::kFloat64) {
+        cv = c.read<double>().data;
+      } else if (c.dtype() == io::DType::kFloat32) {
+        const auto f = c.read<float>().data;
+        cv.assign(f.begin(), f.end());
+      } else {
+        fail(where + ", field " + options.calib_dataset + ": expected float32 or float64");
+      }
+      for (std::size_t t = 0; t < T; ++t)
+        ep.calib[t] = cv[t * static_cast<std::size_t>(cs[1]) + static_cast<std::size_t>(options.calib_column)] > 0.5 ? 1 : 0;
+    }
+    set.episodes.push_back(std::move(ep));
+  }
+  const auto p = set.problems();
+  if (!p.empty()) fail(p.front());
+  return set;
+}
+
 }  // namespace guard

@@ -157,6 +157,8 @@ nlohmann::json trial_json(const TrialResult& r) {
                       {"windows_per_episode", t.window.per_episode},
                       {"seed", t.seed},
                       {"epochs", r.epochs},
+                      {"n_no_lse_failures", r.n_no_lse_failures},
+                      {"n_short_episodes", r.n_short_episodes},
                       {"seconds", r.seconds}};
   if (m.type == ClassifierType::kTransformer) {
     j["heads"] = m.heads;
@@ -194,6 +196,8 @@ SearchResult hyperparameter_search(const EpisodeSet& set, const std::vector<std:
     try {
       auto trained = train_classifier(set, train_indices, r.trial.model, r.trial.train);
       r.epochs = static_cast<int>(trained.history.train_loss.size());
+      r.n_no_lse_failures = trained.history.n_no_lse_failures;
+      r.n_short_episodes = trained.history.n_short_episodes;
       if (!trained.history.val_loss.empty() && trained.history.best_epoch >= 0)
         r.best_val_loss = trained.history.val_loss[static_cast<std::size_t>(trained.history.best_epoch)];
       std::vector<double> scores;

@@ -202,6 +202,7 @@ TEST(Search, LogsEveryTrialAndSelectsTheBestEvalAuc) {
     EXPECT_EQ(j.at("index").get<std::size_t>(), res.trials[n].trial.index);
     EXPECT_NEAR(j.at("eval_auc").get<double>(), res.trials[n].eval_auc, 1e-12);
     EXPECT_TRUE(j.contains("lr") && j.contains("window") && j.contains("model"));
+    EXPECT_EQ(j.at("n_no_lse_failures").get<int>(), 0);
     ++n;
   }
   EXPECT_EQ(n, 3);

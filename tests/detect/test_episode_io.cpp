@@ -191,3 +191,58 @@ TEST(EpisodeIo, MalformedFilesNameEpisodeAndField) {
 
 }  // namespace
 }  // namespace guard
+
+namespace guard {
+namespace {
+
+TEST(RolloutStream, ReadsAStreamOfARolloutFile) {
+  // three episode groups in the rollout layout of docs/rollout.md, the last one incomplete
+  const auto path = tmp("rollouts.h5");
+  {
+    auto f = io::Hdf5File::open(path, io::FileMode::kCreate);
+    f.set_attr("format", "guard-rollouts");
+    for (int i = 0; i < 3; ++i) {
+      auto g = f.create_group("data/ep_0000" + std::to_string(i));
+      g.set_attr("task_id", i);
+      g.set_attr("success", i == 1 ? 1 : 0);
+      const int T = 4 + i;
+      std::vector<double> feat(static_cast<std::size_t>(T) * 7);
+      for (int t = 0; t < T; ++t) {
+        feat[t * 7] = 0.5 * t + i;
+        feat[t * 7 + 5] = t < 2 ? 1.0 : 0.0;
+      }
+      g.write<double>("guard/kv_top_10/features", feat, {T, 7});
+      std::vector<float> emb(static_cast<std::size_t>(T) * 2 * 3, 0.25f * i);
+      g.write<float>("baselines/pre_velocity", emb, {T, 2, 3});
+      if (i != 2) g.mark_complete();  // the last one was in flight
+    }
+  }
+  const auto s = read_rollout_stream(path);
+  ASSERT_EQ(s.size(), 2u);
+  EXPECT_EQ(s.episodes[0].id, "ep_00000");
+  EXPECT_TRUE(s.episodes[0].failed);
+  EXPECT_FALSE(s.episodes[1].failed);
+  EXPECT_EQ(s.episodes[1].task_id, 1);
+  EXPECT_EQ(s.episodes[1].length(), 5u);
+  EXPECT_FLOAT_EQ(s.episodes[1].at(3, 0), 2.5f);
+  EXPECT_EQ(s.episodes[1].calib, (std::vector<uint8_t>{1, 1, 0, 0, 0}));
+  RolloutStreamOptions o;
+  o.dataset = "baselines/pre_velocity";  // (T, 2, 3) -> F = 6, calibration from the GUARD stream
+  const auto b = read_rollout_stream(path, o);
+  EXPECT_EQ(b.n_features(), 6);
+  EXPECT_FLOAT_EQ(b.episodes[1].at(0, 5), 0.25f);
+  EXPECT_EQ(b.episodes[0].calib, (std::vector<uint8_t>{1, 1, 0, 0}));
+  o.dataset = "guard/none";
+  try {
+    read_rollout_stream(path, o);
+    FAIL();
+  } catch (const std::exception& e) {
+    EXPECT_NE(std::string(e.what()).find("episode 'ep_00000', field guard/none: missing"), std::string::npos) << e.what();
+  }
+  o.skip_incomplete = false;
+  o.dataset = "guard/kv_top_10/features";
+  EXPECT_THROW(read_rollout_stream(path, o), std::runtime_error);
+}
+
+}  // namespace
+}  // namespace guard

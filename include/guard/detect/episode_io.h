@@ -26,4 +26,17 @@ void write_episode_set(const std::string& path, const EpisodeSet& set);
 // field (missing, wrong dtype/shape, incomplete group, count mismatch, invalid values).
 EpisodeSet read_episode_set(const std::string& path, const EpisodeReadOptions& options = {});
 
+// Which stream of a rollout file (docs/rollout.md, format "guard-rollouts") becomes an episode set.
+struct RolloutStreamOptions {
+  std::string dataset = "guard/kv_top_10/features";        // per-episode (T, ...) dataset; trailing dims flatten into F
+  std::string calib_dataset = "guard/kv_top_10/features";  // where c_t is read ("" = no calibration flags)
+  int calib_column = 5;                                    // column of c_t in calib_dataset
+  bool skip_incomplete = true;                             // groups without the commit marker are skipped
+};
+
+// Reads one recorded stream of every episode of a rollout file as an episode set: id = group
+// name, task_id, failed = !success, x = the dataset (float32 or float64, as float32), c_t from
+// calib_dataset. Errors name the file, the episode and the field.
+EpisodeSet read_rollout_stream(const std::string& path, const RolloutStreamOptions& options = {});
+
 }  // namespace guard

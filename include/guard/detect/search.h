@@ -71,6 +71,8 @@ struct TrialResult {
   double best_val_loss = 0;  // validation loss at the kept epoch (NaN without validation)
   int epochs = 0;            // epochs run
   double seconds = 0.0;      // training + scoring time
+  std::size_t n_no_lse_failures = 0;  // training failures without an LSE (targets.no_lse applied)
+  std::size_t n_short_episodes = 0;   // training episodes shorter than the window
   std::string error;         // non-empty when the trial failed (it is skipped, not fatal)
 };
 
