@@ -1,0 +1,204 @@
+// GUARD's detector (guard/detect) behind FailureScorer.
+#include "guard/baselines/guard_scorer.h"
+
+#include <fstream>
+#include <limits>
+#include <stdexcept>
+
+#include "guard/detect/scoring.h"
+#include "json_util.h"
+
+namespace guard::baselines {
+
+std::vector<std::string> GuardScorerConfig::problems() const {
+  std::vector<std::string> p;
+  if (stream.empty()) p.push_back("stream must be named");
+  ClassifierConfig m = model;
+  m.n_features = std::max(m.n_features, 1);
+  for (auto& q : m.problems()) p.push_back("model: " + q);
+  for (auto& q : conformal.problems()) p.push_back("conformal: " + q);
+  if (!(alpha > 0.0 && alpha < 1.0)) p.push_back("alpha must be in (0, 1)");
+  return p;
+}
+
+nlohmann::json to_json(const GuardScorerConfig& c) {
+  return {{"stream", c.stream},
+          {"type", to_string(c.model.type)},
+          {"hidden", c.model.hidden},
+          {"layers", c.model.layers},
+          {"dropout", c.model.dropout},
+          {"lr", c.train.lr},
+          {"weight_decay", c.train.weight_decay},
+          {"batch_size", c.train.batch_size},
+          {"max_epochs", c.train.max_epochs},
+          {"patience", c.train.patience},
+          {"val_fraction", c.train.val_fraction},
+          {"window", c.train.window.length},
+          {"per_episode", c.train.window.per_episode},
+          {"seed", c.train.seed},
+          {"alpha", c.alpha},
+          {"grid_points", c.conformal.grid_points},
+          {"horizon", c.horizon},
+          {"calibration_index", c.layout.calibration_index},
+          {"lse_index", c.layout.lse_index}};
+}
+
+GuardScorerConfig guard_config_from_json(const nlohmann::json& j, GuardScorerConfig c) {
+  detail::JsonReader rd(j, "guard");
+  std::string type = to_string(c.model.type);
+  rd.get("stream", c.stream);
+  rd.get("type", type);
+  rd.get("hidden", c.model.hidden);
+  rd.get("layers", c.model.layers);
+  rd.get("dropout", c.model.dropout);
+  rd.get("lr", c.train.lr);
+  rd.get("weight_decay", c.train.weight_decay);
+  rd.get("batch_size", c.train.batch_size);
+  rd.get("max_epochs", c.train.max_epochs);
+  rd.get("patience", c.train.patience);
+  rd.get("val_fraction", c.train.val_fraction);
+  rd.get("window", c.train.window.length);
+  rd.get("per_episode", c.train.window.per_episode);
+  rd.get("seed", c.train.seed);
+  rd.get("alpha", c.alpha);
+  rd.get("grid_points", c.conformal.grid_points);
+  rd.get("horizon", c.horizon);
+  rd.get("calibration_index", c.layout.calibration_index);
+  rd.get("lse_index", c.layout.lse_index);
+  c.train.targets.lse_index = c.layout.lse_index;
+  std::vector<std::string> extra;
+  try {
+    c.model.type = parse_classifier_type(type);
+  } catch (const std::exception& e) {
+    extra.push_back(e.what());
+  }
+  for (auto& p : c.problems()) extra.push_back(p);
+  rd.finish(extra);
+  return c;
+}
+
+GuardScorer::GuardScorer(const GuardScorerConfig& cfg) : cfg_(cfg) {
+  detail::throw_problems("guard", cfg_.problems());
+  thr_.rule = ThresholdRule::kMethod;
+}
+
+GuardScorer::GuardScorer(const Detector& detector, const GuardScorerConfig& cfg)
+    : cfg_(cfg), det_(std::make_shared<Detector>(detector)) {
+  thr_.rule = ThresholdRule::kMethod;
+  cfg_.alpha = detector.alpha();
+  cfg_.layout = detector.layout();
+  cfg_.train.window = detector.window();
+}
+
+Episode GuardScorer::to_episode(const RolloutFeatures& r) const {
+  const auto& s = r.stream(cfg_.stream);
+  if (s.step_shape.size() != 1)
+    throw std::invalid_argument("guard: rollout " + r.id + ": stream \"" + cfg_.stream + "\" must be (T, F)");
+  Episode ep;
+  ep.id = r.id;
+  ep.task_id = r.task_id;
+  ep.failed = r.failed;
+  ep.n_features = static_cast<int>(s.step_shape[0]);
+  ep.x = s.data;
+  if (!r.calib.empty()) ep.calib = r.calib;
+  else if (cfg_.layout.calibration_index >= 0 && cfg_.layout.calibration_index < ep.n_features)
+    calibration_from_feature(ep, cfg_.layout.calibration_index);
+  else ep.calib.assign(ep.length(), 0);
+  return ep;
+}
+
+void GuardScorer::fit(const RolloutSet& set, const std::vector<std::size_t>& train) {
+  require_streams(set, train, {cfg_.stream}, "guard");
+  det_.reset();
+  EpisodeSet eps;
+  std::vector<std::size_t> idx;
+  for (auto i : train) {
+    eps.episodes.push_back(to_episode(set.rollouts[i]));
+    idx.push_back(idx.size());
+  }
+  ClassifierConfig m = cfg_.model;
+  m.n_features = eps.n_features();
+  cfg_.model.n_features = m.n_features;
+  trained_ = std::make_shared<TrainedClassifier>(train_classifier(eps, idx, m, cfg_.train));
+}
+
+void GuardScorer::calibrate(const RolloutSet& set, const std::vector<std::size_t>& calib) {
+  if (!trained_) throw std::logic_error("guard: calibrate() before fit()");
+  std::vector<ScoreCurve> curves;
+  std::size_t n_fail = 0, horizon = 0;
+  for (auto i : calib) {
+    const auto& r = set.rollouts.at(i);
+    if (r.failed) {
+      ++n_fail;
+      continue;
+    }
+    const Episode ep = to_episode(r);
+    ScoreCurve c;
+    c.q = dense_scores(trained_->model, trained_->normalizer, cfg_.train.window.length, ep).q;
+    c.t0 = post_calibration_start(ep);
+    horizon = std::max(horizon, ep.length());
+    curves.push_back(std::move(c));
+  }
+  auto band = FunctionalConformalBand::fit(curves, cfg_.conformal);
+  det_ = std::make_shared<Detector>(trained_->model, trained_->normalizer, cfg_.train.window, cfg_.layout, band,
+                                    cfg_.alpha, cfg_.horizon > 0 ? cfg_.horizon : horizon);
+  n_calib_failures_ = n_fail;
+}
+
+std::vector<double> GuardScorer::step_scores(const RolloutFeatures& r) const {
+  const Episode ep = to_episode(r);
+  if (det_) return det_->dense_scores(ep).q;
+  if (!trained_) throw std::logic_error("guard: step_scores() before fit()");
+  return dense_scores(trained_->model, trained_->normalizer, cfg_.train.window.length, ep).q;
+}
+
+double GuardScorer::episode_score(const RolloutFeatures& r) const {
+  const Episode ep = to_episode(r);
+  if (det_) return det_->episode_score(ep);
+  if (!trained_) throw std::logic_error("guard: episode_score() before fit()");
+  return guard::episode_score(trained_->model, trained_->normalizer, cfg_.train.window, ep);
+}
+
+double GuardScorer::threshold(std::size_t t) const {
+  if (!det_) return std::numeric_limits<double>::quiet_NaN();
+  // the band lives on normalised time: u = t / (horizon - 1) with the detector's horizon
+  const std::size_t h = det_->horizon();
+  const double u = h > 1 ? static_cast<double>(t) / static_cast<double>(h - 1) : 0.0;
+  return det_->band().threshold(u, det_->alpha());
+}
+
+AlarmResult GuardScorer::alarm(const RolloutFeatures& r) const {
+  if (!det_) throw std::logic_error("guard: alarm() before calibrate()");
+  return det_->alarm(to_episode(r));
+}
+
+void GuardScorer::save(const std::string& prefix) const {
+  if (!det_) throw std::logic_error("guard: save() needs a calibrated detector (call calibrate() first)");
+  det_->save(prefix + ".detector");
+  nlohmann::json root = {{"format", "guard.baselines.scorer"},
+                         {"version", 1},
+                         {"method", method()},
+                         {"config", config()},
+                         {"state", {{"detector_suffix", ".detector"}}},
+                         {"calibration", {{"calibrated", true}}},
+                         {"n_calibration_failures_ignored", n_calib_failures_}};
+  const std::string path = prefix + ".json";
+  std::ofstream f(path);
+  if (!f) throw std::runtime_error(path + ": cannot open for writing");
+  f << root.dump(1) << "\n";
+  if (!f) throw std::runtime_error(path + ": write failed");
+}
+
+void GuardScorer::save_state(nlohmann::json& state, std::map<std::string, io::StTensor>&) const {
+  state = {{"detector_suffix", ".detector"}};
+}
+
+void GuardScorer::load_state(const nlohmann::json& state, const io::Safetensors&, const std::string& where) {
+  const std::string suffix = state.at("detector_suffix").get<std::string>();
+  if (where.size() < 5 || where.substr(where.size() - 5) != ".json")
+    throw std::runtime_error(where + ": expected a .json scorer file");
+  det_ = std::make_shared<Detector>(Detector::load(where.substr(0, where.size() - 5) + suffix));
+  cfg_.model.n_features = det_->n_features();
+}
+
+}  // namespace guard::baselines
