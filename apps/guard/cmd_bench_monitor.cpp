@@ -9,6 +9,7 @@
 #include <algorithm>
 #include <chrono>
 #include <cstdio>
+#include <fstream>
 #include <memory>
 #include <nlohmann/json.hpp>
 #include <numeric>
@@ -107,6 +108,14 @@ nlohmann::json bench_one(const guard::ClassifierConfig& mc, int window, const Op
   return j;
 }
 
+// 1-minute load average (other processes inflate the latency tail on a shared machine).
+double load_average() {
+  std::ifstream in("/proc/loadavg");
+  double l = -1.0;
+  in >> l;
+  return l;
+}
+
 void run(const Options& o) {
   at::set_num_threads(o.threads);
   std::vector<std::pair<guard::ClassifierConfig, int>> configs;
@@ -132,6 +141,7 @@ void run(const Options& o) {
   nlohmann::json runs = nlohmann::json::array();
   for (const auto& [mc, w] : configs) runs.push_back(bench_one(mc, w, o));
   nlohmann::json out = {{"benchmark", "monitor_step"},
+                        {"loadavg_1min", load_average()},
                         {"threads", at::get_num_threads()},
                         {"episodes", o.episodes},
                         {"steps_per_episode", o.steps},
