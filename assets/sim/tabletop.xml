@@ -35,7 +35,10 @@
   <worldbody>
     <light name="sun" directional="true" pos="0.3 -0.6 1.5" dir="-0.2 0.35 -1" diffuse="0.55 0.55 0.55" specular="0.1 0.1 0.1" castshadow="false"/>
     <geom name="floor" class="static" type="plane" pos="0 0 -0.75" size="6 6 0.1" rgba="0.42 0.44 0.47 1"/>
-    <geom name="table" class="static" type="box" pos="0 0.02 -0.025" size="0.40 0.32 0.025" rgba="0.72 0.58 0.42 1"/>
+    <!-- The table top collides as a plane (MuJoCo 2.2's box-box test gives spurious deep
+         contacts between a small cube and a large box); the slab below is visual only. -->
+    <geom name="table" class="static" type="plane" pos="0 0.02 0" size="0.40 0.32 0.02" rgba="0.72 0.58 0.42 1"/>
+    <geom name="table_body" class="visual" type="box" pos="0 0.02 -0.0255" size="0.40 0.32 0.025" rgba="0.72 0.58 0.42 1"/>
     <geom name="leg1" class="visual" type="box" pos="-0.37 -0.27 -0.39" size="0.02 0.02 0.34" rgba="0.35 0.27 0.2 1"/>
     <geom name="leg2" class="visual" type="box" pos="0.37 -0.27 -0.39" size="0.02 0.02 0.34" rgba="0.35 0.27 0.2 1"/>
     <geom name="leg3" class="visual" type="box" pos="-0.37 0.31 -0.39" size="0.02 0.02 0.34" rgba="0.35 0.27 0.2 1"/>

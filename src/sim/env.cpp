@@ -99,7 +99,7 @@ struct Env::Impl {
   int ee_body = -1, ee_mocap = -1, tcp_site = -1;
   int ee_qpos[3]{}, ee_dof[3]{};
   int finger_qpos[2]{}, finger_dof[2]{}, finger_geom[2]{}, finger_act[2]{};
-  int drawer_body = -1, drawer_qpos = -1, button_qpos = -1, handle_geom = -1, table_geom = -1;
+  int drawer_body = -1, drawer_qpos = -1, button_qpos = -1, handle_geom = -1, table_geom = -1, table_body_geom = -1;
   int cam_agent = -1, cam_wrist = -1;
   mjtNum ee_home[3]{}, tcp_offset[3]{};
 
@@ -168,6 +168,7 @@ struct Env::Impl {
     joint("button", &button_qpos, nullptr);
     handle_geom = need(mjOBJ_GEOM, "drawer_handle", "geom", &missing);
     table_geom = need(mjOBJ_GEOM, "table", "geom", &missing);
+    table_body_geom = mj_name2id(m, mjOBJ_GEOM, "table_body");  // optional visual slab
     cam_agent = need(mjOBJ_CAMERA, "agentview", "camera", &missing);
     cam_wrist = need(mjOBJ_CAMERA, "eye_in_hand", "camera", &missing);
     if (!missing.empty()) {
@@ -206,9 +207,10 @@ struct Env::Impl {
       for (auto& c : table_shift) c = static_cast<float>(rng.uniform(-cj, cj));
       for (int g = 0; g < m->ngeom; ++g) {
         const int b = m->geom_bodyid[g];
-        const bool jitter = g == table_geom || (b != 0 && b != ee_body && m->body_parentid[b] != ee_body);
+        const bool table = g == table_geom || g == table_body_geom;
+        const bool jitter = table || (b != 0 && b != ee_body && m->body_parentid[b] != ee_body);
         if (!jitter) continue;
-        const auto& sh = g == table_geom ? table_shift : body_shift[static_cast<std::size_t>(b)];
+        const auto& sh = table ? table_shift : body_shift[static_cast<std::size_t>(b)];
         for (int c = 0; c < 3; ++c) m->geom_rgba[4 * g + c] = static_cast<float>(clampd(m->geom_rgba[4 * g + c] + sh[c], 0, 1));
       }
     }
@@ -387,8 +389,7 @@ struct Env::Impl {
       o.height = o.width = n;
       o.agentview_rgb.resize(static_cast<std::size_t>(n) * n * 3);
       o.eye_in_hand_rgb.resize(static_cast<std::size_t>(n) * n * 3);
-      renderer->render(m, d, cam_agent, n, o.agentview_rgb.data());
-      renderer->render(m, d, cam_wrist, n, o.eye_in_hand_rgb.data());
+      renderer->render_pair(m, d, cam_agent, cam_wrist, n, o.agentview_rgb.data(), o.eye_in_hand_rgb.data());
     }
     return o;
   }

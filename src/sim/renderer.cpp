@@ -155,13 +155,7 @@ Renderer::~Renderer() {
 
 void Renderer::make_current() { gl_->make_current(); }
 
-void Renderer::render(const mjModel* m, mjData* d, int cam_id, int size, std::uint8_t* out) {
-  if (size < 1 || size > max_size_)
-    throw SimError("renderer: size " + std::to_string(size) + " exceeds the buffer " + std::to_string(max_size_));
-  make_current();
-  mjr_setBuffer(mjFB_OFFSCREEN, &con_);
-  cam_.fixedcamid = cam_id;
-  mjv_updateScene(m, d, &opt_, nullptr, &cam_, mjCAT_ALL, &scn_);
+void Renderer::draw(int size, std::uint8_t* out) {
   scn_.flags[mjRND_SHADOW] = 0;
   scn_.flags[mjRND_REFLECTION] = 0;
   scn_.flags[mjRND_SKYBOX] = 0;
@@ -172,6 +166,24 @@ void Renderer::render(const mjModel* m, mjData* d, int cam_id, int size, std::ui
   mjr_readPixels(flip_.data(), nullptr, viewport, &con_);
   for (int r = 0; r < size; ++r)
     std::memcpy(out + static_cast<std::size_t>(r) * row, flip_.data() + static_cast<std::size_t>(size - 1 - r) * row, row);
+}
+
+void Renderer::render(const mjModel* m, mjData* d, int cam_id, int size, std::uint8_t* out) {
+  if (size < 1 || size > max_size_)
+    throw SimError("renderer: size " + std::to_string(size) + " exceeds the buffer " + std::to_string(max_size_));
+  make_current();
+  mjr_setBuffer(mjFB_OFFSCREEN, &con_);
+  cam_.fixedcamid = cam_id;
+  mjv_updateScene(m, d, &opt_, nullptr, &cam_, mjCAT_ALL, &scn_);
+  draw(size, out);
+}
+
+void Renderer::render_pair(const mjModel* m, mjData* d, int cam_a, int cam_b, int size, std::uint8_t* out_a,
+                           std::uint8_t* out_b) {
+  render(m, d, cam_a, size, out_a);
+  cam_.fixedcamid = cam_b;
+  mjv_updateCamera(m, d, &cam_, &scn_);
+  draw(size, out_b);
 }
 
 }  // namespace detail

@@ -24,9 +24,15 @@ class Renderer {
   // Renders camera cam_id at size x size into out (size*size*3 bytes, RGB,
   // top row first).
   void render(const mjModel* m, mjData* d, int cam_id, int size, std::uint8_t* out);
+  // Renders two cameras of the same state, building the scene's geometry once
+  // (only the camera is recomputed for the second view).
+  void render_pair(const mjModel* m, mjData* d, int cam_a, int cam_b, int size, std::uint8_t* out_a,
+                   std::uint8_t* out_b);
 
  private:
   void make_current();
+  // Draws the current scene into out (size*size*3, top row first).
+  void draw(int size, std::uint8_t* out);
   struct Gl;
   std::unique_ptr<Gl> gl_;
   mjvScene scn_;

@@ -231,3 +231,36 @@ TEST(Env, FatalMujocoErrorsThrowInsteadOfWaitingOnStdin) {
   env.step({0, 0, 0, 0});
   EXPECT_EQ(env.steps(), 1);
 }
+
+// Observations render both cameras from one scene update; rendering each
+// camera on its own (a second code path) gives the same pixels.
+TEST(Env, PairedRenderingMatchesSeparateRendering) {
+  for (int size : {64, 96}) {
+    Env env = make_env("basket_two_cubes", true, size);
+    Observation o = env.reset(4);
+    for (int i = 0; i < 5; ++i) o = env.step({0.3f, 0.2f, -0.5f, 0.f});
+    EXPECT_EQ(env.render_camera("agentview", size), o.agentview_rgb);
+    EXPECT_EQ(env.render_camera("eye_in_hand", size), o.eye_in_hand_rgb);
+    EXPECT_EQ(o.agentview_rgb.size(), static_cast<std::size_t>(size * size * 3));
+  }
+}
+
+// Regression: every reset starts without deep interpenetration (MuJoCo 2.2's
+// box-box test once gave cube-table contacts 0.5 m deep, ejecting cubes).
+TEST(Env, ResetsStartWithoutDeepContacts) {
+  for (const auto& id : task_ids()) {
+    Env env = make_env(id, false);
+    for (std::uint64_t seed = 0; seed < 60; ++seed) {
+      env.reset(seed);
+      const auto* m = static_cast<const mjModel*>(env.raw_model());
+      const auto* d = static_cast<const mjData*>(env.raw_data());
+      for (int i = 0; i < d->ncon; ++i)
+        ASSERT_GT(d->contact[i].dist, -0.003) << id << " seed " << seed << ": " << mj_id2name(m, mjOBJ_GEOM, d->contact[i].geom1)
+                                              << " - " << mj_id2name(m, mjOBJ_GEOM, d->contact[i].geom2);
+      // and objects at rest stay on the table for a step
+      env.step({0, 0, 0, -1});
+      for (std::size_t o = 0; o < kNumObjects; ++o)
+        if (env.initial_state().object_active[o]) ASSERT_LT(env.world_state().objects[o].pos[2], 0.05) << id << " seed " << seed;
+    }
+  }
+}
