@@ -7,6 +7,7 @@
 #include <ATen/Parallel.h>
 
 #include <chrono>
+#include <ctime>
 #include <cstdio>
 #include <memory>
 #include <nlohmann/json.hpp>
@@ -33,6 +34,13 @@ struct Options {
 
 double seconds_since(std::chrono::steady_clock::time_point a) {
   return std::chrono::duration<double>(std::chrono::steady_clock::now() - a).count();
+}
+
+// CPU seconds of this process (all threads): robust to other jobs sharing the machine.
+double cpu_seconds() {
+  timespec ts{};
+  clock_gettime(CLOCK_PROCESS_CPUTIME_ID, &ts);
+  return static_cast<double>(ts.tv_sec) + 1e-9 * static_cast<double>(ts.tv_nsec);
 }
 
 std::vector<std::size_t> span(std::size_t a, std::size_t b) {
@@ -72,8 +80,9 @@ void run(const Options& o) {
   sc.pool_pre_velocity = true;  // (K, W), as guard rollout records it
   sc.seed = o.seed;
   auto t0 = std::chrono::steady_clock::now();
+  const double g0 = cpu_seconds();
   const auto set = guard::baselines::make_synthetic_rollouts(sc);
-  const double gen_s = seconds_since(t0);
+  const double gen_s = seconds_since(t0), gen_cpu = cpu_seconds() - g0;
   const std::size_t n = set.size(), n_train = n * 6 / 10, n_cal = n * 2 / 10;
   const auto train = span(0, n_train), calib = span(n_train, n_train + n_cal), test = span(n_train + n_cal, n);
   std::size_t test_steps = 0, train_steps = 0;
@@ -107,18 +116,23 @@ void run(const Options& o) {
                         {"epochs_cap", o.epochs_cap},
                         {"rnd_width_div", o.rnd_width_div},
                         {"generate_s", gen_s},
+                        {"generate_cpu_s", gen_cpu},
+                        {"note", "wall seconds (_s) share the machine with other jobs; _cpu_s is this process's CPU time"},
                         {"methods", nlohmann::json::array()}};
   for (const auto& m : methods) {
     auto s = guard::baselines::make_scorer(m, bench_config(m, o));
     t0 = std::chrono::steady_clock::now();
+    double c0 = cpu_seconds();
     s->fit(set, train);
-    const double fit_s = seconds_since(t0);
+    const double fit_s = seconds_since(t0), fit_cpu = cpu_seconds() - c0;
     t0 = std::chrono::steady_clock::now();
+    c0 = cpu_seconds();
     s->calibrate(set, calib);
-    const double cal_s = seconds_since(t0);
+    const double cal_s = seconds_since(t0), cal_cpu = cpu_seconds() - c0;
     t0 = std::chrono::steady_clock::now();
+    c0 = cpu_seconds();
     const auto ev = guard::baselines::evaluate_scorer(*s, set, test);
-    const double score_s = seconds_since(t0);
+    const double score_s = seconds_since(t0), score_cpu = cpu_seconds() - c0;
     const auto cfg = s->config();
     int epochs = 0;
     for (const char* k : {"epochs", "max_epochs"})
@@ -129,15 +143,23 @@ void run(const Options& o) {
                         {"calibrate_s", cal_s},
                         {"score_s", score_s},
                         {"score_us_per_step", 1e6 * score_s / static_cast<double>(test_steps)},
+                        {"fit_cpu_s", fit_cpu},
+                        {"calibrate_cpu_s", cal_cpu},
+                        {"score_cpu_s", score_cpu},
+                        {"score_cpu_us_per_step", 1e6 * score_cpu / static_cast<double>(test_steps)},
                         {"roc_auc", ev.roc_auc},
                         {"tpr", ev.tpr},
                         {"tnr", ev.tnr},
                         {"mean_detection_time", ev.mean_detection_time}};
-    if (epochs > 0) r["fit_s_per_epoch_upper_bound"] = fit_s / epochs;
+    if (epochs > 0) {
+      r["epochs"] = epochs;
+      r["fit_cpu_s_per_epoch_upper_bound"] = fit_cpu / epochs;  // includes set-up; early stopping may end sooner
+    }
     out["methods"].push_back(r);
     if (!o.json)
-      std::fprintf(stderr, "%-14s fit %8.2f s  calibrate %6.2f s  score %6.2f s (%7.1f us/step)  AUC %.3f\n", m.c_str(),
-                   fit_s, cal_s, score_s, 1e6 * score_s / static_cast<double>(test_steps), ev.roc_auc);
+      std::fprintf(stderr, "%-14s fit %8.2f s  calibrate %6.2f s  score %6.2f s (%7.1f us/step)  [cpu %.2f/%.2f/%.2f s]  AUC %.3f\n",
+                   m.c_str(), fit_s, cal_s, score_s, 1e6 * score_s / static_cast<double>(test_steps), fit_cpu, cal_cpu,
+                   score_cpu, ev.roc_auc);
   }
   if (o.json) std::printf("%s\n", out.dump(1).c_str());
   else std::printf("%s\n", out.dump().c_str());

@@ -315,7 +315,25 @@ void EmbeddingScorer::fit(const RolloutSet& set, const std::vector<std::size_t>&
       m.rows.clear();
     }
   }
+  if (kind_ == EmbeddingMethod::kKnn) prepare_knn();
   fitted_ = true;
+}
+
+void EmbeddingScorer::prepare_knn() {
+  for (auto& m : cls_) {
+    const std::size_t D = static_cast<std::size_t>(dim_), n = m.rows.size() / D;
+    m.rows_d.assign(m.rows.begin(), m.rows.end());
+    m.sq_norm.assign(n, 0.0);
+    for (std::size_t i = 0; i < n; ++i) {
+      double s2 = 0.0;
+      for (std::size_t j = 0; j < D; ++j) s2 += m.rows_d[i * D + j] * m.rows_d[i * D + j];
+      if (cfg_.metric == KnnMetric::kCosine) {
+        const double nrm = std::max(std::sqrt(s2), 1e-12);
+        for (std::size_t j = 0; j < D; ++j) m.rows_d[i * D + j] /= nrm;
+      }
+      m.sq_norm[i] = s2;
+    }
+  }
 }
 
 double EmbeddingScorer::distance(const float* x, bool failed) const {
@@ -342,20 +360,19 @@ double EmbeddingScorer::distance(const float* x, bool failed) const {
 
 namespace {
 
-// Batched k-NN (T queries vs N rows): mean of the k smallest distances per query.
-std::vector<double> knn_batch(const std::vector<float>& queries, const std::vector<float>& refs, int D, int k,
-                              KnnMetric metric) {
+// Batched k-NN (T queries vs N rows, rows prepared in double): mean of the k smallest distances.
+std::vector<double> knn_batch(const std::vector<float>& queries, const std::vector<double>& rows_d,
+                              const std::vector<double>& sq_norm, int D, int k, KnnMetric metric) {
   torch::NoGradGuard g;
-  const int64_t T = static_cast<int64_t>(queries.size()) / D, N = static_cast<int64_t>(refs.size()) / D;
+  const int64_t T = static_cast<int64_t>(queries.size()) / D, N = static_cast<int64_t>(sq_norm.size());
   auto Q = torch::from_blob(const_cast<float*>(queries.data()), {T, D}, torch::kFloat32).to(torch::kFloat64);
-  auto R = torch::from_blob(const_cast<float*>(refs.data()), {N, D}, torch::kFloat32).to(torch::kFloat64);
+  auto R = torch::from_blob(const_cast<double*>(rows_d.data()), {N, D}, torch::kFloat64);
   torch::Tensor dist;  // (T, N)
   if (metric == KnnMetric::kEuclidean) {
-    auto q2 = (Q * Q).sum(1, true), r2 = (R * R).sum(1).unsqueeze(0);
-    dist = (q2 + r2 - 2.0 * Q.mm(R.t())).clamp_min(0.0).sqrt();
+    auto r2 = torch::from_blob(const_cast<double*>(sq_norm.data()), {1, N}, torch::kFloat64);
+    dist = ((Q * Q).sum(1, true) + r2 - 2.0 * Q.mm(R.t())).clamp_min(0.0).sqrt();
   } else {
-    auto qn = Q / Q.norm(2, 1, true).clamp_min(1e-12), rn = R / R.norm(2, 1, true).clamp_min(1e-12);
-    dist = 1.0 - qn.mm(rn.t());
+    dist = 1.0 - (Q / Q.norm(2, 1, true).clamp_min(1e-12)).mm(R.t());
   }
   const int64_t kk = std::min<int64_t>(k, N);
   auto top = std::get<0>(dist.topk(kk, 1, /*largest=*/false)).mean(1).contiguous();
@@ -403,7 +420,7 @@ std::vector<double> EmbeddingScorer::step_scores(const RolloutFeatures& r) const
   for (int c = 0; c < (cfg_.two_sided ? 2 : 1); ++c) {
     std::vector<double> d(T);
     // batched paths (row t uses only step t); distance() is the per-step reference
-    if (kind_ == EmbeddingMethod::kKnn) d = knn_batch(s.data, cls_[c].rows, dim_, cfg_.k, cfg_.metric);
+    if (kind_ == EmbeddingMethod::kKnn) d = knn_batch(s.data, cls_[c].rows_d, cls_[c].sq_norm, dim_, cfg_.k, cfg_.metric);
     else if (kind_ == EmbeddingMethod::kMahalanobis) d = mahalanobis_batch(s.data, cls_[c].gauss, dim_);
     else d = pca_kmeans_batch(s.data, cls_[c].pca, cls_[c].centroids, dim_);
     for (std::size_t t = 0; t < T; ++t) out[t] += c == 0 ? d[t] : -d[t];
@@ -456,6 +473,7 @@ void EmbeddingScorer::load_state(const nlohmann::json& state, const io::Safetens
       m.centroids = detail::st_doubles(detail::st_get(arrays, p + ".centroids", where));
     }
   }
+  if (kind_ == EmbeddingMethod::kKnn) prepare_knn();
   fitted_ = true;
 }
 

@@ -98,11 +98,15 @@ class EmbeddingScorer : public FailureScorer {
  private:
   struct ClassModel {
     std::vector<float> rows;   // (N, D) kept features (k-NN)
+    std::vector<double> rows_d;  // (N, D) the same in double, unit-normalised for cosine (batched path)
+    std::vector<double> sq_norm; // (N,) squared norms of rows_d
     GaussianModel gauss;       // Mahalanobis
     PcaModel pca;              // PCA-KMeans
     std::vector<double> centroids;  // (k', pca.dim)
     bool present = false;
   };
+  // Fills rows_d / sq_norm of the k-NN class models from rows.
+  void prepare_knn();
   EmbeddingMethod kind_;
   EmbeddingScorerConfig cfg_;
   int dim_ = 0;
