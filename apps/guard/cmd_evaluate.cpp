@@ -1,0 +1,80 @@
+// guard evaluate: the comparison on a monitored-rollout file: results.json,
+// report.md and the figures.
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <memory>
+#include <nlohmann/json.hpp>
+#include <string>
+
+#include "command.h"
+#include "guard/eval/figures.h"
+#include "guard/eval/protocol.h"
+#include "guard/eval/report.h"
+#include "guard/eval/rollout_dataset.h"
+
+namespace {
+
+struct Options {
+  std::string rollouts;
+  std::string out = "guard_eval";
+  std::string overhead;  // optional JSON from guard bench overhead
+  std::uint64_t seed = 0;
+  std::size_t budget = 6, guard_budget = 6;
+  std::vector<std::string> methods;
+  bool quick = false, no_ablations = false, no_figures = false;
+};
+
+void run(const Options& o) {
+  namespace fs = std::filesystem;
+  fs::create_directories(o.out);
+  auto data = guard::eval::read_rollout_dataset(o.rollouts);
+  guard::eval::EvalConfig cfg;
+  cfg.splits.seed = o.seed;
+  cfg.budget = o.budget;
+  cfg.guard_budget = o.guard_budget;
+  cfg.methods = o.methods;
+  cfg.table2 = cfg.embedding_target = cfg.leave_one_out = !o.no_ablations;
+  if (o.quick) {
+    // Capped training for a short run (recorded under protocol.overrides).
+    cfg.guard_train.max_epochs = 20;
+    cfg.overrides = {{"safe_lstm", {{"epochs", 100}}}, {"safe_mlp", {{"epochs", 100}}}, {"logpzo", {{"epochs", 50}}},
+                     {"fiper", {{"max_epochs", 30}, {"target_hidden", {256, 256}}, {"predictor_hidden", {256, 256, 256}}, {"rnd_out", 64}}}};
+  }
+  cfg.log = [](const std::string& s) { std::fprintf(stderr, "guard evaluate: %s\n", s.c_str()); };
+  std::fprintf(stderr, "guard evaluate: %zu rollouts from %s\n", data.set.size(), o.rollouts.c_str());
+  auto results = guard::eval::run_protocol(data, cfg);
+  if (!o.overhead.empty()) {
+    std::ifstream f(o.overhead);
+    if (!f) throw std::runtime_error(o.overhead + ": cannot read the overhead JSON");
+    results["overhead"] = nlohmann::json::parse(f);
+  }
+  std::ofstream(fs::path(o.out) / "results.json") << results.dump(2) << "\n";
+  std::ofstream(fs::path(o.out) / "report.md") << guard::eval::render_report(results);
+  if (!o.no_figures) {
+    for (const auto& p : guard::eval::render_figures(results, data, (fs::path(o.out) / "figures").string()))
+      std::fprintf(stderr, "guard evaluate: wrote %s\n", p.c_str());
+  }
+  std::printf("%s\n%s", guard::eval::render_table1(results).c_str(), guard::eval::render_online_summary(results).c_str());
+  std::fprintf(stderr, "guard evaluate: wrote %s/results.json and %s/report.md\n", o.out.c_str(), o.out.c_str());
+}
+
+void setup(CLI::App& root) {
+  auto o = std::make_shared<Options>();
+  auto* cmd = root.add_subcommand("evaluate", "Compare GUARD with the baselines on a rollout file (task-held-out splits)");
+  cmd->add_option("--rollouts", o->rollouts, "Monitored rollouts (guard rollout --out)")->required()->check(CLI::ExistingFile);
+  cmd->add_option("--out", o->out, "Output folder (results.json, report.md, figures/)");
+  cmd->add_option("--seed", o->seed, "Seed of the splits and the searches");
+  cmd->add_option("--budget", o->budget, "Configurations tried per baseline");
+  cmd->add_option("--guard-budget", o->guard_budget, "GUARD configurations tried");
+  cmd->add_option("--methods", o->methods, "Only these methods (default: all)")->delimiter(',');
+  cmd->add_option("--overhead", o->overhead, "JSON of guard bench overhead to include in the report");
+  cmd->add_flag("--quick", o->quick, "Cap training epochs (reduced budget, recorded in results.json)");
+  cmd->add_flag("--no-ablations", o->no_ablations, "Skip Table 2, leave-one-feature-out and the embedding target");
+  cmd->add_flag("--no-figures", o->no_figures, "Do not draw the PNG figures");
+  cmd->callback([o] { run(*o); });
+}
+
+GUARD_REGISTER_COMMAND(setup);
+
+}  // namespace

@@ -1,0 +1,25 @@
+// report.md and the figures from results.json (run_protocol's output).
+#pragma once
+
+#include <nlohmann/json.hpp>
+#include <string>
+#include <vector>
+
+namespace guard::eval {
+
+// Display names of the methods, in the paper's table order.
+std::string method_display_name(const std::string& method);
+
+// The Markdown report: Table 1 (seen/unseen ROC-AUC, best bold, second
+// underlined, averages), online detection at each alpha and the baselines'
+// own thresholds, Table 2, leave-one-feature-out, KV vs embedding target,
+// the alpha sweep, the overhead table (when results has "overhead") and the
+// policy's per-task success.
+std::string render_report(const nlohmann::json& results);
+
+// Table 1 alone, as printed by guard evaluate / guard demo.
+std::string render_table1(const nlohmann::json& results);
+// The online-detection summary alone.
+std::string render_online_summary(const nlohmann::json& results);
+
+}  // namespace guard::eval

@@ -1,0 +1,34 @@
+// Reads a monitored-rollout file (guard rollout, docs/rollout.md) into the
+// streams every detector consumes: one baselines::RolloutSet whose rollouts
+// carry the baselines' inputs and GUARD's stream of every probe variant.
+#pragma once
+
+#include <string>
+#include <vector>
+
+#include "guard/baselines/rollout_features.h"
+
+namespace guard::eval {
+
+// Stream name of a GUARD variant's (T, 7) features: "guard/<variant>".
+std::string variant_stream(const std::string& variant);
+// Stream name of GUARD's default stream with feature f removed: "guard/-<name>".
+std::string drop_feature_stream(int feature);
+
+struct RolloutDataset {
+  baselines::RolloutSet set;           // in file order; streams::kGuard = the default variant
+  std::vector<std::string> variants;   // recorded variant names (file order)
+  std::vector<std::string> task_names; // by task id (registry index), "" where unseen in the file
+  std::string default_variant;         // the variant behind streams::kGuard
+};
+
+struct DatasetOptions {
+  std::string default_variant = "kv_top_10";
+  bool leave_one_out_streams = true;   // add the 7 streams with one GUARD feature removed
+};
+
+// Reads every complete episode; throws naming the file, episode and field on
+// a malformed file. calib flags come from the default variant's c column.
+RolloutDataset read_rollout_dataset(const std::string& path, const DatasetOptions& options = {});
+
+}  // namespace guard::eval

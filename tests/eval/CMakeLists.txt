@@ -1,0 +1,6 @@
+if(NOT TARGET guard_eval)
+  return()
+endif()
+guard_add_test(test_eval TORCH
+  SOURCES test_eval.cpp
+  LIBS guard_eval LABELS unit TIMEOUT 900)
