@@ -21,6 +21,7 @@
 #include "command.h"
 #include "guard/core/flow_sampler.h"
 #include "guard/policies/smolvla/expert.h"
+#include "guard/policies/smolvla/overhead.h"
 #include "guard/probe/ablation.h"
 #include "guard/probe/counterfactual_probe.h"
 #include "guard/probe/guard_probe.h"
@@ -35,7 +36,65 @@ struct Options {
   int n_language = 48;
   bool json = false;
   std::uint64_t seed = 0;
+  std::string policy = "expert";  // expert | smolvla-shaped | small
 };
+
+std::string active_blas();
+
+nlohmann::json flops_json(const guard::smolvla::FlopCount& f) {
+  return {{"vision_gflops", f.vision / 1e9},          {"prefix_gflops", f.prefix / 1e9},
+          {"expert_step_gflops", f.expert_step / 1e9}, {"n_steps", f.n_steps},
+          {"saliency_backward_gflops", f.saliency_backward / 1e9}, {"probe_gflops", f.probe / 1e9},
+          {"generation_tflops", f.generation() / 1e12}, {"with_guard_tflops", f.with_guard() / 1e12},
+          {"flop_ratio", f.ratio()},                   {"prefix_positions", f.prefix_positions}};
+}
+
+// Full action generation (vision + VLM prefix + K expert steps) of a SmolVLA
+// model with random weights, with and without GUARD, for saliency_steps all and 1.
+void run_policy(const Options& o) {
+  if (o.threads > 0) at::set_num_threads(o.threads);
+  torch::NoGradGuard outer_no_grad;
+  auto cfg = o.policy == "small" ? guard::smolvla::SmolVLAConfig::tiny() : guard::smolvla::SmolVLAConfig::smolvla_base(o.n_cameras);
+  cfg.num_steps = o.steps;
+  guard::smolvla::SmolVLA policy(cfg, o.seed);
+  const auto inputs = guard::smolvla::random_prefix_inputs(cfg, std::min<std::int64_t>(o.n_language, cfg.tokenizer_max_length), o.seed + 1);
+  nlohmann::json runs = nlohmann::json::array();
+  for (int s : {0, 1}) {
+    guard::ProbeConfig pc;
+    pc.saliency_steps = s;
+    const auto t = guard::smolvla::time_action_generation(policy, inputs, pc, o.reps, o.seed + 2);
+    runs.push_back({{"saliency_steps", s == 0 ? nlohmann::json("all") : nlohmann::json(s)},
+                    {"prefix_ms", t.prefix_ms},
+                    {"plain_ms", t.plain_ms},
+                    {"guard_ms", t.guard_ms},
+                    {"ratio", t.ratio},
+                    {"flop_ratio", t.flop_ratio},
+                    {"flops", flops_json(t.flops)},
+                    {"chunk_max_abs_diff", t.chunk_max_abs_diff}});
+  }
+  nlohmann::json out = {{"policy", o.policy},
+                        {"parameters", policy.parameter_count()},
+                        {"plain_ms", runs[0]["plain_ms"]},
+                        {"guard_ms", runs[0]["guard_ms"]},
+                        {"ratio", runs[0]["ratio"]},
+                        {"flop_ratio", runs[0]["flop_ratio"]},
+                        {"saliency_steps", "all"},
+                        {"runs", runs},
+                        {"threads", at::get_num_threads()},
+                        {"blas", active_blas()},
+                        {"reps", o.reps}};
+  if (o.json) {
+    std::printf("%s\n", out.dump(2).c_str());
+    return;
+  }
+  std::printf("GUARD overhead, full action generation of %s (%lld parameters; %s BLAS, %d thread(s))\n",
+              o.policy.c_str(), static_cast<long long>(policy.parameter_count()), out["blas"].get<std::string>().c_str(),
+              at::get_num_threads());
+  for (const auto& r : runs)
+    std::printf("  saliency steps %-5s prefix %8.1f ms  plain %8.1f ms  GUARD %8.1f ms  wall ratio %.2fx  FLOP ratio %.2fx\n",
+                r["saliency_steps"].dump().c_str(), r["prefix_ms"].get<double>(), r["plain_ms"].get<double>(),
+                r["guard_ms"].get<double>(), r["ratio"].get<double>(), r["flop_ratio"].get<double>());
+}
 
 // Which BLAS libblas.so.3 resolved to in this process.
 std::string active_blas() {
@@ -80,6 +139,7 @@ guard::KVCache smolvla_shaped_cache(const guard::smolvla::ExpertConfig& cfg, int
 }
 
 void run(const Options& o) {
+  if (o.policy != "expert") return run_policy(o);
   if (o.threads > 0) at::set_num_threads(o.threads);
   torch::NoGradGuard outer_no_grad;  // the probe enables autograd where it needs it
   guard::smolvla::ExpertConfig cfg;  // SmolVLA's expert: 16 layers, width 720, chunk 50
@@ -172,6 +232,10 @@ void setup(CLI::App& root) {
   cmd->add_option("--language-tokens", opts->n_language, "Language tokens in the cache")->check(CLI::PositiveNumber);
   cmd->add_option("--seed", opts->seed, "Seed of the random weights, cache and noise");
   cmd->add_flag("--json", opts->json, "Print JSON instead of a table");
+  cmd->add_option("--policy", opts->policy,
+                  "expert: the SmolVLA-shaped expert alone; smolvla-shaped: full generation at the real SmolVLA "
+                  "dimensions (random weights); small: the small benchmark policy's dimensions")
+      ->check(CLI::IsMember({"expert", "smolvla-shaped", "small"}));
   cmd->callback([opts] { run(*opts); });
 }
 
