@@ -255,6 +255,24 @@ std::unique_ptr<FailureScorer> load_scorer(const std::string& prefix) {
   return s;
 }
 
+double episode_score_before(const FailureScorer& scorer, const RolloutFeatures& r, std::size_t n_steps) {
+  auto s = scorer.step_scores(r);
+  if (s.empty()) throw std::invalid_argument(scorer.method() + ": rollout " + r.id + " has no steps");
+  if (n_steps > 0 && n_steps < s.size()) s.resize(n_steps);
+  return max_of(s);
+}
+
+std::map<int, std::size_t> task_min_steps(const RolloutSet& set, const std::vector<std::size_t>& indices) {
+  std::map<int, std::size_t> m;
+  for (auto i : indices) {
+    const auto& r = set.rollouts.at(i);
+    auto it = m.find(r.task_id);
+    if (it == m.end()) m.emplace(r.task_id, r.length());
+    else it->second = std::min(it->second, r.length());
+  }
+  return m;
+}
+
 ScorerEvaluation evaluate_scorer(const FailureScorer& scorer, const RolloutSet& set,
                                  const std::vector<std::size_t>& indices) {
   ScorerEvaluation ev;

@@ -4,6 +4,7 @@
 // prefix scores like the full rollout), and save/load round-trips.
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <cmath>
 #include <cstdio>
 #include <filesystem>
@@ -177,6 +178,20 @@ TEST(Embedding, BatchedScoresMatchPerStepReference) {
       const double ref = s.distance(e.step(t), false) - s.distance(e.step(t), true);
       EXPECT_NEAR(sc[t], ref, 1e-5 * (1 + std::abs(ref))) << method << " t " << t;
     }
+  }
+
+  // SAFE's episode score: max over t < task_min_step
+  {
+    EmbeddingScorerConfig c0;
+    EmbeddingScorer s0(EmbeddingMethod::kMahalanobis, c0);
+    s0.fit(data(), range(0, 30));
+    const auto& r = data().rollouts[100];
+    const auto sc = s0.step_scores(r);
+    EXPECT_DOUBLE_EQ(episode_score_before(s0, r, 3), *std::max_element(sc.begin(), sc.begin() + 3));
+    EXPECT_DOUBLE_EQ(episode_score_before(s0, r, 0), s0.episode_score(r));
+    const auto mins = task_min_steps(data(), range(0, 150));
+    ASSERT_EQ(mins.size(), 4u);
+    for (std::size_t i = 0; i < 150; ++i) EXPECT_LE(mins.at(data().rollouts[i].task_id), data().rollouts[i].length());
   }
 
   // one-sided, cumulative: the running sum of the success distance

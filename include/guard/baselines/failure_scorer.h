@@ -115,6 +115,11 @@ std::unique_ptr<FailureScorer> make_scorer(const std::string& method, const nloh
 // Reads what FailureScorer::save wrote; errors name the file and the field.
 std::unique_ptr<FailureScorer> load_scorer(const std::string& prefix);
 
+// SAFE's headline episode score: max of s_t over t < n_steps (all steps when n_steps >= T or 0).
+double episode_score_before(const FailureScorer& scorer, const RolloutFeatures& r, std::size_t n_steps);
+// Per task, the shortest rollout length among set.rollouts[indices] (SAFE's task_min_step).
+std::map<int, std::size_t> task_min_steps(const RolloutSet& set, const std::vector<std::size_t>& indices);
+
 // ROC-AUC of episode scores and the thresholded metrics of alarms on set.rollouts[indices].
 struct ScorerEvaluation {
   double roc_auc = 0.0;                 // failure positive, ties 1/2 (NaN when a class is missing)
