@@ -9,6 +9,7 @@ add_library(guard_policies STATIC
   smolvla/flops.cpp
   smolvla/tokenizer.cpp
   smolvla/preprocess.cpp
+  smolvla/train.cpp
   smolvla/overhead.cpp
   tensor_io.cpp
 )

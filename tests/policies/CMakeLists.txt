@@ -13,3 +13,4 @@ policies_test(test_smolvla_vlm SOURCES smolvla/test_vlm.cpp LIBS guard::policies
 policies_test(test_smolvla_checkpoint SOURCES smolvla/test_checkpoint.cpp LIBS guard::policies LABELS unit)
 policies_test(test_smolvla_flops SOURCES smolvla/test_flops.cpp LIBS guard::policies LABELS unit)
 policies_test(test_smolvla_text_image SOURCES smolvla/test_text_image.cpp LIBS guard::policies LABELS unit)
+policies_test(test_smolvla_train SOURCES smolvla/test_train.cpp LIBS guard::policies LABELS unit)

@@ -146,6 +146,44 @@ Tokenizer Tokenizer::from_json(const std::string& text, const std::string& what)
   return t;
 }
 
+Tokenizer Tokenizer::build_word_level(const std::vector<std::string>& texts) {
+  Tokenizer t;
+  t.type_ = "WordLevel";
+  std::vector<std::string> words;
+  for (const auto& text : texts)
+    for (const auto& w : t.pre_tokenize(text)) words.push_back(w);
+  std::sort(words.begin(), words.end());
+  words.erase(std::unique(words.begin(), words.end()), words.end());
+  json j = {{"version", "1.0"},
+            {"added_tokens", json::array({{{"id", 0}, {"content", "[PAD]"}, {"special", true}},
+                                          {{"id", 2}, {"content", "\n"}, {"special", true}}})},
+            {"pre_tokenizer", {{"type", "Whitespace"}}},
+            {"padding", {{"pad_id", 0}, {"pad_token", "[PAD]"}}}};
+  json vocab = {{"[PAD]", 0}, {"[UNK]", 1}, {"\n", 2}};
+  std::int64_t id = 3;
+  for (const auto& w : words)
+    if (!vocab.contains(w)) vocab[w] = id++;
+  j["model"] = {{"type", "WordLevel"}, {"vocab", vocab}, {"unk_token", "[UNK]"}};
+  return from_json(j.dump(), "build_word_level");
+}
+
+std::string Tokenizer::to_json() const {
+  if (type_ != "WordLevel") throw std::runtime_error("tokenizer: to_json writes WordLevel tokenizers only");
+  json vocab = json::object();
+  for (const auto& kv : vocab_) vocab[kv.first] = kv.second;
+  json added = json::array();
+  for (const auto& a : added_) added.push_back({{"id", a.second}, {"content", a.first}, {"special", true}});
+  std::string unk;
+  for (const auto& kv : vocab_)
+    if (kv.second == unk_id_) unk = kv.first;
+  json j = {{"version", "1.0"},
+            {"added_tokens", added},
+            {"pre_tokenizer", {{"type", "Whitespace"}}},
+            {"padding", {{"pad_id", pad_id_}}},
+            {"model", {{"type", "WordLevel"}, {"vocab", vocab}, {"unk_token", unk}}}};
+  return j.dump(2);
+}
+
 std::int64_t Tokenizer::vocab_size() const { return max_id_ + 1; }
 
 std::int64_t Tokenizer::token_to_id(const std::string& token) const {

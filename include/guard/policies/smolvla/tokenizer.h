@@ -33,6 +33,12 @@ class Tokenizer {
   // Parses the JSON text of a tokenizer.json; `what` names it in errors.
   static Tokenizer from_json(const std::string& json_text, const std::string& what);
 
+  // A WordLevel tokenizer over the words of `texts` (Whitespace split): ids
+  // 0 [PAD], 1 [UNK], 2 "\n" (added token), then the words in sorted order.
+  static Tokenizer build_word_level(const std::vector<std::string>& texts);
+  // The tokenizer.json text of a WordLevel tokenizer (from_json reads it back).
+  std::string to_json() const;
+
   // Token ids of text (no padding, no truncation).
   std::vector<std::int64_t> encode(const std::string& text) const;
   // SmolVLA's language input: task + "\n" when append_newline, truncated or

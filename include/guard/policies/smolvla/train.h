@@ -1,0 +1,121 @@
+// Flow-matching training of a SmolVLA policy on HDF5 demonstrations
+// (the simulation area's robomimic/LIBERO layout), with AdamW, linear warm-up
+// + cosine decay, gradient clipping, random-shift image augmentation, seeded
+// batches/noise/times (so a resumed run continues exactly), LeRobot-layout
+// checkpoints and a JSON-lines loss log.
+//
+// Loss (LeRobot/openpi): t ~ Beta(1.5, 1) * 0.999 + 0.001, x_t = t noise +
+// (1 - t) a, target u = noise - a, mean squared error over the real action
+// dimensions of the non-padded chunk steps. Each batch is drawn from one task
+// instruction, so its language padding mask (and cache labels) are shared.
+//
+// Output folder:
+//   DIR/loss.jsonl                               {"step", "loss", "lr", "grad_norm", "seconds"} per logged step
+//   DIR/loss.png                                 gnuplot plot of loss.jsonl (when gnuplot is installed)
+//   DIR/checkpoints/<step>/pretrained_model/     LeRobot layout + tokenizer.json (load_smolvla reads it)
+//   DIR/checkpoints/<step>/training_state/       optimizer_state.safetensors, training_step.json
+//   DIR/checkpoints/last                         symlink to the newest step folder
+#pragma once
+
+#include <cstdint>
+#include <functional>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "guard/policies/smolvla/policy.h"
+#include "guard/policies/smolvla/tokenizer.h"
+
+namespace guard {
+namespace smolvla {
+
+// One demonstration in memory.
+struct Demo {
+  std::string instruction;
+  std::int64_t steps = 0, height = 0, width = 0;  // T, frame size
+  std::vector<std::vector<std::uint8_t>> cameras;  // per camera (T, height, width, 3)
+  std::vector<float> state;                        // (T, state_dim)
+  std::vector<float> actions;                      // (T, action_dim)
+  std::int64_t state_dim = 0, action_dim = 0;
+};
+
+// Reads every complete data/demo_<i> group of a demonstration file (cameras
+// obs/agentview_rgb then obs/eye_in_hand_rgb when present, obs/robot_state,
+// actions, attribute "instruction"); throws naming the file, group and field.
+std::vector<Demo> load_demos(const std::string& path);
+
+// MEAN_STD statistics of the demos' states and actions under config's keys.
+Normalizer fit_normalizer(const std::vector<Demo>& demos, const SmolVLAConfig& config);
+
+// Training hyper-parameters (defaults follow LeRobot's SmolVLA recipe, scaled to short runs).
+struct TrainConfig {
+  std::int64_t steps = 2000;          // optimisation steps
+  std::int64_t batch_size = 8;
+  double lr = 1e-4;                   // peak learning rate
+  double beta1 = 0.9, beta2 = 0.95;   // AdamW betas
+  double adam_eps = 1e-8;
+  double weight_decay = 1e-10;
+  double grad_clip_norm = 10.0;       // global L2 norm; <= 0 disables
+  std::int64_t warmup_steps = 100;    // linear warm-up from lr / (warmup + 1)
+  std::int64_t decay_steps = 0;       // cosine decay length (0: = steps)
+  double decay_lr = 2.5e-6;           // floor of the cosine decay
+  std::int64_t shift_pixels = 4;      // random-shift augmentation in model pixels (0: off)
+  std::uint64_t seed = 0;             // batches, noise, times, augmentation
+  std::int64_t log_every = 10;        // loss.jsonl cadence
+  std::int64_t save_every = 0;        // checkpoint cadence (0: only at the end)
+
+  // Every problem with the values (empty when valid).
+  std::vector<std::string> problems() const;
+  // The learning rate at optimisation step `step` (0-based).
+  double lr_at(std::int64_t step) const;
+};
+
+// One optimisation step's record.
+struct TrainStep {
+  std::int64_t step = 0;   // 1-based count after the step
+  double loss = 0, lr = 0, grad_norm = 0;
+};
+
+// The trainer: fixed policy, data and config; per-run state = step count and AdamW moments.
+class Trainer {
+ public:
+  // Takes ownership of nothing; policy, tokenizer and demos must outlive the trainer.
+  // Throws when the config is invalid or the demos do not fit the policy.
+  Trainer(SmolVLA& policy, const Tokenizer& tokenizer, const std::vector<Demo>& demos, const TrainConfig& config);
+  ~Trainer();
+
+  // One optimisation step (deterministic given seed and step count).
+  TrainStep step();
+  // Steps done so far.
+  std::int64_t steps_done() const;
+  // Flow-matching loss of the batch step `step` would draw, without updating (for tests and logs).
+  double loss_of_step(std::int64_t step);
+  // Writes DIR/checkpoints/<step>/{pretrained_model,training_state} and points "last" at it; returns the step folder.
+  std::string save_checkpoint(const std::string& dir);
+  // Restores the step count, AdamW moments and weights from a step folder (or DIR/checkpoints/last).
+  void resume(const std::string& step_dir);
+
+ private:
+  struct Impl;
+  std::unique_ptr<Impl> impl_;
+};
+
+// The whole job behind `guard train-policy`: loads demos, builds (or resumes)
+// the policy and its WordLevel tokenizer, trains, logs, checkpoints, plots.
+struct TrainJob {
+  std::string demos_path;
+  std::string out_dir;
+  std::string config_name = "small";  // "small" | "tiny"
+  TrainConfig train;
+  bool resume = false;                // continue from out_dir/checkpoints/last
+};
+// Runs a job; progress(step, total, loss) is called after every step.
+TrainStep run_train_job(const TrainJob& job,
+                        const std::function<void(std::int64_t, std::int64_t, double)>& progress = {});
+
+// The named policy configs for training ("small", "tiny"), sized to the demos
+// (cameras, frame size, state and action dims) and the vocabulary.
+SmolVLAConfig training_config(const std::string& name, const std::vector<Demo>& demos, std::int64_t vocab_size);
+
+}  // namespace smolvla
+}  // namespace guard

@@ -1,0 +1,443 @@
+#include "guard/policies/smolvla/train.h"
+
+#include <ATen/CPUGeneratorImpl.h>
+#include <nlohmann/json.hpp>
+#include <torch/torch.h>
+
+#include <chrono>
+#include <cmath>
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <map>
+#include <random>
+#include <sstream>
+#include <stdexcept>
+
+#include "guard/io/hdf5.h"
+#include "guard/io/safetensors.h"
+#include "guard/policies/smolvla/checkpoint.h"
+#include "guard/policies/smolvla/preprocess.h"
+#include "guard/policies/tensor_io.h"
+
+namespace guard {
+namespace smolvla {
+
+namespace fs = std::filesystem;
+using json = nlohmann::json;
+
+// ---- demos ----
+
+std::vector<Demo> load_demos(const std::string& path) {
+  auto file = io::Hdf5File::open(path, io::FileMode::kReadOnly);
+  if (!file.has_group("data")) throw std::runtime_error(path + ": no group 'data' (expected data/demo_<i>)");
+  auto data = file.open_group("data");
+  std::vector<std::pair<long, std::string>> names;
+  for (const auto& g : data.list_groups())
+    if (g.rfind("demo_", 0) == 0) names.emplace_back(std::stol(g.substr(5)), g);
+  std::sort(names.begin(), names.end());
+  std::vector<Demo> out;
+  for (const auto& n : names) {
+    auto g = data.open_group(n.second);
+    if (g.has_attr("complete") && !g.is_complete()) continue;
+    const std::string where = path + ": data/" + n.second;
+    Demo d;
+    d.instruction = g.has_attr("instruction") ? g.attr_string("instruction") : std::string();
+    auto actions = g.read<float>("actions");
+    if (actions.shape.size() != 2) throw std::runtime_error(where + "/actions: expected (T, action_dim)");
+    d.steps = actions.shape[0];
+    d.action_dim = actions.shape[1];
+    d.actions = std::move(actions.data);
+    auto state = g.read<float>("obs/robot_state");
+    if (state.shape.size() != 2 || state.shape[0] != d.steps)
+      throw std::runtime_error(where + "/obs/robot_state: expected (" + std::to_string(d.steps) + ", state_dim)");
+    d.state_dim = state.shape[1];
+    d.state = std::move(state.data);
+    for (const char* cam : {"obs/agentview_rgb", "obs/eye_in_hand_rgb"}) {
+      if (!g.has_dataset(cam)) continue;
+      auto img = g.read<std::uint8_t>(cam);
+      if (img.shape.size() != 4 || img.shape[0] != d.steps || img.shape[3] != 3)
+        throw std::runtime_error(where + "/" + cam + ": expected (" + std::to_string(d.steps) + ", H, W, 3) uint8");
+      if (d.cameras.empty()) {
+        d.height = img.shape[1];
+        d.width = img.shape[2];
+      } else if (img.shape[1] != d.height || img.shape[2] != d.width) {
+        throw std::runtime_error(where + "/" + cam + ": frame size differs from the first camera's");
+      }
+      d.cameras.push_back(std::move(img.data));
+    }
+    if (d.cameras.empty()) throw std::runtime_error(where + ": no camera (obs/agentview_rgb, obs/eye_in_hand_rgb)");
+    if (d.steps == 0) continue;
+    out.push_back(std::move(d));
+  }
+  if (out.empty()) throw std::runtime_error(path + ": no complete demonstrations");
+  return out;
+}
+
+Normalizer fit_normalizer(const std::vector<Demo>& demos, const SmolVLAConfig& config) {
+  Normalizer n;
+  auto fit = [&](bool state) {
+    std::vector<double> s, s2;
+    double count = 0;
+    for (const auto& d : demos) {
+      const auto dim = state ? d.state_dim : d.action_dim;
+      const auto& v = state ? d.state : d.actions;
+      if (s.empty()) s.assign(dim, 0.0), s2.assign(dim, 0.0);
+      for (std::int64_t t = 0; t < d.steps; ++t)
+        for (std::int64_t k = 0; k < dim; ++k) {
+          const double x = v[t * dim + k];
+          s[k] += x;
+          s2[k] += x * x;
+        }
+      count += static_cast<double>(d.steps);
+    }
+    FeatureStats f;
+    f.mode = NormMode::kMeanStd;
+    for (std::size_t k = 0; k < s.size(); ++k) {
+      const double mean = s[k] / count;
+      const double var = std::max(0.0, s2[k] / count - mean * mean);
+      f.stats["mean"].push_back(static_cast<float>(mean));
+      f.stats["std"].push_back(static_cast<float>(std::sqrt(var)));
+    }
+    return f;
+  };
+  n.features[config.state_key] = fit(true);
+  n.features[config.action_key] = fit(false);
+  return n;
+}
+
+// ---- config ----
+
+std::vector<std::string> TrainConfig::problems() const {
+  std::vector<std::string> out;
+  if (steps <= 0) out.push_back("train config: steps must be > 0");
+  if (batch_size <= 0) out.push_back("train config: batch_size must be > 0");
+  if (!(lr > 0)) out.push_back("train config: lr must be > 0");
+  if (!(beta1 >= 0 && beta1 < 1) || !(beta2 >= 0 && beta2 < 1)) out.push_back("train config: betas must be in [0, 1)");
+  if (!(adam_eps > 0)) out.push_back("train config: adam_eps must be > 0");
+  if (weight_decay < 0) out.push_back("train config: weight_decay must be >= 0");
+  if (warmup_steps < 0 || decay_steps < 0) out.push_back("train config: warmup_steps and decay_steps must be >= 0");
+  if (!(decay_lr >= 0 && decay_lr <= lr)) out.push_back("train config: decay_lr must be in [0, lr]");
+  if (shift_pixels < 0) out.push_back("train config: shift_pixels must be >= 0");
+  if (log_every <= 0) out.push_back("train config: log_every must be > 0");
+  if (save_every < 0) out.push_back("train config: save_every must be >= 0");
+  return out;
+}
+
+double TrainConfig::lr_at(std::int64_t step) const {
+  if (step < warmup_steps) {
+    // Linear from lr / (warmup + 1) at step 0 to lr at step = warmup.
+    const double w = static_cast<double>(warmup_steps);
+    const double start = 1.0 / (w + 1.0);
+    return lr * (start + (1.0 - start) * static_cast<double>(step) / w);
+  }
+  const double total = static_cast<double>(decay_steps > 0 ? decay_steps : steps);
+  const double s = std::min(static_cast<double>(step), total);
+  const double cosine = 0.5 * (1.0 + std::cos(M_PI * s / total));
+  const double alpha = decay_lr / lr;
+  return lr * ((1.0 - alpha) * cosine + alpha);
+}
+
+// ---- trainer ----
+
+namespace {
+
+std::uint64_t mix(std::uint64_t a, std::uint64_t b) {
+  std::uint64_t z = a * 0x9E3779B97F4A7C15ull + b + 0x632BE59BD9B4E019ull;
+  z = (z ^ (z >> 30)) * 0xBF58476D1CE4E5B9ull;
+  z = (z ^ (z >> 27)) * 0x94D049BB133111EBull;
+  return z ^ (z >> 31);
+}
+
+struct Batch {
+  PrefixInputs inputs;
+  torch::Tensor actions;  // (B, H, A) normalised, zero-padded
+  torch::Tensor valid;    // (B, H, action_dim) 1 where the step exists (and the dim is real)
+};
+
+}  // namespace
+
+struct Trainer::Impl {
+  SmolVLA* policy;
+  const Tokenizer* tokenizer;
+  const std::vector<Demo>* demos;
+  TrainConfig cfg;
+  std::int64_t step = 0;
+  std::vector<std::pair<std::string, torch::Tensor>> params;
+  std::vector<torch::Tensor> m, v;  // AdamW moments
+  std::map<std::string, std::vector<std::size_t>> by_task;  // instruction -> demo indices
+  std::map<std::string, TokenizedText> tokens;              // instruction -> tokens
+
+  Batch batch_for(std::int64_t s) {
+    const auto& c = policy->config();
+    std::mt19937_64 rng(mix(cfg.seed, static_cast<std::uint64_t>(s)));
+    // Pick a task weighted by its number of demos, then B (demo, start) pairs of it.
+    const auto& first = (*demos)[rng() % demos->size()];
+    const auto& pool = by_task.at(first.instruction);
+    const auto B = cfg.batch_size, H = c.expert.chunk_size, A = c.expert.max_action_dim;
+    const auto S = c.prefix.vision.image_size, C = c.prefix.n_cameras;
+    Batch b;
+    b.inputs.images = torch::empty({B, C, 3, S, S});
+    b.actions = torch::zeros({B, H, A});
+    b.valid = torch::zeros({B, H, c.action_dim});
+    auto state = torch::empty({B, c.state_dim});
+    auto gen = at::detail::createCPUGenerator(mix(cfg.seed ^ 0x5eed, static_cast<std::uint64_t>(s)));
+    for (std::int64_t i = 0; i < B; ++i) {
+      const Demo& d = (*demos)[pool[rng() % pool.size()]];
+      const auto t0 = static_cast<std::int64_t>(rng() % static_cast<std::uint64_t>(d.steps));
+      for (std::int64_t cam = 0; cam < C; ++cam) {
+        const auto& frames = d.cameras[cam];
+        auto f = torch::from_blob(const_cast<std::uint8_t*>(frames.data()) + t0 * d.height * d.width * 3,
+                                  {1, d.height, d.width, 3}, torch::kUInt8);
+        auto img = preprocess_frames_u8(f, S);  // (1, 3, S, S)
+        if (cfg.shift_pixels > 0) {
+          const auto p = cfg.shift_pixels;
+          auto padded = torch::nn::functional::pad(
+              img, torch::nn::functional::PadFuncOptions({p, p, p, p}).mode(torch::kReplicate));
+          auto off = torch::randint(2 * p + 1, {2}, gen, torch::kLong);
+          img = padded.narrow(2, off[0].item<std::int64_t>(), S).narrow(3, off[1].item<std::int64_t>(), S);
+        }
+        b.inputs.images[i][cam].copy_(img[0]);
+      }
+      state[i].copy_(torch::from_blob(const_cast<float*>(d.state.data()) + t0 * d.state_dim, {d.state_dim}, torch::kFloat));
+      const auto n = std::min<std::int64_t>(H, d.steps - t0);
+      auto chunk = torch::from_blob(const_cast<float*>(d.actions.data()) + t0 * d.action_dim, {n, d.action_dim}, torch::kFloat);
+      b.actions[i].narrow(0, 0, n).narrow(1, 0, c.action_dim).copy_(policy->normalizer().normalize(c.action_key, chunk));
+      b.valid[i].narrow(0, 0, n).fill_(1.0);
+    }
+    b.inputs.state = policy->normalize_state(state);
+    const auto& tok = tokens.at(first.instruction);
+    const auto L = static_cast<std::int64_t>(tok.ids.size());
+    b.inputs.tokens = torch::tensor(tok.ids, torch::kLong).view({1, L}).expand({B, L}).contiguous();
+    std::vector<std::uint8_t> mk(tok.mask.begin(), tok.mask.end());
+    b.inputs.token_mask =
+        torch::from_blob(mk.data(), {1, L}, torch::kUInt8).to(torch::kBool).expand({B, L}).contiguous();
+    return b;
+  }
+
+  torch::Tensor loss_for(std::int64_t s) {
+    const auto& c = policy->config();
+    Batch b = batch_for(s);
+    auto gen = at::detail::createCPUGenerator(mix(cfg.seed ^ 0xf10f, static_cast<std::uint64_t>(s)));
+    const auto B = cfg.batch_size;
+    auto noise = torch::randn(b.actions.sizes(), gen, torch::kFloat);
+    // Beta(1.5, 1) by inversion: CDF x^1.5 -> u^(1/1.5).
+    auto u = torch::rand({B}, gen, torch::kFloat);
+    auto t = torch::pow(u, 1.0 / 1.5) * 0.999 + 0.001;
+    auto tt = t.view({B, 1, 1});
+    auto x_t = tt * noise + (1 - tt) * b.actions;
+    auto target = noise - b.actions;
+    auto cache = policy->encode(b.inputs).cache;
+    auto v = policy->expert().velocity(x_t, t, cache, nullptr);
+    auto err = (v - target).narrow(2, 0, c.action_dim).pow(2) * b.valid;
+    return err.sum() / b.valid.sum().clamp_min(1.0);
+  }
+};
+
+Trainer::Trainer(SmolVLA& policy, const Tokenizer& tokenizer, const std::vector<Demo>& demos, const TrainConfig& config)
+    : impl_(std::make_unique<Impl>()) {
+  auto p = config.problems();
+  if (!p.empty()) throw std::invalid_argument(p[0]);
+  if (demos.empty()) throw std::invalid_argument("trainer: no demonstrations");
+  const auto& c = policy.config();
+  for (std::size_t i = 0; i < demos.size(); ++i) {
+    const auto& d = demos[i];
+    std::ostringstream why;
+    if (static_cast<std::int64_t>(d.cameras.size()) < c.prefix.n_cameras)
+      why << d.cameras.size() << " cameras, the policy needs " << c.prefix.n_cameras;
+    else if (d.state_dim != c.state_dim)
+      why << "state_dim " << d.state_dim << ", the policy has " << c.state_dim;
+    else if (d.action_dim != c.action_dim)
+      why << "action_dim " << d.action_dim << ", the policy has " << c.action_dim;
+    if (!why.str().empty()) throw std::invalid_argument("trainer: demo " + std::to_string(i) + " has " + why.str());
+  }
+  impl_->policy = &policy;
+  impl_->tokenizer = &tokenizer;
+  impl_->demos = &demos;
+  impl_->cfg = config;
+  for (std::size_t i = 0; i < demos.size(); ++i) {
+    impl_->by_task[demos[i].instruction].push_back(i);
+    if (!impl_->tokens.count(demos[i].instruction))
+      impl_->tokens[demos[i].instruction] = tokenizer.encode_task(demos[i].instruction, c.tokenizer_max_length);
+  }
+  policy.set_trainable(true);
+  impl_->params = policy.named_parameters();
+  for (auto& kv : impl_->params) {
+    impl_->m.push_back(torch::zeros_like(kv.second));
+    impl_->v.push_back(torch::zeros_like(kv.second));
+  }
+}
+
+Trainer::~Trainer() = default;
+
+std::int64_t Trainer::steps_done() const { return impl_->step; }
+
+double Trainer::loss_of_step(std::int64_t s) {
+  torch::NoGradGuard ng;
+  return impl_->loss_for(s).item<double>();
+}
+
+TrainStep Trainer::step() {
+  auto& I = *impl_;
+  const auto& cfg = I.cfg;
+  for (auto& kv : I.params) kv.second.mutable_grad() = torch::Tensor();
+  auto loss = I.loss_for(I.step);
+  loss.backward();
+  torch::NoGradGuard ng;
+  double sq = 0;
+  for (auto& kv : I.params)
+    if (kv.second.grad().defined()) sq += kv.second.grad().pow(2).sum().item<double>();
+  const double norm = std::sqrt(sq);
+  const double clip = (cfg.grad_clip_norm > 0 && norm > cfg.grad_clip_norm) ? cfg.grad_clip_norm / (norm + 1e-6) : 1.0;
+  const double lr = cfg.lr_at(I.step);
+  const double t = static_cast<double>(I.step + 1);
+  const double bc1 = 1 - std::pow(cfg.beta1, t), bc2 = 1 - std::pow(cfg.beta2, t);
+  for (std::size_t i = 0; i < I.params.size(); ++i) {
+    auto& p = I.params[i].second;
+    if (!p.grad().defined()) continue;
+    auto g = p.grad() * clip;
+    I.m[i].mul_(cfg.beta1).add_(g, 1 - cfg.beta1);
+    I.v[i].mul_(cfg.beta2).addcmul_(g, g, 1 - cfg.beta2);
+    p.mul_(1 - lr * cfg.weight_decay);  // decoupled weight decay
+    p.addcdiv_(I.m[i] / bc1, (I.v[i] / bc2).sqrt_().add_(cfg.adam_eps), -lr);
+  }
+  ++I.step;
+  return {I.step, loss.item<double>(), lr, norm};
+}
+
+std::string Trainer::save_checkpoint(const std::string& dir) {
+  auto& I = *impl_;
+  char name[32];
+  std::snprintf(name, sizeof(name), "%06lld", static_cast<long long>(I.step));
+  const fs::path step_dir = fs::path(dir) / "checkpoints" / name;
+  const fs::path model_dir = step_dir / "pretrained_model";
+  const fs::path state_dir = step_dir / "training_state";
+  fs::create_directories(model_dir);
+  fs::create_directories(state_dir);
+  save_smolvla(*I.policy, model_dir.string());
+  if (I.tokenizer->model_type() == "WordLevel") std::ofstream(model_dir / "tokenizer.json") << I.tokenizer->to_json() << "\n";
+  std::map<std::string, io::StTensor> opt;
+  for (std::size_t i = 0; i < I.params.size(); ++i) {
+    opt[I.params[i].first + ".exp_avg"] = from_tensor(I.m[i]);
+    opt[I.params[i].first + ".exp_avg_sq"] = from_tensor(I.v[i]);
+  }
+  io::write_safetensors((state_dir / "optimizer_state.safetensors").string(), opt, {{"step", std::to_string(I.step)}});
+  std::ofstream(state_dir / "training_step.json") << json({{"step", I.step}, {"seed", I.cfg.seed}}).dump() << "\n";
+  const fs::path last = fs::path(dir) / "checkpoints" / "last";
+  std::error_code ec;
+  fs::remove(last, ec);
+  fs::create_directory_symlink(name, last);
+  return step_dir.string();
+}
+
+void Trainer::resume(const std::string& step_dir) {
+  auto& I = *impl_;
+  const fs::path sd(step_dir);
+  const fs::path state_dir = sd / "training_state";
+  const auto st = io::read_safetensors((sd / "pretrained_model" / "model.safetensors").string());
+  {
+    torch::NoGradGuard ng;
+    load_parameters(*I.policy, to_tensors(st));
+  }
+  std::ifstream f(state_dir / "training_step.json");
+  if (!f) throw std::runtime_error((state_dir / "training_step.json").string() + ": cannot open the file");
+  const json j = json::parse(f);
+  I.step = j.at("step").get<std::int64_t>();
+  const auto opt = io::read_safetensors((state_dir / "optimizer_state.safetensors").string());
+  for (std::size_t i = 0; i < I.params.size(); ++i) {
+    I.m[i] = to_tensor(opt.at(I.params[i].first + ".exp_avg"));
+    I.v[i] = to_tensor(opt.at(I.params[i].first + ".exp_avg_sq"));
+    if (I.m[i].sizes() != I.params[i].second.sizes())
+      throw std::runtime_error(state_dir.string() + ": optimizer state of '" + I.params[i].first + "' has the wrong shape");
+  }
+}
+
+// ---- job ----
+
+SmolVLAConfig training_config(const std::string& name, const std::vector<Demo>& demos, std::int64_t vocab_size) {
+  if (demos.empty()) throw std::invalid_argument("training_config: no demonstrations");
+  const Demo& d = demos[0];
+  SmolVLAConfig c;
+  if (name == "tiny") {
+    c = SmolVLAConfig::tiny();
+  } else if (name == "small") {
+    c = SmolVLAConfig::tiny();
+    auto& v = c.prefix.vision;
+    v.image_size = 64; v.patch_size = 8; v.width = 64; v.n_layers = 2; v.n_heads = 2; v.mlp_dim = 128; v.scale_factor = 2;
+    auto& t = c.prefix.text;
+    t.width = 128; t.n_layers = 4; t.n_heads = 4; t.n_kv_heads = 2; t.head_dim = 32; t.mlp_dim = 256;
+    auto& e = c.expert;
+    e.width = 96; e.n_layers = 4; e.n_heads = 4; e.n_kv_heads = 2; e.head_dim = 32; e.mlp_dim = 192;
+    e.chunk_size = 10; e.max_action_dim = 32;
+    c.prefix.max_state_dim = 32;
+    c.n_action_steps = 5;
+    c.tokenizer_max_length = 16;
+  } else {
+    throw std::invalid_argument("training_config: unknown config '" + name + "', expected small or tiny");
+  }
+  c.prefix.text.vocab_size = vocab_size;
+  c.prefix.n_cameras = static_cast<std::int64_t>(d.cameras.size());
+  c.camera_keys.clear();
+  const char* names[] = {"observation.images.agentview", "observation.images.eye_in_hand"};
+  for (std::int64_t i = 0; i < c.prefix.n_cameras; ++i)
+    c.camera_keys.push_back(i < 2 ? names[i] : "observation.images.camera" + std::to_string(i + 1));
+  c.state_dim = d.state_dim;
+  c.action_dim = d.action_dim;
+  c.prefix.max_state_dim = std::max(c.prefix.max_state_dim, d.state_dim);
+  c.expert.max_action_dim = std::max(c.expert.max_action_dim, d.action_dim);
+  c.validate();
+  return c;
+}
+
+TrainStep run_train_job(const TrainJob& job, const std::function<void(std::int64_t, std::int64_t, double)>& progress) {
+  const auto demos = load_demos(job.demos_path);
+  std::unique_ptr<SmolVLA> policy;
+  std::unique_ptr<Tokenizer> tok;
+  const fs::path last = fs::path(job.out_dir) / "checkpoints" / "last";
+  if (job.resume) {
+    if (!fs::exists(last)) throw std::runtime_error(last.string() + ": no checkpoint to resume from");
+    policy = load_smolvla((last / "pretrained_model").string());
+    tok = std::make_unique<Tokenizer>(Tokenizer::from_file((last / "pretrained_model" / "tokenizer.json").string()));
+  } else {
+    std::vector<std::string> texts;
+    for (const auto& d : demos) texts.push_back(d.instruction);
+    tok = std::make_unique<Tokenizer>(Tokenizer::build_word_level(texts));
+    policy = std::make_unique<SmolVLA>(training_config(job.config_name, demos, tok->vocab_size()), job.train.seed);
+    policy->normalizer() = fit_normalizer(demos, policy->config());
+  }
+  Trainer trainer(*policy, *tok, demos, job.train);
+  if (job.resume) trainer.resume(fs::canonical(last).string());
+  fs::create_directories(job.out_dir);
+  const fs::path log_path = fs::path(job.out_dir) / "loss.jsonl";
+  std::ofstream log(log_path, job.resume ? std::ios::app : std::ios::trunc);
+  const auto t0 = std::chrono::steady_clock::now();
+  TrainStep last_step;
+  while (trainer.steps_done() < job.train.steps) {
+    last_step = trainer.step();
+    if (!std::isfinite(last_step.loss))
+      throw std::runtime_error("training diverged: loss is not finite at step " + std::to_string(last_step.step));
+    const double secs = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    if (last_step.step % job.train.log_every == 0 || last_step.step == job.train.steps) {
+      log << json({{"step", last_step.step}, {"loss", last_step.loss}, {"lr", last_step.lr},
+                   {"grad_norm", last_step.grad_norm}, {"seconds", secs}}).dump() << "\n";
+      log.flush();
+    }
+    if (job.train.save_every > 0 && last_step.step % job.train.save_every == 0) trainer.save_checkpoint(job.out_dir);
+    if (progress) progress(last_step.step, job.train.steps, last_step.loss);
+  }
+  trainer.save_checkpoint(job.out_dir);
+  log.close();
+  // Plot with gnuplot when it is installed (scripts/setup.sh installs gnuplot-nox).
+  if (std::system("command -v gnuplot > /dev/null 2>&1") == 0) {
+    const fs::path png = fs::path(job.out_dir) / "loss.png";
+    const std::string cmd =
+        "gnuplot -e \"set terminal png size 800,500; set output '" + png.string() +
+        "'; set xlabel 'step'; set ylabel 'flow-matching loss'; set logscale y; plot '< sed -e \\\"s/[{}\\\\\\\"]//g; s/,/ /g; s/[a-z_]*://g\\\" " +
+        log_path.string() + "' using 1:2 with lines title 'loss'\" > /dev/null 2>&1";
+    if (std::system(cmd.c_str()) != 0) std::fprintf(stderr, "train-policy: gnuplot failed, %s not written\n", png.c_str());
+  }
+  return last_step;
+}
+
+}  // namespace smolvla
+}  // namespace guard

@@ -1,0 +1,173 @@
+// Tests of SmolVLA training: the schedule's closed form, HDF5 demo loading,
+// loss going down on a tiny synthetic task, determinism, exact resume, and a
+// trained checkpoint loading back through load_smolvla.
+#include <gtest/gtest.h>
+#include <torch/torch.h>
+
+#include <cmath>
+#include <filesystem>
+#include <fstream>
+#include <random>
+
+#include "guard/io/hdf5.h"
+#include "guard/policies/smolvla/checkpoint.h"
+#include "guard/policies/smolvla/train.h"
+#include "guard_test_config.h"
+
+using namespace guard::smolvla;
+namespace fs = std::filesystem;
+
+namespace {
+
+std::string tmp_dir(const std::string& name) {
+  auto p = fs::path(GUARD_BINARY_DIR) / "test_tmp" / name;
+  fs::remove_all(p);
+  fs::create_directories(p);
+  return p.string();
+}
+
+// Two tasks; the action is a fixed linear function of the state, the frames a
+// brightness that encodes the state's first entry.
+std::vector<Demo> synthetic_demos(int n, int T, std::uint64_t seed) {
+  std::mt19937_64 rng(seed);
+  std::normal_distribution<float> g(0.f, 1.f);
+  std::vector<Demo> out;
+  for (int i = 0; i < n; ++i) {
+    Demo d;
+    d.instruction = i % 2 ? "push the red block" : "lift the cube";
+    d.steps = T;
+    d.height = d.width = 16;
+    d.state_dim = 5;
+    d.action_dim = 4;
+    d.cameras.assign(2, std::vector<std::uint8_t>(T * 16 * 16 * 3));
+    for (int t = 0; t < T; ++t) {
+      float s[5];
+      for (float& x : s) x = g(rng);
+      for (int k = 0; k < 5; ++k) d.state.push_back(s[k]);
+      const float sign = i % 2 ? -1.f : 1.f;
+      for (int k = 0; k < 4; ++k) d.actions.push_back(sign * (0.5f * s[k] - 0.3f * s[k + 1]));
+      for (int cam = 0; cam < 2; ++cam)
+        std::fill_n(d.cameras[cam].begin() + t * 16 * 16 * 3, 16 * 16 * 3,
+                    static_cast<std::uint8_t>(std::clamp(128.f + 40.f * s[0], 0.f, 255.f)));
+    }
+    out.push_back(std::move(d));
+  }
+  return out;
+}
+
+struct TrainSetup {
+  std::vector<Demo> demos = synthetic_demos(6, 12, 1);
+  Tokenizer tok = Tokenizer::build_word_level({"push the red block", "lift the cube"});
+  std::unique_ptr<SmolVLA> policy;
+  explicit TrainSetup(std::uint64_t seed) {
+    auto c = training_config("tiny", demos, tok.vocab_size());
+    policy = std::make_unique<SmolVLA>(c, seed);
+    policy->normalizer() = fit_normalizer(demos, c);
+  }
+};
+
+TrainConfig quick(std::int64_t steps) {
+  TrainConfig t;
+  t.steps = steps;
+  t.batch_size = 4;
+  t.lr = 3e-3;
+  t.warmup_steps = 5;
+  t.decay_lr = 1e-4;
+  t.shift_pixels = 2;
+  t.seed = 9;
+  return t;
+}
+
+}  // namespace
+
+TEST(SmolvlaTrain, WarmupCosineScheduleClosedForm) {
+  TrainConfig t;
+  t.steps = 100;
+  t.lr = 1e-3;
+  t.warmup_steps = 10;
+  t.decay_lr = 1e-5;
+  EXPECT_DOUBLE_EQ(t.lr_at(0), 1e-3 / 11);
+  EXPECT_NEAR(t.lr_at(5), 1e-3 * (1.0 / 11 + (10.0 / 11) * 0.5), 1e-15);
+  EXPECT_DOUBLE_EQ(t.lr_at(10), 1e-5 + (1e-3 - 1e-5) * 0.5 * (1 + std::cos(M_PI * 0.1)));
+  EXPECT_NEAR(t.lr_at(100), 1e-5, 1e-15);
+  EXPECT_NEAR(t.lr_at(1000), 1e-5, 1e-15);
+  t.batch_size = 0;
+  EXPECT_EQ(t.problems().size(), 1u);
+}
+
+TEST(SmolvlaTrain, LoadsDemosFromHdf5) {
+  const auto dir = tmp_dir("train_hdf5");
+  const std::string path = dir + "/demos.h5";
+  {
+    auto f = guard::io::Hdf5File::open(path, guard::io::FileMode::kCreate);
+    for (int i = 0; i < 2; ++i) {
+      auto g = f.create_group("data/demo_" + std::to_string(i));
+      g.set_attr("instruction", i ? "b task" : "a task");
+      std::vector<std::uint8_t> img(3 * 8 * 8 * 3, static_cast<std::uint8_t>(10 * i));
+      g.write("obs/agentview_rgb", img, {3, 8, 8, 3});
+      g.write("obs/eye_in_hand_rgb", img, {3, 8, 8, 3});
+      g.write("obs/robot_state", std::vector<float>(3 * 8, 0.5f * i), {3, 8});
+      g.write("actions", std::vector<float>(3 * 4, 0.25f), {3, 4});
+      g.write("dones", std::vector<std::int64_t>{0, 0, 1}, {3});
+      if (i == 0) g.mark_complete();  // demo_1 lacks the marker only if "complete" is set to 0
+    }
+    f.close();
+  }
+  auto demos = load_demos(path);
+  ASSERT_EQ(demos.size(), 2u);
+  EXPECT_EQ(demos[1].instruction, "b task");
+  EXPECT_EQ(demos[1].cameras.size(), 2u);
+  EXPECT_EQ(demos[1].height, 8);
+  EXPECT_EQ(demos[1].state_dim, 8);
+  EXPECT_EQ(demos[1].state[3], 0.5f);
+  EXPECT_EQ(demos[0].action_dim, 4);
+  EXPECT_THROW(load_demos(dir + "/missing.h5"), std::exception);
+}
+
+TEST(SmolvlaTrain, LossGoesDownAndRunsAreDeterministic) {
+  TrainSetup a(3);
+  Trainer ta(*a.policy, a.tok, a.demos, quick(150));
+  // Fixed evaluation batches, before and after.
+  auto eval = [&](Trainer& t) {
+    double s = 0;
+    for (int k = 0; k < 8; ++k) s += t.loss_of_step(100000 + k);
+    return s / 8;
+  };
+  const double before = eval(ta);
+  std::vector<double> first3;
+  for (int i = 0; i < 150; ++i) {
+    auto s = ta.step();
+    ASSERT_TRUE(std::isfinite(s.loss));
+    if (i < 3) first3.push_back(s.loss);
+  }
+  const double after = eval(ta);
+  EXPECT_LT(after, 0.85 * before) << "before " << before << " after " << after;
+  // Same seed, same losses.
+  TrainSetup b(3);
+  Trainer tb(*b.policy, b.tok, b.demos, quick(150));
+  for (int i = 0; i < 3; ++i) EXPECT_EQ(tb.step().loss, first3[i]);
+}
+
+TEST(SmolvlaTrain, ResumeContinuesExactly) {
+  const auto dir = tmp_dir("train_resume");
+  TrainSetup a(4);
+  Trainer ta(*a.policy, a.tok, a.demos, quick(6));
+  for (int i = 0; i < 6; ++i) ta.step();
+  TrainSetup b(4);
+  Trainer tb(*b.policy, b.tok, b.demos, quick(6));
+  for (int i = 0; i < 3; ++i) tb.step();
+  const auto step_dir = tb.save_checkpoint(dir);
+  EXPECT_TRUE(fs::exists(fs::path(dir) / "checkpoints" / "last" / "pretrained_model" / "model.safetensors"));
+  TrainSetup c(99);  // different init: everything must come from the checkpoint
+  Trainer tc(*c.policy, c.tok, c.demos, quick(6));
+  tc.resume(step_dir);
+  EXPECT_EQ(tc.steps_done(), 3);
+  for (int i = 0; i < 3; ++i) tc.step();
+  auto pa = a.policy->named_parameters(), pc = c.policy->named_parameters();
+  for (std::size_t i = 0; i < pa.size(); ++i) EXPECT_TRUE(torch::equal(pa[i].second, pc[i].second)) << pa[i].first;
+  // The saved model loads through the checkpoint loader, tokenizer included.
+  auto loaded = load_smolvla(step_dir + "/pretrained_model");
+  EXPECT_EQ(loaded->config().state_dim, 5);
+  auto tok = Tokenizer::from_file(step_dir + "/pretrained_model/tokenizer.json");
+  EXPECT_EQ(tok.encode_task("lift the cube", 8).ids, a.tok.encode_task("lift the cube", 8).ids);
+}
