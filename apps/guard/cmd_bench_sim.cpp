@@ -5,6 +5,7 @@
 // rendering (what a policy rollout or demo collection sees).
 #include <chrono>
 #include <cstdio>
+#include <cstdlib>
 #include <memory>
 #include <nlohmann/json.hpp>
 #include <string>
@@ -20,6 +21,7 @@ struct Options {
   std::string task = "pick_place_bowl";
   std::vector<int> sizes = {64, 128};
   double seconds = 2.0;  // per measurement
+  int llvmpipe_threads = -1;  // >= 0: sets LP_NUM_THREADS before the first GL context (0 = render in the calling thread)
   bool json = false;
 };
 
@@ -43,7 +45,19 @@ double rate(double seconds, Fn fn) {
 
 void run(const Options& o) {
   using namespace guard::sim;
-  nlohmann::json out = {{"benchmark", "sim"}, {"task", o.task}, {"gl_backend", gl_backend()}, {"threads", 1}};
+  if (o.llvmpipe_threads >= 0) setenv("LP_NUM_THREADS", std::to_string(o.llvmpipe_threads).c_str(), 1);
+  const char* lp = std::getenv("LP_NUM_THREADS");
+  double load = -1;
+  if (std::FILE* f = std::fopen("/proc/loadavg", "r")) {
+    if (std::fscanf(f, "%lf", &load) != 1) load = -1;
+    std::fclose(f);
+  }
+  nlohmann::json out = {{"benchmark", "sim"},
+                        {"task", o.task},
+                        {"gl_backend", gl_backend()},
+                        {"physics_threads", 1},
+                        {"llvmpipe_threads", lp ? std::string(lp) : std::string("mesa default (one per core)")},
+                        {"load_average_1min", load}};
   {
     EnvConfig c;
     c.task_id = o.task;
@@ -98,7 +112,8 @@ void run(const Options& o) {
     std::printf("%s\n", out.dump(2).c_str());
     return;
   }
-  std::printf("task %s, backend %s, one thread\n", o.task.c_str(), gl_backend());
+  std::printf("task %s, backend %s, llvmpipe threads %s, load average %.2f\n", o.task.c_str(), gl_backend(),
+              out["llvmpipe_threads"].get<std::string>().c_str(), load);
   std::printf("physics steps/s              %10.0f\n", out["physics_steps_per_s"].get<double>());
   std::printf("control steps/s (no render)  %10.1f\n", out["control_steps_per_s_no_render"].get<double>());
   for (const auto& s : sizes)
@@ -111,8 +126,9 @@ void setup(CLI::App& root) {
   auto opts = std::make_shared<Options>();
   auto* cmd = guard_cli::bench_group(root).add_subcommand("sim", "Physics steps/s and rendered observations/s of the tabletop simulator");
   cmd->add_option("--task", opts->task, "Task whose scene is timed");
-  cmd->add_option("--sizes", opts->sizes, "Image sizes to time (64, 96, 128)");
+  cmd->add_option("--sizes", opts->sizes, "Image sizes to time (64, 96, 128), comma-separated")->delimiter(',');
   cmd->add_option("--seconds", opts->seconds, "Seconds per measurement")->check(CLI::PositiveNumber);
+  cmd->add_option("--llvmpipe-threads", opts->llvmpipe_threads, "Set LP_NUM_THREADS (0 = render on the calling thread only)");
   cmd->add_flag("--json", opts->json, "Print JSON instead of a table");
   cmd->callback([opts] { run(*opts); });
 }

@@ -2,16 +2,20 @@
      primitives (no meshes, no textures). Frame: x to the right of the front
      camera, y away from it, z up; the table surface is z = 0.
      Objects that a task does not use are parked behind the front camera
-     (y < -2) by the environment at reset. Collision bits: static geoms
+     (y < -2) by the environment at reset, without contacts and hidden from
+     rendering (geom group 5). Collision bits: static geoms
      contype 2 / conaffinity 1, moving geoms contype 1 / conaffinity 3, visual
      geoms 0 / 0, so static-static pairs are never tested. -->
 <mujoco model="guard_tabletop">
   <compiler angle="radian" autolimits="true"/>
   <option timestep="0.002" integrator="Euler" cone="pyramidal" impratio="1"/>
   <size nconmax="300" njmax="1200"/>
+  <statistic extent="0.8" center="0 0.02 0.1"/>
   <visual>
-    <quality shadowsize="0" offsamples="0"/>
+    <quality shadowsize="0" offsamples="0" numquads="1"/>
     <global offwidth="128" offheight="128"/>
+    <!-- clip planes scale with the statistic extent: pin it so the wrist camera sees its fingers -->
+    <map znear="0.01" zfar="20"/>
     <headlight ambient="0.35 0.35 0.35" diffuse="0.45 0.45 0.45" specular="0 0 0"/>
   </visual>
 
@@ -34,7 +38,8 @@
 
   <worldbody>
     <light name="sun" directional="true" pos="0.3 -0.6 1.5" dir="-0.2 0.35 -1" diffuse="0.55 0.55 0.55" specular="0.1 0.1 0.1" castshadow="false"/>
-    <geom name="floor" class="static" type="plane" pos="0 0 -0.75" size="6 6 0.1" rgba="0.42 0.44 0.47 1"/>
+    <!-- floor: visual only (a box draws as 6 quads; a plane is subdivided, 3x slower on llvmpipe) -->
+    <geom name="floor" class="visual" type="box" pos="0 0 -0.76" size="4 4 0.01" rgba="0.42 0.44 0.47 1"/>
     <!-- The table top collides as a plane (MuJoCo 2.2's box-box test gives spurious deep
          contacts between a small cube and a large box); the slab below is visual only. -->
     <geom name="table" class="static" type="plane" pos="0 0.02 0" size="0.40 0.32 0.02" rgba="0.72 0.58 0.42 1"/>

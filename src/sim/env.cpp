@@ -80,6 +80,7 @@ namespace {
 constexpr double kWorkspaceLo[3] = {-0.32, -0.32, 0.005};  // tcp limits (m)
 constexpr double kWorkspaceHi[3] = {0.32, 0.30, 0.30};
 constexpr double kFingerOpen = 0.05;                       // finger joint target at grip = -1
+constexpr int kHiddenGroup = 5;                            // geom group the renderer does not draw
 
 double clampd(double v, double lo, double hi) { return std::min(hi, std::max(lo, v)); }
 
@@ -105,7 +106,7 @@ struct Env::Impl {
 
   // pristine visual parameters (restored before each reset's jitter)
   std::vector<float> base_geom_rgba, base_light_diffuse, base_light_dir;
-  std::vector<int> base_contype, base_conaffinity;
+  std::vector<int> base_contype, base_conaffinity, base_group;
   std::vector<mjtNum> base_damping;
   float base_head_diffuse[3]{};
 
@@ -183,6 +184,7 @@ struct Env::Impl {
     base_geom_rgba.assign(m->geom_rgba, m->geom_rgba + 4 * m->ngeom);
     base_contype.assign(m->geom_contype, m->geom_contype + m->ngeom);
     base_conaffinity.assign(m->geom_conaffinity, m->geom_conaffinity + m->ngeom);
+    base_group.assign(m->geom_group, m->geom_group + m->ngeom);
     base_damping.assign(m->dof_damping, m->dof_damping + m->nv);
     base_light_diffuse.assign(m->light_diffuse, m->light_diffuse + 3 * m->nlight);
     base_light_dir.assign(m->light_dir, m->light_dir + 3 * m->nlight);
@@ -226,13 +228,14 @@ struct Env::Impl {
     }
   }
 
-  // Parked bodies (not in this episode) get no contacts and a huge joint
-  // damping (integrated implicitly by MuJoCo's Euler), so they cost nothing
-  // and stay put; active ones get their model values back.
+  // Parked bodies (not in this episode) get no contacts, a huge joint damping
+  // (integrated implicitly by MuJoCo's Euler) and geom group 5 (not rendered),
+  // so they cost nothing and stay put; active ones get their model values back.
   void apply_parking() {
     std::copy(base_contype.begin(), base_contype.end(), m->geom_contype);
     std::copy(base_conaffinity.begin(), base_conaffinity.end(), m->geom_conaffinity);
     std::copy(base_damping.begin(), base_damping.end(), m->dof_damping);
+    std::copy(base_group.begin(), base_group.end(), m->geom_group);
     std::vector<char> parked(static_cast<std::size_t>(m->nbody), 0);
     for (std::size_t i = 0; i < kNumObjects; ++i)
       if (!init.object_active[i]) parked[static_cast<std::size_t>(obj_body[i])] = 1;
@@ -241,7 +244,10 @@ struct Env::Impl {
     for (int b = 1; b < m->nbody; ++b)  // children of parked bodies (drawer, button cap)
       if (parked[static_cast<std::size_t>(m->body_parentid[b])]) parked[static_cast<std::size_t>(b)] = 1;
     for (int g = 0; g < m->ngeom; ++g)
-      if (parked[static_cast<std::size_t>(m->geom_bodyid[g])]) m->geom_contype[g] = m->geom_conaffinity[g] = 0;
+      if (parked[static_cast<std::size_t>(m->geom_bodyid[g])]) {
+        m->geom_contype[g] = m->geom_conaffinity[g] = 0;
+        m->geom_group[g] = kHiddenGroup;
+      }
     for (int v = 0; v < m->nv; ++v)
       if (parked[static_cast<std::size_t>(m->dof_bodyid[v])]) m->dof_damping[v] = 1e6;
   }

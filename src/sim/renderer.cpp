@@ -142,6 +142,8 @@ Renderer::Renderer(mjModel* m, int max_size) : max_size_(max_size) {
   scn_.flags[mjRND_REFLECTION] = 0;
   scn_.flags[mjRND_SKYBOX] = 0;
   cam_.type = mjCAMERA_FIXED;
+  opt_.geomgroup[5] = 0;  // parked objects (see Env) are moved to group 5
+  opt_.sitegroup[4] = 0;  // the tcp marker
 }
 
 Renderer::~Renderer() {
