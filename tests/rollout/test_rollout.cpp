@@ -5,6 +5,7 @@
 
 #include <cmath>
 #include <filesystem>
+#include <fstream>
 
 #include "guard/io/hdf5.h"
 #include "guard/rollout/runner.h"
@@ -201,4 +202,59 @@ TEST(RolloutConfig, ProblemsAreListed) {
   EXPECT_NE(all.find("no_such_task"), std::string::npos) << all;
   EXPECT_NE(all.find("shard 2/2"), std::string::npos) << all;
   EXPECT_NE(all.find("repeated"), std::string::npos) << all;
+}
+
+#include "guard/policies/smolvla/checkpoint.h"
+#include "guard/rollout/smolvla_loop_policy.h"
+#include "guard/sim/tasks.h"
+
+TEST(SmolVlaLoop, TinyCheckpointRunsTheMonitoredLoop) {
+  at::set_num_threads(1);
+  // A tiny random SmolVLA written as a LeRobot folder with its tokenizer.
+  std::vector<std::string> texts;
+  for (const auto& t : guard::sim::tabletop_tasks()) texts.push_back(t.instruction);
+  auto tok = guard::smolvla::Tokenizer::build_word_level(texts);
+  auto cfg = guard::smolvla::SmolVLAConfig::tiny();
+  cfg.state_dim = guard::sim::kRobotStateDim;
+  cfg.tokenizer_max_length = 16;
+  cfg.prefix.text.vocab_size = std::max<std::int64_t>(cfg.prefix.text.vocab_size, tok.vocab_size());
+  const auto dir = tmp_path("tiny_smolvla");
+  {
+    guard::smolvla::SmolVLA model(cfg, 4);
+    auto& norm = model.normalizer();
+    norm.features["observation.state"] = {guard::smolvla::NormMode::kMeanStd,
+                                          {{"mean", std::vector<float>(8, 0.1f)}, {"std", std::vector<float>(8, 0.2f)}}};
+    norm.features["action"] = {guard::smolvla::NormMode::kMeanStd,
+                               {{"mean", std::vector<float>(4, 0.0f)}, {"std", std::vector<float>(4, 0.5f)}}};
+    guard::smolvla::save_smolvla(model, dir);
+    std::ofstream(fs::path(dir) / "tokenizer.json") << tok.to_json();
+  }
+  auto policy = guard::rollout::SmolVlaLoopPolicy::load(dir);
+  EXPECT_EQ(policy->n_action_steps(), 6);
+  EXPECT_EQ(policy->n_flow_steps(), 10);
+  auto rc = tiny_config();
+  rc.tasks = {"press_button"};
+  rc.episodes_per_task = 1;
+  rc.record_frames = false;
+  rc.variants = {guard::rollout::default_variants()[0], guard::rollout::default_variants()[5]};  // KV and embedding
+  auto r = guard::rollout::run_episode(*policy, rc, 0);
+  EXPECT_TRUE(r.problems().empty());
+  EXPECT_EQ(r.n_chunks, (r.length + 5) / 6);
+  EXPECT_EQ(r.n_positions, 2 * 4 + 16 + 1);  // 4 tokens per camera, 16 language slots, state
+  EXPECT_EQ(r.expert_width, 48);
+  EXPECT_EQ(r.embed_dim, 64);
+  for (const auto& v : r.variants)
+    for (int t = 0; t < r.n_chunks; ++t) EXPECT_EQ(v.ok[t], 1) << v.name;
+  // The chunk executed is the policy's own: GUARD never changes it.
+  auto again = guard::rollout::run_episode(*policy, rc, 0);
+  EXPECT_EQ(again.executed_chunk, r.executed_chunk);
+  EXPECT_EQ(again.variants[1].features, r.variants[1].features);
+  // A folder without tokenizer.json is refused with the file named.
+  fs::remove(fs::path(dir) / "tokenizer.json");
+  try {
+    guard::rollout::SmolVlaLoopPolicy::load(dir);
+    FAIL();
+  } catch (const std::exception& e) {
+    EXPECT_NE(std::string(e.what()).find("tokenizer.json"), std::string::npos);
+  }
 }

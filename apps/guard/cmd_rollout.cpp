@@ -1,0 +1,188 @@
+// guard rollout / guard merge / guard bench rollout: the monitored closed loop.
+#include <ATen/Parallel.h>
+#include <torch/torch.h>
+
+#include <chrono>
+#include <cstdio>
+#include <filesystem>
+#include <memory>
+#include <nlohmann/json.hpp>
+#include <string>
+
+#include "command.h"
+#include "guard/policies/smolvla/policy.h"
+#include "guard/policies/smolvla/tokenizer.h"
+#include "guard/rollout/runner.h"
+#include "guard/rollout/smolvla_loop_policy.h"
+#include "guard/sim/tasks.h"
+
+namespace {
+
+struct Options {
+  std::string policy_dir;
+  std::string random_policy;  // "tiny": random weights, for smoke runs
+  std::string suite = "tabletop";
+  std::string tasks = "all";
+  int episodes = 50;
+  std::uint64_t seed = 0;
+  std::string out = "rollouts.h5";
+  bool resume = false;
+  std::string shard = "0/1";
+  int samples = 16;
+  bool frames = false;
+  bool nominal = false;
+  int calib_start = 3, calib_end = 8;
+  int n_action_steps = 0;
+  int saliency_steps = 0;
+  int threads = 1;
+  bool json = false;
+};
+
+std::unique_ptr<guard::rollout::SmolVlaLoopPolicy> make_policy(const Options& o) {
+  if (!o.policy_dir.empty()) return guard::rollout::SmolVlaLoopPolicy::load(o.policy_dir, o.n_action_steps);
+  if (o.random_policy != "tiny") throw std::invalid_argument("give --policy DIR (or --random-policy tiny for a smoke run)");
+  std::vector<std::string> texts;
+  for (const auto& t : guard::sim::tabletop_tasks()) texts.push_back(t.instruction);
+  auto tok = guard::smolvla::Tokenizer::build_word_level(texts);
+  auto cfg = guard::smolvla::SmolVLAConfig::tiny();
+  cfg.state_dim = guard::sim::kRobotStateDim;
+  cfg.tokenizer_max_length = 16;
+  cfg.prefix.text.vocab_size = std::max<std::int64_t>(cfg.prefix.text.vocab_size, tok.vocab_size());
+  return std::make_unique<guard::rollout::SmolVlaLoopPolicy>(std::make_unique<guard::smolvla::SmolVLA>(cfg, o.seed),
+                                                             std::move(tok), o.n_action_steps);
+}
+
+guard::rollout::RolloutConfig make_config(const Options& o) {
+  if (o.suite != "tabletop") throw std::invalid_argument("--suite " + o.suite + ": only 'tabletop' exists");
+  guard::rollout::RolloutConfig c;
+  c.tasks = guard::sim::resolve_task_list(o.tasks);
+  c.episodes_per_task = o.episodes;
+  c.seed = o.seed;
+  c.variation = o.nominal ? guard::sim::VariationConfig::nominal() : guard::sim::VariationConfig::harder();
+  c.n_samples = o.samples;
+  c.record_frames = o.frames;
+  c.probe.calib_start = o.calib_start;
+  c.probe.calib_end = o.calib_end;
+  c.probe.saliency_steps = o.saliency_steps;
+  const auto slash = o.shard.find('/');
+  if (slash == std::string::npos) throw std::invalid_argument("--shard " + o.shard + ": expected i/n");
+  c.shard_index = std::stoi(o.shard.substr(0, slash));
+  c.shard_count = std::stoi(o.shard.substr(slash + 1));
+  c.validate();
+  return c;
+}
+
+void print_summary(const guard::rollout::CollectionSummary& s) {
+  std::fprintf(stderr, "guard rollout: %d new episodes (%d resumed, %d incomplete dropped), %d successes, %.1f s\n",
+               s.episodes, s.resumed, s.dropped_incomplete, s.successes, s.wall_s);
+  if (s.chunk_steps > 0) {
+    std::fprintf(stderr, "guard rollout: per chunk step:");
+    for (int c = 0; c < guard::rollout::kNumTimings; ++c)
+      std::fprintf(stderr, " %s %.1f ms", guard::rollout::kTimingNames[c], s.stage_ms[c] / s.chunk_steps);
+    std::fprintf(stderr, "\n");
+  }
+}
+
+void run_rollout(const Options& o) {
+  at::set_num_threads(o.threads);
+  auto policy = make_policy(o);
+  auto cfg = make_config(o);
+  const auto t0 = std::chrono::steady_clock::now();
+  auto sum = guard::rollout::collect_rollouts(*policy, cfg, o.out, o.resume, [&](const guard::rollout::Progress& p) {
+    const int width = 30;
+    const int filled = p.total ? width * p.done / p.total : width;
+    const double eta = p.done ? p.elapsed_s / p.done * (p.total - p.done) : 0;
+    std::fprintf(stderr, "\r[%.*s%*s] %d/%d episodes, success %.0f %%, %.0f s elapsed, ~%.0f s left   ", filled,
+                 "##############################", width - filled, "", p.done, p.total,
+                 p.done ? 100.0 * p.successes / p.done : 0.0, p.elapsed_s, eta);
+    std::fflush(stderr);
+  });
+  std::fprintf(stderr, "\n");
+  (void)t0;
+  print_summary(sum);
+}
+
+void run_bench(const Options& o) {
+  at::set_num_threads(o.threads);
+  auto policy = make_policy(o);
+  Options bo = o;
+  auto cfg = make_config(bo);
+  cfg.tasks = {cfg.tasks.front()};
+  cfg.episodes_per_task = 1;
+  const auto rec = guard::rollout::run_episode(*policy, cfg, 0);
+  double stage[guard::rollout::kNumTimings] = {0, 0, 0, 0, 0};
+  for (int t = 0; t < rec.n_chunks; ++t)
+    for (int c = 0; c < guard::rollout::kNumTimings; ++c) stage[c] += rec.timing_ms[static_cast<std::size_t>(t * guard::rollout::kNumTimings + c)];
+  double per_chunk = 0;
+  nlohmann::json stages = nlohmann::json::object();
+  for (int c = 0; c < guard::rollout::kNumTimings; ++c) {
+    stages[guard::rollout::kTimingNames[c]] = stage[c] / rec.n_chunks;
+    per_chunk += stage[c] / rec.n_chunks;
+  }
+  const double per_control_step = per_chunk / policy->n_action_steps();
+  // Projection: 10 tasks x 50 episodes at this episode's chunk count.
+  const double projected_s = 500.0 * rec.n_chunks * per_chunk / 1000.0;
+  nlohmann::json out = {{"policy", o.policy_dir.empty() ? "random-" + o.random_policy : o.policy_dir},
+                        {"chunk_steps", rec.n_chunks},
+                        {"control_steps", rec.length},
+                        {"per_chunk_ms", stages},
+                        {"per_chunk_total_ms", per_chunk},
+                        {"per_control_step_ms", per_control_step},
+                        {"projected_500_episodes_s", projected_s},
+                        {"goal_s", 900},
+                        {"threads", at::get_num_threads()}};
+  if (o.json) {
+    std::printf("%s\n", out.dump(2).c_str());
+  } else {
+    std::printf("per chunk step: ");
+    for (auto it = stages.begin(); it != stages.end(); ++it) std::printf("%s %.1f ms  ", it.key().c_str(), it.value().get<double>());
+    std::printf("\nprojected 10 tasks x 50 episodes: %.0f s (goal <= 900 s)\n", projected_s);
+  }
+}
+
+void add_common(CLI::App* cmd, const std::shared_ptr<Options>& o) {
+  cmd->add_option("--policy", o->policy_dir, "Policy checkpoint folder (LeRobot layout with tokenizer.json)");
+  cmd->add_option("--random-policy", o->random_policy, "tiny: a random-weight tiny SmolVLA (smoke runs)")->check(CLI::IsMember({"tiny"}));
+  cmd->add_option("--suite", o->suite, "Benchmark suite");
+  cmd->add_option("--tasks", o->tasks, "'all' or comma-separated task ids");
+  cmd->add_option("--seed", o->seed, "Seed of resets, sampling and probe noise");
+  cmd->add_option("--samples", o->samples, "Extra chunks per step for FIPER/STAC")->check(CLI::NonNegativeNumber);
+  cmd->add_flag("--nominal", o->nominal, "Demonstration-like resets instead of the harder evaluation setting");
+  cmd->add_option("--calib-start", o->calib_start, "GUARD calibration window start (chunk step)");
+  cmd->add_option("--calib-end", o->calib_end, "GUARD calibration window end (chunk step, inclusive)");
+  cmd->add_option("--n-action-steps", o->n_action_steps, "Actions executed per chunk (0: the policy's)");
+  cmd->add_option("--saliency-steps", o->saliency_steps, "Flow steps back-propagated for saliency (0: all)");
+  cmd->add_option("--threads", o->threads, "libtorch threads");
+}
+
+void setup(CLI::App& root) {
+  auto o = std::make_shared<Options>();
+  auto* cmd = root.add_subcommand("rollout", "Run the policy closed loop with GUARD and record monitored rollouts");
+  add_common(cmd, o);
+  cmd->add_option("--episodes", o->episodes, "Episodes per task")->check(CLI::PositiveNumber);
+  cmd->add_option("--out", o->out, "Output HDF5 file");
+  cmd->add_flag("--resume", o->resume, "Continue an interrupted file");
+  cmd->add_option("--shard", o->shard, "i/n: run the episodes with index % n == i");
+  cmd->add_flag("--frames", o->frames, "Store both camera frames of every chunk step");
+  cmd->callback([o] { run_rollout(*o); });
+
+  auto shards = std::make_shared<std::vector<std::string>>();
+  auto out = std::make_shared<std::string>("rollouts.h5");
+  auto* merge = root.add_subcommand("merge", "Join rollout shards into one file");
+  merge->add_option("shards", *shards, "Shard files")->required()->check(CLI::ExistingFile);
+  merge->add_option("--out", *out, "Merged file")->required();
+  merge->callback([shards, out] {
+    const int n = guard::rollout::merge_rollouts(*shards, *out);
+    std::fprintf(stderr, "guard merge: %d episodes into %s\n", n, out->c_str());
+  });
+
+  auto bo = std::make_shared<Options>();
+  auto* bench = guard_cli::bench_group(root).add_subcommand("rollout", "Time per control step split into simulator, policy, probe and baselines");
+  add_common(bench, bo);
+  bench->add_flag("--json", bo->json, "Print JSON");
+  bench->callback([bo] { run_bench(*bo); });
+}
+
+GUARD_REGISTER_COMMAND(setup);
+
+}  // namespace

@@ -1,0 +1,43 @@
+// SmolVLA (guard/policies/smolvla) as the closed loop's LoopPolicy: simulator
+// frames -> SmolVLA image preprocessing, the instruction -> tokenizer (task +
+// "\n", right padding), robot state -> normalised padded state; chunks ->
+// unnormalised actions, the first four dimensions [dx, dy, dz, grip] clipped
+// to [-1, 1]. Camera keys map in order: agentview, then eye-in-hand.
+#pragma once
+
+#include <memory>
+#include <string>
+
+#include "guard/policies/smolvla/policy.h"
+#include "guard/policies/smolvla/tokenizer.h"
+#include "guard/rollout/loop_policy.h"
+
+namespace guard::rollout {
+
+class SmolVlaLoopPolicy : public LoopPolicy {
+ public:
+  // Takes a model and its tokenizer; n_action_steps <= 0 uses the model's config.
+  SmolVlaLoopPolicy(std::unique_ptr<smolvla::SmolVLA> model, smolvla::Tokenizer tokenizer, int n_action_steps = 0);
+  // Loads a LeRobot-layout checkpoint folder and its tokenizer.json; throws
+  // naming the file when the tokenizer is missing.
+  static std::unique_ptr<SmolVlaLoopPolicy> load(const std::string& dir, int n_action_steps = 0);
+
+  EncodedObservation encode(const sim::Observation& obs) override;
+  KVCache cache_from_embeddings(const at::Tensor& embeddings, const std::vector<TokenKind>& kinds) override;
+  bool supports_embedding_target() const override { return true; }
+  FlowActionHead& head() override { return model_->expert(); }
+  HeadFeatures head_features(const at::Tensor& x_t, const at::Tensor& t, const KVCache& cache) override;
+  std::vector<sim::Action> to_env_actions(const at::Tensor& chunk, int n) override;
+  int n_action_steps() const override { return n_action_steps_; }
+  int n_flow_steps() const override { return static_cast<int>(model_->config().num_steps); }
+
+  // The model.
+  smolvla::SmolVLA& model() { return *model_; }
+
+ private:
+  std::unique_ptr<smolvla::SmolVLA> model_;
+  smolvla::Tokenizer tokenizer_;
+  int n_action_steps_;
+};
+
+}  // namespace guard::rollout

@@ -1,0 +1,91 @@
+#include "guard/rollout/smolvla_loop_policy.h"
+
+#include <torch/torch.h>
+
+#include <filesystem>
+#include <stdexcept>
+
+#include "guard/policies/smolvla/checkpoint.h"
+#include "guard/policies/smolvla/preprocess.h"
+
+namespace guard::rollout {
+
+SmolVlaLoopPolicy::SmolVlaLoopPolicy(std::unique_ptr<smolvla::SmolVLA> model, smolvla::Tokenizer tokenizer,
+                                     int n_action_steps)
+    : model_(std::move(model)), tokenizer_(std::move(tokenizer)) {
+  const auto& c = model_->config();
+  n_action_steps_ = n_action_steps > 0 ? n_action_steps : static_cast<int>(c.n_action_steps);
+  if (n_action_steps_ > c.expert.chunk_size)
+    throw std::invalid_argument("smolvla loop policy: n_action_steps " + std::to_string(n_action_steps_) +
+                                " exceeds the chunk size " + std::to_string(c.expert.chunk_size));
+  if (c.prefix.n_cameras != 2)
+    throw std::invalid_argument("smolvla loop policy: the tabletop suite has 2 cameras, the model expects " +
+                                std::to_string(c.prefix.n_cameras));
+  if (c.action_dim < 4)
+    throw std::invalid_argument("smolvla loop policy: the model's action_dim is " + std::to_string(c.action_dim) +
+                                ", the simulator needs 4 ([dx, dy, dz, grip])");
+  model_->set_trainable(false);
+}
+
+std::unique_ptr<SmolVlaLoopPolicy> SmolVlaLoopPolicy::load(const std::string& dir, int n_action_steps) {
+  const auto tok = (std::filesystem::path(dir) / "tokenizer.json").string();
+  if (!std::filesystem::exists(tok))
+    throw std::runtime_error(tok + ": missing; a policy folder for guard rollout needs its tokenizer.json");
+  return std::make_unique<SmolVlaLoopPolicy>(smolvla::load_smolvla(dir), smolvla::Tokenizer::from_file(tok),
+                                             n_action_steps);
+}
+
+EncodedObservation SmolVlaLoopPolicy::encode(const sim::Observation& obs) {
+  torch::NoGradGuard ng;
+  const auto& c = model_->config();
+  const auto side = c.prefix.vision.image_size;
+  smolvla::PrefixInputs in;
+  std::vector<at::Tensor> cams;
+  for (const auto* img : {&obs.agentview_rgb, &obs.eye_in_hand_rgb}) {
+    if (img->empty()) throw std::invalid_argument("smolvla loop policy: the observation has no image (render off?)");
+    auto u8 = torch::from_blob(const_cast<std::uint8_t*>(img->data()), {1, obs.height, obs.width, 3}, torch::kUInt8);
+    cams.push_back(smolvla::preprocess_frames_u8(u8, side));  // (1, 3, S, S)
+  }
+  in.images = torch::stack(cams, 1);  // (1, C, 3, S, S)
+  const auto tok = tokenizer_.encode_task(obs.instruction, c.tokenizer_max_length);
+  in.tokens = torch::tensor(tok.ids, torch::kLong).unsqueeze(0);
+  auto mask = torch::empty({1, static_cast<std::int64_t>(tok.mask.size())}, torch::kBool);
+  for (std::size_t i = 0; i < tok.mask.size(); ++i) mask[0][static_cast<std::int64_t>(i)] = static_cast<bool>(tok.mask[i]);
+  in.token_mask = mask;
+  auto state = torch::zeros({1, c.state_dim});
+  for (std::int64_t i = 0; i < std::min<std::int64_t>(c.state_dim, sim::kRobotStateDim); ++i)
+    state[0][i] = obs.robot_state[static_cast<std::size_t>(i)];
+  in.state = model_->normalize_state(state);
+  auto emb = model_->prefix().embed(in);
+  auto out = model_->prefix().run(emb);
+  EncodedObservation enc;
+  enc.cache = std::move(out.cache);
+  enc.pooled = out.pooled;
+  enc.embeddings = emb.embeddings;
+  return enc;
+}
+
+KVCache SmolVlaLoopPolicy::cache_from_embeddings(const at::Tensor& embeddings, const std::vector<TokenKind>& kinds) {
+  smolvla::PrefixEmbedding e;
+  e.embeddings = embeddings;
+  e.kinds = kinds;
+  return model_->prefix().run(e).cache;
+}
+
+HeadFeatures SmolVlaLoopPolicy::head_features(const at::Tensor& x_t, const at::Tensor& t, const KVCache& cache) {
+  torch::NoGradGuard ng;
+  auto out = model_->expert().forward(x_t, t, cache, nullptr);
+  return {out.velocity, out.pre_velocity};
+}
+
+std::vector<sim::Action> SmolVlaLoopPolicy::to_env_actions(const at::Tensor& chunk, int n) {
+  torch::NoGradGuard ng;
+  auto a = model_->unnormalize_actions(chunk)[0].narrow(1, 0, 4).clamp(-1.0, 1.0).to(torch::kFloat).contiguous();
+  std::vector<sim::Action> out;
+  const float* p = a.data_ptr<float>();
+  for (std::int64_t i = 0; i < std::min<std::int64_t>(n, a.size(0)); ++i)
+    out.push_back({p[4 * i], p[4 * i + 1], p[4 * i + 2], p[4 * i + 3]});
+  return out;
+}
+
+}  // namespace guard::rollout
