@@ -43,7 +43,7 @@ baselines::GuardScorerConfig guard_config_of(const SearchTrial& trial, const std
   return c;
 }
 
-std::vector<Candidate> candidates_for(const std::string& method, const EvalConfig& cfg) {
+std::vector<Candidate> candidates_for(const std::string& method, const EvalConfig& cfg, int data_k) {
   std::vector<Candidate> out;
   if (method == "guard") {
     SearchConfig sc;
@@ -63,6 +63,9 @@ std::vector<Candidate> candidates_for(const std::string& method, const EvalConfi
   for (std::size_t k = 0; k < n; ++k) {
     json point = grid[(k * grid.size()) / n];  // evenly strided, first point included
     if (cfg.overrides.contains(method)) point.update(cfg.overrides[method]);
+    // STAC compares the overlap of consecutive chunks: k = the policy's executed actions per chunk.
+    if ((method == "stac" || method == "stac_single") && data_k > 0 && !point.contains("execution_horizon"))
+      point["execution_horizon"] = data_k;
     out.push_back({point, [method, point] { return baselines::make_scorer(method, point); }});
   }
   return out;
@@ -211,7 +214,7 @@ json run_protocol(const RolloutDataset& data, const EvalConfig& cfg) {
       std::unique_ptr<FailureScorer> best;
       double best_auc = -1;
       json search = json::array();
-      for (const auto& c : candidates_for(method, cfg)) {
+      for (const auto& c : candidates_for(method, cfg, data.n_action_steps)) {
         std::unique_ptr<FailureScorer> s;
         double auc = kNaN;
         std::string error;

@@ -44,6 +44,7 @@ RolloutDataset read_rollout_dataset(const std::string& path, const DatasetOption
     auto g = data.open_group(name);
     if (!g.is_complete()) continue;
     const rollout::EpisodeRecord r = rollout::read_episode(g);
+    if (ds.n_action_steps == 0) ds.n_action_steps = r.n_action_steps;
     if (ds.variants.empty())
       for (const auto& v : r.variants) ds.variants.push_back(v.name);
     baselines::RolloutFeatures rf;

@@ -41,7 +41,7 @@ int write_synthetic_rollouts(const std::string& path, const SyntheticRolloutConf
       r.success = u(rng) >= c.failure_rate;
       const int T = c.min_chunks + static_cast<int>(rng() % static_cast<std::uint64_t>(c.max_chunks - c.min_chunks + 1));
       r.n_chunks = T;
-      r.length = T * H;
+      r.length = T * 2;
       const int onset = c.calib_end + 1 + static_cast<int>(rng() % static_cast<std::uint64_t>(std::max(1, T - c.calib_end - 3)));
       auto failing = [&](int t) { return !r.success && t >= onset; };
       r.n_positions = N;
@@ -72,6 +72,7 @@ int write_synthetic_rollouts(const std::string& path, const SyntheticRolloutConf
       r.expert_width = W;
       r.n_samples = B;
       r.horizon = H;
+      r.n_action_steps = 2;  // STAC's overlap: H - k = 3 steps
       for (int t = 0; t < T; ++t) {
         for (int i = 0; i < N; ++i) {
           r.saliency.push_back(static_cast<float>(std::abs(g(rng))));

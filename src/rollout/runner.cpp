@@ -126,6 +126,7 @@ EpisodeRecord run_episode(LoopPolicy& policy, const RolloutConfig& config, int g
   const int n_exec = policy.n_action_steps();
   const auto H = policy.head().chunk_size(), A = policy.head().action_dim();
   r.flow_steps = K;
+  r.n_action_steps = n_exec;
   r.horizon = static_cast<int>(H);
   r.n_samples = cfg.n_samples;
   const int grad_steps = cfg.probe.grad_steps();

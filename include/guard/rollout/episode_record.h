@@ -39,6 +39,7 @@ struct EpisodeRecord {
   bool success = false;
   int length = 0;                   // control steps executed
   int n_chunks = 0;                 // T
+  int n_action_steps = 0;           // actions executed per chunk (STAC's execution horizon k)
 
   int n_positions = 0;                          // N cache positions
   std::vector<std::uint8_t> kinds;              // (N) TokenKind values
