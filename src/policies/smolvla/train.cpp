@@ -429,12 +429,25 @@ TrainStep run_train_job(const TrainJob& job, const std::function<void(std::int64
   log.close();
   // Plot with gnuplot when it is installed (scripts/setup.sh installs gnuplot-nox).
   if (std::system("command -v gnuplot > /dev/null 2>&1") == 0) {
+    // step/loss columns from the whole log (a resumed run appends to it).
+    const fs::path dat = fs::path(job.out_dir) / "loss.dat";
+    {
+      std::ifstream in(log_path);
+      std::ofstream out(dat);
+      for (std::string line; std::getline(in, line);) {
+        if (line.empty()) continue;
+        const json r = json::parse(line, nullptr, false);
+        if (r.is_object() && r.contains("step") && r.contains("loss"))
+          out << r["step"].get<long long>() << " " << r["loss"].get<double>() << "\n";
+      }
+    }
     const fs::path png = fs::path(job.out_dir) / "loss.png";
-    const std::string cmd =
-        "gnuplot -e \"set terminal png size 800,500; set output '" + png.string() +
-        "'; set xlabel 'step'; set ylabel 'flow-matching loss'; set logscale y; plot '< sed -e \\\"s/[{}\\\\\\\"]//g; s/,/ /g; s/[a-z_]*://g\\\" " +
-        log_path.string() + "' using 1:2 with lines title 'loss'\" > /dev/null 2>&1";
+    const std::string cmd = "gnuplot -e \"set terminal png size 800,500; set output '" + png.string() +
+                            "'; set xlabel 'step'; set ylabel 'flow-matching loss'; set logscale y; plot '" +
+                            dat.string() + "' using 1:2 with lines title 'loss'\" > /dev/null 2>&1";
     if (std::system(cmd.c_str()) != 0) std::fprintf(stderr, "train-policy: gnuplot failed, %s not written\n", png.c_str());
+    std::error_code ec;
+    fs::remove(dat, ec);
   }
   return last_step;
 }

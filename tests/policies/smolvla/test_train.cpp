@@ -171,3 +171,48 @@ TEST(SmolvlaTrain, ResumeContinuesExactly) {
   auto tok = Tokenizer::from_file(step_dir + "/pretrained_model/tokenizer.json");
   EXPECT_EQ(tok.encode_task("lift the cube", 8).ids, a.tok.encode_task("lift the cube", 8).ids);
 }
+
+TEST(SmolvlaTrain, TrainJobWritesLogCheckpointsAndResumes) {
+  const auto dir = tmp_dir("train_job");
+  const std::string path = dir + "/demos.h5";
+  {
+    auto demos = synthetic_demos(2, 8, 5);
+    auto f = guard::io::Hdf5File::open(path, guard::io::FileMode::kCreate);
+    for (std::size_t i = 0; i < demos.size(); ++i) {
+      const auto& d = demos[i];
+      auto g = f.create_group("data/demo_" + std::to_string(i));
+      g.set_attr("instruction", d.instruction);
+      g.write("obs/agentview_rgb", d.cameras[0], {d.steps, 16, 16, 3});
+      g.write("obs/eye_in_hand_rgb", d.cameras[1], {d.steps, 16, 16, 3});
+      g.write("obs/robot_state", d.state, {d.steps, 5});
+      g.write("actions", d.actions, {d.steps, 4});
+      g.mark_complete();
+    }
+    f.close();
+  }
+  TrainJob job;
+  job.demos_path = path;
+  job.out_dir = dir + "/run";
+  job.config_name = "tiny";
+  job.train = quick(4);
+  job.train.log_every = 2;
+  std::int64_t calls = 0;
+  auto last = run_train_job(job, [&](std::int64_t, std::int64_t, double) { ++calls; });
+  EXPECT_EQ(last.step, 4);
+  EXPECT_EQ(calls, 4);
+  std::ifstream log(job.out_dir + "/loss.jsonl");
+  int lines = 0;
+  for (std::string line; std::getline(log, line);) ++lines;
+  EXPECT_EQ(lines, 2);
+  EXPECT_TRUE(fs::exists(job.out_dir + "/checkpoints/last/pretrained_model/config.json"));
+  // Resume to 6 steps: same result as 6 straight steps.
+  job.resume = true;
+  job.train.steps = 6;
+  auto resumed = run_train_job(job);
+  TrainJob straight = job;
+  straight.out_dir = dir + "/straight";
+  straight.resume = false;
+  auto direct = run_train_job(straight);
+  EXPECT_EQ(resumed.step, 6);
+  EXPECT_EQ(resumed.loss, direct.loss);
+}

@@ -1,0 +1,67 @@
+// guard train-policy --demos FILE --config small --out DIR: trains a SmolVLA
+// policy by flow matching on HDF5 demonstrations and writes LeRobot-layout
+// checkpoints, a JSON-lines loss log and a loss plot (see docs/policies.md).
+#include <ATen/Parallel.h>
+
+#include <chrono>
+#include <cstdio>
+#include <memory>
+#include <string>
+
+#include "command.h"
+#include "guard/policies/smolvla/train.h"
+
+namespace {
+
+struct Options {
+  guard::smolvla::TrainJob job;
+  int threads = 1;
+  bool quiet = false;
+};
+
+void run(const Options& o) {
+  if (o.threads > 0) at::set_num_threads(o.threads);
+  const auto problems = o.job.train.problems();
+  if (!problems.empty()) throw std::invalid_argument(problems[0]);
+  const auto t0 = std::chrono::steady_clock::now();
+  auto progress = [&](std::int64_t step, std::int64_t total, double loss) {
+    if (o.quiet) return;
+    const double secs = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    const int width = 30;
+    const int filled = static_cast<int>(width * step / std::max<std::int64_t>(1, total));
+    std::string bar(filled, '#');
+    bar.resize(width, '.');
+    std::fprintf(stderr, "\r[%s] %lld/%lld loss %.4f  %.1f s", bar.c_str(), static_cast<long long>(step),
+                 static_cast<long long>(total), loss, secs);
+    if (step == total) std::fprintf(stderr, "\n");
+  };
+  const auto last = guard::smolvla::run_train_job(o.job, progress);
+  std::printf("{\"out\": \"%s\", \"steps\": %lld, \"final_loss\": %.6g, \"checkpoint\": \"%s/checkpoints/last/pretrained_model\"}\n",
+              o.job.out_dir.c_str(), static_cast<long long>(last.step), last.loss, o.job.out_dir.c_str());
+}
+
+void setup(CLI::App& root) {
+  auto o = std::make_shared<Options>();
+  auto* cmd = root.add_subcommand("train-policy", "Train a SmolVLA policy by flow matching on HDF5 demonstrations");
+  cmd->add_option("--demos", o->job.demos_path, "HDF5 demonstrations (data/demo_<i>/...)")->required();
+  cmd->add_option("--out", o->job.out_dir, "Output folder (checkpoints/, loss.jsonl, loss.png)")->required();
+  cmd->add_option("--config", o->job.config_name, "Policy size: small | tiny")->check(CLI::IsMember({"small", "tiny"}));
+  cmd->add_option("--steps", o->job.train.steps, "Optimisation steps")->check(CLI::PositiveNumber);
+  cmd->add_option("--batch", o->job.train.batch_size, "Batch size")->check(CLI::PositiveNumber);
+  cmd->add_option("--lr", o->job.train.lr, "Peak learning rate");
+  cmd->add_option("--warmup", o->job.train.warmup_steps, "Linear warm-up steps");
+  cmd->add_option("--decay-lr", o->job.train.decay_lr, "Final learning rate of the cosine decay");
+  cmd->add_option("--clip", o->job.train.grad_clip_norm, "Gradient clipping norm (<= 0: off)");
+  cmd->add_option("--shift", o->job.train.shift_pixels, "Random-shift augmentation in pixels (0: off)");
+  cmd->add_option("--seed", o->job.train.seed, "Seed of the weights, batches, noise and augmentation");
+  cmd->add_option("--log-every", o->job.train.log_every, "Steps between loss.jsonl lines")->check(CLI::PositiveNumber);
+  cmd->add_option("--save-every", o->job.train.save_every, "Steps between checkpoints (0: only at the end)");
+  cmd->add_option("--threads", o->threads, "libtorch threads (0: library default)");
+  cmd->add_flag("--resume", o->job.resume, "Continue from OUT/checkpoints/last");
+  cmd->add_flag("--quiet", o->quiet, "No progress bar");
+  cmd->callback([o] { run(*o); });
+}
+
+}  // namespace
+
+GUARD_REGISTER_COMMAND(setup);
