@@ -13,13 +13,13 @@
 #include <algorithm>
 #include <chrono>
 #include <cstdio>
-#include <fstream>
 #include <nlohmann/json.hpp>
 #include <string>
 #include <vector>
 
 #include "command.h"
 #include "guard/core/flow_sampler.h"
+#include "guard/core/timing.h"
 #include "guard/policies/smolvla/expert.h"
 #include "guard/policies/smolvla/overhead.h"
 #include "guard/probe/ablation.h"
@@ -38,8 +38,6 @@ struct Options {
   std::uint64_t seed = 0;
   std::string policy = "expert";  // expert | smolvla-shaped | small
 };
-
-std::string active_blas();
 
 nlohmann::json flops_json(const guard::smolvla::FlopCount& f) {
   return {{"vision_gflops", f.vision / 1e9},          {"prefix_gflops", f.prefix / 1e9},
@@ -81,7 +79,7 @@ void run_policy(const Options& o) {
                         {"saliency_steps", "all"},
                         {"runs", runs},
                         {"threads", at::get_num_threads()},
-                        {"blas", active_blas()},
+                        {"blas", guard::active_blas()},
                         {"reps", o.reps}};
   if (o.json) {
     std::printf("%s\n", out.dump(2).c_str());
@@ -94,33 +92,6 @@ void run_policy(const Options& o) {
     std::printf("  saliency steps %-5s prefix %8.1f ms  plain %8.1f ms  GUARD %8.1f ms  wall ratio %.2fx  FLOP ratio %.2fx\n",
                 r["saliency_steps"].dump().c_str(), r["prefix_ms"].get<double>(), r["plain_ms"].get<double>(),
                 r["guard_ms"].get<double>(), r["ratio"].get<double>(), r["flop_ratio"].get<double>());
-}
-
-// Which BLAS libblas.so.3 resolved to in this process.
-std::string active_blas() {
-  std::ifstream maps("/proc/self/maps");
-  std::string line, found = "unknown";
-  while (std::getline(maps, line)) {
-    if (line.find("openblas-openmp") != std::string::npos) return "openblas-openmp";
-    if (line.find("openblas-pthread") != std::string::npos) return "openblas-pthread";
-    if (line.find("openblas") != std::string::npos) found = "openblas";
-    if (line.find("/blas/libblas.so") != std::string::npos && found == "unknown") found = "reference";
-    if (line.find("blis") != std::string::npos && found == "unknown") found = "blis";
-  }
-  return found;
-}
-
-template <typename F>
-double median_ms(int reps, F f) {
-  std::vector<double> t;
-  f();  // warm-up
-  for (int r = 0; r < reps; ++r) {
-    const auto a = std::chrono::steady_clock::now();
-    f();
-    t.push_back(std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - a).count());
-  }
-  std::sort(t.begin(), t.end());
-  return t[t.size() / 2];
 }
 
 guard::KVCache smolvla_shaped_cache(const guard::smolvla::ExpertConfig& cfg, int n_cameras, int n_language,
@@ -147,11 +118,11 @@ void run(const Options& o) {
   const auto cache = smolvla_shaped_cache(cfg, o.n_cameras, o.n_language, o.seed + 1);
   const auto noise = guard::gaussian_noise({1, cfg.chunk_size, cfg.max_action_dim}, o.seed + 2);
 
-  const double plain_ms = median_ms(o.reps, [&] { guard::sample_flow(expert, cache, noise, o.steps, 0); });
+  const double plain_ms = guard::median_ms(o.reps, [&] { guard::sample_flow(expert, cache, noise, o.steps, 0); });
   // The floor's second part: one batch-4 velocity call with the attention tap.
   const auto batch4 = cache.repeat_batch(4);
   const auto x4 = noise.expand({4, -1, -1}).contiguous();
-  const double probe_step_ms = median_ms(o.reps, [&] {
+  const double probe_step_ms = guard::median_ms(o.reps, [&] {
     guard::AttentionTap tap;
     expert.velocity(x4, torch::full({4}, 0.05), batch4, &tap);
   });
@@ -164,12 +135,12 @@ void run(const Options& o) {
     pc.saliency_steps = s;
     guard::GuardProbe probe(pc);
     probe.reset(o.seed);
-    const double guard_ms = median_ms(o.reps, [&] { probe.step(expert, cache, noise); });
+    const double guard_ms = guard::median_ms(o.reps, [&] { probe.step(expert, cache, noise); });
     guard::SaliencyPass pass;
-    const double saliency_ms = median_ms(o.reps, [&] {
+    const double saliency_ms = guard::median_ms(o.reps, [&] {
       pass = guard::saliency_pass(expert, cache, noise, o.steps, pc.grad_steps(), nullptr);
     });
-    const double observe_ms = median_ms(o.reps, [&] { probe.observe(expert, cache, pass); });
+    const double observe_ms = guard::median_ms(o.reps, [&] { probe.observe(expert, cache, pass); });
     // How far the cheaper pass changes what GUARD ablates: overlap of the top
     // selections with the faithful (all-steps) pass.
     const auto sel = guard::select_salient(pass.saliency, cache, pc, nullptr);
@@ -200,7 +171,7 @@ void run(const Options& o) {
       {"batch4_step_ms", probe_step_ms},
       {"runs", runs},
       {"threads", at::get_num_threads()},
-      {"blas", active_blas()},
+      {"blas", guard::active_blas()},
       {"reps", o.reps},
   };
   if (o.json) {

@@ -4,6 +4,7 @@ add_library(guard_core STATIC
   kv_cache.cpp
   flow_sampler.cpp
   analytic_head.cpp
+  timing.cpp
   ${PROJECT_SOURCE_DIR}/src/probe/config.cpp
   ${PROJECT_SOURCE_DIR}/src/probe/saliency.cpp
   ${PROJECT_SOURCE_DIR}/src/probe/selection.cpp

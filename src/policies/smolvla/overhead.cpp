@@ -7,6 +7,7 @@
 #include <vector>
 
 #include "guard/core/flow_sampler.h"
+#include "guard/core/timing.h"
 #include "guard/probe/guard_probe.h"
 
 namespace guard {
@@ -14,18 +15,7 @@ namespace smolvla {
 
 namespace {
 
-template <typename F>
-double median_ms(int reps, F f) {
-  std::vector<double> t;
-  f();  // warm-up
-  for (int r = 0; r < reps; ++r) {
-    const auto a = std::chrono::steady_clock::now();
-    f();
-    t.push_back(std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - a).count());
-  }
-  std::sort(t.begin(), t.end());
-  return t[t.size() / 2];
-}
+using guard::median_ms;
 
 }  // namespace
 
