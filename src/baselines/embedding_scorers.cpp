@@ -8,6 +8,7 @@
 #include <stdexcept>
 
 #include "json_util.h"
+#include "threshold_json.h"
 #include "torch_util.h"
 
 namespace guard::baselines {
@@ -228,13 +229,7 @@ EmbeddingScorerConfig embedding_config_from_json(const nlohmann::json& j, Embedd
   rd.get("kmeans_iters", c.kmeans_iters);
   rd.get("seed", c.seed);
   std::vector<std::string> extra;
-  if (const auto* t = rd.raw("threshold")) {
-    try {
-      c.threshold = threshold_from_json(*t, c.threshold);
-    } catch (const std::exception& e) {
-      extra.push_back(e.what());
-    }
-  }
+  detail::read_threshold(rd, c.threshold, extra);
   if (metric == "cosine") c.metric = KnnMetric::kCosine;
   else if (metric == "euclidean") c.metric = KnnMetric::kEuclidean;
   else extra.push_back("\"metric\": expected euclidean | cosine, got \"" + metric + "\"");

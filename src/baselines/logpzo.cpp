@@ -5,6 +5,7 @@
 #include <stdexcept>
 
 #include "json_util.h"
+#include "threshold_json.h"
 #include "torch_util.h"
 
 namespace guard::baselines {
@@ -39,13 +40,7 @@ LogpZOConfig logpzo_config_from_json(const nlohmann::json& j, LogpZOConfig c) {
   rd.get("epochs", c.epochs);
   rd.get("seed", c.seed);
   std::vector<std::string> extra;
-  if (const auto* t = rd.raw("threshold")) {
-    try {
-      c.threshold = threshold_from_json(*t, c.threshold);
-    } catch (const std::exception& e) {
-      extra.push_back(e.what());
-    }
-  }
+  detail::read_threshold(rd, c.threshold, extra);
   for (auto& p : c.problems()) extra.push_back(p);
   rd.finish(extra);
   return c;

@@ -7,6 +7,7 @@
 #include <stdexcept>
 
 #include "json_util.h"
+#include "threshold_json.h"
 #include "torch_util.h"
 
 namespace guard::baselines {
@@ -87,13 +88,7 @@ SafeConfig safe_config_from_json(const nlohmann::json& j, SafeConfig c) {
   rd.get("batch_size", c.batch_size);
   rd.get("seed", c.seed);
   std::vector<std::string> extra;
-  if (const auto* t = rd.raw("threshold")) {
-    try {
-      c.threshold = threshold_from_json(*t, c.threshold);
-    } catch (const std::exception& e) {
-      extra.push_back(e.what());
-    }
-  }
+  detail::read_threshold(rd, c.threshold, extra);
   if (model == "mlp") c.model = SafeModel::kMlp;
   else if (model == "lstm") c.model = SafeModel::kLstm;
   else extra.push_back("\"model\": expected mlp | lstm, got \"" + model + "\"");

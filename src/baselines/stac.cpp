@@ -6,6 +6,7 @@
 #include <stdexcept>
 
 #include "json_util.h"
+#include "threshold_json.h"
 
 namespace guard::baselines {
 
@@ -76,13 +77,7 @@ StacConfig stac_config_from_json(const nlohmann::json& j, StacConfig c) {
   rd.get("median_heuristic", c.median_heuristic);
   rd.get("aggregation", agg);
   std::vector<std::string> extra;
-  if (const auto* t = rd.raw("threshold")) {
-    try {
-      c.threshold = threshold_from_json(*t, c.threshold);
-    } catch (const std::exception& e) {
-      extra.push_back(e.what());
-    }
-  }
+  detail::read_threshold(rd, c.threshold, extra);
   try {
     c.aggregation = parse_aggregation(agg);
   } catch (const std::exception& e) {
