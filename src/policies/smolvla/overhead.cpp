@@ -65,10 +65,9 @@ OverheadTiming time_action_generation(SmolVLA& policy, const PrefixInputs& input
   });
   out.ratio = out.guard_ms / out.plain_ms;
   out.chunk_max_abs_diff = (guard_chunk - plain_chunk).abs().max().item<double>();
-  std::int64_t n_lang = inputs.token_mask.defined() ? inputs.token_mask[0].sum().item<std::int64_t>() : 0;
-  // FLOPs for the layout actually run (padding positions are computed too).
-  out.flops = smolvla_flops(c, c.tokenizer_max_length, probe.saliency_steps, 4);
-  (void)n_lang;
+  // FLOPs for the layout actually run: padding positions are computed too, so
+  // the language length is the padded one.
+  out.flops = smolvla_flops(c, inputs.tokens.size(1), probe.saliency_steps, 4);
   out.flop_ratio = out.flops.ratio();
   return out;
 }
