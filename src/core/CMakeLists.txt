@@ -5,6 +5,7 @@ add_library(guard_core STATIC
   flow_sampler.cpp
   analytic_head.cpp
   timing.cpp
+  problems.cpp
   ${PROJECT_SOURCE_DIR}/src/probe/config.cpp
   ${PROJECT_SOURCE_DIR}/src/probe/saliency.cpp
   ${PROJECT_SOURCE_DIR}/src/probe/selection.cpp

@@ -1,4 +1,5 @@
 // GRU / LSTM / Transformer window classifiers.
+#include "guard/core/problems.h"
 #include "guard/detect/classifier.h"
 
 #include <cmath>
@@ -26,13 +27,7 @@ std::vector<std::string> ClassifierConfig::problems() const {
   return out;
 }
 
-void ClassifierConfig::validate() const {
-  const auto p = problems();
-  if (p.empty()) return;
-  std::string msg = p.front();
-  for (std::size_t i = 1; i < p.size(); ++i) msg += "; " + p[i];
-  throw std::invalid_argument(msg);
-}
+void ClassifierConfig::validate() const { throw_if_problems(problems()); }
 
 ClassifierType parse_classifier_type(const std::string& name) {
   if (name == "gru") return ClassifierType::kGRU;

@@ -1,3 +1,4 @@
+#include "guard/core/problems.h"
 #include "guard/probe/config.h"
 
 #include <cmath>
@@ -50,13 +51,7 @@ std::vector<std::string> ProbeConfig::problems() const {
   return out;
 }
 
-void ProbeConfig::validate() const {
-  const auto p = problems();
-  if (p.empty()) return;
-  std::string msg = p.front();
-  for (std::size_t i = 1; i < p.size(); ++i) msg += "; " + p[i];
-  throw std::invalid_argument(msg);
-}
+void ProbeConfig::validate() const { throw_if_problems(problems()); }
 
 std::vector<std::string> ProbeConfig::problems_for_episode(int n_chunks) const {
   std::vector<std::string> out = problems();

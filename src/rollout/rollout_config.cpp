@@ -1,3 +1,4 @@
+#include "guard/core/problems.h"
 #include "guard/rollout/rollout_config.h"
 
 #include <set>
@@ -53,13 +54,7 @@ std::vector<std::string> RolloutConfig::problems() const {
   return out;
 }
 
-void RolloutConfig::validate() const {
-  const auto p = problems();
-  if (p.empty()) return;
-  std::string msg = p.front();
-  for (std::size_t i = 1; i < p.size(); ++i) msg += "; " + p[i];
-  throw std::invalid_argument(msg);
-}
+void RolloutConfig::validate() const { throw_if_problems(problems()); }
 
 std::uint64_t episode_seed(std::uint64_t seed, int global_index) {
   return mix_seed(seed, static_cast<std::uint64_t>(global_index) + 0x5eed);

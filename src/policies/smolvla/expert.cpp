@@ -1,3 +1,4 @@
+#include "guard/core/problems.h"
 #include "guard/policies/smolvla/expert.h"
 
 #include <ATen/CPUGeneratorImpl.h>
@@ -64,13 +65,7 @@ std::vector<std::string> ExpertConfig::problems() const {
   return out;
 }
 
-void ExpertConfig::validate() const {
-  auto p = problems();
-  if (p.empty()) return;
-  std::string msg = p[0];
-  for (std::size_t i = 1; i < p.size(); ++i) msg += "; " + p[i];
-  throw std::invalid_argument(msg);
-}
+void ExpertConfig::validate() const { throw_if_problems(problems()); }
 
 namespace {
 

@@ -1,3 +1,4 @@
+#include "guard/core/problems.h"
 #include "guard/policies/smolvla/policy.h"
 
 #include <torch/torch.h>
@@ -172,13 +173,7 @@ std::vector<std::string> SmolVLAConfig::problems() const {
   return out;
 }
 
-void SmolVLAConfig::validate() const {
-  auto p = problems();
-  if (p.empty()) return;
-  std::string msg = p[0];
-  for (std::size_t i = 1; i < p.size(); ++i) msg += "; " + p[i];
-  throw std::invalid_argument(msg);
-}
+void SmolVLAConfig::validate() const { throw_if_problems(problems()); }
 
 // ---- policy ----
 

@@ -1,3 +1,4 @@
+#include "guard/core/problems.h"
 #include "guard/policies/smolvla/vlm.h"
 
 #include <ATen/CPUGeneratorImpl.h>
@@ -75,13 +76,7 @@ std::vector<std::string> PrefixConfig::problems() const {
   return out;
 }
 
-void PrefixConfig::validate() const {
-  auto p = problems();
-  if (p.empty()) return;
-  std::string msg = p[0];
-  for (std::size_t i = 1; i < p.size(); ++i) msg += "; " + p[i];
-  throw std::invalid_argument(msg);
-}
+void PrefixConfig::validate() const { throw_if_problems(problems()); }
 
 namespace {
 
