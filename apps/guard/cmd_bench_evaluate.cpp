@@ -36,11 +36,7 @@ void run(const Options& o) {
   guard::eval::EvalConfig cfg;
   cfg.budget = o.budget;
   cfg.guard_budget = o.guard_budget;
-  if (o.quick) {
-    cfg.guard_train.max_epochs = 20;
-    cfg.overrides = {{"safe_lstm", {{"epochs", 100}}}, {"safe_mlp", {{"epochs", 100}}}, {"logpzo", {{"epochs", 50}}},
-                     {"fiper", {{"max_epochs", 30}, {"target_hidden", {256, 256}}, {"predictor_hidden", {256, 256, 256}}, {"rnd_out", 64}}}};
-  }
+  if (o.quick) cfg.use_quick_budget();
   nlohmann::json per_method = nlohmann::json::object();
   cfg.log = [&](const std::string& s) { std::fprintf(stderr, "guard bench evaluate: %s\n", s.c_str()); };
   auto results = guard::eval::run_protocol(data, cfg);

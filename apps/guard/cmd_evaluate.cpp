@@ -35,12 +35,7 @@ void run(const Options& o) {
   cfg.guard_budget = o.guard_budget;
   cfg.methods = o.methods;
   cfg.table2 = cfg.embedding_target = cfg.leave_one_out = !o.no_ablations;
-  if (o.quick) {
-    // Capped training for a short run (recorded under protocol.overrides).
-    cfg.guard_train.max_epochs = 20;
-    cfg.overrides = {{"safe_lstm", {{"epochs", 100}}}, {"safe_mlp", {{"epochs", 100}}}, {"logpzo", {{"epochs", 50}}},
-                     {"fiper", {{"max_epochs", 30}, {"target_hidden", {256, 256}}, {"predictor_hidden", {256, 256, 256}}, {"rnd_out", 64}}}};
-  }
+  if (o.quick) cfg.use_quick_budget();
   cfg.log = [](const std::string& s) { std::fprintf(stderr, "guard evaluate: %s\n", s.c_str()); };
   std::fprintf(stderr, "guard evaluate: %zu rollouts from %s\n", data.set.size(), o.rollouts.c_str());
   auto results = guard::eval::run_protocol(data, cfg);

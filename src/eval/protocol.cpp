@@ -161,6 +161,12 @@ std::vector<std::string> EvalConfig::problems() const {
   return out;
 }
 
+void EvalConfig::use_quick_budget() {
+  guard_train.max_epochs = 20;
+  overrides = {{"safe_lstm", {{"epochs", 100}}}, {"safe_mlp", {{"epochs", 100}}}, {"logpzo", {{"epochs", 50}}},
+               {"fiper", {{"max_epochs", 30}, {"target_hidden", {256, 256}}, {"predictor_hidden", {256, 256, 256}}, {"rnd_out", 64}}}};
+}
+
 json run_protocol(const RolloutDataset& data, const EvalConfig& cfg) {
   const auto problems = cfg.problems();
   if (!problems.empty()) throw std::invalid_argument(problems.front());

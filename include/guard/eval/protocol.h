@@ -38,6 +38,9 @@ struct EvalConfig {
 
   // Every problem (unknown method, empty lists, alphas outside (0, 1)).
   std::vector<std::string> problems() const;
+  // Caps training for a short run (GUARD 20 epochs, SAFE 100, LogpZO 50, FIPER 30 with
+  // networks of width 256/64); the caps land in results.json under protocol.overrides.
+  void use_quick_budget();
 };
 
 // Runs everything; returns results.json's content (every number, the chosen
