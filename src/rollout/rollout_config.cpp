@@ -43,10 +43,7 @@ std::vector<std::string> RolloutConfig::problems() const {
   for (const auto& v : variants) {
     if (!names.insert(v.name).second) add("variant name '" + v.name + "' repeated");
     if (v.name.empty()) add("a variant has an empty name");
-    ProbeConfig pc = probe;
-    pc.rho_vis = pc.rho_lang = v.rho;
-    pc.selection = v.selection;
-    for (const auto& p : pc.problems()) add("variant " + v.name + ": " + p);
+    for (const auto& p : variant_probe_config(*this, v).problems()) add("variant " + v.name + ": " + p);
     if (v.embedding_target && v.selection == SelectionMode::kRandom)
       add("variant " + v.name + ": the embedding target supports top and least selection only");
   }
@@ -55,6 +52,13 @@ std::vector<std::string> RolloutConfig::problems() const {
 }
 
 void RolloutConfig::validate() const { throw_if_problems(problems()); }
+
+ProbeConfig variant_probe_config(const RolloutConfig& config, const ProbeVariant& variant) {
+  ProbeConfig pc = config.probe;
+  pc.rho_vis = pc.rho_lang = variant.rho;
+  pc.selection = variant.selection;
+  return pc;
+}
 
 std::uint64_t episode_seed(std::uint64_t seed, int global_index) {
   return mix_seed(seed, static_cast<std::uint64_t>(global_index) + 0x5eed);

@@ -25,13 +25,6 @@ double ms_since(Clock::time_point a) {
   return std::chrono::duration<double, std::milli>(Clock::now() - a).count();
 }
 
-ProbeConfig variant_config(const RolloutConfig& cfg, const ProbeVariant& v) {
-  ProbeConfig pc = cfg.probe;
-  pc.rho_vis = pc.rho_lang = v.rho;
-  pc.selection = v.selection;
-  return pc;
-}
-
 void append_step(VariantStream& v, const ProbeStep& s) {
   for (double x : s.features()) v.features.push_back(x);
   for (double x : {s.norm_plus, s.diff_vis, s.diff_lang, s.diff_both}) v.norms.push_back(x);
@@ -116,7 +109,7 @@ EpisodeRecord run_episode(LoopPolicy& policy, const RolloutConfig& config, int g
 
   std::vector<std::unique_ptr<GuardProbe>> probes;
   for (const auto& v : cfg.variants) {
-    probes.push_back(std::make_unique<GuardProbe>(variant_config(cfg, v)));
+    probes.push_back(std::make_unique<GuardProbe>(variant_probe_config(cfg, v)));
     probes.back()->reset(r.seed);
     VariantStream vs;
     vs.name = v.name;
@@ -161,7 +154,7 @@ EpisodeRecord run_episode(LoopPolicy& policy, const RolloutConfig& config, int g
     for (std::size_t v = 0; v < cfg.variants.size(); ++v) {
       ProbeStep s;
       if (cfg.variants[v].embedding_target) {
-        const auto pc = variant_config(cfg, cfg.variants[v]);
+        const auto pc = variant_probe_config(cfg, cfg.variants[v]);
         auto ep = embedding_probe(policy, enc, noise, pass.actions, probes[v]->probe_noise_for(pass.actions), pc);
         s = probes[v]->observe_responses(ep.responses, ep.selection);
         if (r.embedding_saliency.size() < static_cast<std::size_t>(t + 1) * r.n_positions) {

@@ -45,6 +45,9 @@ struct RolloutConfig {
   int total_episodes() const { return static_cast<int>(tasks.size()) * episodes_per_task; }
 };
 
+// The probe settings of one variant: config.probe with the variant's rho and selection.
+ProbeConfig variant_probe_config(const RolloutConfig& config, const ProbeVariant& variant);
+
 // The seed of episode `global_index` (same in every shard).
 std::uint64_t episode_seed(std::uint64_t seed, int global_index);
 
