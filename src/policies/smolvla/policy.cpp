@@ -45,30 +45,40 @@ std::pair<const char*, const char*> stat_names(NormMode m) {
 
 }  // namespace
 
-at::Tensor Normalizer::normalize(const std::string& feature, const at::Tensor& x) const {
+namespace {
+
+// The two statistics (mean/std, min/max or q01/q99) of `feature` as tensors,
+// checked against x's last dimension; false when the feature passes through.
+bool feature_stats(const std::map<std::string, FeatureStats>& features, const std::string& feature,
+                   const at::Tensor& x, NormMode* mode, at::Tensor* a, at::Tensor* b) {
   auto it = features.find(feature);
-  if (it == features.end() || it->second.mode == NormMode::kIdentity) return x;
+  if (it == features.end() || it->second.mode == NormMode::kIdentity) return false;
   const auto names = stat_names(it->second.mode);
-  auto a = torch::tensor(it->second.stats.at(names.first));
-  auto b = torch::tensor(it->second.stats.at(names.second));
-  if (x.size(-1) != a.size(0))
+  *mode = it->second.mode;
+  *a = torch::tensor(it->second.stats.at(names.first));
+  *b = torch::tensor(it->second.stats.at(names.second));
+  if (x.size(-1) != a->size(0))
     throw std::invalid_argument("normalizer: feature '" + feature + "' has " + std::to_string(x.size(-1)) +
-                                " values, statistics have " + std::to_string(a.size(0)));
-  if (it->second.mode == NormMode::kMeanStd) return (x - a) / (b + eps);
+                                " values, statistics have " + std::to_string(a->size(0)));
+  return true;
+}
+
+}  // namespace
+
+at::Tensor Normalizer::normalize(const std::string& feature, const at::Tensor& x) const {
+  NormMode mode;
+  at::Tensor a, b;
+  if (!feature_stats(features, feature, x, &mode, &a, &b)) return x;
+  if (mode == NormMode::kMeanStd) return (x - a) / (b + eps);
   return 2.0 * (x - a) / (b - a + eps) - 1.0;
 }
 
 at::Tensor Normalizer::unnormalize(const std::string& feature, const at::Tensor& x) const {
-  auto it = features.find(feature);
-  if (it == features.end() || it->second.mode == NormMode::kIdentity) return x;
-  const auto names = stat_names(it->second.mode);
-  auto a = torch::tensor(it->second.stats.at(names.first));
-  auto b = torch::tensor(it->second.stats.at(names.second));
-  if (x.size(-1) != a.size(0))
-    throw std::invalid_argument("normalizer: feature '" + feature + "' has " + std::to_string(x.size(-1)) +
-                                " values, statistics have " + std::to_string(a.size(0)));
+  NormMode mode;
+  at::Tensor a, b;
+  if (!feature_stats(features, feature, x, &mode, &a, &b)) return x;
   // LeRobot's inverse leaves eps out.
-  if (it->second.mode == NormMode::kMeanStd) return x * b + a;
+  if (mode == NormMode::kMeanStd) return x * b + a;
   return (x + 1.0) * 0.5 * (b - a) + a;
 }
 
