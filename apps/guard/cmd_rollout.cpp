@@ -7,11 +7,13 @@
 #include <filesystem>
 #include <memory>
 #include <nlohmann/json.hpp>
+#include <sstream>
 #include <string>
 
 #include "command.h"
 #include "guard/policies/smolvla/policy.h"
 #include "guard/policies/smolvla/tokenizer.h"
+#include "guard/rollout/policy_eval.h"
 #include "guard/rollout/runner.h"
 #include "guard/rollout/smolvla_loop_policy.h"
 #include "guard/sim/tasks.h"
@@ -35,6 +37,8 @@ struct Options {
   int n_action_steps = 0;
   int saliency_steps = 0;
   int threads = 1;
+  int jobs = 1;
+  std::string variants = "all";
   bool json = false;
 };
 
@@ -64,6 +68,20 @@ guard::rollout::RolloutConfig make_config(const Options& o) {
   c.probe.calib_start = o.calib_start;
   c.probe.calib_end = o.calib_end;
   c.probe.saliency_steps = o.saliency_steps;
+  if (o.variants != "all") {
+    std::vector<guard::rollout::ProbeVariant> keep;
+    std::stringstream ss(o.variants);
+    std::string name;
+    while (std::getline(ss, name, ',')) {
+      bool found = false;
+      for (const auto& v : guard::rollout::default_variants())
+        if (v.name == name) keep.push_back(v), found = true;
+      if (!found) throw std::invalid_argument("--variants: unknown variant '" + name + "', expected 'all' or names among kv_top_10,kv_top_30,kv_top_50,kv_random_10,kv_least_10,emb_top_10");
+    }
+    if (keep.empty() || keep.front().name != "kv_top_10")
+      throw std::invalid_argument("--variants " + o.variants + ": must start with kv_top_10 (GUARD's default)");
+    c.variants = keep;
+  }
   const auto slash = o.shard.find('/');
   if (slash == std::string::npos) throw std::invalid_argument("--shard " + o.shard + ": expected i/n");
   c.shard_index = std::stoi(o.shard.substr(0, slash));
@@ -96,7 +114,7 @@ void run_rollout(const Options& o) {
                  "##############################", width - filled, "", p.done, p.total,
                  p.done ? 100.0 * p.successes / p.done : 0.0, p.elapsed_s, eta);
     std::fflush(stderr);
-  });
+  }, o.jobs);
   std::fprintf(stderr, "\n");
   (void)t0;
   print_summary(sum);
@@ -140,6 +158,45 @@ void run_bench(const Options& o) {
   }
 }
 
+void run_eval_policy(const Options& o, const std::string& out_dir) {
+  at::set_num_threads(o.threads);
+  auto policy = make_policy(o);
+  auto cfg = make_config(o);
+  cfg.variants.resize(1);  // unused by the plain loop; keeps validate() meaningful
+  const auto res = guard::rollout::evaluate_policy(*policy, cfg, [&](int done, int total, int succ) {
+    std::fprintf(stderr, "\reval-policy: %d/%d episodes, success %.0f %%   ", done, total, 100.0 * succ / done);
+    std::fflush(stderr);
+  }, o.jobs);
+  std::fprintf(stderr, "\n");
+  auto j = nlohmann::json::parse(res.to_json());
+  j["policy"] = o.policy_dir.empty() ? "random-" + o.random_policy : o.policy_dir;
+  j["seed"] = o.seed;
+  j["variation"] = o.nominal ? "nominal" : "harder";
+  j["n_action_steps"] = policy->n_action_steps();
+  j["shard"] = o.shard;
+  if (o.json) {
+    std::printf("%s\n", j.dump(2).c_str());
+  } else {
+    std::printf("%s", res.to_markdown().c_str());
+    std::printf("%d episodes in %.0f s (%s resets, seed %llu)\n", res.episodes, res.wall_s,
+                o.nominal ? "nominal" : "harder", static_cast<unsigned long long>(o.seed));
+  }
+  if (!out_dir.empty()) {
+    std::filesystem::create_directories(out_dir);
+    const auto jp = std::filesystem::path(out_dir) / "success.json";
+    const auto mp = std::filesystem::path(out_dir) / "success.md";
+    std::FILE* f = std::fopen(jp.c_str(), "w");
+    if (!f) throw std::runtime_error(jp.string() + ": cannot write");
+    std::fprintf(f, "%s\n", j.dump(2).c_str());
+    std::fclose(f);
+    f = std::fopen(mp.c_str(), "w");
+    if (!f) throw std::runtime_error(mp.string() + ": cannot write");
+    std::fprintf(f, "%s", res.to_markdown().c_str());
+    std::fclose(f);
+    std::fprintf(stderr, "eval-policy: wrote %s and %s\n", jp.c_str(), mp.c_str());
+  }
+}
+
 void add_common(CLI::App* cmd, const std::shared_ptr<Options>& o) {
   cmd->add_option("--policy", o->policy_dir, "Policy checkpoint folder (LeRobot layout with tokenizer.json)");
   cmd->add_option("--random-policy", o->random_policy, "tiny: a random-weight tiny SmolVLA (smoke runs)")->check(CLI::IsMember({"tiny"}));
@@ -152,7 +209,9 @@ void add_common(CLI::App* cmd, const std::shared_ptr<Options>& o) {
   cmd->add_option("--calib-end", o->calib_end, "GUARD calibration window end (chunk step, inclusive)");
   cmd->add_option("--n-action-steps", o->n_action_steps, "Actions executed per chunk (0: the policy's)");
   cmd->add_option("--saliency-steps", o->saliency_steps, "Flow steps back-propagated for saliency (0: all)");
-  cmd->add_option("--threads", o->threads, "libtorch threads");
+  cmd->add_option("--threads", o->threads, "libtorch threads per job");
+  cmd->add_option("--variants", o->variants, "'all' or comma-separated probe variants, kv_top_10 first");
+  cmd->add_option("--jobs", o->jobs, "Episodes run in parallel (threads sharing the policy)")->check(CLI::PositiveNumber);
 }
 
 void setup(CLI::App& root) {
@@ -165,6 +224,16 @@ void setup(CLI::App& root) {
   cmd->add_option("--shard", o->shard, "i/n: run the episodes with index % n == i");
   cmd->add_flag("--frames", o->frames, "Store both camera frames of every chunk step");
   cmd->callback([o] { run_rollout(*o); });
+
+  auto eo = std::make_shared<Options>();
+  auto eval_out = std::make_shared<std::string>();
+  auto* ev = root.add_subcommand("eval-policy", "Closed-loop success per task, without monitoring (same episodes as guard rollout)");
+  add_common(ev, eo);
+  ev->add_option("--episodes", eo->episodes, "Episodes per task")->check(CLI::PositiveNumber);
+  ev->add_option("--shard", eo->shard, "i/n: run the episodes with index % n == i");
+  ev->add_option("--out", *eval_out, "Folder for success.json and success.md");
+  ev->add_flag("--json", eo->json, "Print JSON instead of the table");
+  ev->callback([eo, eval_out] { run_eval_policy(*eo, *eval_out); });
 
   auto shards = std::make_shared<std::vector<std::string>>();
   auto out = std::make_shared<std::string>("rollouts.h5");

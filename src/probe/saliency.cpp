@@ -71,6 +71,8 @@ SaliencyPass saliency_pass(FlowActionHead& head, const KVCache& cache, const at:
     }
   }
   out.saliency = position_saliency(gk, gv).detach();
+  out.grad_keys = std::move(gk);
+  out.grad_values = std::move(gv);
   return out;
 }
 

@@ -11,6 +11,7 @@ add_library(guard_rollout STATIC
   runner.cpp
   merge.cpp
   smolvla_loop_policy.cpp
+  policy_eval.cpp
 )
 add_library(guard::rollout ALIAS guard_rollout)
 target_include_directories(guard_rollout PUBLIC ${PROJECT_SOURCE_DIR}/include PRIVATE ${PROJECT_SOURCE_DIR}/src)

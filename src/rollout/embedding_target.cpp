@@ -9,7 +9,8 @@
 namespace guard::rollout {
 
 EmbeddingProbe embedding_probe(LoopPolicy& policy, const EncodedObservation& enc, const at::Tensor& noise,
-                               const at::Tensor& actions, const at::Tensor& xi, const ProbeConfig& cfg) {
+                               const at::Tensor& actions, const at::Tensor& xi, const ProbeConfig& cfg,
+                               const SaliencyPass* kv_pass) {
   if (!policy.supports_embedding_target() || !enc.embeddings.defined())
     throw std::invalid_argument("embedding_probe: the policy does not expose its prefix embeddings");
   if (cfg.selection == SelectionMode::kRandom)
@@ -21,9 +22,24 @@ EmbeddingProbe embedding_probe(LoopPolicy& policy, const EncodedObservation& enc
     torch::AutoGradMode grad(true);
     auto e = enc.embeddings.detach().clone().requires_grad_(true);  // (1, N, E)
     KVCache cache = policy.cache_from_embeddings(e, kinds);
-    auto A = sample_flow(policy.head(), cache, noise, cfg.n_flow_steps, cfg.grad_steps());
-    auto phi = A.flatten().norm();
-    auto g = torch::autograd::grad({phi}, {e}, {}, false, false, /*allow_unused=*/true)[0];
+    at::Tensor g;
+    const bool reuse = kv_pass && !kv_pass->grad_keys.empty() && kv_pass->grad_steps == cfg.grad_steps() &&
+                       kv_pass->grad_keys.size() == cache.keys.size();
+    if (reuse) {
+      // dPhi/de = (dcache/de)^T dPhi/dcache
+      std::vector<at::Tensor> outputs, grad_outputs;
+      for (std::size_t l = 0; l < cache.keys.size(); ++l) {
+        outputs.push_back(cache.keys[l]);
+        grad_outputs.push_back(kv_pass->grad_keys[l]);
+        outputs.push_back(cache.values[l]);
+        grad_outputs.push_back(kv_pass->grad_values[l]);
+      }
+      g = torch::autograd::grad(outputs, {e}, grad_outputs, false, false, /*allow_unused=*/true)[0];
+    } else {
+      auto A = sample_flow(policy.head(), cache, noise, cfg.n_flow_steps, cfg.grad_steps());
+      auto phi = A.flatten().norm();
+      g = torch::autograd::grad({phi}, {e}, {}, false, false, /*allow_unused=*/true)[0];
+    }
     out.saliency = g.defined() ? g[0].norm(2, -1).nan_to_num(0.0).detach() : torch::zeros({enc.embeddings.size(1)});
   }
   KVCache probe_cache;

@@ -1,5 +1,6 @@
 #include "guard/rollout/runner.h"
 
+#include <ATen/Parallel.h>
 #include <torch/torch.h>
 
 #include <algorithm>
@@ -14,6 +15,7 @@
 #include "guard/core/flow_sampler.h"
 #include "guard/probe/guard_probe.h"
 #include "guard/rollout/embedding_target.h"
+#include "rollout/episode_pool.h"
 
 namespace guard::rollout {
 
@@ -149,23 +151,27 @@ EpisodeRecord run_episode(LoopPolicy& policy, const RolloutConfig& config, int g
     SaliencyPass pass = saliency_pass(policy.head(), enc.cache, noise, K, grad_steps, &pass_warnings);
     timing[kTimeSample] = ms_since(t0);
 
-    // every variant observes the same policy call
+    // every variant observes the same policy call; the KV-target variants
+    // share one batched counterfactual call
     t0 = Clock::now();
+    std::vector<GuardProbe*> kv_probes;
+    std::vector<std::size_t> kv_slots;
     for (std::size_t v = 0; v < cfg.variants.size(); ++v) {
-      ProbeStep s;
       if (cfg.variants[v].embedding_target) {
         const auto pc = variant_probe_config(cfg, cfg.variants[v]);
-        auto ep = embedding_probe(policy, enc, noise, pass.actions, probes[v]->probe_noise_for(pass.actions), pc);
-        s = probes[v]->observe_responses(ep.responses, ep.selection);
+        auto ep = embedding_probe(policy, enc, noise, pass.actions, probes[v]->probe_noise_for(pass.actions), pc, &pass);
+        append_step(r.variants[v], probes[v]->observe_responses(ep.responses, ep.selection));
         if (r.embedding_saliency.size() < static_cast<std::size_t>(t + 1) * r.n_positions) {
           auto g = ep.saliency.to(torch::kFloat).contiguous();
           r.embedding_saliency.insert(r.embedding_saliency.end(), g.data_ptr<float>(), g.data_ptr<float>() + g.numel());
         }
       } else {
-        s = probes[v]->observe(policy.head(), enc.cache, pass);
+        kv_probes.push_back(probes[v].get());
+        kv_slots.push_back(v);
       }
-      append_step(r.variants[v], s);
     }
+    const auto kv_steps = GuardProbe::observe_all(kv_probes, policy.head(), enc.cache, pass);
+    for (std::size_t j = 0; j < kv_slots.size(); ++j) append_step(r.variants[kv_slots[j]], kv_steps[j]);
     {
       auto g = pass.saliency.to(torch::kFloat).contiguous();
       r.saliency.insert(r.saliency.end(), g.data_ptr<float>(), g.data_ptr<float>() + g.numel());
@@ -225,7 +231,7 @@ EpisodeRecord run_episode(LoopPolicy& policy, const RolloutConfig& config, int g
 }
 
 CollectionSummary collect_rollouts(LoopPolicy& policy, const RolloutConfig& cfg, const std::string& out_path,
-                                   bool resume, const std::function<void(const Progress&)>& on_progress) {
+                                   bool resume, const std::function<void(const Progress&)>& on_progress, int jobs) {
   cfg.validate();
   const auto t_start = Clock::now();
   CollectionSummary sum;
@@ -256,34 +262,40 @@ CollectionSummary collect_rollouts(LoopPolicy& policy, const RolloutConfig& cfg,
   std::vector<int> mine;
   for (int i = 0; i < cfg.total_episodes(); ++i)
     if (i % cfg.shard_count == cfg.shard_index) mine.push_back(i);
+  std::vector<int> todo;
+  for (int i : mine)
+    if (!have.count(i)) todo.push_back(i);
   Progress prog;
   prog.total = static_cast<int>(mine.size());
-  for (int i : mine) {
-    if (have.count(i)) {
-      ++sum.resumed;
-      ++prog.done;
-      prog.successes = sum.successes;
-      continue;
-    }
-    EpisodeRecord rec = run_episode(policy, cfg, i);
-    {
-      auto f = io::Hdf5File::open(out_path, io::FileMode::kReadWrite);
-      auto data = f.require_group("data");
-      write_episode(data, rec);
-      f.close();
-    }
-    ++sum.episodes;
-    sum.successes += rec.success;
-    sum.chunk_steps += rec.n_chunks;
-    for (int t = 0; t < rec.n_chunks; ++t)
-      for (int c = 0; c < kNumTimings; ++c) sum.stage_ms[c] += rec.timing_ms[static_cast<std::size_t>(t * kNumTimings + c)];
-    ++prog.done;
-    prog.successes = sum.successes;
-    prog.elapsed_s = std::chrono::duration<double>(Clock::now() - t_start).count();
-    prog.last = &rec;
-    if (on_progress) on_progress(prog);
-    prog.last = nullptr;
-  }
+  prog.done = static_cast<int>(mine.size() - todo.size());
+  sum.resumed = prog.done;
+  prog.successes = sum.successes;
+  detail::run_episode_pool(
+      todo, jobs,
+      [&, threads = at::get_num_threads()](int i) {
+        at::set_num_threads(threads);  // per-thread OpenMP setting: workers use the caller's
+        return run_episode(policy, cfg, i);
+      },
+      [&](int, const EpisodeRecord& rec) {
+        {
+          auto f = io::Hdf5File::open(out_path, io::FileMode::kReadWrite);
+          auto data = f.require_group("data");
+          write_episode(data, rec);
+          f.close();
+        }
+        ++sum.episodes;
+        sum.successes += rec.success;
+        sum.chunk_steps += rec.n_chunks;
+        for (int t = 0; t < rec.n_chunks; ++t)
+          for (int c = 0; c < kNumTimings; ++c)
+            sum.stage_ms[c] += rec.timing_ms[static_cast<std::size_t>(t * kNumTimings + c)];
+        ++prog.done;
+        prog.successes = sum.successes;
+        prog.elapsed_s = std::chrono::duration<double>(Clock::now() - t_start).count();
+        prog.last = &rec;
+        if (on_progress) on_progress(prog);
+        prog.last = nullptr;
+      });
   sum.wall_s = std::chrono::duration<double>(Clock::now() - t_start).count();
   return sum;
 }

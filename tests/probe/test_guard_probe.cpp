@@ -4,6 +4,7 @@
 #include <torch/torch.h>
 
 #include <cmath>
+#include <memory>
 
 #include "guard/core/analytic_head.h"
 #include "guard/core/flow_sampler.h"
@@ -145,6 +146,53 @@ TEST(GuardProbe, VariantsShareOneSaliencyPass) {
   guard::GuardProbe p_again(top);
   p_again.reset(4);
   EXPECT_EQ(p_again.step(head, cache, noise).features(), s_top.features());
+}
+
+// observe_all (one batch of 1 + 3P rows) gives each probe's observe() over a
+// whole episode, random selection and calibration included; a probe with
+// other probe noise is observed on its own.
+TEST(GuardProbe, ObserveAllEqualsEachObserve) {
+  guard::AnalyticHead head({4, 3, 2, 5}, 95);
+  auto top = small_config();
+  auto random = small_config();
+  random.selection = guard::SelectionMode::kRandom;
+  auto wide = small_config();
+  wide.rho_vis = wide.rho_lang = 0.5;
+  auto other_noise = small_config();
+  other_noise.seed = 99;
+  std::vector<guard::ProbeConfig> cfgs{top, random, wide, other_noise};
+  std::vector<std::unique_ptr<guard::GuardProbe>> one, all;
+  for (const auto& c : cfgs) {
+    one.push_back(std::make_unique<guard::GuardProbe>(c));
+    all.push_back(std::make_unique<guard::GuardProbe>(c));
+    one.back()->reset(6);
+    all.back()->reset(6);
+  }
+  std::vector<guard::GuardProbe*> ptrs;
+  for (auto& p : all) ptrs.push_back(p.get());
+  for (int t = 0; t < 7; ++t) {
+    auto cache = guard::testing::random_cache({}, 300 + t);
+    auto noise = guard::gaussian_noise({1, 4, 3}, 400 + t);
+    auto pass = guard::saliency_pass(head, cache, noise, top.n_flow_steps, top.grad_steps(), nullptr);
+    const auto batched = guard::GuardProbe::observe_all(ptrs, head, cache, pass);
+    ASSERT_EQ(batched.size(), cfgs.size());
+    for (std::size_t p = 0; p < cfgs.size(); ++p) {
+      const auto s = one[p]->observe(head, cache, pass);
+      EXPECT_EQ(batched[p].selection.visual, s.selection.visual) << "probe " << p << " step " << t;
+      EXPECT_EQ(batched[p].selection.language, s.selection.language);
+      const auto a = batched[p].features(), b = s.features();
+      for (int k = 0; k < 7; ++k) EXPECT_NEAR(a[k], b[k], 1e-5 * (1 + std::abs(b[k]))) << "probe " << p << " feature " << k;
+      EXPECT_NEAR(batched[p].diff_both, s.diff_both, 1e-6 * (1 + s.diff_both));
+    }
+  }
+  // An empty list is an empty result; a NaN cache fails every probe.
+  EXPECT_TRUE(guard::GuardProbe::observe_all({}, head, guard::testing::random_cache({}, 1), {}).empty());
+  auto bad = guard::testing::random_cache({}, 500);
+  bad.keys[0][0][0][0][0] = std::nan("");
+  auto pass = guard::saliency_pass(head, guard::testing::random_cache({}, 501), guard::gaussian_noise({1, 4, 3}, 502),
+                                   top.n_flow_steps, top.grad_steps(), nullptr);
+  for (const auto& s : guard::GuardProbe::observe_all(ptrs, head, bad, pass)) EXPECT_FALSE(s.ok);
+  EXPECT_EQ(all[2]->warnings().nonfinite_cache, 1);
 }
 
 TEST(GuardProbe, NanCacheIsCountedNotFatal) {

@@ -7,7 +7,11 @@
 #include <filesystem>
 #include <fstream>
 
+#include "guard/core/flow_sampler.h"
 #include "guard/io/hdf5.h"
+#include "guard/probe/saliency.h"
+#include "guard/rollout/embedding_target.h"
+#include "guard/rollout/policy_eval.h"
 #include "guard/rollout/runner.h"
 #include "guard_test_config.h"
 #include "tiny_loop_policy.h"
@@ -142,6 +146,31 @@ TEST_F(RolloutTest, SameSeedGivesTheSameEpisode) {
   expect_same(eps[1], again);
 }
 
+// The unmonitored evaluation loop executes the very chunks the monitored one
+// does (same resets, same noise; the probes never change the action).
+TEST_F(RolloutTest, PlainEvaluationExecutesTheMonitoredChunks) {
+  auto eps = read_all(full_);
+  const auto cfg = tiny_config();
+  int successes = 0;
+  for (const auto& r : eps) {
+    const auto e = guard::rollout::run_plain_episode(*policy_, cfg, r.global_index);
+    EXPECT_EQ(e.length, r.length);
+    EXPECT_EQ(e.n_chunks, r.n_chunks);
+    EXPECT_EQ(e.success, r.success);
+    ASSERT_EQ(e.executed_chunk.size(), r.executed_chunk.size());
+    for (std::size_t i = 0; i < e.executed_chunk.size(); ++i)
+      ASSERT_NEAR(e.executed_chunk[i], r.executed_chunk[i], 1e-5) << "episode " << r.global_index << " value " << i;
+    successes += r.success;
+  }
+  const auto res = guard::rollout::evaluate_policy(*policy_, cfg);
+  ASSERT_EQ(res.tasks.size(), 2u);
+  EXPECT_EQ(res.episodes, 4);
+  EXPECT_EQ(res.successes, successes);
+  EXPECT_EQ(res.tasks[0].episodes, 2);
+  EXPECT_NEAR(res.tasks[1].mean_length, 0.5 * (eps[2].length + eps[3].length), 1e-9);
+  EXPECT_NE(res.to_markdown().find("| **all** | " + std::to_string(successes) + "/4 |"), std::string::npos);
+}
+
 TEST_F(RolloutTest, ResumeAfterAKillGivesTheSameFile) {
   const auto path = tmp_path("resumed.h5");
   fs::copy_file(full_, path, fs::copy_options::overwrite_existing);
@@ -168,6 +197,23 @@ TEST_F(RolloutTest, ResumeAfterAKillGivesTheSameFile) {
   auto other = tiny_config();
   other.seed = 18;
   EXPECT_THROW(guard::rollout::collect_rollouts(*policy_, other, path, true), guard::io::Hdf5Error);
+}
+
+// Two worker threads sharing the policy write the same episodes as one.
+TEST_F(RolloutTest, TwoJobsGiveTheSameFile) {
+  const auto path = tmp_path("jobs2.h5");
+  fs::remove(path);
+  int calls = 0;
+  auto sum = guard::rollout::collect_rollouts(*policy_, tiny_config(), path, false,
+                                              [&](const guard::rollout::Progress& p) { calls += p.last != nullptr; }, 2);
+  EXPECT_EQ(sum.episodes, 4);
+  EXPECT_EQ(calls, 4);
+  auto a = read_all(full_), b = read_all(path);
+  ASSERT_EQ(a.size(), b.size());
+  for (std::size_t i = 0; i < a.size(); ++i) expect_same(a[i], b[i]);
+  const auto plain1 = guard::rollout::evaluate_policy(*policy_, tiny_config(), {}, 1);
+  const auto plain2 = guard::rollout::evaluate_policy(*policy_, tiny_config(), {}, 2);
+  EXPECT_EQ(plain1.to_markdown(), plain2.to_markdown());
 }
 
 TEST_F(RolloutTest, MergedShardsEqualOneRun) {
@@ -245,6 +291,29 @@ TEST(SmolVlaLoop, TinyCheckpointRunsTheMonitoredLoop) {
   EXPECT_EQ(r.embed_dim, 64);
   for (const auto& v : r.variants)
     for (int t = 0; t < r.n_chunks; ++t) EXPECT_EQ(v.ok[t], 1) << v.name;
+  // The embedding saliency by the chain rule from the KV pass equals a fresh
+  // back-propagation through the flow chain and the VLM.
+  {
+    torch::NoGradGuard ng;
+    guard::sim::EnvConfig ec;
+    ec.task_id = "press_button";
+    guard::sim::Env env(ec);
+    const auto enc = policy->encode(env.reset(3));
+    const auto H = policy->head().chunk_size(), A = policy->head().action_dim();
+    const auto noise = guard::gaussian_noise({1, H, A}, 5);
+    auto pc = guard::rollout::variant_probe_config(rc, guard::rollout::default_variants()[5]);
+    pc.n_flow_steps = 10;
+    const auto pass = guard::saliency_pass(policy->head(), enc.cache, noise, 10, pc.grad_steps(), nullptr);
+    const auto xi = guard::gaussian_noise({1, H, A}, 6);
+    const auto fresh = guard::rollout::embedding_probe(*policy, enc, noise, pass.actions, xi, pc);
+    const auto chained = guard::rollout::embedding_probe(*policy, enc, noise, pass.actions, xi, pc, &pass);
+    ASSERT_GT(fresh.saliency.max().item<float>(), 0.0f);
+    EXPECT_TRUE(torch::allclose(chained.saliency, fresh.saliency, 1e-4, 1e-6))
+        << (chained.saliency - fresh.saliency).abs().max().item<float>();
+    EXPECT_EQ(chained.selection.visual, fresh.selection.visual);
+    EXPECT_EQ(chained.selection.language, fresh.selection.language);
+    EXPECT_NEAR(chained.responses.diff_both, fresh.responses.diff_both, 1e-6 * (1 + fresh.responses.diff_both));
+  }
   // The chunk executed is the policy's own: GUARD never changes it.
   auto again = guard::rollout::run_episode(*policy, rc, 0);
   EXPECT_EQ(again.executed_chunk, r.executed_chunk);

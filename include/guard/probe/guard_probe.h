@@ -15,6 +15,7 @@
 #include <cstdint>
 #include <random>
 #include <string>
+#include <vector>
 
 #include "guard/core/action_head.h"
 #include "guard/probe/calibration.h"
@@ -65,6 +66,14 @@ class GuardProbe {
   // throw std::invalid_argument; non-finite cache entries or responses give a
   // step with ok = false, NaN diagnostics and b = 0, counted in warnings().
   ProbeStep observe(FlowActionHead& head, const KVCache& cache, const SaliencyPass& pass);
+
+  // observe() of several probes (e.g. rho or selection variants) in one
+  // velocity call of batch 1 + 3P: [Z, then Z^-vis, Z^-lang, Z^-both of each
+  // probe]; the original response is shared. Equals each probe's observe() up
+  // to float rounding of the larger batch. Probes whose lambda_p or probe
+  // noise differ from the first one's are observed one by one.
+  static std::vector<ProbeStep> observe_all(const std::vector<GuardProbe*>& probes, FlowActionHead& head,
+                                            const KVCache& cache, const SaliencyPass& pass);
 
   // Diagnostics and calibration of responses computed elsewhere (e.g. the
   // token-embedding target, whose counterfactual caches come from re-running

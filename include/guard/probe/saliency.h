@@ -17,6 +17,11 @@ struct SaliencyPass {
   at::Tensor actions;   // (1, H, A) the sampled chunk A_t (detached); equal to plain sampling
   at::Tensor saliency;  // (N) g_i, float32; 0 at padding positions
   int grad_steps = 0;   // Euler steps the gradient went through
+  // dPhi/dkeys and dPhi/dvalues per layer, (1, H_kv, N, D) each, non-finite
+  // entries zeroed; empty when the chunk does not depend on the cache. They
+  // let another target (e.g. the token embeddings) get its saliency by the
+  // chain rule without re-running the flow chain.
+  std::vector<at::Tensor> grad_keys, grad_values;
 };
 
 // Samples A_t from noise (1, H, A) in n_steps Euler steps, recording autograd

@@ -38,10 +38,14 @@ struct CollectionSummary {
 };
 
 // Collects this shard's episodes into out_path (created, or appended to with
-// resume). Throws std::invalid_argument on a bad config and io::Hdf5Error on
-// a file whose header does not match the config.
+// resume). `jobs` worker threads share the policy (its calls must be
+// thread-safe, as SmolVlaLoopPolicy's are); each episode is the same for any
+// jobs, only the order of the groups in the file differs, and a kill loses at
+// most the `jobs` episodes in flight. Throws std::invalid_argument on a bad
+// config and io::Hdf5Error on a file whose header does not match the config.
 CollectionSummary collect_rollouts(LoopPolicy& policy, const RolloutConfig& config, const std::string& out_path,
-                                   bool resume, const std::function<void(const Progress&)>& on_progress = {});
+                                   bool resume, const std::function<void(const Progress&)>& on_progress = {},
+                                   int jobs = 1);
 
 // Joins shard files (same collection) into out_path; throws when a global
 // index appears twice or the headers differ.
