@@ -4,4 +4,7 @@ file(GLOB GUARD_CLI_COMMANDS CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/cmd_*
 add_executable(guard_cli main.cpp ${GUARD_CLI_COMMANDS})
 set_target_properties(guard_cli PROPERTIES OUTPUT_NAME guard)
 target_link_libraries(guard_cli PRIVATE guard::guard CLI11::CLI11)
+# guard demo's default policy: the checkpoint shipped in the source tree.
+target_compile_definitions(guard_cli PRIVATE
+  GUARD_DEFAULT_POLICY_DIR="${PROJECT_SOURCE_DIR}/assets/policy/smolvla_tabletop_small")
 guard_warnings(guard_cli)

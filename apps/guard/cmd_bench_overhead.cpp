@@ -39,14 +39,6 @@ struct Options {
   std::string policy = "expert";  // expert | smolvla-shaped | small
 };
 
-nlohmann::json flops_json(const guard::smolvla::FlopCount& f) {
-  return {{"vision_gflops", f.vision / 1e9},          {"prefix_gflops", f.prefix / 1e9},
-          {"expert_step_gflops", f.expert_step / 1e9}, {"n_steps", f.n_steps},
-          {"saliency_backward_gflops", f.saliency_backward / 1e9}, {"probe_gflops", f.probe / 1e9},
-          {"generation_tflops", f.generation() / 1e12}, {"with_guard_tflops", f.with_guard() / 1e12},
-          {"flop_ratio", f.ratio()},                   {"prefix_positions", f.prefix_positions}};
-}
-
 // Full action generation (vision + VLM prefix + K expert steps) of a SmolVLA
 // model with random weights, with and without GUARD, for saliency_steps all and 1.
 void run_policy(const Options& o) {
@@ -61,14 +53,7 @@ void run_policy(const Options& o) {
     guard::ProbeConfig pc;
     pc.saliency_steps = s;
     const auto t = guard::smolvla::time_action_generation(policy, inputs, pc, o.reps, o.seed + 2);
-    runs.push_back({{"saliency_steps", s == 0 ? nlohmann::json("all") : nlohmann::json(s)},
-                    {"prefix_ms", t.prefix_ms},
-                    {"plain_ms", t.plain_ms},
-                    {"guard_ms", t.guard_ms},
-                    {"ratio", t.ratio},
-                    {"flop_ratio", t.flop_ratio},
-                    {"flops", flops_json(t.flops)},
-                    {"chunk_max_abs_diff", t.chunk_max_abs_diff}});
+    runs.push_back(guard::smolvla::timing_to_json(t, s));
   }
   nlohmann::json out = {{"policy", o.policy},
                         {"parameters", policy.parameter_count()},

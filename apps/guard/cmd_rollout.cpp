@@ -9,6 +9,7 @@
 #include <nlohmann/json.hpp>
 #include <sstream>
 #include <string>
+#include <unistd.h>
 
 #include "command.h"
 #include "guard/policies/smolvla/policy.h"
@@ -109,7 +110,8 @@ void run_rollout(const Options& o) {
   auto sum = guard::rollout::collect_rollouts(*policy, cfg, o.out, o.resume, [&](const guard::rollout::Progress& p) {
     const int width = 30;
     const int filled = p.total ? width * p.done / p.total : width;
-    const double eta = p.done ? p.elapsed_s / p.done * (p.total - p.done) : 0;
+    const int fresh = p.done - p.resumed;
+    const double eta = fresh > 0 ? p.elapsed_s / fresh * (p.total - p.done) : 0;
     std::fprintf(stderr, "\r[%.*s%*s] %d/%d episodes, success %.0f %%, %.0f s elapsed, ~%.0f s left   ", filled,
                  "##############################", width - filled, "", p.done, p.total,
                  p.done ? 100.0 * p.successes / p.done : 0.0, p.elapsed_s, eta);
@@ -120,41 +122,53 @@ void run_rollout(const Options& o) {
   print_summary(sum);
 }
 
+// One episode of each task (--tasks) through the real collection (threads,
+// HDF5 writes): per-stage time per chunk step and the wall time, projected to
+// 10 tasks x 50 episodes from this run's mean episode time.
 void run_bench(const Options& o) {
   at::set_num_threads(o.threads);
   auto policy = make_policy(o);
-  Options bo = o;
-  auto cfg = make_config(bo);
-  cfg.tasks = {cfg.tasks.front()};
+  auto cfg = make_config(o);
   cfg.episodes_per_task = 1;
-  const auto rec = guard::rollout::run_episode(*policy, cfg, 0);
-  double stage[guard::rollout::kNumTimings] = {0, 0, 0, 0, 0};
-  for (int t = 0; t < rec.n_chunks; ++t)
-    for (int c = 0; c < guard::rollout::kNumTimings; ++c) stage[c] += rec.timing_ms[static_cast<std::size_t>(t * guard::rollout::kNumTimings + c)];
-  double per_chunk = 0;
-  nlohmann::json stages = nlohmann::json::object();
-  for (int c = 0; c < guard::rollout::kNumTimings; ++c) {
-    stages[guard::rollout::kTimingNames[c]] = stage[c] / rec.n_chunks;
-    per_chunk += stage[c] / rec.n_chunks;
+  const auto dir = std::filesystem::temp_directory_path() / ("guard_bench_rollout_" + std::to_string(::getpid()));
+  std::filesystem::create_directories(dir);
+  const auto path = (dir / "bench.h5").string();
+  guard::rollout::CollectionSummary sum;
+  try {
+    sum = guard::rollout::collect_rollouts(*policy, cfg, path, false, {}, o.jobs);
+  } catch (...) {
+    std::filesystem::remove_all(dir);
+    throw;
   }
-  const double per_control_step = per_chunk / policy->n_action_steps();
-  // Projection: 10 tasks x 50 episodes at this episode's chunk count.
-  const double projected_s = 500.0 * rec.n_chunks * per_chunk / 1000.0;
+  std::filesystem::remove_all(dir);
+  nlohmann::json stages = nlohmann::json::object();
+  double per_chunk = 0;
+  for (int c = 0; c < guard::rollout::kNumTimings; ++c) {
+    stages[guard::rollout::kTimingNames[c]] = sum.stage_ms[c] / std::max(1, sum.chunk_steps);
+    per_chunk += sum.stage_ms[c] / std::max(1, sum.chunk_steps);
+  }
+  const double projected_s = 500.0 * sum.wall_s / std::max(1, sum.episodes);
   nlohmann::json out = {{"policy", o.policy_dir.empty() ? "random-" + o.random_policy : o.policy_dir},
-                        {"chunk_steps", rec.n_chunks},
-                        {"control_steps", rec.length},
+                        {"episodes", sum.episodes},
+                        {"successes", sum.successes},
+                        {"chunk_steps", sum.chunk_steps},
                         {"per_chunk_ms", stages},
                         {"per_chunk_total_ms", per_chunk},
-                        {"per_control_step_ms", per_control_step},
+                        {"per_control_step_ms", per_chunk / policy->n_action_steps()},
+                        {"wall_s", sum.wall_s},
+                        {"jobs", o.jobs},
                         {"projected_500_episodes_s", projected_s},
                         {"goal_s", 900},
-                        {"threads", at::get_num_threads()}};
+                        {"threads", at::get_num_threads()},
+                        {"variants", cfg.variants.size()},
+                        {"samples", cfg.n_samples}};
   if (o.json) {
     std::printf("%s\n", out.dump(2).c_str());
   } else {
-    std::printf("per chunk step: ");
+    std::printf("per chunk step (one job's view): ");
     for (auto it = stages.begin(); it != stages.end(); ++it) std::printf("%s %.1f ms  ", it.key().c_str(), it.value().get<double>());
-    std::printf("\nprojected 10 tasks x 50 episodes: %.0f s (goal <= 900 s)\n", projected_s);
+    std::printf("\n%d episodes, %d chunk steps in %.1f s with %d job(s)\n", sum.episodes, sum.chunk_steps, sum.wall_s, o.jobs);
+    std::printf("projected 10 tasks x 50 episodes: %.0f s (goal <= 900 s)\n", projected_s);
   }
 }
 

@@ -11,6 +11,8 @@ add_library(guard_eval STATIC
   report.cpp
   synthetic_rollouts.cpp
   figures.cpp
+  gnuplot.cpp
+  saliency_overlay.cpp
 )
 add_library(guard::eval ALIAS guard_eval)
 target_include_directories(guard_eval PUBLIC ${PROJECT_SOURCE_DIR}/include PRIVATE ${PROJECT_SOURCE_DIR}/src)

@@ -9,6 +9,7 @@
 
 #include "guard/eval/report.h"
 #include "guard/probe/guard_probe.h"
+#include "eval/gnuplot.h"
 
 namespace guard::eval {
 
@@ -23,24 +24,7 @@ double at(const json& j, const std::string& ptr) {
   return j[p].get<double>();
 }
 
-std::string run_gnuplot(const std::string& dir, const std::string& name, const std::string& script) {
-  const std::string gp = (fs::path(dir) / (name + ".gp")).string();
-  const std::string png = (fs::path(dir) / (name + ".png")).string();
-  {
-    std::ofstream f(gp);
-    f << "set terminal pngcairo size 1000,620 font 'Sans,11'\nset output '" << name << ".png'\n" << script;
-  }
-  const std::string cmd = "cd '" + dir + "' && gnuplot '" + name + ".gp' 2>&1";
-  FILE* p = popen(cmd.c_str(), "r");
-  if (!p) throw std::runtime_error("figure " + name + ": cannot run gnuplot");
-  std::string out;
-  char buf[256];
-  while (fgets(buf, sizeof buf, p)) out += buf;
-  const int rc = pclose(p);
-  if (rc != 0 || !fs::exists(png) || fs::file_size(png) == 0)
-    throw std::runtime_error("figure " + name + ": gnuplot failed (is gnuplot-nox installed?): " + out);
-  return png;
-}
+using detail::run_gnuplot;
 
 std::string fmt(double x) {
   if (!std::isfinite(x)) return "NaN";

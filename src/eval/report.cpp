@@ -4,6 +4,7 @@
 #include <cmath>
 #include <cstdio>
 #include <map>
+#include <functional>
 #include <sstream>
 
 namespace guard::eval {
@@ -121,6 +122,69 @@ std::string render_online_summary(const json& r) {
   return os.str();
 }
 
+std::string render_overhead(const json& o) {
+  // Columns: each timed run of the monitored policy, then the analytic
+  // counts at reference dimensions (e.g. the real SmolVLA).
+  struct Col {
+    std::string name;
+    const json* flops;
+    const json* run;  // null: FLOPs only
+  };
+  std::vector<Col> cols;
+  if (o.contains("runs") && o["runs"].is_array())
+    for (const auto& run : o["runs"])
+      if (run.contains("flops"))
+        cols.push_back({o.value("policy", std::string("policy")) + ", saliency through " +
+                            (run["saliency_steps"].is_string() ? std::string("all steps")
+                                                               : "the last " + run["saliency_steps"].dump() + " step(s)"),
+                        &run["flops"], &run});
+  if (o.contains("reference_flops") && o["reference_flops"].is_object())
+    for (auto it = o["reference_flops"].begin(); it != o["reference_flops"].end(); ++it)
+      cols.push_back({it.key() + " (analytic)", &it.value(), nullptr});
+  if (cols.empty()) return "```json\n" + o.dump(2) + "\n```\n";
+  std::ostringstream os;
+  os << "| Stage |";
+  for (const auto& c : cols) os << " " << c.name << " |";
+  os << "\n|---|";
+  for (std::size_t i = 0; i < cols.size(); ++i) os << "---|";
+  os << "\n";
+  auto num = [](const json& j, const char* k, double scale, int prec) {
+    if (!j.contains(k) || !j[k].is_number()) return std::string("-");
+    char b[48];
+    std::snprintf(b, sizeof b, "%.*f", prec, j[k].get<double>() * scale);
+    return std::string(b);
+  };
+  auto row = [&](const std::string& label, const std::function<std::string(const Col&)>& cell) {
+    os << "| " << label << " |";
+    for (const auto& c : cols) os << " " << cell(c) << " |";
+    os << "\n";
+  };
+  row("Vision tower + connector (GFLOPs)", [&](const Col& c) { return num(*c.flops, "vision_gflops", 1, 3); });
+  row("VLM prefix (GFLOPs)", [&](const Col& c) { return num(*c.flops, "prefix_gflops", 1, 3); });
+  row("Expert step x K (GFLOPs)", [&](const Col& c) {
+    return num(*c.flops, "expert_step_gflops", c.flops->value("n_steps", 0.0), 3) + " (K = " +
+           std::to_string(c.flops->value("n_steps", 0)) + ")";
+  });
+  row("GUARD saliency backward (GFLOPs)", [&](const Col& c) { return num(*c.flops, "saliency_backward_gflops", 1, 3); });
+  row("GUARD batched probe step (GFLOPs)", [&](const Col& c) { return num(*c.flops, "probe_gflops", 1, 3); });
+  row("Generation / with GUARD (GFLOPs)", [&](const Col& c) {
+    return num(*c.flops, "generation_tflops", 1e3, 2) + " / " + num(*c.flops, "with_guard_tflops", 1e3, 2);
+  });
+  row("**FLOP ratio**", [&](const Col& c) { return "**" + num(*c.flops, "flop_ratio", 1, 2) + "x**"; });
+  row("Wall clock plain / GUARD (ms)", [&](const Col& c) {
+    return c.run ? num(*c.run, "plain_ms", 1, 1) + " / " + num(*c.run, "guard_ms", 1, 1) : std::string("-");
+  });
+  row("**Wall-clock ratio**", [&](const Col& c) { return c.run ? "**" + num(*c.run, "ratio", 1, 2) + "x**" : std::string("-"); });
+  row("max abs(chunk GUARD - chunk plain)", [&](const Col& c) {
+    return c.run ? num(*c.run, "chunk_max_abs_diff", 1, 6) : std::string("-");
+  });
+  os << "\nOne action generation at batch 1 (vision, prefix and K Euler steps); GUARD adds the saliency "
+        "backward and one batch-4 counterfactual step. Wall clock: median of "
+     << o.value("reps", 0) << " runs, " << o.value("blas", std::string("?")) << " BLAS, " << o.value("threads", 0)
+     << " thread(s).\n";
+  return os.str();
+}
+
 std::string render_report(const json& r) {
   std::ostringstream os;
   os << "# GUARD evaluation report\n\n";
@@ -158,9 +222,7 @@ std::string render_report(const json& r) {
          << pct(at(*it, "/unseen/balanced_accuracy")) << " |\n";
     os << "\n";
   }
-  if (r.contains("overhead")) {
-    os << "## Computational overhead\n\n```json\n" << r["overhead"].dump(2) << "\n```\n\n";
-  }
+  if (r.contains("overhead")) os << "## Computational overhead\n\n" << render_overhead(r["overhead"]) << "\n";
   if (r.contains("dataset") && r["dataset"].contains("per_task")) {
     os << "## Policy success per task\n\n| Task | Episodes | Success (%) |\n|---|---|---|\n";
     for (auto it = r["dataset"]["per_task"].begin(); it != r["dataset"]["per_task"].end(); ++it)

@@ -83,6 +83,7 @@ void write_episode(io::Hdf5Group& data, const EpisodeRecord& r) {
   g.set_attr("length", r.length);
   g.set_attr("n_chunks", r.n_chunks);
   g.set_attr("n_action_steps", r.n_action_steps);
+  g.set_attr("image_size", r.image_size);
   g.set_attr("sim_nonfinite_actions", r.sim_nonfinite_actions);
   g.set_attr("sim_physics_warnings", r.sim_physics_warnings);
 
@@ -133,6 +134,7 @@ EpisodeRecord read_episode(const io::Hdf5Group& g) {
   r.length = static_cast<int>(g.attr_int64("length"));
   r.n_chunks = static_cast<int>(g.attr_int64("n_chunks"));
   r.n_action_steps = g.has_attr("n_action_steps") ? static_cast<int>(g.attr_int64("n_action_steps")) : 0;
+  r.image_size = g.has_attr("image_size") ? static_cast<int>(g.attr_int64("image_size")) : 0;
   r.sim_nonfinite_actions = g.attr_int64("sim_nonfinite_actions");
   r.sim_physics_warnings = g.attr_int64("sim_physics_warnings");
   std::vector<I> shape;

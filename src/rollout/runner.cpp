@@ -230,6 +230,34 @@ EpisodeRecord run_episode(LoopPolicy& policy, const RolloutConfig& config, int g
   return r;
 }
 
+EpisodeFrames replay_frames(const EpisodeRecord& r, const sim::VariationConfig& variation) {
+  sim::EnvConfig ec;
+  ec.task_id = r.task_name;
+  ec.image_size = r.image_size;
+  ec.variation = variation;
+  sim::Env env(ec);
+  EpisodeFrames out;
+  out.image_size = r.image_size;
+  const std::size_t chunk_values = static_cast<std::size_t>(r.horizon) * 4;
+  if (r.executed_chunk.size() != chunk_values * static_cast<std::size_t>(r.n_chunks))
+    throw std::invalid_argument("replay_frames: episode " + std::to_string(r.global_index) + " has " +
+                                std::to_string(r.executed_chunk.size()) + " executed values, expected n_chunks x H x 4 = " +
+                                std::to_string(chunk_values * static_cast<std::size_t>(r.n_chunks)));
+  sim::Observation obs = env.reset(r.seed);
+  for (int t = 0; t < r.n_chunks; ++t) {
+    if (env.done())
+      throw std::runtime_error("replay_frames: episode " + std::to_string(r.global_index) + " ended at chunk " +
+                               std::to_string(t) + " of " + std::to_string(r.n_chunks) +
+                               " (another simulator build or variation?)");
+    out.agentview.push_back(obs.agentview_rgb);
+    out.eye_in_hand.push_back(obs.eye_in_hand_rgb);
+    const float* c = r.executed_chunk.data() + chunk_values * static_cast<std::size_t>(t);
+    for (int i = 0; i < std::min(r.n_action_steps, r.horizon) && !env.done(); ++i)
+      obs = env.step({c[4 * i], c[4 * i + 1], c[4 * i + 2], c[4 * i + 3]});
+  }
+  return out;
+}
+
 CollectionSummary collect_rollouts(LoopPolicy& policy, const RolloutConfig& cfg, const std::string& out_path,
                                    bool resume, const std::function<void(const Progress&)>& on_progress, int jobs) {
   cfg.validate();
@@ -268,7 +296,7 @@ CollectionSummary collect_rollouts(LoopPolicy& policy, const RolloutConfig& cfg,
   Progress prog;
   prog.total = static_cast<int>(mine.size());
   prog.done = static_cast<int>(mine.size() - todo.size());
-  sum.resumed = prog.done;
+  sum.resumed = prog.resumed = prog.done;
   prog.successes = sum.successes;
   detail::run_episode_pool(
       todo, jobs,

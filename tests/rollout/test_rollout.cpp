@@ -171,6 +171,40 @@ TEST_F(RolloutTest, PlainEvaluationExecutesTheMonitoredChunks) {
   EXPECT_NE(res.to_markdown().find("| **all** | " + std::to_string(successes) + "/4 |"), std::string::npos);
 }
 
+// Replaying the executed actions reproduces the recorded frames bit for bit.
+TEST_F(RolloutTest, ReplayedFramesEqualTheRecordedOnes) {
+  auto eps = read_all(full_);
+  for (const auto& r : eps) {
+    const auto fr = guard::rollout::replay_frames(r, tiny_config().variation);
+    ASSERT_EQ(static_cast<int>(fr.agentview.size()), r.n_chunks);
+    std::vector<std::uint8_t> a, w;
+    for (int t = 0; t < r.n_chunks; ++t) {
+      a.insert(a.end(), fr.agentview[t].begin(), fr.agentview[t].end());
+      w.insert(w.end(), fr.eye_in_hand[t].begin(), fr.eye_in_hand[t].end());
+    }
+    EXPECT_EQ(a, r.agentview_rgb) << "episode " << r.global_index;
+    EXPECT_EQ(w, r.eye_in_hand_rgb);
+  }
+  // A file without frames keeps the image size, which is all a replay needs.
+  {
+    auto cfg = tiny_config();
+    cfg.record_frames = false;
+    cfg.tasks = {"press_button"};
+    cfg.episodes_per_task = 1;
+    const auto path = tmp_path("noframes.h5");
+    fs::remove(path);
+    guard::rollout::collect_rollouts(*policy_, cfg, path, false);
+    const auto r = read_all(path).at(0);
+    EXPECT_TRUE(r.agentview_rgb.empty());
+    EXPECT_EQ(r.image_size, 64);
+    EXPECT_EQ(guard::rollout::replay_frames(r, cfg.variation).agentview.size(), static_cast<std::size_t>(r.n_chunks));
+  }
+  // Another variation (other item placements) is not the recorded episode.
+  const auto other = guard::rollout::replay_frames(eps[0], guard::sim::VariationConfig::nominal());
+  EXPECT_NE(other.agentview[0], std::vector<std::uint8_t>(eps[0].agentview_rgb.begin(),
+                                                          eps[0].agentview_rgb.begin() + other.agentview[0].size()));
+}
+
 TEST_F(RolloutTest, ResumeAfterAKillGivesTheSameFile) {
   const auto path = tmp_path("resumed.h5");
   fs::copy_file(full_, path, fs::copy_options::overwrite_existing);

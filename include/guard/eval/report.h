@@ -21,5 +21,9 @@ std::string render_report(const nlohmann::json& results);
 std::string render_table1(const nlohmann::json& results);
 // The online-detection summary alone.
 std::string render_online_summary(const nlohmann::json& results);
+// The overhead table (FLOPs per stage, FLOP and wall-clock ratios) from
+// results["overhead"]: {"policy", "runs": [timing_to_json...], "reference_flops":
+// {name: flops_to_json}, "reps", "blas", "threads"}; other JSON is shown as is.
+std::string render_overhead(const nlohmann::json& overhead);
 
 }  // namespace guard::eval

@@ -25,6 +25,7 @@ struct Progress {
   int done = 0;          // episodes finished by this process (including resumed ones)
   int total = 0;         // episodes of this shard
   int successes = 0;     // among done
+  int resumed = 0;       // of done, found complete in the file at the start
   double elapsed_s = 0;  // wall time of this process
   const EpisodeRecord* last = nullptr;  // null for resumed episodes
 };
@@ -46,6 +47,18 @@ struct CollectionSummary {
 CollectionSummary collect_rollouts(LoopPolicy& policy, const RolloutConfig& config, const std::string& out_path,
                                    bool resume, const std::function<void(const Progress&)>& on_progress = {},
                                    int jobs = 1);
+
+// The camera frames of every chunk step of a recorded episode, by replaying
+// its executed actions (the first n_action_steps of each chunk) from its reset
+// seed in the simulator, which is deterministic bit for bit: equal to the
+// frames `record_frames` would have stored. `variation` is the collection's
+// (the file's "variation" attribute). Throws when the replay ends before the
+// record does (a different simulator build or variation).
+struct EpisodeFrames {
+  int image_size = 0;
+  std::vector<std::vector<std::uint8_t>> agentview, eye_in_hand;  // n_chunks x (S*S*3), top row first
+};
+EpisodeFrames replay_frames(const EpisodeRecord& record, const sim::VariationConfig& variation);
 
 // Joins shard files (same collection) into out_path; throws when a global
 // index appears twice or the headers differ.

@@ -72,5 +72,25 @@ OverheadTiming time_action_generation(SmolVLA& policy, const PrefixInputs& input
   return out;
 }
 
+nlohmann::json flops_to_json(const FlopCount& f) {
+  return {{"vision_gflops", f.vision / 1e9},          {"prefix_gflops", f.prefix / 1e9},
+          {"expert_step_gflops", f.expert_step / 1e9}, {"n_steps", f.n_steps},
+          {"saliency_backward_gflops", f.saliency_backward / 1e9}, {"probe_gflops", f.probe / 1e9},
+          {"generation_tflops", f.generation() / 1e12}, {"with_guard_tflops", f.with_guard() / 1e12},
+          {"flop_ratio", f.ratio()},                   {"prefix_positions", f.prefix_positions}};
+}
+
+nlohmann::json timing_to_json(const OverheadTiming& t, int saliency_steps) {
+  return {{"saliency_steps", saliency_steps == 0 ? nlohmann::json("all") : nlohmann::json(saliency_steps)},
+          {"prefix_ms", t.prefix_ms},
+          {"plain_ms", t.plain_ms},
+          {"guard_ms", t.guard_ms},
+          {"ratio", t.ratio},
+          {"flop_ratio", t.flop_ratio},
+          {"flops", flops_to_json(t.flops)},
+          {"chunk_max_abs_diff", t.chunk_max_abs_diff},
+          {"reps", t.reps}};
+}
+
 }  // namespace smolvla
 }  // namespace guard

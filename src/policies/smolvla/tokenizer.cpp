@@ -186,6 +186,14 @@ std::string Tokenizer::to_json() const {
 
 std::int64_t Tokenizer::vocab_size() const { return max_id_ + 1; }
 
+std::string Tokenizer::id_to_token(std::int64_t id) const {
+  for (const auto& a : added_)
+    if (a.second == id) return a.first;
+  for (const auto& kv : vocab_)
+    if (kv.second == id) return kv.first;
+  return "";
+}
+
 std::int64_t Tokenizer::token_to_id(const std::string& token) const {
   auto it = vocab_.find(token);
   return it == vocab_.end() ? -1 : it->second;

@@ -370,7 +370,7 @@ SmolVLAConfig training_config(const std::string& name, const std::vector<Demo>& 
     e.width = 96; e.n_layers = 4; e.n_heads = 4; e.n_kv_heads = 2; e.head_dim = 32; e.mlp_dim = 192;
     e.chunk_size = 10; e.max_action_dim = 32;
     c.prefix.max_state_dim = 32;
-    c.n_action_steps = 5;
+    c.n_action_steps = 8;  // executed per chunk of 10 (< chunk, as STAC needs)
     c.tokenizer_max_length = 16;
   } else {
     throw std::invalid_argument("training_config: unknown config '" + name + "', expected small or tiny");

@@ -20,6 +20,9 @@ TEST(SmolvlaTokenizer, WordLevelWithWhitespaceSplit) {
   EXPECT_EQ(e.ids, (std::vector<std::int64_t>{2, 3, 4, 5, 7, 1}));
   EXPECT_EQ(e.mask, (std::vector<bool>{true, true, true, true, true, false}));
   EXPECT_EQ(t.encode_task("pick up the cube", 3).ids, (std::vector<std::int64_t>{2, 3, 4}));  // truncated
+  EXPECT_EQ(t.id_to_token(5), "cube");
+  EXPECT_EQ(t.id_to_token(7), "\n");
+  EXPECT_EQ(t.id_to_token(99), "");
 }
 
 TEST(SmolvlaTokenizer, ByteLevelBpe) {

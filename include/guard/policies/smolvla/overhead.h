@@ -4,6 +4,7 @@
 #pragma once
 
 #include <cstdint>
+#include <nlohmann/json.hpp>
 
 #include "guard/policies/smolvla/flops.h"
 #include "guard/policies/smolvla/policy.h"
@@ -33,6 +34,14 @@ PrefixInputs random_prefix_inputs(const SmolVLAConfig& config, std::int64_t n_la
 // (its n_flow_steps is set to the policy's num_steps).
 OverheadTiming time_action_generation(SmolVLA& policy, const PrefixInputs& inputs, ProbeConfig probe, int reps,
                                       std::uint64_t seed);
+
+// JSON of a FLOP count: {vision_gflops, prefix_gflops, expert_step_gflops, n_steps,
+// saliency_backward_gflops, probe_gflops, generation_tflops, with_guard_tflops,
+// flop_ratio, prefix_positions}.
+nlohmann::json flops_to_json(const FlopCount& f);
+// JSON of a timing run: {saliency_steps ("all" or the count), prefix_ms, plain_ms,
+// guard_ms, ratio, flop_ratio, flops, chunk_max_abs_diff, reps}.
+nlohmann::json timing_to_json(const OverheadTiming& t, int saliency_steps);
 
 }  // namespace smolvla
 }  // namespace guard

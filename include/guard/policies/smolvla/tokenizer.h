@@ -54,6 +54,9 @@ class Tokenizer {
   std::int64_t pad_id() const { return pad_id_; }
   // The id of a token string, or -1.
   std::int64_t token_to_id(const std::string& token) const;
+  // The token string of an id (vocabulary or added token), "" when unknown;
+  // byte-level BPE tokens come back in their byte-to-unicode spelling.
+  std::string id_to_token(std::int64_t id) const;
 
  private:
   std::vector<std::int64_t> encode_piece(const std::string& piece) const;

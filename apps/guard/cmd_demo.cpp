@@ -1,0 +1,218 @@
+// guard demo [--out DIR] [--full]: the main job. With the shipped policy
+// (assets/policy/), collect monitored rollouts on the harder evaluation
+// resets, measure GUARD's overhead on that policy, run the task-held-out
+// comparison of GUARD and the nine baselines, draw the figures and the
+// saliency overlay, and print Table 1 and the online-detection summary.
+// Reduced (default): 10 tasks x 20 episodes, reduced search, ~15 min on 2
+// cores. --full: 50 episodes per task and the full search budget.
+// Re-running with the same --out resumes the rollout collection.
+#include <ATen/Parallel.h>
+#include <torch/torch.h>
+
+#include <chrono>
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <memory>
+#include <nlohmann/json.hpp>
+#include <string>
+
+#include "command.h"
+#include "guard/core/timing.h"
+#include "guard/eval/figures.h"
+#include "guard/eval/protocol.h"
+#include "guard/eval/report.h"
+#include "guard/eval/rollout_dataset.h"
+#include "guard/eval/saliency_overlay.h"
+#include "guard/io/hdf5.h"
+#include "guard/policies/smolvla/overhead.h"
+#include "guard/rollout/runner.h"
+#include "guard/rollout/smolvla_loop_policy.h"
+#include "guard/sim/tasks.h"
+
+#ifndef GUARD_DEFAULT_POLICY_DIR
+#define GUARD_DEFAULT_POLICY_DIR "assets/policy/smolvla_tabletop_small"
+#endif
+
+namespace {
+
+namespace fs = std::filesystem;
+using Clock = std::chrono::steady_clock;
+
+struct Options {
+  std::string out = "guard_demo";
+  std::string policy = GUARD_DEFAULT_POLICY_DIR;
+  bool full = false;
+  int episodes = 0;  // per task; 0: 20 (reduced) or 50 (full)
+  int jobs = 2;
+  int threads = 1;
+  std::uint64_t seed = 0;
+  int overhead_reps = 5;
+};
+
+double seconds_since(Clock::time_point t) { return std::chrono::duration<double>(Clock::now() - t).count(); }
+
+void stage(int i, const char* what) { std::fprintf(stderr, "\n== guard demo [%d/5] %s\n", i, what); }
+
+// GUARD's overhead on the shipped policy (measured) and at the real SmolVLA
+// dimensions (analytic FLOPs; its wall clock is `guard bench overhead --policy smolvla-shaped`).
+nlohmann::json measure_overhead(guard::smolvla::SmolVLA& model, const Options& o) {
+  torch::NoGradGuard no_grad;
+  const auto& cfg = model.config();
+  const auto inputs = guard::smolvla::random_prefix_inputs(cfg, cfg.tokenizer_max_length / 2, o.seed + 11);
+  nlohmann::json runs = nlohmann::json::array();
+  for (int s : {0, 1}) {
+    guard::ProbeConfig pc;
+    pc.saliency_steps = s;
+    runs.push_back(guard::smolvla::timing_to_json(
+        guard::smolvla::time_action_generation(model, inputs, pc, o.overhead_reps, o.seed + 12), s));
+  }
+  const auto base = guard::smolvla::SmolVLAConfig::smolvla_base(2);
+  return {{"policy", "shipped policy"},
+          {"parameters", model.parameter_count()},
+          {"runs", runs},
+          {"reference_flops",
+           {{"SmolVLA (450M), saliency through all steps", guard::smolvla::flops_to_json(guard::smolvla::smolvla_flops(base))},
+            {"SmolVLA (450M), last step", guard::smolvla::flops_to_json(guard::smolvla::smolvla_flops(base, 48, 1))}}},
+          {"reps", o.overhead_reps},
+          {"blas", guard::active_blas()},
+          {"threads", at::get_num_threads()}};
+}
+
+// One failed and one successful episode (the same task when possible), framed by replay.
+std::vector<guard::eval::OverlayEpisode> overlay_episodes(const std::string& rollouts,
+                                                          guard::rollout::SmolVlaLoopPolicy& policy,
+                                                          const guard::smolvla::Tokenizer& tok) {
+  auto f = guard::io::Hdf5File::open(rollouts, guard::io::FileMode::kReadOnly);
+  const auto variation = guard::sim::VariationConfig::from_json(f.attr_string("variation"));
+  auto data = f.open_group("data");
+  std::vector<guard::rollout::EpisodeRecord> all;
+  for (const auto& name : data.list_groups()) {
+    auto g = data.open_group(name);
+    if (g.is_complete()) all.push_back(guard::rollout::read_episode(g));
+  }
+  const guard::rollout::EpisodeRecord* pick[2] = {nullptr, nullptr};  // failure, success
+  for (const auto& a : all) {
+    if (a.success) continue;
+    for (const auto& b : all)
+      if (b.success && b.task_name == a.task_name) {
+        pick[0] = &a;
+        pick[1] = &b;
+        break;
+      }
+    if (pick[0]) break;
+  }
+  for (const auto& a : all)
+    if (!pick[a.success ? 1 : 0]) pick[a.success ? 1 : 0] = &a;
+  std::vector<guard::eval::OverlayEpisode> out;
+  const auto max_len = policy.model().config().tokenizer_max_length;
+  for (const auto* r : pick) {
+    if (!r) continue;
+    guard::eval::OverlayEpisode e;
+    e.title = std::string(r->success ? "success" : "failure") + " (" + r->task_name + ", episode " +
+              std::to_string(r->global_index) + "): " + r->instruction;
+    e.record = *r;
+    e.frames = guard::rollout::replay_frames(*r, variation);
+    const auto ids = tok.encode_task(r->instruction, max_len);
+    for (std::size_t i = 0; i < ids.ids.size(); ++i)
+      if (ids.mask[i]) e.language_tokens.push_back(ids.ids[i] == tok.token_to_id("\n") ? "\\n" : tok.id_to_token(ids.ids[i]));
+    out.push_back(std::move(e));
+  }
+  return out;
+}
+
+void run(const Options& o) {
+  const auto t_start = Clock::now();
+  at::set_num_threads(o.threads);
+  fs::create_directories(o.out);
+  const int episodes = o.episodes > 0 ? o.episodes : (o.full ? 50 : 20);
+  std::fprintf(stderr, "guard demo: %s run, policy %s, %d episodes per task, %d job(s), output %s\n",
+               o.full ? "full" : "reduced", o.policy.c_str(), episodes, o.jobs, o.out.c_str());
+  auto policy = guard::rollout::SmolVlaLoopPolicy::load(o.policy);
+  const auto tok = guard::smolvla::Tokenizer::from_file((fs::path(o.policy) / "tokenizer.json").string());
+
+  // 1. monitored rollouts (resumable)
+  stage(1, "monitored rollouts on the harder evaluation resets");
+  guard::rollout::RolloutConfig rc;
+  rc.tasks = guard::sim::resolve_task_list("all");
+  rc.episodes_per_task = episodes;
+  rc.seed = o.seed;
+  rc.variation = guard::sim::VariationConfig::harder();
+  rc.probe.calib_start = 3;
+  rc.probe.calib_end = 8;
+  const std::string rollouts = (fs::path(o.out) / "rollouts.h5").string();
+  const bool resume = fs::exists(rollouts);
+  if (resume) std::fprintf(stderr, "guard demo: resuming %s\n", rollouts.c_str());
+  const auto sum = guard::rollout::collect_rollouts(*policy, rc, rollouts, resume, [&](const guard::rollout::Progress& p) {
+    const int width = 30, filled = p.total ? width * p.done / p.total : width;
+    const int fresh = p.done - p.resumed;
+    const double eta = fresh > 0 ? p.elapsed_s / fresh * (p.total - p.done) : 0;
+    std::fprintf(stderr, "\r[%.*s%*s] %d/%d episodes, policy success %.0f %%, %.0f s, ~%.0f s left   ", filled,
+                 "##############################", width - filled, "", p.done, p.total,
+                 p.done ? 100.0 * p.successes / p.done : 0.0, p.elapsed_s, eta);
+    std::fflush(stderr);
+  }, o.jobs);
+  std::fprintf(stderr, "\nguard demo: %d new episodes in %.0f s (%d resumed), %d successes\n", sum.episodes, sum.wall_s,
+               sum.resumed, sum.successes);
+
+  // 2. overhead on this policy
+  stage(2, "GUARD overhead on the shipped policy");
+  const auto overhead = measure_overhead(policy->model(), o);
+  std::fprintf(stderr, "guard demo: wall-clock ratio %.2fx (saliency through all steps), %.2fx (last step)\n",
+               overhead["runs"][0]["ratio"].get<double>(), overhead["runs"][1]["ratio"].get<double>());
+
+  // 3. the comparison
+  stage(3, "task-held-out comparison of GUARD and the baselines");
+  auto data = guard::eval::read_rollout_dataset(rollouts);
+  guard::eval::EvalConfig ec;
+  ec.splits.seed = o.seed;
+  if (!o.full) {
+    ec.use_quick_budget();
+    ec.budget = 2;
+    ec.guard_budget = 3;
+  }
+  const auto t_eval = Clock::now();
+  ec.log = [&](const std::string& s) { std::fprintf(stderr, "  [%4.0f s] %s\n", seconds_since(t_eval), s.c_str()); };
+  auto results = guard::eval::run_protocol(data, ec);
+  results["overhead"] = overhead;
+  results["demo"] = {{"mode", o.full ? "full" : "reduced"}, {"policy", o.policy}, {"episodes_per_task", episodes},
+                     {"jobs", o.jobs}, {"seed", o.seed}};
+
+  // 4. report first (nothing computed is lost if a figure fails), then the figures
+  stage(4, "report and figures");
+  auto write_results = [&] {
+    results["demo"]["wall_s"] = seconds_since(t_start);
+    std::ofstream(fs::path(o.out) / "results.json") << results.dump(2) << "\n";
+    std::ofstream(fs::path(o.out) / "report.md") << guard::eval::render_report(results);
+  };
+  write_results();
+  const std::string fig_dir = (fs::path(o.out) / "figures").string();
+  auto pngs = guard::eval::render_figures(results, data, fig_dir);
+  pngs.push_back(guard::eval::render_saliency_overlay(overlay_episodes(rollouts, *policy, tok), fig_dir));
+  for (const auto& p : pngs) std::fprintf(stderr, "guard demo: wrote %s\n", p.c_str());
+  write_results();
+
+  // 5. summary
+  stage(5, "summary");
+  std::printf("%s\n%s", guard::eval::render_table1(results).c_str(), guard::eval::render_online_summary(results).c_str());
+  std::printf("\nguard demo: %s/report.md, %s/results.json, figures in %s (%.1f min)\n", o.out.c_str(), o.out.c_str(),
+              fig_dir.c_str(), seconds_since(t_start) / 60.0);
+}
+
+void setup(CLI::App& root) {
+  auto o = std::make_shared<Options>();
+  auto* cmd = root.add_subcommand("demo", "The end-to-end demo: rollouts of the shipped policy, the comparison, report and figures");
+  cmd->add_option("--out", o->out, "Output folder (rollouts.h5, results.json, report.md, figures/); re-running resumes");
+  cmd->add_flag("--full", o->full, "Paper-scale run: 50 episodes per task and the full search budget");
+  cmd->add_option("--policy", o->policy, "Policy checkpoint folder (default: the shipped policy)");
+  cmd->add_option("--episodes", o->episodes, "Episodes per task (default 20, or 50 with --full)")->check(CLI::NonNegativeNumber);
+  cmd->add_option("--jobs", o->jobs, "Episodes run in parallel")->check(CLI::PositiveNumber);
+  cmd->add_option("--threads", o->threads, "libtorch threads per job");
+  cmd->add_option("--seed", o->seed, "Seed of the resets, sampling, probes and splits");
+  cmd->add_option("--overhead-reps", o->overhead_reps, "Timed repetitions of the overhead measurement")->check(CLI::PositiveNumber);
+  cmd->callback([o] { run(*o); });
+}
+
+GUARD_REGISTER_COMMAND(setup);
+
+}  // namespace
