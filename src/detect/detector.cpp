@@ -209,7 +209,7 @@ Detector fit_detector(const EpisodeSet& set, const std::vector<std::size_t>& tra
   if (!lp.empty()) throw std::invalid_argument("fit_detector: " + lp.front());
   if (calib_indices.empty()) throw std::invalid_argument("fit_detector: empty calibration split");
   TrainConfig tc = train_cfg;
-  if (layout.lse_index >= 0) tc.targets.lse_index = layout.lse_index;
+  tc.targets.lse_index = layout.lse_index;
   TrainedClassifier trained = train_classifier(set, train_indices, model_cfg, tc);
   std::vector<ScoreCurve> curves;
   std::vector<std::size_t> lengths;

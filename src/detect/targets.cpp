@@ -7,22 +7,22 @@ namespace guard {
 
 std::vector<std::string> TargetConfig::problems(int n_features) const {
   std::vector<std::string> out;
-  if (lse_index < 0 || lse_index >= n_features)
-    out.push_back("targets: lse_index " + std::to_string(lse_index) + " outside [0, " +
-                  std::to_string(n_features - 1) + "] (the feature holding b_t)");
+  if (lse_index < -1 || lse_index >= n_features)
+    out.push_back("targets: lse_index " + std::to_string(lse_index) + " outside [-1, " +
+                  std::to_string(n_features - 1) + "] (the feature holding b_t, -1: none)");
   return out;
 }
 
 EpisodeTargets from_first_lse(const Episode& ep, const TargetConfig& cfg) {
-  if (cfg.lse_index < 0 || cfg.lse_index >= ep.n_features)
+  if (cfg.lse_index < -1 || cfg.lse_index >= ep.n_features)
     throw std::invalid_argument("from_first_lse: episode '" + ep.id + "': lse_index " +
-                                std::to_string(cfg.lse_index) + " outside [0, " + std::to_string(ep.n_features - 1) +
+                                std::to_string(cfg.lse_index) + " outside [-1, " + std::to_string(ep.n_features - 1) +
                                 "]");
   const std::size_t T = ep.length();
   EpisodeTargets out;
   out.y.assign(T, 0.0f);
   if (!ep.failed) return out;
-  for (std::size_t t = 0; t < T; ++t)
+  for (std::size_t t = 0; cfg.lse_index >= 0 && t < T; ++t)
     if (ep.at(t, cfg.lse_index) > 0.5f) {
       out.t_lse = static_cast<long>(t);
       break;

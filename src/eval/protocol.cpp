@@ -291,6 +291,7 @@ json run_protocol(const RolloutDataset& data, const EvalConfig& cfg) {
       auto gc = guard_chosen[static_cast<std::size_t>(sp.index)];
       gc.stream = stream;
       gc.layout = layout;
+      gc.train.targets.lse_index = layout.lse_index;  // the targets read b_t where this stream has it
       json run;
       try {
         baselines::GuardScorer s(gc);

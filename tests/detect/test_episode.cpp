@@ -81,6 +81,14 @@ TEST(Targets, FromFirstLse) {
   EXPECT_EQ(from_first_lse(make("f", 3, true), cfg).t_lse, 0);
   cfg.lse_index = 7;
   EXPECT_THROW(from_first_lse(make("f", 3, true), cfg), std::invalid_argument);
+  // a stream without b_t (-1): every failure takes the no-LSE rule, successes stay 0
+  cfg.lse_index = -1;
+  cfg.no_lse = NoLseRule::kAllPositive;
+  EXPECT_EQ(from_first_lse(make("g", 3, true, {1}), cfg).y, (std::vector<float>{1, 1, 1}));
+  EXPECT_TRUE(from_first_lse(make("g", 3, true, {1}), cfg).no_lse_failure);
+  EXPECT_EQ(from_first_lse(make("h", 3, false), cfg).y, (std::vector<float>{0, 0, 0}));
+  cfg.lse_index = -2;
+  EXPECT_THROW(from_first_lse(make("f", 3, true), cfg), std::invalid_argument);
   EXPECT_EQ(parse_no_lse_rule(to_string(NoLseRule::kLastStep)), NoLseRule::kLastStep);
   EXPECT_THROW(parse_no_lse_rule("sometimes"), std::invalid_argument);
 }

@@ -112,6 +112,10 @@ TEST(Protocol, ResultsHaveEveryMethodAndMetricAndTheReportRenders) {
   EXPECT_TRUE(results["methods"]["guard"]["mean"]["alphas"].contains("0.05"));
   EXPECT_EQ(results["table2"].size(), 5u);
   EXPECT_EQ(results["leave_one_out"].size(), 7u);
+  for (const char* key : {"table2", "leave_one_out", "saliency_target"})
+    for (auto it = results[key].begin(); it != results[key].end(); ++it)
+      for (const auto& run : (*it)["per_split"])
+        EXPECT_FALSE(run.contains("error")) << key << " " << it.key() << ": " << run.dump();
   EXPECT_TRUE(results["saliency_target"].contains("emb_top_10"));
   const auto report = guard::eval::render_report(results);
   for (const char* needle : {"Table 1", "GUARD", "SAFE-LSTM", "STAC-single", "Table 2", "Leave-one-feature-out",
