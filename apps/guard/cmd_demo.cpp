@@ -3,8 +3,9 @@
 // resets, measure GUARD's overhead on that policy, run the task-held-out
 // comparison of GUARD and the nine baselines, draw the figures and the
 // saliency overlay, and print Table 1 and the online-detection summary.
-// Reduced (default): 10 tasks x 20 episodes, reduced search, ~15 min on 2
-// cores. --full: 50 episodes per task and the full search budget.
+// Reduced (default): 10 tasks x 20 episodes, 2 configurations per baseline
+// and 3 for GUARD, ~15 min on 2 cores. --full: 50 episodes per task, 6 and
+// 6 configurations. Both cap the training epochs (EvalConfig::use_quick_budget).
 // Re-running with the same --out resumes the rollout collection.
 #include <ATen/Parallel.h>
 #include <torch/torch.h>
@@ -144,12 +145,7 @@ void run(const Options& o) {
   const bool resume = fs::exists(rollouts);
   if (resume) std::fprintf(stderr, "guard demo: resuming %s\n", rollouts.c_str());
   const auto sum = guard::rollout::collect_rollouts(*policy, rc, rollouts, resume, [&](const guard::rollout::Progress& p) {
-    const int width = 30, filled = p.total ? width * p.done / p.total : width;
-    const int fresh = p.done - p.resumed;
-    const double eta = fresh > 0 ? p.elapsed_s / fresh * (p.total - p.done) : 0;
-    std::fprintf(stderr, "\r[%.*s%*s] %d/%d episodes, policy success %.0f %%, %.0f s, ~%.0f s left   ", filled,
-                 "##############################", width - filled, "", p.done, p.total,
-                 p.done ? 100.0 * p.successes / p.done : 0.0, p.elapsed_s, eta);
+    std::fprintf(stderr, "\r%s   ", guard::rollout::progress_line(p).c_str());
     std::fflush(stderr);
   }, o.jobs);
   std::fprintf(stderr, "\nguard demo: %d new episodes in %.0f s (%d resumed), %d successes\n", sum.episodes, sum.wall_s,
@@ -166,11 +162,11 @@ void run(const Options& o) {
   auto data = guard::eval::read_rollout_dataset(rollouts);
   guard::eval::EvalConfig ec;
   ec.splits.seed = o.seed;
-  if (!o.full) {
-    ec.use_quick_budget();
-    ec.budget = 2;
-    ec.guard_budget = 3;
-  }
+  // Training epochs are capped in both modes (SAFE 100, LogpZO 50, FIPER 30, GUARD 20): the
+  // published uncapped epochs take hours on 2 cores (`guard evaluate` without --quick runs them).
+  ec.use_quick_budget();
+  ec.budget = o.full ? 6 : 2;        // configurations per baseline
+  ec.guard_budget = o.full ? 6 : 3;  // GUARD configurations
   const auto t_eval = Clock::now();
   ec.log = [&](const std::string& s) { std::fprintf(stderr, "  [%4.0f s] %s\n", seconds_since(t_eval), s.c_str()); };
   auto results = guard::eval::run_protocol(data, ec);
@@ -203,7 +199,7 @@ void setup(CLI::App& root) {
   auto o = std::make_shared<Options>();
   auto* cmd = root.add_subcommand("demo", "The end-to-end demo: rollouts of the shipped policy, the comparison, report and figures");
   cmd->add_option("--out", o->out, "Output folder (rollouts.h5, results.json, report.md, figures/); re-running resumes");
-  cmd->add_flag("--full", o->full, "Paper-scale run: 50 episodes per task and the full search budget");
+  cmd->add_flag("--full", o->full, "Paper-scale run: 50 episodes per task, 6 configurations per method (epochs capped)");
   cmd->add_option("--policy", o->policy, "Policy checkpoint folder (default: the shipped policy)");
   cmd->add_option("--episodes", o->episodes, "Episodes per task (default 20, or 50 with --full)")->check(CLI::NonNegativeNumber);
   cmd->add_option("--jobs", o->jobs, "Episodes run in parallel")->check(CLI::PositiveNumber);

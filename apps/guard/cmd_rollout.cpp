@@ -106,19 +106,11 @@ void run_rollout(const Options& o) {
   at::set_num_threads(o.threads);
   auto policy = make_policy(o);
   auto cfg = make_config(o);
-  const auto t0 = std::chrono::steady_clock::now();
   auto sum = guard::rollout::collect_rollouts(*policy, cfg, o.out, o.resume, [&](const guard::rollout::Progress& p) {
-    const int width = 30;
-    const int filled = p.total ? width * p.done / p.total : width;
-    const int fresh = p.done - p.resumed;
-    const double eta = fresh > 0 ? p.elapsed_s / fresh * (p.total - p.done) : 0;
-    std::fprintf(stderr, "\r[%.*s%*s] %d/%d episodes, success %.0f %%, %.0f s elapsed, ~%.0f s left   ", filled,
-                 "##############################", width - filled, "", p.done, p.total,
-                 p.done ? 100.0 * p.successes / p.done : 0.0, p.elapsed_s, eta);
+    std::fprintf(stderr, "\r%s   ", guard::rollout::progress_line(p).c_str());
     std::fflush(stderr);
   }, o.jobs);
   std::fprintf(stderr, "\n");
-  (void)t0;
   print_summary(sum);
 }
 

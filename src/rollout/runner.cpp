@@ -5,6 +5,7 @@
 
 #include <algorithm>
 #include <chrono>
+#include <cstdio>
 #include <filesystem>
 #include <map>
 #include <memory>
@@ -228,6 +229,19 @@ EpisodeRecord run_episode(LoopPolicy& policy, const RolloutConfig& config, int g
   r.sim_nonfinite_actions = counters.nonfinite_actions;
   r.sim_physics_warnings = counters.physics_warnings;
   return r;
+}
+
+std::string progress_line(const Progress& p) {
+  const int width = 30;
+  const int filled = p.total ? width * p.done / p.total : width;
+  const int fresh = p.done - p.resumed;
+  const double eta = fresh > 0 ? p.elapsed_s / fresh * (p.total - p.done) : 0;
+  char buf[200];
+  std::snprintf(buf, sizeof buf, "[%s%s] %d/%d episodes, success %.0f %%, %.0f s, ~%.0f s left",
+                std::string(static_cast<std::size_t>(filled), '#').c_str(),
+                std::string(static_cast<std::size_t>(width - filled), '.').c_str(), p.done, p.total,
+                p.done ? 100.0 * p.successes / p.done : 0.0, p.elapsed_s, eta);
+  return buf;
 }
 
 EpisodeFrames replay_frames(const EpisodeRecord& r, const sim::VariationConfig& variation) {

@@ -269,6 +269,17 @@ TEST_F(RolloutTest, MergedShardsEqualOneRun) {
   EXPECT_THROW(guard::rollout::merge_rollouts({shards[0], shards[0]}, tmp_path("dup.h5")), guard::io::Hdf5Error);
 }
 
+TEST(RolloutProgress, LineCountsOnlyThisProcessForTheEta) {
+  guard::rollout::Progress p;
+  p.done = 5;
+  p.total = 10;
+  p.successes = 2;
+  p.resumed = 1;
+  p.elapsed_s = 8;
+  const auto line = guard::rollout::progress_line(p);
+  EXPECT_EQ(line, "[" + std::string(15, '#') + std::string(15, '.') + "] 5/10 episodes, success 40 %, 8 s, ~10 s left");
+}
+
 TEST(RolloutConfig, ProblemsAreListed) {
   guard::rollout::RolloutConfig c;
   EXPECT_FALSE(c.problems().empty());  // no tasks

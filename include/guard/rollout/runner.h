@@ -30,6 +30,10 @@ struct Progress {
   const EpisodeRecord* last = nullptr;  // null for resumed episodes
 };
 
+// One progress-bar line: "[####....] done/total episodes, success x %, t s, ~eta s left"
+// (the eta counts only episodes run by this process).
+std::string progress_line(const Progress& p);
+
 // Totals of a collection.
 struct CollectionSummary {
   int episodes = 0, successes = 0, resumed = 0, dropped_incomplete = 0;
