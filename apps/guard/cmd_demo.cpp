@@ -73,8 +73,8 @@ nlohmann::json measure_overhead(guard::smolvla::SmolVLA& model, const Options& o
           {"parameters", model.parameter_count()},
           {"runs", runs},
           {"reference_flops",
-           {{"SmolVLA (450M), saliency through all steps", guard::smolvla::flops_to_json(guard::smolvla::smolvla_flops(base))},
-            {"SmolVLA (450M), last step", guard::smolvla::flops_to_json(guard::smolvla::smolvla_flops(base, 48, 1))}}},
+           {{"SmolVLA-base dims, all steps", guard::smolvla::flops_to_json(guard::smolvla::smolvla_flops(base))},
+            {"SmolVLA-base dims, last step only", guard::smolvla::flops_to_json(guard::smolvla::smolvla_flops(base, 48, 1))}}},
           {"reps", o.overhead_reps},
           {"blas", guard::active_blas()},
           {"threads", at::get_num_threads()}};
