@@ -52,25 +52,34 @@ KVCache mean_ablate(const KVCache& cache, const std::vector<std::int64_t>& targe
 }
 
 KVCache counterfactual_batch(const KVCache& cache, const Selection& sel) {
-  check_targets(cache, sel.visual);
-  check_targets(cache, sel.language);
+  return counterfactual_batch_many(cache, {sel});
+}
+
+KVCache counterfactual_batch_many(const KVCache& cache, const std::vector<Selection>& sels) {
+  for (const auto& sel : sels) {
+    check_targets(cache, sel.visual);
+    check_targets(cache, sel.language);
+  }
   torch::NoGradGuard no_grad;
   const auto mean_vis = modality_mean(cache, cache.positions(TokenKind::kVisual));
   const auto mean_lang = modality_mean(cache, cache.positions(TokenKind::kLanguage));
-  KVCache out = cache.repeat_batch(4);
-  auto iv = index_tensor(sel.visual);
-  auto il = index_tensor(sel.language);
-  const auto kv = static_cast<std::int64_t>(sel.visual.size());
-  const auto kl = static_cast<std::int64_t>(sel.language.size());
-  for (std::size_t l = 0; l < out.keys.size(); ++l) {
-    for (int which = 0; which < 2; ++which) {
-      at::Tensor& t = which == 0 ? out.keys[l] : out.values[l];                 // (4, H, N, D)
-      const at::Tensor& mv = which == 0 ? mean_vis.keys[l] : mean_vis.values[l];   // (1, H, 1, D)
-      const at::Tensor& ml = which == 0 ? mean_lang.keys[l] : mean_lang.values[l];
-      for (int b : {kMinusVisual, kMinusBoth})
-        if (kv > 0) t[b].index_copy_(1, iv, mv[0].expand({-1, kv, -1}));
-      for (int b : {kMinusLanguage, kMinusBoth})
-        if (kl > 0) t[b].index_copy_(1, il, ml[0].expand({-1, kl, -1}));
+  KVCache out = cache.repeat_batch(1 + 3 * static_cast<std::int64_t>(sels.size()));
+  for (std::size_t p = 0; p < sels.size(); ++p) {
+    const int row = 3 * static_cast<int>(p);  // rows row+1..row+3 hold this selection's ablations
+    auto iv = index_tensor(sels[p].visual);
+    auto il = index_tensor(sels[p].language);
+    const auto kv = static_cast<std::int64_t>(sels[p].visual.size());
+    const auto kl = static_cast<std::int64_t>(sels[p].language.size());
+    for (std::size_t l = 0; l < out.keys.size(); ++l) {
+      for (int which = 0; which < 2; ++which) {
+        at::Tensor& t = which == 0 ? out.keys[l] : out.values[l];                 // (1 + 3P, H, N, D)
+        const at::Tensor& mv = which == 0 ? mean_vis.keys[l] : mean_vis.values[l];   // (1, H, 1, D)
+        const at::Tensor& ml = which == 0 ? mean_lang.keys[l] : mean_lang.values[l];
+        for (int b : {row + kMinusVisual, row + kMinusBoth})
+          if (kv > 0) t[b].index_copy_(1, iv, mv[0].expand({-1, kv, -1}));
+        for (int b : {row + kMinusLanguage, row + kMinusBoth})
+          if (kl > 0) t[b].index_copy_(1, il, ml[0].expand({-1, kl, -1}));
+      }
     }
   }
   return out;

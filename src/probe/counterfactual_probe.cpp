@@ -26,25 +26,41 @@ ProbeResponses counterfactual_probe(FlowActionHead& head, const KVCache& batch4,
        << ", expected 4 (original, -vis, -lang, -both)";
     throw std::invalid_argument(os.str());
   }
+  return counterfactual_probe_many(head, batch4, actions, xi, lambda_p)[0];
+}
+
+std::vector<ProbeResponses> counterfactual_probe_many(FlowActionHead& head, const KVCache& batch, const at::Tensor& actions,
+                                                      const at::Tensor& xi, double lambda_p) {
+  const std::int64_t rows = batch.batch();
+  if (rows < 4 || (rows - 1) % 3 != 0) {
+    std::ostringstream os;
+    os << "counterfactual_probe: the cache has batch " << rows << ", expected 1 + 3P (original, then -vis, -lang, -both per selection)";
+    throw std::invalid_argument(os.str());
+  }
   torch::NoGradGuard no_grad;
-  auto n_tilde = probe_input(actions, xi, lambda_p).expand({4, -1, -1}).contiguous();  // (4, H, A)
-  auto t = torch::full({4}, lambda_p, n_tilde.options());
+  auto n_tilde = probe_input(actions, xi, lambda_p).expand({rows, -1, -1}).contiguous();  // (1 + 3P, H, A)
+  auto t = torch::full({rows}, lambda_p, n_tilde.options());
   AttentionTap tap;
-  auto r = head.velocity(n_tilde, t, batch4, &tap);  // (4, H, A)
+  auto r = head.velocity(n_tilde, t, batch, &tap);  // (1 + 3P, H, A)
   if (!tap.probs.defined())
     throw std::logic_error("counterfactual_probe: the action head did not fill the attention tap");
 
-  ProbeResponses out;
-  out.r_plus = r[kOriginal];
-  out.r_vis = r[kMinusVisual];
-  out.r_lang = r[kMinusLanguage];
-  out.r_both = r[kMinusBoth];
-  out.attention = tap.probs[kOriginal];
   auto rd = r.to(torch::kDouble);
-  out.norm_plus = rd[kOriginal].norm().item<double>();
-  out.diff_vis = (rd[kOriginal] - rd[kMinusVisual]).norm().item<double>();
-  out.diff_lang = (rd[kOriginal] - rd[kMinusLanguage]).norm().item<double>();
-  out.diff_both = (rd[kOriginal] - rd[kMinusBoth]).norm().item<double>();
+  const double norm_plus = rd[kOriginal].norm().item<double>();
+  std::vector<ProbeResponses> out(static_cast<std::size_t>((rows - 1) / 3));
+  for (std::size_t p = 0; p < out.size(); ++p) {
+    const auto row = static_cast<std::int64_t>(3 * p);
+    ProbeResponses& o = out[p];
+    o.r_plus = r[kOriginal];
+    o.r_vis = r[row + kMinusVisual];
+    o.r_lang = r[row + kMinusLanguage];
+    o.r_both = r[row + kMinusBoth];
+    o.attention = tap.probs[kOriginal];
+    o.norm_plus = norm_plus;
+    o.diff_vis = (rd[kOriginal] - rd[row + kMinusVisual]).norm().item<double>();
+    o.diff_lang = (rd[kOriginal] - rd[row + kMinusLanguage]).norm().item<double>();
+    o.diff_both = (rd[kOriginal] - rd[row + kMinusBoth]).norm().item<double>();
+  }
   return out;
 }
 

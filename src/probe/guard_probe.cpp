@@ -84,8 +84,7 @@ std::vector<ProbeStep> GuardProbe::observe_all(const std::vector<GuardProbe*>& p
   const at::Tensor& xi = probes[0]->probe_noise_for(pass.actions);
   const double lambda_p = probes[0]->config_.lambda_p;
   std::vector<std::size_t> batched;
-  std::vector<Selection> selections(probes.size());
-  std::vector<KVCache> batches;
+  std::vector<Selection> selections;
   for (std::size_t p = 0; p < probes.size(); ++p) {
     GuardProbe& g = *probes[p];
     const at::Tensor& xp = g.probe_noise_for(pass.actions);
@@ -93,45 +92,14 @@ std::vector<ProbeStep> GuardProbe::observe_all(const std::vector<GuardProbe*>& p
       out[p] = g.observe(head, cache, pass);
       continue;
     }
-    selections[p] = select_salient(pass.saliency, cache, g.config_, &g.rng_);
-    batches.push_back(counterfactual_batch(cache, selections[p]));
+    selections.push_back(select_salient(pass.saliency, cache, g.config_, &g.rng_));
     batched.push_back(p);
   }
   if (batched.empty()) return out;
-  // [Z, (-vis, -lang, -both) x P]
-  const auto P = static_cast<std::int64_t>(batched.size());
-  KVCache all = cache;
-  for (std::size_t l = 0; l < cache.keys.size(); ++l) {
-    std::vector<at::Tensor> ks{cache.keys[l]}, vs{cache.values[l]};
-    for (const auto& b : batches) {
-      ks.push_back(b.keys[l].narrow(0, 1, 3));
-      vs.push_back(b.values[l].narrow(0, 1, 3));
-    }
-    all.keys[l] = torch::cat(ks, 0);
-    all.values[l] = torch::cat(vs, 0);
-  }
-  const std::int64_t rows = 1 + 3 * P;
-  auto n_tilde = probe_input(pass.actions, xi, lambda_p).expand({rows, -1, -1}).contiguous();
-  auto t = torch::full({rows}, lambda_p, n_tilde.options());
-  AttentionTap tap;
-  auto r = head.velocity(n_tilde, t, all, &tap);
-  if (!tap.probs.defined()) throw std::logic_error("observe_all: the action head did not fill the attention tap");
-  auto rd = r.to(torch::kDouble);
-  const double norm_plus = rd[0].norm().item<double>();
-  for (std::int64_t j = 0; j < P; ++j) {
-    ProbeResponses resp;
-    resp.r_plus = r[0];
-    resp.r_vis = r[1 + 3 * j];
-    resp.r_lang = r[2 + 3 * j];
-    resp.r_both = r[3 + 3 * j];
-    resp.attention = tap.probs[0];
-    resp.norm_plus = norm_plus;
-    resp.diff_vis = (rd[0] - rd[1 + 3 * j]).norm().item<double>();
-    resp.diff_lang = (rd[0] - rd[2 + 3 * j]).norm().item<double>();
-    resp.diff_both = (rd[0] - rd[3 + 3 * j]).norm().item<double>();
-    const std::size_t p = batched[static_cast<std::size_t>(j)];
-    out[p] = probes[p]->observe_responses(resp, std::move(selections[p]));
-  }
+  const auto responses =
+      counterfactual_probe_many(head, counterfactual_batch_many(cache, selections), pass.actions, xi, lambda_p);
+  for (std::size_t j = 0; j < batched.size(); ++j)
+    out[batched[j]] = probes[batched[j]]->observe_responses(responses[j], std::move(selections[j]));
   return out;
 }
 

@@ -33,5 +33,8 @@ enum ProbeVariant : int { kOriginal = 0, kMinusVisual = 1, kMinusLanguage = 2, k
 // The batch-4 cache [Z, Z^-vis, Z^-lang, Z^-both] from a batch-1 cache and
 // the selection; only visual/language positions in sel are touched.
 KVCache counterfactual_batch(const KVCache& cache, const Selection& sel);
+// The same for P selections in one cache of batch 1 + 3P: [Z, then Z^-vis,
+// Z^-lang, Z^-both of each selection]; P = 1 is counterfactual_batch(cache, sels[0]).
+KVCache counterfactual_batch_many(const KVCache& cache, const std::vector<Selection>& sels);
 
 }  // namespace guard

@@ -5,6 +5,8 @@
 
 #include <ATen/core/Tensor.h>
 
+#include <vector>
+
 #include "guard/core/action_head.h"
 
 namespace guard {
@@ -29,5 +31,10 @@ at::Tensor probe_input(const at::Tensor& actions, const at::Tensor& xi, double l
 // Throws std::logic_error if the head does not fill the attention tap.
 ProbeResponses counterfactual_probe(FlowActionHead& head, const KVCache& batch4, const at::Tensor& actions,
                                     const at::Tensor& xi, double lambda_p);
+// The probe of P selections in one velocity call of batch 1 + 3P (the cache of
+// counterfactual_batch_many(cache, sels)); the responses share r+ and the attention.
+// P = 1 is counterfactual_probe.
+std::vector<ProbeResponses> counterfactual_probe_many(FlowActionHead& head, const KVCache& batch, const at::Tensor& actions,
+                                                      const at::Tensor& xi, double lambda_p);
 
 }  // namespace guard
