@@ -46,15 +46,9 @@ struct Options {
 std::unique_ptr<guard::rollout::SmolVlaLoopPolicy> make_policy(const Options& o) {
   if (!o.policy_dir.empty()) return guard::rollout::SmolVlaLoopPolicy::load(o.policy_dir, o.n_action_steps);
   if (o.random_policy != "tiny") throw std::invalid_argument("give --policy DIR (or --random-policy tiny for a smoke run)");
-  std::vector<std::string> texts;
-  for (const auto& t : guard::sim::tabletop_tasks()) texts.push_back(t.instruction);
-  auto tok = guard::smolvla::Tokenizer::build_word_level(texts);
-  auto cfg = guard::smolvla::SmolVLAConfig::tiny();
-  cfg.state_dim = guard::sim::kRobotStateDim;
-  cfg.tokenizer_max_length = 16;
-  cfg.prefix.text.vocab_size = std::max<std::int64_t>(cfg.prefix.text.vocab_size, tok.vocab_size());
-  return std::make_unique<guard::rollout::SmolVlaLoopPolicy>(std::make_unique<guard::smolvla::SmolVLA>(cfg, o.seed),
-                                                             std::move(tok), o.n_action_steps);
+  auto spec = guard::rollout::tiny_tabletop_spec();
+  return std::make_unique<guard::rollout::SmolVlaLoopPolicy>(std::make_unique<guard::smolvla::SmolVLA>(spec.config, o.seed),
+                                                             std::move(spec.tokenizer), o.n_action_steps);
 }
 
 guard::rollout::RolloutConfig make_config(const Options& o) {
@@ -168,7 +162,6 @@ void run_eval_policy(const Options& o, const std::string& out_dir) {
   at::set_num_threads(o.threads);
   auto policy = make_policy(o);
   auto cfg = make_config(o);
-  cfg.variants.resize(1);  // unused by the plain loop; keeps validate() meaningful
   const auto res = guard::rollout::evaluate_policy(*policy, cfg, [&](int done, int total, int succ) {
     std::fprintf(stderr, "\reval-policy: %d/%d episodes, success %.0f %%   ", done, total, 100.0 * succ / done);
     std::fflush(stderr);

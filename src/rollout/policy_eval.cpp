@@ -9,19 +9,14 @@
 #include <sstream>
 
 #include "guard/core/flow_sampler.h"
-#include "guard/probe/guard_probe.h"
+#include "guard/rollout/runner.h"
 #include "rollout/episode_pool.h"
 
 namespace guard::rollout {
 
 PlainEpisode run_plain_episode(LoopPolicy& policy, const RolloutConfig& cfg, int global_index) {
   torch::NoGradGuard no_grad;
-  const int task_slot = global_index / cfg.episodes_per_task;
-  sim::EnvConfig ec;
-  ec.task_id = cfg.tasks.at(static_cast<std::size_t>(task_slot));
-  ec.image_size = cfg.image_size;
-  ec.variation = cfg.variation;
-  sim::Env env(ec);
+  sim::Env env(episode_env_config(cfg, global_index));
   const std::uint64_t seed = episode_seed(cfg.seed, global_index);
   const int K = policy.n_flow_steps();
   const int n_exec = policy.n_action_steps();
@@ -31,9 +26,7 @@ PlainEpisode run_plain_episode(LoopPolicy& policy, const RolloutConfig& cfg, int
   e.global_index = global_index;
   sim::Observation obs = env.reset(seed);
   while (!env.done()) {
-    // the noise run_episode() draws for the executed chunk at this step
-    const std::uint64_t step_seed = mix_seed(seed, static_cast<std::uint64_t>(e.n_chunks));
-    const auto noise = gaussian_noise({1, H, A}, mix_seed(step_seed, 1));
+    const auto noise = chunk_noise(seed, e.n_chunks, H, A);  // as run_episode() draws it
     const EncodedObservation enc = policy.encode(obs);
     const auto chunk = sample_flow(policy.head(), enc.cache, noise, K);
     const auto actions = policy.to_env_actions(chunk, static_cast<int>(H));

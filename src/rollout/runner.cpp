@@ -89,18 +89,29 @@ void write_header(io::Hdf5File& f, const RolloutConfig& cfg) {
 
 }  // namespace
 
+sim::EnvConfig episode_env_config(const RolloutConfig& cfg, int global_index) {
+  sim::EnvConfig ec;
+  ec.task_id = cfg.tasks.at(static_cast<std::size_t>(global_index / cfg.episodes_per_task));
+  ec.image_size = cfg.image_size;
+  ec.variation = cfg.variation;
+  return ec;
+}
+
+std::uint64_t chunk_step_seed(std::uint64_t episode_seed, int t) {
+  return mix_seed(episode_seed, static_cast<std::uint64_t>(t));
+}
+
+at::Tensor chunk_noise(std::uint64_t episode_seed, int t, std::int64_t H, std::int64_t A) {
+  return gaussian_noise({1, H, A}, mix_seed(chunk_step_seed(episode_seed, t), 1));
+}
+
 EpisodeRecord run_episode(LoopPolicy& policy, const RolloutConfig& config, int global_index) {
   torch::NoGradGuard no_grad;  // the probes switch autograd on where they need it
   RolloutConfig cfg = config;
   cfg.probe.n_flow_steps = policy.n_flow_steps();  // the probes follow the policy's K
   if (cfg.probe.saliency_steps > cfg.probe.n_flow_steps) cfg.probe.saliency_steps = cfg.probe.n_flow_steps;
-  const int task_slot = global_index / cfg.episodes_per_task;
-  const std::string& task_name = cfg.tasks.at(static_cast<std::size_t>(task_slot));
-  sim::EnvConfig ec;
-  ec.task_id = task_name;
-  ec.image_size = cfg.image_size;
-  ec.variation = cfg.variation;
-  sim::Env env(ec);
+  const std::string& task_name = cfg.tasks.at(static_cast<std::size_t>(global_index / cfg.episodes_per_task));
+  sim::Env env(episode_env_config(cfg, global_index));
 
   EpisodeRecord r;
   r.global_index = global_index;
@@ -133,7 +144,7 @@ EpisodeRecord run_episode(LoopPolicy& policy, const RolloutConfig& config, int g
   int t = 0;
   while (!env.done()) {
     double timing[kNumTimings] = {sim_ms, 0, 0, 0, 0};
-    const std::uint64_t step_seed = mix_seed(r.seed, static_cast<std::uint64_t>(t));
+    const std::uint64_t step_seed = chunk_step_seed(r.seed, t);
     // policy: prefix, then the chunk with GUARD's saliency pass
     auto t0 = Clock::now();
     EncodedObservation enc = policy.encode(obs);
@@ -146,7 +157,7 @@ EpisodeRecord run_episode(LoopPolicy& policy, const RolloutConfig& config, int g
       throw std::runtime_error("rollout: the cache changed from " + std::to_string(r.n_positions) + " to " +
                                std::to_string(enc.cache.n_positions()) + " positions within an episode");
     }
-    const auto noise = gaussian_noise({1, H, A}, mix_seed(step_seed, 1));
+    const auto noise = chunk_noise(r.seed, t, H, A);
     t0 = Clock::now();
     ProbeWarnings pass_warnings;
     SaliencyPass pass = saliency_pass(policy.head(), enc.cache, noise, K, grad_steps, &pass_warnings);

@@ -2,11 +2,13 @@
 
 #include <torch/torch.h>
 
+#include <algorithm>
 #include <filesystem>
 #include <stdexcept>
 
 #include "guard/policies/smolvla/checkpoint.h"
 #include "guard/policies/smolvla/preprocess.h"
+#include "guard/sim/tasks.h"
 
 namespace guard::rollout {
 
@@ -25,6 +27,16 @@ SmolVlaLoopPolicy::SmolVlaLoopPolicy(std::unique_ptr<smolvla::SmolVLA> model, sm
     throw std::invalid_argument("smolvla loop policy: the model's action_dim is " + std::to_string(c.action_dim) +
                                 ", the simulator needs 4 ([dx, dy, dz, grip])");
   model_->set_trainable(false);
+}
+
+TinyTabletopSpec tiny_tabletop_spec() {
+  std::vector<std::string> texts;
+  for (const auto& t : sim::tabletop_tasks()) texts.push_back(t.instruction);
+  TinyTabletopSpec s{smolvla::SmolVLAConfig::tiny(), smolvla::Tokenizer::build_word_level(texts)};
+  s.config.state_dim = sim::kRobotStateDim;
+  s.config.tokenizer_max_length = 16;
+  s.config.prefix.text.vocab_size = std::max<std::int64_t>(s.config.prefix.text.vocab_size, s.tokenizer.vocab_size());
+  return s;
 }
 
 std::unique_ptr<SmolVlaLoopPolicy> SmolVlaLoopPolicy::load(const std::string& dir, int n_action_steps) {

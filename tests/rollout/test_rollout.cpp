@@ -302,13 +302,7 @@ TEST(RolloutConfig, ProblemsAreListed) {
 TEST(SmolVlaLoop, TinyCheckpointRunsTheMonitoredLoop) {
   at::set_num_threads(1);
   // A tiny random SmolVLA written as a LeRobot folder with its tokenizer.
-  std::vector<std::string> texts;
-  for (const auto& t : guard::sim::tabletop_tasks()) texts.push_back(t.instruction);
-  auto tok = guard::smolvla::Tokenizer::build_word_level(texts);
-  auto cfg = guard::smolvla::SmolVLAConfig::tiny();
-  cfg.state_dim = guard::sim::kRobotStateDim;
-  cfg.tokenizer_max_length = 16;
-  cfg.prefix.text.vocab_size = std::max<std::int64_t>(cfg.prefix.text.vocab_size, tok.vocab_size());
+  auto [cfg, tok] = guard::rollout::tiny_tabletop_spec();
   const auto dir = tmp_path("tiny_smolvla");
   {
     guard::smolvla::SmolVLA model(cfg, 4);

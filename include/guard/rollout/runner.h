@@ -20,6 +20,15 @@ namespace guard::rollout {
 // Runs episode `global_index` of the collection (task = index / episodes_per_task).
 EpisodeRecord run_episode(LoopPolicy& policy, const RolloutConfig& config, int global_index);
 
+// The simulator settings of episode `global_index` (its task, the collection's image size and variation).
+sim::EnvConfig episode_env_config(const RolloutConfig& config, int global_index);
+// The seed of chunk step t of an episode; stream 1 of it is the executed chunk's noise
+// (chunk_noise), stream 2 the baselines' extra samples.
+std::uint64_t chunk_step_seed(std::uint64_t episode_seed, int t);
+// The sampling noise (1, H, A) of the chunk executed at step t: the one source of it for
+// the monitored loop and the unmonitored evaluation, so both execute the same chunks.
+at::Tensor chunk_noise(std::uint64_t episode_seed, int t, std::int64_t H, std::int64_t A);
+
 // Progress of a collection, passed to the callback after every episode.
 struct Progress {
   int done = 0;          // episodes finished by this process (including resumed ones)

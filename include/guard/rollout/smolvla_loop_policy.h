@@ -31,13 +31,23 @@ class SmolVlaLoopPolicy : public LoopPolicy {
   int n_action_steps() const override { return n_action_steps_; }
   int n_flow_steps() const override { return static_cast<int>(model_->config().num_steps); }
 
-  // The model.
+  // The model and its tokenizer.
   smolvla::SmolVLA& model() { return *model_; }
+  const smolvla::Tokenizer& tokenizer() const { return tokenizer_; }
 
  private:
   std::unique_ptr<smolvla::SmolVLA> model_;
   smolvla::Tokenizer tokenizer_;
   int n_action_steps_;
 };
+
+// A tiny random-weight SmolVLA for the tabletop suite (smoke runs and tests):
+// SmolVLAConfig::tiny() with the robot state, 16 language slots and a WordLevel
+// tokenizer over the ten instructions.
+struct TinyTabletopSpec {
+  smolvla::SmolVLAConfig config;
+  smolvla::Tokenizer tokenizer;
+};
+TinyTabletopSpec tiny_tabletop_spec();
 
 }  // namespace guard::rollout
