@@ -48,13 +48,7 @@ void run_policy(const Options& o) {
   cfg.num_steps = o.steps;
   guard::smolvla::SmolVLA policy(cfg, o.seed);
   const auto inputs = guard::smolvla::random_prefix_inputs(cfg, std::min<std::int64_t>(o.n_language, cfg.tokenizer_max_length), o.seed + 1);
-  nlohmann::json runs = nlohmann::json::array();
-  for (int s : {0, 1}) {
-    guard::ProbeConfig pc;
-    pc.saliency_steps = s;
-    const auto t = guard::smolvla::time_action_generation(policy, inputs, pc, o.reps, o.seed + 2);
-    runs.push_back(guard::smolvla::timing_to_json(t, s));
-  }
+  const nlohmann::json runs = guard::smolvla::time_saliency_settings(policy, inputs, o.reps, o.seed + 2);
   nlohmann::json out = {{"policy", o.policy},
                         {"parameters", policy.parameter_count()},
                         {"plain_ms", runs[0]["plain_ms"]},

@@ -61,13 +61,7 @@ nlohmann::json measure_overhead(guard::smolvla::SmolVLA& model, const Options& o
   torch::NoGradGuard no_grad;
   const auto& cfg = model.config();
   const auto inputs = guard::smolvla::random_prefix_inputs(cfg, cfg.tokenizer_max_length / 2, o.seed + 11);
-  nlohmann::json runs = nlohmann::json::array();
-  for (int s : {0, 1}) {
-    guard::ProbeConfig pc;
-    pc.saliency_steps = s;
-    runs.push_back(guard::smolvla::timing_to_json(
-        guard::smolvla::time_action_generation(model, inputs, pc, o.overhead_reps, o.seed + 12), s));
-  }
+  const nlohmann::json runs = guard::smolvla::time_saliency_settings(model, inputs, o.overhead_reps, o.seed + 12);
   const auto base = guard::smolvla::SmolVLAConfig::smolvla_base(2);
   return {{"policy", "shipped policy"},
           {"parameters", model.parameter_count()},
@@ -82,21 +76,25 @@ nlohmann::json measure_overhead(guard::smolvla::SmolVLA& model, const Options& o
 
 // One failed and one successful episode (the same task when possible), framed by replay.
 std::vector<guard::eval::OverlayEpisode> overlay_episodes(const std::string& rollouts,
-                                                          guard::rollout::SmolVlaLoopPolicy& policy,
-                                                          const guard::smolvla::Tokenizer& tok) {
+                                                          guard::rollout::SmolVlaLoopPolicy& policy) {
   auto f = guard::io::Hdf5File::open(rollouts, guard::io::FileMode::kReadOnly);
   const auto variation = guard::sim::VariationConfig::from_json(f.attr_string("variation"));
   auto data = f.open_group("data");
-  std::vector<guard::rollout::EpisodeRecord> all;
+  // Choose from the attributes; read only the two chosen episodes.
+  struct Brief {
+    std::string group, task;
+    bool success;
+  };
+  std::vector<Brief> all;
   for (const auto& name : data.list_groups()) {
     auto g = data.open_group(name);
-    if (g.is_complete()) all.push_back(guard::rollout::read_episode(g));
+    if (g.is_complete()) all.push_back({name, g.attr_string("task_name"), g.attr_int64("success") != 0});
   }
-  const guard::rollout::EpisodeRecord* pick[2] = {nullptr, nullptr};  // failure, success
+  const Brief* pick[2] = {nullptr, nullptr};  // failure, success
   for (const auto& a : all) {
     if (a.success) continue;
     for (const auto& b : all)
-      if (b.success && b.task_name == a.task_name) {
+      if (b.success && b.task == a.task) {
         pick[0] = &a;
         pick[1] = &b;
         break;
@@ -106,15 +104,17 @@ std::vector<guard::eval::OverlayEpisode> overlay_episodes(const std::string& rol
   for (const auto& a : all)
     if (!pick[a.success ? 1 : 0]) pick[a.success ? 1 : 0] = &a;
   std::vector<guard::eval::OverlayEpisode> out;
+  const auto& tok = policy.tokenizer();
   const auto max_len = policy.model().config().tokenizer_max_length;
-  for (const auto* r : pick) {
-    if (!r) continue;
+  for (const auto* p : pick) {
+    if (!p) continue;
     guard::eval::OverlayEpisode e;
-    e.title = std::string(r->success ? "success" : "failure") + " (" + r->task_name + ", episode " +
-              std::to_string(r->global_index) + "): " + r->instruction;
-    e.record = *r;
-    e.frames = guard::rollout::replay_frames(*r, variation);
-    const auto ids = tok.encode_task(r->instruction, max_len);
+    e.record = guard::rollout::read_episode(data.open_group(p->group));
+    const auto& r = e.record;
+    e.title = std::string(r.success ? "success" : "failure") + " (" + r.task_name + ", episode " +
+              std::to_string(r.global_index) + "): " + r.instruction;
+    e.frames = guard::rollout::replay_frames(r, variation);
+    const auto ids = tok.encode_task(r.instruction, max_len);
     for (std::size_t i = 0; i < ids.ids.size(); ++i)
       if (ids.mask[i]) e.language_tokens.push_back(ids.ids[i] == tok.token_to_id("\n") ? "\\n" : tok.id_to_token(ids.ids[i]));
     out.push_back(std::move(e));
@@ -130,7 +130,6 @@ void run(const Options& o) {
   std::fprintf(stderr, "guard demo: %s run, policy %s, %d episodes per task, %d job(s), output %s\n",
                o.full ? "full" : "reduced", o.policy.c_str(), episodes, o.jobs, o.out.c_str());
   auto policy = guard::rollout::SmolVlaLoopPolicy::load(o.policy);
-  const auto tok = guard::smolvla::Tokenizer::from_file((fs::path(o.policy) / "tokenizer.json").string());
 
   // 1. monitored rollouts (resumable)
   stage(1, "monitored rollouts on the harder evaluation resets");
@@ -184,7 +183,7 @@ void run(const Options& o) {
   write_results();
   const std::string fig_dir = (fs::path(o.out) / "figures").string();
   auto pngs = guard::eval::render_figures(results, data, fig_dir);
-  pngs.push_back(guard::eval::render_saliency_overlay(overlay_episodes(rollouts, *policy, tok), fig_dir));
+  pngs.push_back(guard::eval::render_saliency_overlay(overlay_episodes(rollouts, *policy), fig_dir));
   for (const auto& p : pngs) std::fprintf(stderr, "guard demo: wrote %s\n", p.c_str());
   write_results();
 

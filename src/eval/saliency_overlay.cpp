@@ -60,6 +60,7 @@ std::vector<TokenCell> top_visual_cells(const rollout::EpisodeRecord& r, int t, 
     c.row = (j % per_camera) / side;
     c.col = (j % per_camera) % side;
     c.position = vis[static_cast<std::size_t>(j)];
+    c.side = side;
     c.saliency = g[c.position];
     out.push_back(c);
   }
@@ -124,11 +125,9 @@ std::string render_saliency_overlay(const std::vector<OverlayEpisode>& episodes,
         gp << "set xrange [-0.5:" << S - 0.5 << "]\nset yrange [-0.5:" << S - 0.5 << "]\n";
         gp << "unset object\n";
         int obj = 1;
-        const int side = static_cast<int>(std::lround(std::sqrt(static_cast<double>(
-            std::count(ep.record.kinds.begin(), ep.record.kinds.end(), static_cast<std::uint8_t>(TokenKind::kVisual)) / 2))));
-        const double px = static_cast<double>(S) / side;
         for (std::size_t k = 0; k < cells.size(); ++k) {
           if (cells[k].camera != cam) continue;
+          const double px = static_cast<double>(S) / cells[k].side;
           const double xa = cells[k].col * px - 0.5, xb = (cells[k].col + 1) * px - 0.5;
           const double ya = S - 0.5 - (cells[k].row + 1) * px, yb = S - 0.5 - cells[k].row * px;
           gp << "set object " << obj++ << " rect from " << xa << "," << ya << " to " << xb << "," << yb

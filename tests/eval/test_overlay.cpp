@@ -57,6 +57,7 @@ TEST(SaliencyOverlay, VisualPositionsMapToTheirImageCells) {
   EXPECT_EQ(cells[0].row, 1);
   EXPECT_EQ(cells[0].col, 2);
   EXPECT_EQ(cells[0].position, 6);
+  EXPECT_EQ(cells[0].side, 4);
   EXPECT_FLOAT_EQ(cells[0].saliency, 0.9f);
   EXPECT_EQ(cells[1].camera, 1);
   EXPECT_EQ(cells[1].row, 3);

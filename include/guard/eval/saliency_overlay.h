@@ -34,6 +34,7 @@ struct OverlayConfig {
 // positions do not form n_cameras equal square grids.
 struct TokenCell {
   int camera = 0, row = 0, col = 0, position = 0;
+  int side = 0;  // cells per grid row of its camera
   float saliency = 0;
 };
 std::vector<TokenCell> top_visual_cells(const rollout::EpisodeRecord& record, int chunk_step, int n_cameras, int top);

@@ -92,5 +92,15 @@ nlohmann::json timing_to_json(const OverheadTiming& t, int saliency_steps) {
           {"reps", t.reps}};
 }
 
+nlohmann::json time_saliency_settings(SmolVLA& policy, const PrefixInputs& inputs, int reps, std::uint64_t seed) {
+  nlohmann::json runs = nlohmann::json::array();
+  for (int s : {0, 1}) {
+    ProbeConfig pc;
+    pc.saliency_steps = s;
+    runs.push_back(timing_to_json(time_action_generation(policy, inputs, pc, reps, seed), s));
+  }
+  return runs;
+}
+
 }  // namespace smolvla
 }  // namespace guard

@@ -42,6 +42,9 @@ nlohmann::json flops_to_json(const FlopCount& f);
 // JSON of a timing run: {saliency_steps ("all" or the count), prefix_ms, plain_ms,
 // guard_ms, ratio, flop_ratio, flops, chunk_max_abs_diff, reps}.
 nlohmann::json timing_to_json(const OverheadTiming& t, int saliency_steps);
+// time_action_generation with the default probe and saliency through all steps, then
+// through the last step only: a JSON array of the two timing_to_json runs.
+nlohmann::json time_saliency_settings(SmolVLA& policy, const PrefixInputs& inputs, int reps, std::uint64_t seed);
 
 }  // namespace smolvla
 }  // namespace guard
