@@ -23,6 +23,7 @@ struct Options {
   int image_size = 64;
   std::uint64_t seed = 0;
   bool harder = false;
+  double action_noise = -1;  // < 0: the variation's own
   int gzip = 4;
 };
 
@@ -45,6 +46,10 @@ void run(const Options& o) {
   cfg.seed = o.seed;
   cfg.env.image_size = o.image_size;
   if (o.harder) cfg.env.variation = guard::sim::VariationConfig::harder();
+  // DART-style perturbation: the environment adds the noise to the executed
+  // action, the file keeps the expert's own (clean) action, so the policy
+  // learns how the expert recovers from states its own errors lead to.
+  if (o.action_noise >= 0) cfg.env.variation.action_noise = o.action_noise;
   cfg.gzip_level = o.gzip;
   cfg.video_dir = o.video;
   cfg.video_episodes = o.video_episodes;
@@ -96,6 +101,10 @@ void setup(CLI::App& root) {
   cmd->add_option("--image-size", opts->image_size, "Square image size: 64, 96 or 128");
   cmd->add_option("--seed", opts->seed, "Base seed (attempt k of task t uses seed + 100000 t + k)");
   cmd->add_flag("--harder", opts->harder, "Use the harder-evaluation variation instead of the nominal one");
+  cmd->add_option("--action-noise", opts->action_noise,
+                  "Std of Gaussian noise added to each executed action (DART-style perturbation; the demos record "
+                  "the expert's clean actions). Default: the variation's (0 nominal)")
+      ->check(CLI::Range(0.0, 2.0));
   cmd->add_option("--gzip", opts->gzip, "Deflate level of the image datasets (-1 = none)")->check(CLI::Range(-1, 9));
   cmd->callback([opts] { run(*opts); });
 }

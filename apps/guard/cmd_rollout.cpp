@@ -34,6 +34,7 @@ struct Options {
   int samples = 16;
   bool frames = false;
   bool nominal = false;
+  std::string variation;  // JSON object of VariationConfig fields overriding the chosen setting
   int calib_start = 3, calib_end = 8;
   int n_action_steps = 0;
   int saliency_steps = 0;
@@ -51,13 +52,34 @@ std::unique_ptr<guard::rollout::SmolVlaLoopPolicy> make_policy(const Options& o)
                                                              std::move(spec.tokenizer), o.n_action_steps);
 }
 
+// The reset distribution: nominal or harder, with --variation's fields on top.
+guard::sim::VariationConfig variation_of(const Options& o) {
+  const auto base = o.nominal ? guard::sim::VariationConfig::nominal() : guard::sim::VariationConfig::harder();
+  if (o.variation.empty()) return base;
+  const auto patch = nlohmann::json::parse(o.variation, nullptr, false);
+  if (!patch.is_object())
+    throw std::invalid_argument("--variation: expected a JSON object of variation fields (e.g. {\"n_distractors\": 1}), got '" +
+                                o.variation + "'");
+  auto merged = nlohmann::json::parse(base.to_json());
+  merged.update(patch);
+  auto v = guard::sim::VariationConfig::from_json(merged.dump());
+  v.validate();
+  return v;
+}
+
+// How the reset distribution is named in outputs: "nominal" / "harder", plus the overrides.
+std::string variation_label(const Options& o) {
+  const std::string base = o.nominal ? "nominal" : "harder";
+  return o.variation.empty() ? base : base + " + " + o.variation;
+}
+
 guard::rollout::RolloutConfig make_config(const Options& o) {
   if (o.suite != "tabletop") throw std::invalid_argument("--suite " + o.suite + ": only 'tabletop' exists");
   guard::rollout::RolloutConfig c;
   c.tasks = guard::sim::resolve_task_list(o.tasks);
   c.episodes_per_task = o.episodes;
   c.seed = o.seed;
-  c.variation = o.nominal ? guard::sim::VariationConfig::nominal() : guard::sim::VariationConfig::harder();
+  c.variation = variation_of(o);
   c.n_samples = o.samples;
   c.record_frames = o.frames;
   c.probe.calib_start = o.calib_start;
@@ -170,7 +192,7 @@ void run_eval_policy(const Options& o, const std::string& out_dir) {
   auto j = nlohmann::json::parse(res.to_json());
   j["policy"] = o.policy_dir.empty() ? "random-" + o.random_policy : o.policy_dir;
   j["seed"] = o.seed;
-  j["variation"] = o.nominal ? "nominal" : "harder";
+  j["variation"] = variation_label(o);
   j["n_action_steps"] = policy->n_action_steps();
   j["shard"] = o.shard;
   if (o.json) {
@@ -178,7 +200,7 @@ void run_eval_policy(const Options& o, const std::string& out_dir) {
   } else {
     std::printf("%s", res.to_markdown().c_str());
     std::printf("%d episodes in %.0f s (%s resets, seed %llu)\n", res.episodes, res.wall_s,
-                o.nominal ? "nominal" : "harder", static_cast<unsigned long long>(o.seed));
+                variation_label(o).c_str(), static_cast<unsigned long long>(o.seed));
   }
   if (!out_dir.empty()) {
     std::filesystem::create_directories(out_dir);
@@ -204,6 +226,9 @@ void add_common(CLI::App* cmd, const std::shared_ptr<Options>& o) {
   cmd->add_option("--seed", o->seed, "Seed of resets, sampling and probe noise");
   cmd->add_option("--samples", o->samples, "Extra chunks per step for FIPER/STAC")->check(CLI::NonNegativeNumber);
   cmd->add_flag("--nominal", o->nominal, "Demonstration-like resets instead of the harder evaluation setting");
+  cmd->add_option("--variation", o->variation,
+                  "JSON object of reset-variation fields overriding --nominal / the harder setting, e.g. "
+                  "'{\"n_distractors\": 1, \"position_range_scale\": 1.25}' (fields: docs/sim.md)");
   cmd->add_option("--calib-start", o->calib_start, "GUARD calibration window start (chunk step)");
   cmd->add_option("--calib-end", o->calib_end, "GUARD calibration window end (chunk step, inclusive)");
   cmd->add_option("--n-action-steps", o->n_action_steps, "Actions executed per chunk (0: the policy's)");

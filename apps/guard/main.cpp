@@ -1,5 +1,7 @@
 // guard: the command-line entry point. Subcommands live one per file
 // (cmd_*.cpp) and register themselves; see command.h.
+#include <malloc.h>
+
 #include <cstdio>
 #include <exception>
 
@@ -21,7 +23,20 @@ CLI::App& bench_group(CLI::App& root) { return *root.get_subcommand("bench"); }
 
 }  // namespace guard_cli
 
+// libtorch allocates and frees its activations (hundreds of KiB each) on every
+// forward/backward. With glibc's defaults such blocks come from fresh mmap()s
+// and go back to the kernel when freed, so every training step and every
+// chunk generation pays page faults and zero-filling for them (about a
+// quarter of a training step, measured with perf). Keeping them on the heap
+// (mmap only above 32 MiB, never trim) removes that cost; memory peaks are
+// unchanged, the process just keeps what it has used.
+static void keep_freed_memory_on_the_heap() {
+  mallopt(M_MMAP_THRESHOLD, 32 * 1024 * 1024);
+  mallopt(M_TRIM_THRESHOLD, 1 << 30);
+}
+
 int main(int argc, char** argv) {
+  keep_freed_memory_on_the_heap();
   CLI::App app{"GUARD: runtime failure monitor for flow-matching VLA policies"};
   app.require_subcommand(1);
   CLI::App* bench = app.add_subcommand("bench", "Benchmarks that print JSON (ratios measured side by side)");

@@ -259,10 +259,16 @@ json run_protocol(const RolloutDataset& data, const EvalConfig& cfg) {
         auto* g = dynamic_cast<baselines::GuardScorer*>(best.get());
         guard_chosen[static_cast<std::size_t>(sp.index)] = baselines::guard_config_from_json(best->config(), {});
         if (g && g->detector()) {
+          const auto& band = g->detector()->band();
           for (double a : cfg.alphas) {
             const std::string key = std::to_string(a).substr(0, 4);
+            // The band's order statistic: with n calibration curves every alpha below
+            // 1/(n+1) picks the largest score, so neighbouring alphas can alarm alike.
             run["alphas"][key] = {{"seen", detection_json(guard_at_alpha(*g, set, sp.eval_seen, a))},
-                                  {"unseen", detection_json(guard_at_alpha(*g, set, sp.eval_unseen, a))}};
+                                  {"unseen", detection_json(guard_at_alpha(*g, set, sp.eval_unseen, a))},
+                                  {"band", {{"n_calibration", band.n()},
+                                            {"k_alpha", band.k_alpha(a)},
+                                            {"lambda", num(band.lambda(a))}}}};
           }
           for (double a : cfg.alpha_sweep) {
             const std::string key = std::to_string(a).substr(0, 4);

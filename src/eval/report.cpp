@@ -119,6 +119,24 @@ std::string render_online_summary(const json& r) {
     }
   }
   os << "\nDetection time: first alarm as a share of the rollout, missed failures count 100 %.\n";
+  // GUARD's band per alpha: which calibration score it sits on.
+  const auto& g = r["methods"].contains("guard") ? r["methods"]["guard"] : json();
+  if (g.is_object() && g.contains("per_split") && g["per_split"].is_array()) {
+    std::ostringstream bands;
+    for (std::size_t split = 0; split < g["per_split"].size(); ++split) {
+      const auto& run = g["per_split"][split];
+      if (!run.contains("alphas")) continue;
+      for (auto it = run["alphas"].begin(); it != run["alphas"].end(); ++it) {
+        if (!it->contains("band")) continue;
+        const auto& b = (*it)["band"];
+        bands << " split " << split << " α " << it.key() << ": λ = A(" << b.value("k_alpha", 0)
+              << ") of n = " << b.value("n_calibration", 0) << ";";
+      }
+    }
+    if (!bands.str().empty())
+      os << "GUARD's band sits on the k-th smallest calibration score A(k), k = min(n, ⌈(n+1)(1-α)⌉):"
+         << bands.str() << "\n";
+  }
   return os.str();
 }
 

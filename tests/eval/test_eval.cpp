@@ -1,5 +1,6 @@
 // The evaluation protocol on a synthetic rollout file written in the real
 // layout: splits, results.json completeness, the report.
+#include <cmath>
 #include <gtest/gtest.h>
 #include <torch/torch.h>
 
@@ -110,6 +111,19 @@ TEST(Protocol, ResultsHaveEveryMethodAndMetricAndTheReportRenders) {
   // The synthetic failures are visible in GUARD's stream.
   EXPECT_GT(results["methods"]["guard"]["mean"]["seen"]["roc_auc"].get<double>(), 0.8);
   EXPECT_TRUE(results["methods"]["guard"]["mean"]["alphas"].contains("0.05"));
+  // Each split records which calibration score its band sits on: k = min(n, ceil((n + 1)(1 - alpha))).
+  for (const auto& run : results["methods"]["guard"]["per_split"]) {
+    for (const auto& [key, alpha] : {std::pair<const char*, double>{"0.05", 0.05}, {"0.10", 0.10}}) {
+      ASSERT_TRUE(run["alphas"][key].contains("band")) << run.dump();
+      const auto& b = run["alphas"][key]["band"];
+      const auto n = b["n_calibration"].get<std::size_t>();
+      EXPECT_GE(n, 2u);
+      const auto k = std::min<std::size_t>(n, static_cast<std::size_t>(std::ceil((n + 1) * (1 - alpha) - 1e-9)));
+      EXPECT_EQ(b["k_alpha"].get<std::size_t>(), k) << key;
+      EXPECT_TRUE(b["lambda"].is_number()) << key;
+    }
+    EXPECT_LE(run["alphas"]["0.10"]["band"]["lambda"].get<double>(), run["alphas"]["0.05"]["band"]["lambda"].get<double>());
+  }
   EXPECT_EQ(results["table2"].size(), 5u);
   EXPECT_EQ(results["leave_one_out"].size(), 7u);
   for (const char* key : {"table2", "leave_one_out", "saliency_target"})
