@@ -180,6 +180,24 @@ void run_bench(const Options& o) {
   }
 }
 
+struct OpenLoopOptions {
+  std::string demos;   // set: the open-loop check on these demos instead of the closed loop
+  int stride = 5;
+  int max_demos = 10;  // per task (0: all)
+};
+
+void run_open_loop(const Options& o, const OpenLoopOptions& ol) {
+  at::set_num_threads(o.threads);
+  auto policy = make_policy(o);
+  const auto res = guard::rollout::open_loop_error(*policy, ol.demos, ol.stride, o.seed, ol.max_demos);
+  if (o.json) {
+    std::printf("%s\n", res.to_json().c_str());
+  } else {
+    std::printf("open loop on %s (every %d-th frame, <= %d demos per task, actions in [-1, 1]):\n%s", ol.demos.c_str(),
+                ol.stride, ol.max_demos, res.to_markdown().c_str());
+  }
+}
+
 void run_eval_policy(const Options& o, const std::string& out_dir) {
   at::set_num_threads(o.threads);
   auto policy = make_policy(o);
@@ -257,7 +275,16 @@ void setup(CLI::App& root) {
   ev->add_option("--shard", eo->shard, "i/n: run the episodes with index % n == i");
   ev->add_option("--out", *eval_out, "Folder for success.json and success.md");
   ev->add_flag("--json", eo->json, "Print JSON instead of the table");
-  ev->callback([eo, eval_out] { run_eval_policy(*eo, *eval_out); });
+  auto ol = std::make_shared<OpenLoopOptions>();
+  ev->add_option("--demos", ol->demos,
+                 "Open-loop check instead: the policy's chunks against the expert's actions on these demonstrations")
+      ->check(CLI::ExistingFile);
+  ev->add_option("--stride", ol->stride, "Open loop: every n-th frame of a demo")->check(CLI::PositiveNumber);
+  ev->add_option("--max-demos", ol->max_demos, "Open loop: demos per task (0: all)")->check(CLI::NonNegativeNumber);
+  ev->callback([eo, eval_out, ol] {
+    if (!ol->demos.empty()) run_open_loop(*eo, *ol);
+    else run_eval_policy(*eo, *eval_out);
+  });
 
   auto shards = std::make_shared<std::vector<std::string>>();
   auto out = std::make_shared<std::string>("rollouts.h5");

@@ -53,6 +53,9 @@ void setup(CLI::App& root) {
   cmd->add_option("--decay-lr", o->job.train.decay_lr, "Final learning rate of the cosine decay");
   cmd->add_option("--clip", o->job.train.grad_clip_norm, "Gradient clipping norm (<= 0: off)");
   cmd->add_option("--shift", o->job.train.shift_pixels, "Random-shift augmentation in pixels (0: off)");
+  cmd->add_option("--tasks-per-batch", o->job.train.tasks_per_batch,
+                  "Tasks mixed in each batch (one forward per task; 1: every batch from one task)")
+      ->check(CLI::PositiveNumber);
   cmd->add_option("--seed", o->job.train.seed, "Seed of the weights, batches, noise and augmentation");
   cmd->add_option("--log-every", o->job.train.log_every, "Steps between loss.jsonl lines")->check(CLI::PositiveNumber);
   cmd->add_option("--save-every", o->job.train.save_every, "Steps between checkpoints (0: only at the end)");

@@ -36,7 +36,9 @@ VariationConfig VariationConfig::harder() {
   v.n_distractors = 2;
   v.color_jitter = 0.12;
   v.light_jitter = 0.35;
-  v.action_noise = 0.1;
+  // No action noise: evaluation must not perturb the policy's actions; the
+  // knob stays for DART-style demonstrations and for users who want it.
+  v.action_noise = 0.0;
   v.ee_start_jitter = 0.04;
   return v;
 }

@@ -13,6 +13,7 @@
 #include "guard/rollout/embedding_target.h"
 #include "guard/rollout/policy_eval.h"
 #include "guard/rollout/runner.h"
+#include "guard/sim/demos.h"
 #include "guard_test_config.h"
 #include "tiny_loop_policy.h"
 
@@ -267,6 +268,56 @@ TEST_F(RolloutTest, MergedShardsEqualOneRun) {
   ASSERT_EQ(a.size(), b.size());
   for (std::size_t i = 0; i < a.size(); ++i) expect_same(a[i], b[i]);
   EXPECT_THROW(guard::rollout::merge_rollouts({shards[0], shards[0]}, tmp_path("dup.h5")), guard::io::Hdf5Error);
+}
+
+// The open-loop check against a policy whose every action is (0, 0, 0, +1): its move
+// error is the expert's own mean squared move and its grip agreement the expert's
+// share of closed-gripper (positive) steps, both computed here from the file.
+TEST(OpenLoop, ConstantPolicyErrorsHaveTheirClosedForm) {
+  struct Constant : guard::testing::TinyLoopPolicy {
+    Constant() : TinyLoopPolicy(5) {}
+    std::vector<guard::sim::Action> to_env_actions(const at::Tensor&, int n) override {
+      return std::vector<guard::sim::Action>(static_cast<std::size_t>(n), guard::sim::Action{0, 0, 0, 1});
+    }
+    int n_action_steps() const override { return 3; }
+  } policy;
+  const auto path = tmp_path("open_loop_demos.h5");
+  fs::remove(path);
+  guard::sim::DemoCollectConfig dc;
+  dc.tasks = {"close_drawer", "press_button"};
+  dc.episodes_per_task = 2;
+  dc.out_path = path;
+  guard::sim::collect_demos(dc);
+  const int stride = 4;
+  const auto res = guard::rollout::open_loop_error(policy, path, stride, 1, 1);  // first demo of each task
+  ASSERT_EQ(res.tasks.size(), 2u);
+  double move = 0, first = 0, grip = 0;
+  int steps = 0, frames = 0;
+  for (const auto& task : {"close_drawer", "press_button"}) {
+    for (const auto& name : guard::sim::list_demos(path)) {
+      const auto d = guard::sim::read_demo(path, name);
+      if (d.task_id != task) continue;
+      for (int t = 0; t < d.steps; t += stride, ++frames)
+        for (int i = 0; i < 3 && t + i < d.steps; ++i, ++steps) {
+          const float* e = d.actions.data() + 4 * (t + i);
+          const double m = (double(e[0]) * e[0] + double(e[1]) * e[1] + double(e[2]) * e[2]) / 3;
+          move += m;
+          if (i == 0) first += m;
+          grip += e[3] > 0;
+        }
+      break;  // max_demos_per_task = 1
+    }
+  }
+  EXPECT_EQ(res.all.frames, frames);
+  EXPECT_NEAR(res.all.mse_move, move / steps, 1e-9);
+  EXPECT_NEAR(res.all.expert_move_sq, move / steps, 1e-9);
+  EXPECT_NEAR(res.all.mse_move_first, first / frames, 1e-9);
+  EXPECT_NEAR(res.all.grip_agreement, grip / steps, 1e-12);
+  EXPECT_GT(res.all.mse_move, 0.0);
+  EXPECT_EQ(res.tasks[0].frames + res.tasks[1].frames, frames);
+  EXPECT_NE(res.to_markdown().find("**all**"), std::string::npos);
+  EXPECT_THROW(guard::rollout::open_loop_error(policy, path, 0, 1, 1), std::invalid_argument);
+  EXPECT_THROW(guard::rollout::open_loop_error(policy, tmp_path("missing.h5"), 4, 1, 1), std::exception);
 }
 
 TEST(RolloutProgress, LineCountsOnlyThisProcessForTheEta) {

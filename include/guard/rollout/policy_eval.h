@@ -53,4 +53,32 @@ PolicyEvalResult evaluate_policy(LoopPolicy& policy, const RolloutConfig& config
                                  const std::function<void(int done, int total, int successes)>& on_episode = {},
                                  int jobs = 1);
 
+// Open-loop check on demonstrations (the closed loop's complement: is a low
+// success the policy's imitation error or what its errors lead to?). At every
+// stride-th frame of up to max_demos_per_task demos of each task, the policy's
+// chunk from that observation (seeded noise) is compared with the expert's next
+// n_action_steps actions, in the simulator's action units ([-1, 1]).
+struct OpenLoopTaskError {
+  std::string task;
+  int frames = 0;
+  double mse_move = 0;        // mean squared error of dx, dy, dz over the executed steps
+  double mse_move_first = 0;  // the same for the first action only
+  double grip_agreement = 0;  // share of executed steps whose grip sign matches the expert's
+  double expert_move_sq = 0;  // mean squared dx, dy, dz of the expert (the scale of mse_move)
+};
+
+struct OpenLoopResult {
+  std::vector<OpenLoopTaskError> tasks;  // in the file's first-appearance order
+  OpenLoopTaskError all;                 // task "all": every frame
+  int n_action_steps = 0;
+  // {"n_action_steps", "tasks": [{"task", "frames", "mse_move", "mse_move_first", "grip_agreement", "expert_move_sq"}], "all": {...}}
+  std::string to_json() const;
+  // A markdown table, one row per task and the "all" row.
+  std::string to_markdown() const;
+};
+
+// Throws naming the file when it has no demos or a demo does not fit the policy.
+OpenLoopResult open_loop_error(LoopPolicy& policy, const std::string& demos_path, int stride, std::uint64_t seed,
+                               int max_demos_per_task);
+
 }  // namespace guard::rollout

@@ -10,6 +10,7 @@
 #include <filesystem>
 #include <fstream>
 #include <map>
+#include <set>
 #include <random>
 #include <sstream>
 #include <stdexcept>
@@ -119,6 +120,7 @@ std::vector<std::string> TrainConfig::problems() const {
   if (warmup_steps < 0 || decay_steps < 0) out.push_back("train config: warmup_steps and decay_steps must be >= 0");
   if (!(decay_lr >= 0 && decay_lr <= lr)) out.push_back("train config: decay_lr must be in [0, lr]");
   if (shift_pixels < 0) out.push_back("train config: shift_pixels must be >= 0");
+  if (tasks_per_batch < 1) out.push_back("train config: tasks_per_batch must be >= 1, got " + std::to_string(tasks_per_batch));
   if (log_every <= 0) out.push_back("train config: log_every must be > 0");
   if (save_every < 0) out.push_back("train config: save_every must be >= 0");
   return out;
@@ -168,69 +170,90 @@ struct Trainer::Impl {
   std::map<std::string, std::vector<std::size_t>> by_task;  // instruction -> demo indices
   std::map<std::string, TokenizedText> tokens;              // instruction -> tokens
 
-  Batch batch_for(std::int64_t s) {
+  // The batch of step s as G = min(tasks_per_batch, tasks) groups, one instruction each
+  // (the prefix shares a language mask across a batch): group g draws a task weighted
+  // by its number of demos (without replacement) and B/G (demo, start) pairs of it.
+  std::vector<Batch> batch_for(std::int64_t s) {
     const auto& c = policy->config();
     std::mt19937_64 rng(mix(cfg.seed, static_cast<std::uint64_t>(s)));
-    // Pick a task weighted by its number of demos, then B (demo, start) pairs of it.
-    const auto& first = (*demos)[rng() % demos->size()];
-    const auto& pool = by_task.at(first.instruction);
     const auto B = cfg.batch_size, H = c.expert.chunk_size, A = c.expert.max_action_dim;
     const auto S = c.prefix.vision.image_size, C = c.prefix.n_cameras;
-    Batch b;
-    b.inputs.images = torch::empty({B, C, 3, S, S});
-    b.actions = torch::zeros({B, H, A});
-    b.valid = torch::zeros({B, H, c.action_dim});
-    auto state = torch::empty({B, c.state_dim});
+    const auto G = std::min<std::int64_t>({cfg.tasks_per_batch, static_cast<std::int64_t>(by_task.size()), B});
     auto gen = at::detail::createCPUGenerator(mix(cfg.seed ^ 0x5eed, static_cast<std::uint64_t>(s)));
-    for (std::int64_t i = 0; i < B; ++i) {
-      const Demo& d = (*demos)[pool[rng() % pool.size()]];
-      const auto t0 = static_cast<std::int64_t>(rng() % static_cast<std::uint64_t>(d.steps));
-      for (std::int64_t cam = 0; cam < C; ++cam) {
-        const auto& frames = d.cameras[cam];
-        auto f = torch::from_blob(const_cast<std::uint8_t*>(frames.data()) + t0 * d.height * d.width * 3,
-                                  {1, d.height, d.width, 3}, torch::kUInt8);
-        auto img = preprocess_frames_u8(f, S);  // (1, 3, S, S)
-        if (cfg.shift_pixels > 0) {
-          const auto p = cfg.shift_pixels;
-          auto padded = torch::nn::functional::pad(
-              img, torch::nn::functional::PadFuncOptions({p, p, p, p}).mode(torch::kReplicate));
-          auto off = torch::randint(2 * p + 1, {2}, gen, torch::kLong);
-          img = padded.narrow(2, off[0].item<std::int64_t>(), S).narrow(3, off[1].item<std::int64_t>(), S);
+    std::vector<Batch> out;
+    std::set<std::string> used;
+    for (std::int64_t g = 0; g < G; ++g) {
+      // a demo drawn uniformly among those of tasks not used yet = a task weighted by its demos
+      std::string instruction;
+      do {
+        instruction = (*demos)[rng() % demos->size()].instruction;
+      } while (used.count(instruction));
+      used.insert(instruction);
+      const auto& pool = by_task.at(instruction);
+      const auto n_g = B / G + (g < B % G ? 1 : 0);
+      Batch b;
+      b.inputs.images = torch::empty({n_g, C, 3, S, S});
+      b.actions = torch::zeros({n_g, H, A});
+      b.valid = torch::zeros({n_g, H, c.action_dim});
+      auto state = torch::empty({n_g, c.state_dim});
+      for (std::int64_t i = 0; i < n_g; ++i) {
+        const Demo& d = (*demos)[pool[rng() % pool.size()]];
+        const auto t0 = static_cast<std::int64_t>(rng() % static_cast<std::uint64_t>(d.steps));
+        for (std::int64_t cam = 0; cam < C; ++cam) {
+          const auto& frames = d.cameras[cam];
+          auto f = torch::from_blob(const_cast<std::uint8_t*>(frames.data()) + t0 * d.height * d.width * 3,
+                                    {1, d.height, d.width, 3}, torch::kUInt8);
+          auto img = preprocess_frames_u8(f, S);  // (1, 3, S, S)
+          if (cfg.shift_pixels > 0) {
+            const auto p = cfg.shift_pixels;
+            auto padded = torch::nn::functional::pad(
+                img, torch::nn::functional::PadFuncOptions({p, p, p, p}).mode(torch::kReplicate));
+            auto off = torch::randint(2 * p + 1, {2}, gen, torch::kLong);
+            img = padded.narrow(2, off[0].item<std::int64_t>(), S).narrow(3, off[1].item<std::int64_t>(), S);
+          }
+          b.inputs.images[i][cam].copy_(img[0]);
         }
-        b.inputs.images[i][cam].copy_(img[0]);
+        state[i].copy_(torch::from_blob(const_cast<float*>(d.state.data()) + t0 * d.state_dim, {d.state_dim}, torch::kFloat));
+        const auto n = std::min<std::int64_t>(H, d.steps - t0);
+        auto chunk = torch::from_blob(const_cast<float*>(d.actions.data()) + t0 * d.action_dim, {n, d.action_dim}, torch::kFloat);
+        b.actions[i].narrow(0, 0, n).narrow(1, 0, c.action_dim).copy_(policy->normalizer().normalize(c.action_key, chunk));
+        b.valid[i].narrow(0, 0, n).fill_(1.0);
       }
-      state[i].copy_(torch::from_blob(const_cast<float*>(d.state.data()) + t0 * d.state_dim, {d.state_dim}, torch::kFloat));
-      const auto n = std::min<std::int64_t>(H, d.steps - t0);
-      auto chunk = torch::from_blob(const_cast<float*>(d.actions.data()) + t0 * d.action_dim, {n, d.action_dim}, torch::kFloat);
-      b.actions[i].narrow(0, 0, n).narrow(1, 0, c.action_dim).copy_(policy->normalizer().normalize(c.action_key, chunk));
-      b.valid[i].narrow(0, 0, n).fill_(1.0);
+      b.inputs.state = policy->normalize_state(state);
+      const auto& tok = tokens.at(instruction);
+      const auto L = static_cast<std::int64_t>(tok.ids.size());
+      b.inputs.tokens = torch::tensor(tok.ids, torch::kLong).view({1, L}).expand({n_g, L}).contiguous();
+      std::vector<std::uint8_t> mk(tok.mask.begin(), tok.mask.end());
+      b.inputs.token_mask =
+          torch::from_blob(mk.data(), {1, L}, torch::kUInt8).to(torch::kBool).expand({n_g, L}).contiguous();
+      out.push_back(std::move(b));
     }
-    b.inputs.state = policy->normalize_state(state);
-    const auto& tok = tokens.at(first.instruction);
-    const auto L = static_cast<std::int64_t>(tok.ids.size());
-    b.inputs.tokens = torch::tensor(tok.ids, torch::kLong).view({1, L}).expand({B, L}).contiguous();
-    std::vector<std::uint8_t> mk(tok.mask.begin(), tok.mask.end());
-    b.inputs.token_mask =
-        torch::from_blob(mk.data(), {1, L}, torch::kUInt8).to(torch::kBool).expand({B, L}).contiguous();
-    return b;
+    return out;
   }
 
+  // Mean squared flow-matching error over every valid (sample, step, dim) of the
+  // step's batch, whatever its grouping.
   torch::Tensor loss_for(std::int64_t s) {
     const auto& c = policy->config();
-    Batch b = batch_for(s);
     auto gen = at::detail::createCPUGenerator(mix(cfg.seed ^ 0xf10f, static_cast<std::uint64_t>(s)));
-    const auto B = cfg.batch_size;
-    auto noise = torch::randn(b.actions.sizes(), gen, torch::kFloat);
-    // Beta(1.5, 1) by inversion: CDF x^1.5 -> u^(1/1.5).
-    auto u = torch::rand({B}, gen, torch::kFloat);
-    auto t = torch::pow(u, 1.0 / 1.5) * 0.999 + 0.001;
-    auto tt = t.view({B, 1, 1});
-    auto x_t = tt * noise + (1 - tt) * b.actions;
-    auto target = noise - b.actions;
-    auto cache = policy->encode(b.inputs).cache;
-    auto v = policy->expert().velocity(x_t, t, cache, nullptr);
-    auto err = (v - target).narrow(2, 0, c.action_dim).pow(2) * b.valid;
-    return err.sum() / b.valid.sum().clamp_min(1.0);
+    torch::Tensor err_sum, valid_sum;
+    for (auto& b : batch_for(s)) {
+      const auto n = b.actions.size(0);
+      auto noise = torch::randn(b.actions.sizes(), gen, torch::kFloat);
+      // Beta(1.5, 1) by inversion: CDF x^1.5 -> u^(1/1.5).
+      auto u = torch::rand({n}, gen, torch::kFloat);
+      auto t = torch::pow(u, 1.0 / 1.5) * 0.999 + 0.001;
+      auto tt = t.view({n, 1, 1});
+      auto x_t = tt * noise + (1 - tt) * b.actions;
+      auto target = noise - b.actions;
+      auto cache = policy->encode(b.inputs).cache;
+      auto v = policy->expert().velocity(x_t, t, cache, nullptr);
+      auto e = ((v - target).narrow(2, 0, c.action_dim).pow(2) * b.valid).sum();
+      auto w = b.valid.sum();
+      err_sum = err_sum.defined() ? err_sum + e : e;
+      valid_sum = valid_sum.defined() ? valid_sum + w : w;
+    }
+    return err_sum / valid_sum.clamp_min(1.0);
   }
 };
 
@@ -275,6 +298,24 @@ std::int64_t Trainer::steps_done() const { return impl_->step; }
 double Trainer::loss_of_step(std::int64_t s) {
   torch::NoGradGuard ng;
   return impl_->loss_for(s).item<double>();
+}
+
+std::vector<std::pair<std::string, std::int64_t>> Trainer::batch_tasks(std::int64_t s) {
+  torch::NoGradGuard ng;
+  std::vector<std::pair<std::string, std::int64_t>> out;
+  for (const auto& b : impl_->batch_for(s)) {
+    // the group's instruction, recovered from its (shared) token row
+    const auto ids = b.inputs.tokens[0];
+    std::string instruction;
+    for (const auto& kv : impl_->tokens) {
+      const auto& t = kv.second.ids;
+      bool same = static_cast<std::int64_t>(t.size()) == ids.size(0);
+      for (std::size_t i = 0; same && i < t.size(); ++i) same = ids[static_cast<std::int64_t>(i)].item<std::int64_t>() == t[i];
+      if (same) instruction = kv.first;
+    }
+    out.emplace_back(instruction, b.actions.size(0));
+  }
+  return out;
 }
 
 TrainStep Trainer::step() {

@@ -8,6 +8,7 @@
 #include <filesystem>
 #include <fstream>
 #include <random>
+#include <set>
 
 #include "guard/io/hdf5.h"
 #include "guard/policies/smolvla/checkpoint.h"
@@ -146,6 +147,51 @@ TEST(SmolvlaTrain, LossGoesDownAndRunsAreDeterministic) {
   TrainSetup b(3);
   Trainer tb(*b.policy, b.tok, b.demos, quick(150));
   for (int i = 0; i < 3; ++i) EXPECT_EQ(tb.step().loss, first3[i]);
+}
+
+TEST(SmolvlaTrain, TasksPerBatchMixesInstructionsAndStillLearns) {
+  // One task per batch: a single group of the whole batch; over steps both tasks appear.
+  {
+    TrainSetup a(5);
+    Trainer t(*a.policy, a.tok, a.demos, quick(1));
+    std::set<std::string> seen;
+    for (int s = 0; s < 20; ++s) {
+      const auto groups = t.batch_tasks(s);
+      ASSERT_EQ(groups.size(), 1u);
+      EXPECT_EQ(groups[0].second, 4);
+      seen.insert(groups[0].first);
+    }
+    EXPECT_EQ(seen.size(), 2u);
+  }
+  // Two (and "five", clamped to the two tasks there are): both instructions in every batch,
+  // the batch split 2 + 2, and training on such batches lowers the loss.
+  for (std::int64_t g : {2, 5}) {
+    TrainSetup a(5);
+    auto cfg = quick(120);
+    cfg.tasks_per_batch = g;
+    Trainer t(*a.policy, a.tok, a.demos, cfg);
+    for (int s = 0; s < 20; ++s) {
+      const auto groups = t.batch_tasks(s);
+      ASSERT_EQ(groups.size(), 2u);
+      EXPECT_NE(groups[0].first, groups[1].first);
+      EXPECT_FALSE(groups[0].first.empty());
+      EXPECT_EQ(groups[0].second + groups[1].second, 4);
+      EXPECT_EQ(groups[0].second, 2);
+    }
+    if (g != 2) continue;
+    auto eval = [&] {
+      double s = 0;
+      for (int k = 0; k < 8; ++k) s += t.loss_of_step(100000 + k);
+      return s / 8;
+    };
+    const double before = eval();
+    EXPECT_EQ(t.loss_of_step(7), t.loss_of_step(7));  // deterministic
+    for (int i = 0; i < 120; ++i) ASSERT_TRUE(std::isfinite(t.step().loss));
+    EXPECT_LT(eval(), 0.85 * before);
+  }
+  TrainConfig bad = quick(1);
+  bad.tasks_per_batch = 0;
+  EXPECT_EQ(bad.problems().size(), 1u);
 }
 
 TEST(SmolvlaTrain, ResumeContinuesExactly) {

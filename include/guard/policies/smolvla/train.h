@@ -6,8 +6,10 @@
 //
 // Loss (LeRobot/openpi): t ~ Beta(1.5, 1) * 0.999 + 0.001, x_t = t noise +
 // (1 - t) a, target u = noise - a, mean squared error over the real action
-// dimensions of the non-padded chunk steps. Each batch is drawn from one task
-// instruction, so its language padding mask (and cache labels) are shared.
+// dimensions of the non-padded chunk steps. A batch is drawn as tasks_per_batch
+// groups of one instruction each (one forward per group, so each forward's
+// language padding mask and cache labels are shared); the loss is the mean over
+// the whole batch.
 //
 // Output folder:
 //   DIR/loss.jsonl                               {"step", "loss", "lr", "grad_norm", "seconds"} per logged step
@@ -60,6 +62,10 @@ struct TrainConfig {
   std::int64_t decay_steps = 0;       // cosine decay length (0: = steps)
   double decay_lr = 2.5e-6;           // floor of the cosine decay
   std::int64_t shift_pixels = 4;      // random-shift augmentation in model pixels (0: off)
+  // Instructions per batch: the batch is split into this many groups, one task each
+  // (the prefix shares one language mask per forward), so a step's gradient mixes
+  // tasks. 1 = every batch from one task.
+  std::int64_t tasks_per_batch = 1;
   std::uint64_t seed = 0;             // batches, noise, times, augmentation
   std::int64_t log_every = 10;        // loss.jsonl cadence
   std::int64_t save_every = 0;        // checkpoint cadence (0: only at the end)
@@ -90,6 +96,8 @@ class Trainer {
   std::int64_t steps_done() const;
   // Flow-matching loss of the batch step `step` would draw, without updating (for tests and logs).
   double loss_of_step(std::int64_t step);
+  // The composition of that batch: (instruction, samples) per group, in draw order.
+  std::vector<std::pair<std::string, std::int64_t>> batch_tasks(std::int64_t step);
   // Writes DIR/checkpoints/<step>/{pretrained_model,training_state} and points "last" at it; returns the step folder.
   std::string save_checkpoint(const std::string& dir);
   // Restores the step count, AdamW moments and weights from a step folder (or DIR/checkpoints/last).
