@@ -36,9 +36,11 @@ VariationConfig VariationConfig::harder() {
   v.n_distractors = 2;
   v.color_jitter = 0.12;
   v.light_jitter = 0.35;
-  // No action noise: evaluation must not perturb the policy's actions; the
-  // knob stays for DART-style demonstrations and for users who want it.
-  v.action_noise = 0.0;
+  // Actuation noise on every executed action component. Without it the
+  // policy's successes are so short (close_drawer in ~5 chunk steps) that they
+  // end inside GUARD's calibration window (chunk steps 3-8) and the conformal
+  // band has no calibration curves; see docs/sim.md.
+  v.action_noise = 0.1;
   v.ee_start_jitter = 0.04;
   return v;
 }

@@ -42,7 +42,6 @@ TEST(Env, DeterministicBitForBit) {
   EnvConfig c;
   c.task_id = "stack_cubes";
   c.variation = VariationConfig::harder();  // colour/light jitter and action noise are seeded too
-  c.variation.action_noise = 0.1;
   Env a(c), b(c);
   Observation oa = a.reset(42), ob = b.reset(42);
   EXPECT_EQ(oa.agentview_rgb, ob.agentview_rgb);

@@ -24,8 +24,7 @@ struct VariationConfig {
   // The demonstration setting (all defaults).
   static VariationConfig nominal();
   // The harder evaluation setting: 1.5x position ranges, 2 distractors,
-  // colour jitter 0.12, light jitter 0.35, start jitter 0.04; no action noise
-  // (the policy's actions are executed as they are).
+  // colour jitter 0.12, light jitter 0.35, action noise 0.1, start jitter 0.04.
   static VariationConfig harder();
   // Lists every out-of-range field with the accepted range; empty when valid.
   std::vector<std::string> problems() const;
