@@ -10,8 +10,8 @@
 #include <filesystem>
 #include <fstream>
 #include <map>
-#include <set>
 #include <random>
+#include <set>
 #include <sstream>
 #include <stdexcept>
 
@@ -152,6 +152,7 @@ std::uint64_t mix(std::uint64_t a, std::uint64_t b) {
 }
 
 struct Batch {
+  std::string instruction;  // every sample's (the prefix shares one language mask per forward)
   PrefixInputs inputs;
   torch::Tensor actions;  // (B, H, A) normalised, zero-padded
   torch::Tensor valid;    // (B, H, action_dim) 1 where the step exists (and the dim is real)
@@ -192,6 +193,7 @@ struct Trainer::Impl {
       const auto& pool = by_task.at(instruction);
       const auto n_g = B / G + (g < B % G ? 1 : 0);
       Batch b;
+      b.instruction = instruction;
       b.inputs.images = torch::empty({n_g, C, 3, S, S});
       b.actions = torch::zeros({n_g, H, A});
       b.valid = torch::zeros({n_g, H, c.action_dim});
@@ -303,18 +305,7 @@ double Trainer::loss_of_step(std::int64_t s) {
 std::vector<std::pair<std::string, std::int64_t>> Trainer::batch_tasks(std::int64_t s) {
   torch::NoGradGuard ng;
   std::vector<std::pair<std::string, std::int64_t>> out;
-  for (const auto& b : impl_->batch_for(s)) {
-    // the group's instruction, recovered from its (shared) token row
-    const auto ids = b.inputs.tokens[0];
-    std::string instruction;
-    for (const auto& kv : impl_->tokens) {
-      const auto& t = kv.second.ids;
-      bool same = static_cast<std::int64_t>(t.size()) == ids.size(0);
-      for (std::size_t i = 0; same && i < t.size(); ++i) same = ids[static_cast<std::int64_t>(i)].item<std::int64_t>() == t[i];
-      if (same) instruction = kv.first;
-    }
-    out.emplace_back(instruction, b.actions.size(0));
-  }
+  for (const auto& b : impl_->batch_for(s)) out.emplace_back(b.instruction, b.actions.size(0));
   return out;
 }
 
