@@ -120,11 +120,11 @@ std::string render_online_summary(const json& r) {
   }
   os << "\nDetection time: first alarm as a share of the rollout, missed failures count 100 %.\n";
   // GUARD's band per alpha: which calibration score it sits on.
-  const auto& g = r["methods"].contains("guard") ? r["methods"]["guard"] : json();
-  if (g.is_object() && g.contains("per_split") && g["per_split"].is_array()) {
+  const json* g = r["methods"].contains("guard") ? &r["methods"]["guard"] : nullptr;
+  if (g && g->contains("per_split") && (*g)["per_split"].is_array()) {
     std::ostringstream bands;
-    for (std::size_t split = 0; split < g["per_split"].size(); ++split) {
-      const auto& run = g["per_split"][split];
+    for (std::size_t split = 0; split < (*g)["per_split"].size(); ++split) {
+      const auto& run = (*g)["per_split"][split];
       if (!run.contains("alphas")) continue;
       for (auto it = run["alphas"].begin(); it != run["alphas"].end(); ++it) {
         if (!it->contains("band")) continue;

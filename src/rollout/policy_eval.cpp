@@ -121,8 +121,9 @@ OpenLoopResult open_loop_error(LoopPolicy& policy, const std::string& demos_path
   Acc total;
   std::uint64_t frame_index = 0;
   for (const auto& name : names) {
+    // the task from the attributes first: demos beyond max_demos_per_task are never read
+    if (max_demos_per_task > 0 && demos_used[sim::read_demo_task_id(demos_path, name)] >= max_demos_per_task) continue;
     const auto d = sim::read_demo(demos_path, name);
-    if (max_demos_per_task > 0 && demos_used[d.task_id] >= max_demos_per_task) continue;
     ++demos_used[d.task_id];
     if (!acc.count(d.task_id)) order.push_back(d.task_id);
     auto& a = acc[d.task_id];
@@ -192,18 +193,14 @@ std::string OpenLoopResult::to_markdown() const {
   std::ostringstream os;
   os << "| task | frames | move MSE (executed " << n_action_steps
      << ") | move MSE (first) | expert mean move^2 | grip sign agreement |\n|---|---|---|---|---|---|\n";
-  char buf[256];
-  for (const auto* t : [&] {
-         std::vector<const OpenLoopTaskError*> v;
-         for (const auto& x : tasks) v.push_back(&x);
-         v.push_back(&all);
-         return v;
-       }()) {
-    std::snprintf(buf, sizeof buf, "| %s | %d | %.4f | %.4f | %.4f | %.1f %% |\n",
-                  t->task == "all" ? "**all**" : ("`" + t->task + "`").c_str(), t->frames, t->mse_move,
-                  t->mse_move_first, t->expert_move_sq, 100.0 * t->grip_agreement);
+  auto row = [&](const OpenLoopTaskError& t, const std::string& label) {
+    char buf[256];
+    std::snprintf(buf, sizeof buf, "| %s | %d | %.4f | %.4f | %.4f | %.1f %% |\n", label.c_str(), t.frames, t.mse_move,
+                  t.mse_move_first, t.expert_move_sq, 100.0 * t.grip_agreement);
     os << buf;
-  }
+  };
+  for (const auto& t : tasks) row(t, "`" + t.task + "`");
+  row(all, "**all**");
   return os.str();
 }
 

@@ -270,6 +270,11 @@ std::vector<std::string> list_demos(const std::string& path) {
   return out;
 }
 
+std::string read_demo_task_id(const std::string& path, const std::string& name) {
+  Hdf5File f = Hdf5File::open(path, FileMode::kReadOnly);
+  return f.open_group("data/" + name).attr_string("task_id");
+}
+
 DemoEpisode read_demo(const std::string& path, const std::string& name) {
   Hdf5File f = Hdf5File::open(path, FileMode::kReadOnly);
   Hdf5Group g = f.open_group("data/" + name);

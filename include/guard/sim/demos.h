@@ -98,5 +98,7 @@ struct DemoEpisode {
 std::vector<std::string> list_demos(const std::string& path);
 // Reads one demo; throws naming the file, the dataset and what was expected.
 DemoEpisode read_demo(const std::string& path, const std::string& name);
+// The task id of one demo, from its attributes only (no frames read).
+std::string read_demo_task_id(const std::string& path, const std::string& name);
 
 }  // namespace guard::sim
