@@ -49,6 +49,9 @@ struct Options {
   int threads = 1;
   std::uint64_t seed = 0;
   int overhead_reps = 5;
+  // GUARD's calibration window (chunk steps, inclusive): it must end before short
+  // successes do (close_drawer: ~7 chunk steps), or the conformal band has no curves
+  int calib_start = 1, calib_end = 3;
 };
 
 double seconds_since(Clock::time_point t) { return std::chrono::duration<double>(Clock::now() - t).count(); }
@@ -138,8 +141,8 @@ void run(const Options& o) {
   rc.episodes_per_task = episodes;
   rc.seed = o.seed;
   rc.variation = guard::sim::VariationConfig::harder();
-  rc.probe.calib_start = 3;
-  rc.probe.calib_end = 8;
+  rc.probe.calib_start = o.calib_start;
+  rc.probe.calib_end = o.calib_end;
   const std::string rollouts = (fs::path(o.out) / "rollouts.h5").string();
   const bool resume = fs::exists(rollouts);
   if (resume) std::fprintf(stderr, "guard demo: resuming %s\n", rollouts.c_str());
@@ -204,6 +207,8 @@ void setup(CLI::App& root) {
   cmd->add_option("--jobs", o->jobs, "Episodes run in parallel")->check(CLI::PositiveNumber);
   cmd->add_option("--threads", o->threads, "libtorch threads per job");
   cmd->add_option("--seed", o->seed, "Seed of the resets, sampling, probes and splits");
+  cmd->add_option("--calib-start", o->calib_start, "GUARD calibration window start (chunk step)")->check(CLI::NonNegativeNumber);
+  cmd->add_option("--calib-end", o->calib_end, "GUARD calibration window end (chunk step, inclusive)")->check(CLI::NonNegativeNumber);
   cmd->add_option("--overhead-reps", o->overhead_reps, "Timed repetitions of the overhead measurement")->check(CLI::PositiveNumber);
   cmd->callback([o] { run(*o); });
 }

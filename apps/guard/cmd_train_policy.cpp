@@ -46,6 +46,16 @@ void setup(CLI::App& root) {
   cmd->add_option("--demos", o->job.demos_path, "HDF5 demonstrations (data/demo_<i>/...)")->required();
   cmd->add_option("--out", o->job.out_dir, "Output folder (checkpoints/, loss.jsonl, loss.png)")->required();
   cmd->add_option("--config", o->job.config_name, "Policy size: small | tiny")->check(CLI::IsMember({"small", "tiny"}));
+  cmd->add_option("--vision-width", o->job.vision.width, "Vision tower width (0: the config's; MLP 2x, a head per 32)")
+      ->check(CLI::NonNegativeNumber);
+  cmd->add_option("--vision-layers", o->job.vision.n_layers, "Vision tower layers (0: the config's)")->check(CLI::NonNegativeNumber);
+  cmd->add_option("--pixel-shuffle", o->job.vision.scale_factor,
+                  "Pixel-shuffle factor (0: the config's; 1: one image token per patch)")
+      ->check(CLI::NonNegativeNumber);
+  cmd->add_option("--state-dims", o->job.state_dims,
+                  "First components of obs/robot_state the policy sees (0: all; 4 = tcp position + gripper opening, "
+                  "without the velocities)")
+      ->check(CLI::NonNegativeNumber);
   cmd->add_option("--steps", o->job.train.steps, "Optimisation steps")->check(CLI::PositiveNumber);
   cmd->add_option("--batch", o->job.train.batch_size, "Batch size")->check(CLI::PositiveNumber);
   cmd->add_option("--lr", o->job.train.lr, "Peak learning rate");

@@ -4,6 +4,8 @@
 #include <torch/torch.h>
 
 #include <chrono>
+#include <cmath>
+#include <limits>
 #include <cstdio>
 #include <nlohmann/json.hpp>
 #include <map>
@@ -112,49 +114,77 @@ OpenLoopResult open_loop_error(LoopPolicy& policy, const std::string& demos_path
   const int K = policy.n_flow_steps(), n_exec = policy.n_action_steps();
   const auto H = policy.head().chunk_size(), A = policy.head().action_dim();
   struct Acc {
-    int frames = 0, steps = 0, grip_ok = 0;
-    double move = 0, move_first = 0, expert = 0;
+    int frames = 0, steps = 0, grip_ok = 0, other_steps = 0;
+    double move = 0, move_first = 0, expert = 0, move_other = 0;
   };
+  // demos grouped by task (first-appearance order) from the attributes: demos beyond
+  // max_demos_per_task are never read
   std::vector<std::string> order;
+  std::map<std::string, std::vector<std::string>> by_task;
+  for (const auto& name : names) {
+    const auto task = sim::read_demo_task_id(demos_path, name);
+    auto& list = by_task[task];
+    if (list.empty()) order.push_back(task);
+    if (max_demos_per_task <= 0 || static_cast<int>(list.size()) < max_demos_per_task) list.push_back(name);
+  }
   std::map<std::string, Acc> acc;
-  std::map<std::string, int> demos_used;
   Acc total;
   std::uint64_t frame_index = 0;
-  for (const auto& name : names) {
-    // the task from the attributes first: demos beyond max_demos_per_task are never read
-    if (max_demos_per_task > 0 && demos_used[sim::read_demo_task_id(demos_path, name)] >= max_demos_per_task) continue;
-    const auto d = sim::read_demo(demos_path, name);
-    ++demos_used[d.task_id];
-    if (!acc.count(d.task_id)) order.push_back(d.task_id);
-    auto& a = acc[d.task_id];
+  auto observation = [](const sim::DemoEpisode& d, int t, const sim::DemoEpisode& cams, int tc) {
+    sim::Observation obs;
     const std::size_t frame = static_cast<std::size_t>(d.height) * d.width * 3;
-    for (int t = 0; t < d.steps; t += stride, ++frame_index) {
-      sim::Observation obs;
-      obs.height = d.height, obs.width = d.width, obs.instruction = d.instruction;
-      obs.agentview_rgb.assign(d.agentview_rgb.begin() + t * frame, d.agentview_rgb.begin() + (t + 1) * frame);
-      obs.eye_in_hand_rgb.assign(d.eye_in_hand_rgb.begin() + t * frame, d.eye_in_hand_rgb.begin() + (t + 1) * frame);
-      for (std::size_t k = 0; k < obs.robot_state.size(); ++k)
-        obs.robot_state[k] = d.robot_state[static_cast<std::size_t>(t) * obs.robot_state.size() + k];
-      const auto noise = chunk_noise(seed, static_cast<int>(frame_index), H, A);
-      const auto enc = policy.encode(obs);
-      const auto chunk = sample_flow(policy.head(), enc.cache, noise, K);
-      const auto actions = policy.to_env_actions(chunk, n_exec);
-      const int n = std::min<int>(n_exec, d.steps - t);
-      for (int i = 0; i < n; ++i) {
-        const float* e = d.actions.data() + static_cast<std::size_t>(t + i) * 4;
-        const auto& p = actions[static_cast<std::size_t>(i)];
-        double se = 0, ee = 0;
-        for (int k = 0; k < 3; ++k) {
-          const double diff = static_cast<double>(p[k]) - e[k], ek = e[k];
-          se += diff * diff, ee += ek * ek;
+    obs.height = d.height, obs.width = d.width, obs.instruction = d.instruction;
+    obs.agentview_rgb.assign(cams.agentview_rgb.begin() + tc * frame, cams.agentview_rgb.begin() + (tc + 1) * frame);
+    obs.eye_in_hand_rgb.assign(cams.eye_in_hand_rgb.begin() + tc * frame, cams.eye_in_hand_rgb.begin() + (tc + 1) * frame);
+    for (std::size_t k = 0; k < obs.robot_state.size(); ++k)
+      obs.robot_state[k] = d.robot_state[static_cast<std::size_t>(t) * obs.robot_state.size() + k];
+    return obs;
+  };
+  for (const auto& task : order) {
+    std::vector<sim::DemoEpisode> demos;
+    for (const auto& name : by_task[task]) demos.push_back(sim::read_demo(demos_path, name));
+    auto& a = acc[task];
+    for (std::size_t j = 0; j < demos.size(); ++j) {
+      const auto& d = demos[j];
+      // the next demo of the task (cyclically) lends its frames at the same progress
+      const sim::DemoEpisode* other = demos.size() > 1 ? &demos[(j + 1) % demos.size()] : nullptr;
+      if (other && (other->height != d.height || other->width != d.width))
+        throw std::runtime_error(demos_path + ": demos of task '" + task + "' differ in frame size");
+      for (int t = 0; t < d.steps; t += stride, ++frame_index) {
+        const auto noise = chunk_noise(seed, static_cast<int>(frame_index), H, A);
+        auto actions_for = [&](const sim::Observation& obs) {
+          const auto enc = policy.encode(obs);
+          return policy.to_env_actions(sample_flow(policy.head(), enc.cache, noise, K), n_exec);
+        };
+        const auto actions = actions_for(observation(d, t, d, t));
+        std::vector<sim::Action> swapped;
+        if (other) {
+          const int tc = d.steps > 1 ? static_cast<int>(std::lround(static_cast<double>(t) * (other->steps - 1) / (d.steps - 1))) : 0;
+          swapped = actions_for(observation(d, t, *other, tc));
         }
-        for (Acc* x : {&a, &total}) {
-          x->move += se / 3, x->expert += ee / 3, ++x->steps;
-          x->grip_ok += (p[3] > 0) == (e[3] > 0);
-          if (i == 0) x->move_first += se / 3;
+        const int n = std::min<int>(n_exec, d.steps - t);
+        for (int i = 0; i < n; ++i) {
+          const float* e = d.actions.data() + static_cast<std::size_t>(t + i) * 4;
+          auto sq_err = [&](const sim::Action& p) {
+            double se = 0;
+            for (int k = 0; k < 3; ++k) {
+              const double diff = static_cast<double>(p[k]) - e[k];
+              se += diff * diff;
+            }
+            return se / 3;
+          };
+          const auto& p = actions[static_cast<std::size_t>(i)];
+          const double se = sq_err(p), ee = (double(e[0]) * e[0] + double(e[1]) * e[1] + double(e[2]) * e[2]) / 3;
+          const double so = other ? sq_err(swapped[static_cast<std::size_t>(i)]) : 0.0;
+          for (Acc* x : {&a, &total}) {
+            x->move += se, x->expert += ee, ++x->steps;
+            x->grip_ok += (p[3] > 0) == (e[3] > 0);
+            if (i == 0) x->move_first += se;
+            if (other) x->move_other += so, ++x->other_steps;
+          }
         }
+        ++a.frames, ++total.frames;
       }
-      ++a.frames, ++total.frames;
     }
   }
   auto finish = [](const std::string& task, const Acc& x) {
@@ -164,6 +194,7 @@ OpenLoopResult open_loop_error(LoopPolicy& policy, const std::string& demos_path
     if (x.steps) r.mse_move = x.move / x.steps, r.grip_agreement = static_cast<double>(x.grip_ok) / x.steps,
                  r.expert_move_sq = x.expert / x.steps;
     if (x.frames) r.mse_move_first = x.move_first / x.frames;
+    r.mse_move_other_images = x.other_steps ? x.move_other / x.other_steps : std::numeric_limits<double>::quiet_NaN();
     return r;
   };
   OpenLoopResult res;
@@ -175,8 +206,12 @@ OpenLoopResult open_loop_error(LoopPolicy& policy, const std::string& demos_path
 
 namespace {
 nlohmann::json open_loop_row(const OpenLoopTaskError& t) {
-  return {{"task", t.task}, {"frames", t.frames}, {"mse_move", t.mse_move}, {"mse_move_first", t.mse_move_first},
-          {"grip_agreement", t.grip_agreement}, {"expert_move_sq", t.expert_move_sq}};
+  nlohmann::json j = {{"task", t.task},         {"frames", t.frames},
+                      {"mse_move", t.mse_move}, {"mse_move_first", t.mse_move_first},
+                      {"grip_agreement", t.grip_agreement}, {"expert_move_sq", t.expert_move_sq}};
+  // null when the task has a single demo (no other demo to lend its frames)
+  j["mse_move_other_images"] = std::isfinite(t.mse_move_other_images) ? nlohmann::json(t.mse_move_other_images) : nlohmann::json();
+  return j;
 }
 }  // namespace
 
@@ -192,11 +227,13 @@ std::string OpenLoopResult::to_json() const {
 std::string OpenLoopResult::to_markdown() const {
   std::ostringstream os;
   os << "| task | frames | move MSE (executed " << n_action_steps
-     << ") | move MSE (first) | expert mean move^2 | grip sign agreement |\n|---|---|---|---|---|---|\n";
+     << ") | move MSE (first) | move MSE, another demo's frames | expert mean move^2 | grip sign agreement |\n"
+     << "|---|---|---|---|---|---|---|\n";
   auto row = [&](const OpenLoopTaskError& t, const std::string& label) {
-    char buf[256];
-    std::snprintf(buf, sizeof buf, "| %s | %d | %.4f | %.4f | %.4f | %.1f %% |\n", label.c_str(), t.frames, t.mse_move,
-                  t.mse_move_first, t.expert_move_sq, 100.0 * t.grip_agreement);
+    char buf[256], other[32] = "-";
+    if (std::isfinite(t.mse_move_other_images)) std::snprintf(other, sizeof other, "%.4f", t.mse_move_other_images);
+    std::snprintf(buf, sizeof buf, "| %s | %d | %.4f | %.4f | %s | %.4f | %.1f %% |\n", label.c_str(), t.frames, t.mse_move,
+                  t.mse_move_first, other, t.expert_move_sq, 100.0 * t.grip_agreement);
     os << buf;
   };
   for (const auto& t : tasks) row(t, "`" + t.task + "`");

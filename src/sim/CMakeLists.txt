@@ -14,8 +14,9 @@ else()
 endif()
 
 # The scene is committed as assets/sim/tabletop.xml and embedded in the library
-# so that the CLI runs from any directory.
-set(GUARD_SCENE_XML ${PROJECT_SOURCE_DIR}/assets/sim/tabletop.xml)
+# so that the CLI runs from any directory. A separate build directory can embed a
+# variant scene (-DGUARD_SCENE_XML=FILE) to try a change without touching this one.
+set(GUARD_SCENE_XML ${PROJECT_SOURCE_DIR}/assets/sim/tabletop.xml CACHE FILEPATH "scene embedded in guard_sim")
 set_property(DIRECTORY APPEND PROPERTY CMAKE_CONFIGURE_DEPENDS ${GUARD_SCENE_XML})
 file(READ ${GUARD_SCENE_XML} GUARD_SCENE_XML_TEXT)
 configure_file(scene_xml.cpp.in ${CMAKE_CURRENT_BINARY_DIR}/scene_xml.cpp @ONLY)

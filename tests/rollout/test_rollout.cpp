@@ -318,6 +318,72 @@ TEST(OpenLoop, ConstantPolicyErrorsHaveTheirClosedForm) {
   EXPECT_NE(res.to_markdown().find("**all**"), std::string::npos);
   EXPECT_THROW(guard::rollout::open_loop_error(policy, path, 0, 1, 1), std::invalid_argument);
   EXPECT_THROW(guard::rollout::open_loop_error(policy, tmp_path("missing.h5"), 4, 1, 1), std::exception);
+  EXPECT_TRUE(std::isnan(res.all.mse_move_other_images));  // one demo per task: no other demo's frames
+  // A policy that ignores its images scores the same with another demo's frames.
+  const auto both = guard::rollout::open_loop_error(policy, path, stride, 1, 2);
+  EXPECT_DOUBLE_EQ(both.all.mse_move_other_images, both.all.mse_move);
+}
+
+// The frames-swapped column against a policy whose dx is the mean agentview
+// brightness: its errors with its own and with the partner demo's frames (the
+// next demo of the task, at the same progress) are recomputed here from the file.
+TEST(OpenLoop, OtherDemosFramesReachAnImageDependentPolicy) {
+  struct Brightness : guard::testing::TinyLoopPolicy {
+    Brightness() : TinyLoopPolicy(5) {}
+    double mean = 0;
+    guard::rollout::EncodedObservation encode(const guard::sim::Observation& obs) override {
+      double s = 0;
+      for (auto v : obs.agentview_rgb) s += v;
+      mean = s / (255.0 * static_cast<double>(obs.agentview_rgb.size()));
+      return TinyLoopPolicy::encode(obs);
+    }
+    std::vector<guard::sim::Action> to_env_actions(const at::Tensor&, int n) override {
+      return std::vector<guard::sim::Action>(static_cast<std::size_t>(n), guard::sim::Action{static_cast<float>(mean), 0, 0, 1});
+    }
+    int n_action_steps() const override { return 2; }
+  } policy;
+  const auto path = tmp_path("open_loop_swap_demos.h5");
+  fs::remove(path);
+  guard::sim::DemoCollectConfig dc;
+  dc.tasks = {"close_drawer", "press_button"};
+  dc.episodes_per_task = 2;
+  dc.out_path = path;
+  guard::sim::collect_demos(dc);
+  const int stride = 5;
+  const auto res = guard::rollout::open_loop_error(policy, path, stride, 1, 2);
+  std::vector<guard::sim::DemoEpisode> demos;
+  for (const auto& name : guard::sim::list_demos(path)) demos.push_back(guard::sim::read_demo(path, name));
+  auto brightness = [](const guard::sim::DemoEpisode& d, int t) {
+    const std::size_t frame = static_cast<std::size_t>(d.height) * d.width * 3;
+    double s = 0;
+    for (std::size_t i = 0; i < frame; ++i) s += d.agentview_rgb[t * frame + i];
+    return s / (255.0 * static_cast<double>(frame));
+  };
+  double own = 0, swapped = 0;
+  int steps = 0;
+  for (std::size_t j = 0; j < demos.size(); ++j) {
+    const auto& d = demos[j];
+    std::size_t partner = j;  // the other demo of the same task (two per task)
+    for (std::size_t k = 0; k < demos.size(); ++k)
+      if (k != j && demos[k].task_id == d.task_id) partner = k;
+    ASSERT_NE(partner, j);
+    const auto& o = demos[partner];
+    for (int t = 0; t < d.steps; t += stride) {
+      const int tc = static_cast<int>(std::lround(static_cast<double>(t) * (o.steps - 1) / (d.steps - 1)));
+      const double m_own = brightness(d, t), m_other = brightness(o, tc);
+      for (int i = 0; i < 2 && t + i < d.steps; ++i, ++steps) {
+        const float* e = d.actions.data() + 4 * (t + i);
+        const double rest = (double(e[1]) * e[1] + double(e[2]) * e[2]);
+        const double d_own = double(float(m_own)) - e[0], d_other = double(float(m_other)) - e[0];
+        own += (d_own * d_own + rest) / 3;
+        swapped += (d_other * d_other + rest) / 3;
+      }
+    }
+  }
+  EXPECT_NEAR(res.all.mse_move, own / steps, 1e-9);
+  EXPECT_NEAR(res.all.mse_move_other_images, swapped / steps, 1e-9);
+  EXPECT_NE(res.all.mse_move_other_images, res.all.mse_move);
+  EXPECT_NE(res.to_json().find("mse_move_other_images"), std::string::npos);
 }
 
 TEST(RolloutProgress, LineCountsOnlyThisProcessForTheEta) {

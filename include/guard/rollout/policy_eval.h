@@ -65,13 +65,18 @@ struct OpenLoopTaskError {
   double mse_move_first = 0;  // the same for the first action only
   double grip_agreement = 0;  // share of executed steps whose grip sign matches the expert's
   double expert_move_sq = 0;  // mean squared dx, dy, dz of the expert (the scale of mse_move)
+  // mse_move when the camera frames come from another demo of the same task at the
+  // same progress (state and instruction unchanged): close to mse_move when the
+  // policy ignores what it sees. NaN when the task has a single demo.
+  double mse_move_other_images = 0;
 };
 
 struct OpenLoopResult {
   std::vector<OpenLoopTaskError> tasks;  // in the file's first-appearance order
   OpenLoopTaskError all;                 // task "all": every frame
   int n_action_steps = 0;
-  // {"n_action_steps", "tasks": [{"task", "frames", "mse_move", "mse_move_first", "grip_agreement", "expert_move_sq"}], "all": {...}}
+  // {"n_action_steps", "tasks": [{"task", "frames", "mse_move", "mse_move_first", "mse_move_other_images",
+  //   "grip_agreement", "expert_move_sq"}], "all": {...}}
   std::string to_json() const;
   // A markdown table, one row per task and the "all" row.
   std::string to_markdown() const;

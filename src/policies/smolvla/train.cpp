@@ -75,6 +75,21 @@ std::vector<Demo> load_demos(const std::string& path) {
   return out;
 }
 
+void keep_state_dims(std::vector<Demo>& demos, std::int64_t n) {
+  if (n <= 0) throw std::invalid_argument("keep_state_dims: n must be > 0, got " + std::to_string(n));
+  for (auto& d : demos) {
+    if (d.state_dim < n)
+      throw std::invalid_argument("keep_state_dims: a demo has " + std::to_string(d.state_dim) +
+                                  " state components, fewer than the " + std::to_string(n) + " asked for");
+    if (d.state_dim == n) continue;
+    std::vector<float> kept(static_cast<std::size_t>(d.steps * n));
+    for (std::int64_t t = 0; t < d.steps; ++t)
+      std::copy_n(d.state.begin() + t * d.state_dim, n, kept.begin() + t * n);
+    d.state = std::move(kept);
+    d.state_dim = n;
+  }
+}
+
 Normalizer fit_normalizer(const std::vector<Demo>& demos, const SmolVLAConfig& config) {
   Normalizer n;
   auto fit = [&](bool state) {
@@ -386,7 +401,8 @@ void Trainer::resume(const std::string& step_dir) {
 
 // ---- job ----
 
-SmolVLAConfig training_config(const std::string& name, const std::vector<Demo>& demos, std::int64_t vocab_size) {
+SmolVLAConfig training_config(const std::string& name, const std::vector<Demo>& demos, std::int64_t vocab_size,
+                              const VisionSize& vision) {
   if (demos.empty()) throw std::invalid_argument("training_config: no demonstrations");
   const Demo& d = demos[0];
   SmolVLAConfig c;
@@ -407,6 +423,25 @@ SmolVLAConfig training_config(const std::string& name, const std::vector<Demo>& 
   } else {
     throw std::invalid_argument("training_config: unknown config '" + name + "', expected small or tiny");
   }
+  auto& v = c.prefix.vision;
+  if (vision.width < 0 || vision.n_layers < 0 || vision.scale_factor < 0)
+    throw std::invalid_argument("training_config: vision width, layers and scale factor must be >= 0 (0: the config's)");
+  if (vision.width > 0) {
+    v.width = vision.width;
+    v.mlp_dim = 2 * vision.width;
+    v.n_heads = std::max<std::int64_t>(2, vision.width / 32);
+    if (v.width % v.n_heads != 0)
+      throw std::invalid_argument("training_config: vision width " + std::to_string(v.width) + " is not a multiple of its " +
+                                  std::to_string(v.n_heads) + " heads");
+  }
+  if (vision.n_layers > 0) v.n_layers = vision.n_layers;
+  if (vision.scale_factor > 0) {
+    const std::int64_t side = v.image_size / v.patch_size;
+    if (side % vision.scale_factor != 0)
+      throw std::invalid_argument("training_config: vision scale factor " + std::to_string(vision.scale_factor) +
+                                  " does not divide the " + std::to_string(side) + " patches per side");
+    v.scale_factor = vision.scale_factor;
+  }
   c.prefix.text.vocab_size = vocab_size;
   c.prefix.n_cameras = static_cast<std::int64_t>(d.cameras.size());
   c.camera_keys.clear();
@@ -422,7 +457,8 @@ SmolVLAConfig training_config(const std::string& name, const std::vector<Demo>& 
 }
 
 TrainStep run_train_job(const TrainJob& job, const std::function<void(std::int64_t, std::int64_t, double)>& progress) {
-  const auto demos = load_demos(job.demos_path);
+  auto demos = load_demos(job.demos_path);
+  if (job.state_dims < 0) throw std::invalid_argument("train job: state_dims must be >= 0 (0: all), got " + std::to_string(job.state_dims));
   std::unique_ptr<SmolVLA> policy;
   std::unique_ptr<Tokenizer> tok;
   const fs::path last = fs::path(job.out_dir) / "checkpoints" / "last";
@@ -430,11 +466,13 @@ TrainStep run_train_job(const TrainJob& job, const std::function<void(std::int64
     if (!fs::exists(last)) throw std::runtime_error(last.string() + ": no checkpoint to resume from");
     policy = load_smolvla((last / "pretrained_model").string());
     tok = std::make_unique<Tokenizer>(Tokenizer::from_file((last / "pretrained_model" / "tokenizer.json").string()));
+    keep_state_dims(demos, policy->config().state_dim);  // the checkpoint says what it was trained on
   } else {
+    if (job.state_dims > 0) keep_state_dims(demos, job.state_dims);
     std::vector<std::string> texts;
     for (const auto& d : demos) texts.push_back(d.instruction);
     tok = std::make_unique<Tokenizer>(Tokenizer::build_word_level(texts));
-    policy = std::make_unique<SmolVLA>(training_config(job.config_name, demos, tok->vocab_size()), job.train.seed);
+    policy = std::make_unique<SmolVLA>(training_config(job.config_name, demos, tok->vocab_size(), job.vision), job.train.seed);
     policy->normalizer() = fit_normalizer(demos, policy->config());
   }
   Trainer trainer(*policy, *tok, demos, job.train);

@@ -262,3 +262,78 @@ TEST(SmolvlaTrain, TrainJobWritesLogCheckpointsAndResumes) {
   EXPECT_EQ(resumed.step, 6);
   EXPECT_EQ(resumed.loss, direct.loss);
 }
+
+TEST(SmolvlaTrain, KeepStateDimsKeepsTheLeadingComponents) {
+  auto demos = synthetic_demos(2, 3, 7);
+  const auto before = demos;
+  keep_state_dims(demos, 2);
+  for (std::size_t i = 0; i < demos.size(); ++i) {
+    ASSERT_EQ(demos[i].state_dim, 2);
+    ASSERT_EQ(demos[i].state.size(), 3u * 2u);
+    for (int t = 0; t < 3; ++t)
+      for (int k = 0; k < 2; ++k) EXPECT_EQ(demos[i].state[t * 2 + k], before[i].state[t * 5 + k]) << t << " " << k;
+    EXPECT_EQ(demos[i].actions, before[i].actions);
+  }
+  keep_state_dims(demos, 2);  // already that size: unchanged
+  EXPECT_EQ(demos[0].state.size(), 6u);
+  EXPECT_THROW(keep_state_dims(demos, 3), std::invalid_argument);
+  EXPECT_THROW(keep_state_dims(demos, 0), std::invalid_argument);
+}
+
+TEST(SmolvlaTrain, VisionOverridesResizeTheTower) {
+  const auto demos = synthetic_demos(2, 3, 7);
+  const auto base = training_config("tiny", demos, 10);  // frames resized to 32: 4x4 patches of 8
+  EXPECT_EQ(base.prefix.vision.tokens_per_camera(), 4);   // pixel shuffle 2
+  VisionSize v;
+  v.width = 96;
+  v.n_layers = 3;
+  v.scale_factor = 1;
+  const auto c = training_config("tiny", demos, 10, v);
+  EXPECT_EQ(c.prefix.vision.width, 96);
+  EXPECT_EQ(c.prefix.vision.mlp_dim, 192);
+  EXPECT_EQ(c.prefix.vision.n_heads, 3);
+  EXPECT_EQ(c.prefix.vision.n_layers, 3);
+  EXPECT_EQ(c.prefix.vision.tokens_per_camera(), 16);  // one per patch
+  EXPECT_EQ(c.prefix.text.width, base.prefix.text.width);
+  SmolVLA built(c, 1);  // the overridden config builds
+  VisionSize odd;
+  odd.scale_factor = 3;  // does not divide 4 patches per side
+  EXPECT_THROW(training_config("tiny", demos, 10, odd), std::invalid_argument);
+}
+
+TEST(SmolvlaTrain, TrainJobWithFewerStateDimsSavesThemAndResumes) {
+  const auto dir = tmp_dir("train_job_state");
+  const std::string path = dir + "/demos.h5";
+  {
+    auto demos = synthetic_demos(2, 8, 5);
+    auto f = guard::io::Hdf5File::open(path, guard::io::FileMode::kCreate);
+    for (std::size_t i = 0; i < demos.size(); ++i) {
+      const auto& d = demos[i];
+      auto g = f.create_group("data/demo_" + std::to_string(i));
+      g.set_attr("instruction", d.instruction);
+      g.write("obs/agentview_rgb", d.cameras[0], {d.steps, 16, 16, 3});
+      g.write("obs/robot_state", d.state, {d.steps, 5});
+      g.write("actions", d.actions, {d.steps, 4});
+      g.mark_complete();
+    }
+    f.close();
+  }
+  TrainJob job;
+  job.demos_path = path;
+  job.out_dir = dir + "/run";
+  job.config_name = "tiny";
+  job.state_dims = 3;
+  job.train = quick(2);
+  run_train_job(job);
+  auto loaded = load_smolvla(job.out_dir + "/checkpoints/last/pretrained_model");
+  EXPECT_EQ(loaded->config().state_dim, 3);
+  // Resuming takes the state size from the checkpoint, even without state_dims.
+  job.resume = true;
+  job.state_dims = 0;
+  job.train.steps = 3;
+  EXPECT_EQ(run_train_job(job).step, 3);
+  job.resume = false;
+  job.state_dims = 6;  // more than the file has
+  job.out_dir = dir + "/bad";
+  EXPECT_THROW(run_train_job(job), std::invalid_argument);
+}

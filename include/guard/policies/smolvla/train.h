@@ -46,6 +46,11 @@ struct Demo {
 // actions, attribute "instruction"); throws naming the file, group and field.
 std::vector<Demo> load_demos(const std::string& path);
 
+// Keeps the first n components of every demo's state (the policy's
+// observation.state; the tabletop layout puts positions before velocities).
+// Throws when a demo has fewer than n.
+void keep_state_dims(std::vector<Demo>& demos, std::int64_t n);
+
 // MEAN_STD statistics of the demos' states and actions under config's keys.
 Normalizer fit_normalizer(const std::vector<Demo>& demos, const SmolVLAConfig& config);
 
@@ -110,10 +115,20 @@ class Trainer {
 
 // The whole job behind `guard train-policy`: loads demos, builds (or resumes)
 // the policy and its WordLevel tokenizer, trains, logs, checkpoints, plots.
+// Vision-tower sizes that replace a named config's (0: keep the config's value).
+struct VisionSize {
+  std::int64_t width = 0;         // ViT width; its MLP is 2x, one head per 32 channels (at least 2)
+  std::int64_t n_layers = 0;      // ViT layers
+  std::int64_t scale_factor = 0;  // pixel-shuffle factor (1: one image token per patch)
+  bool empty() const { return width == 0 && n_layers == 0 && scale_factor == 0; }
+};
+
 struct TrainJob {
   std::string demos_path;
   std::string out_dir;
   std::string config_name = "small";  // "small" | "tiny"
+  VisionSize vision;                  // optional overrides of the config's vision tower
+  std::int64_t state_dims = 0;        // first components of obs/robot_state the policy sees (0: all)
   TrainConfig train;
   bool resume = false;                // continue from out_dir/checkpoints/last
 };
@@ -123,7 +138,8 @@ TrainStep run_train_job(const TrainJob& job,
 
 // The named policy configs for training ("small", "tiny"), sized to the demos
 // (cameras, frame size, state and action dims) and the vocabulary.
-SmolVLAConfig training_config(const std::string& name, const std::vector<Demo>& demos, std::int64_t vocab_size);
+SmolVLAConfig training_config(const std::string& name, const std::vector<Demo>& demos, std::int64_t vocab_size,
+                              const VisionSize& vision = {});
 
 }  // namespace smolvla
 }  // namespace guard
