@@ -295,7 +295,16 @@ TEST(SmolvlaTrain, VisionOverridesResizeTheTower) {
   EXPECT_EQ(c.prefix.vision.n_layers, 3);
   EXPECT_EQ(c.prefix.vision.tokens_per_camera(), 16);  // one per patch
   EXPECT_EQ(c.prefix.text.width, base.prefix.text.width);
-  SmolVLA built(c, 1);  // the overridden config builds
+  SmolVLA built(c, 1);  // the overridden config builds and survives a save / load
+  built.normalizer() = fit_normalizer(demos, c);
+  const auto dir = tmp_dir("vision_overrides");
+  save_smolvla(built, dir);
+  const auto back = load_smolvla(dir);
+  EXPECT_EQ(back->config().prefix.vision.width, 96);
+  EXPECT_EQ(back->config().prefix.vision.n_heads, 3);
+  EXPECT_EQ(back->config().prefix.vision.n_layers, 3);
+  EXPECT_EQ(back->config().prefix.vision.scale_factor, 1);
+  EXPECT_EQ(back->config().prefix.vision.mlp_dim, 192);
   VisionSize odd;
   odd.scale_factor = 3;  // does not divide 4 patches per side
   EXPECT_THROW(training_config("tiny", demos, 10, odd), std::invalid_argument);
