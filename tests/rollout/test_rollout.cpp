@@ -270,6 +270,18 @@ TEST_F(RolloutTest, MergedShardsEqualOneRun) {
   EXPECT_THROW(guard::rollout::merge_rollouts({shards[0], shards[0]}, tmp_path("dup.h5")), guard::io::Hdf5Error);
 }
 
+// Two expert demos each of close_drawer and press_button (short tasks), written afresh.
+std::string two_task_demos(const std::string& name) {
+  const auto path = tmp_path(name);
+  fs::remove(path);
+  guard::sim::DemoCollectConfig dc;
+  dc.tasks = {"close_drawer", "press_button"};
+  dc.episodes_per_task = 2;
+  dc.out_path = path;
+  guard::sim::collect_demos(dc);
+  return path;
+}
+
 // The open-loop check against a policy whose every action is (0, 0, 0, +1): its move
 // error is the expert's own mean squared move and its grip agreement the expert's
 // share of closed-gripper (positive) steps, both computed here from the file.
@@ -281,13 +293,7 @@ TEST(OpenLoop, ConstantPolicyErrorsHaveTheirClosedForm) {
     }
     int n_action_steps() const override { return 3; }
   } policy;
-  const auto path = tmp_path("open_loop_demos.h5");
-  fs::remove(path);
-  guard::sim::DemoCollectConfig dc;
-  dc.tasks = {"close_drawer", "press_button"};
-  dc.episodes_per_task = 2;
-  dc.out_path = path;
-  guard::sim::collect_demos(dc);
+  const auto path = two_task_demos("open_loop_demos.h5");
   const int stride = 4;
   const auto res = guard::rollout::open_loop_error(policy, path, stride, 1, 1);  // first demo of each task
   ASSERT_EQ(res.tasks.size(), 2u);
@@ -342,13 +348,7 @@ TEST(OpenLoop, OtherDemosFramesReachAnImageDependentPolicy) {
     }
     int n_action_steps() const override { return 2; }
   } policy;
-  const auto path = tmp_path("open_loop_swap_demos.h5");
-  fs::remove(path);
-  guard::sim::DemoCollectConfig dc;
-  dc.tasks = {"close_drawer", "press_button"};
-  dc.episodes_per_task = 2;
-  dc.out_path = path;
-  guard::sim::collect_demos(dc);
+  const auto path = two_task_demos("open_loop_swap_demos.h5");
   const int stride = 5;
   const auto res = guard::rollout::open_loop_error(policy, path, stride, 1, 2);
   std::vector<guard::sim::DemoEpisode> demos;

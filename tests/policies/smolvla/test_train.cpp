@@ -67,6 +67,23 @@ struct TrainSetup {
   }
 };
 
+// Writes demos in the simulation layout with their first n_cameras cameras
+// (agentview, then eye-in-hand), each marked complete.
+void write_demo_file(const std::string& path, const std::vector<Demo>& demos, int n_cameras) {
+  const char* keys[] = {"obs/agentview_rgb", "obs/eye_in_hand_rgb"};
+  auto f = guard::io::Hdf5File::open(path, guard::io::FileMode::kCreate);
+  for (std::size_t i = 0; i < demos.size(); ++i) {
+    const auto& d = demos[i];
+    auto g = f.create_group("data/demo_" + std::to_string(i));
+    g.set_attr("instruction", d.instruction);
+    for (int cam = 0; cam < n_cameras; ++cam) g.write(keys[cam], d.cameras[cam], {d.steps, d.height, d.width, 3});
+    g.write("obs/robot_state", d.state, {d.steps, d.state_dim});
+    g.write("actions", d.actions, {d.steps, d.action_dim});
+    g.mark_complete();
+  }
+  f.close();
+}
+
 TrainConfig quick(std::int64_t steps) {
   TrainConfig t;
   t.steps = steps;
@@ -221,21 +238,7 @@ TEST(SmolvlaTrain, ResumeContinuesExactly) {
 TEST(SmolvlaTrain, TrainJobWritesLogCheckpointsAndResumes) {
   const auto dir = tmp_dir("train_job");
   const std::string path = dir + "/demos.h5";
-  {
-    auto demos = synthetic_demos(2, 8, 5);
-    auto f = guard::io::Hdf5File::open(path, guard::io::FileMode::kCreate);
-    for (std::size_t i = 0; i < demos.size(); ++i) {
-      const auto& d = demos[i];
-      auto g = f.create_group("data/demo_" + std::to_string(i));
-      g.set_attr("instruction", d.instruction);
-      g.write("obs/agentview_rgb", d.cameras[0], {d.steps, 16, 16, 3});
-      g.write("obs/eye_in_hand_rgb", d.cameras[1], {d.steps, 16, 16, 3});
-      g.write("obs/robot_state", d.state, {d.steps, 5});
-      g.write("actions", d.actions, {d.steps, 4});
-      g.mark_complete();
-    }
-    f.close();
-  }
+  write_demo_file(path, synthetic_demos(2, 8, 5), 2);
   TrainJob job;
   job.demos_path = path;
   job.out_dir = dir + "/run";
@@ -313,20 +316,7 @@ TEST(SmolvlaTrain, VisionOverridesResizeTheTower) {
 TEST(SmolvlaTrain, TrainJobWithFewerStateDimsSavesThemAndResumes) {
   const auto dir = tmp_dir("train_job_state");
   const std::string path = dir + "/demos.h5";
-  {
-    auto demos = synthetic_demos(2, 8, 5);
-    auto f = guard::io::Hdf5File::open(path, guard::io::FileMode::kCreate);
-    for (std::size_t i = 0; i < demos.size(); ++i) {
-      const auto& d = demos[i];
-      auto g = f.create_group("data/demo_" + std::to_string(i));
-      g.set_attr("instruction", d.instruction);
-      g.write("obs/agentview_rgb", d.cameras[0], {d.steps, 16, 16, 3});
-      g.write("obs/robot_state", d.state, {d.steps, 5});
-      g.write("actions", d.actions, {d.steps, 4});
-      g.mark_complete();
-    }
-    f.close();
-  }
+  write_demo_file(path, synthetic_demos(2, 8, 5), 1);  // the agentview camera only
   TrainJob job;
   job.demos_path = path;
   job.out_dir = dir + "/run";

@@ -113,16 +113,15 @@ class Trainer {
   std::unique_ptr<Impl> impl_;
 };
 
-// The whole job behind `guard train-policy`: loads demos, builds (or resumes)
-// the policy and its WordLevel tokenizer, trains, logs, checkpoints, plots.
 // Vision-tower sizes that replace a named config's (0: keep the config's value).
 struct VisionSize {
   std::int64_t width = 0;         // ViT width; its MLP is 2x, one head per 32 channels (at least 2)
   std::int64_t n_layers = 0;      // ViT layers
   std::int64_t scale_factor = 0;  // pixel-shuffle factor (1: one image token per patch)
-  bool empty() const { return width == 0 && n_layers == 0 && scale_factor == 0; }
 };
 
+// The whole job behind `guard train-policy`: loads demos, builds (or resumes)
+// the policy and its WordLevel tokenizer, trains, logs, checkpoints, plots.
 struct TrainJob {
   std::string demos_path;
   std::string out_dir;
