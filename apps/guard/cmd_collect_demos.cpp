@@ -24,6 +24,7 @@ struct Options {
   std::uint64_t seed = 0;
   bool harder = false;
   double action_noise = -1;  // < 0: the variation's own
+  double action_push = -1;   // < 0: the variation's own
   int gzip = 4;
 };
 
@@ -50,6 +51,7 @@ void run(const Options& o) {
   // action, the file keeps the expert's own (clean) action, so the policy
   // learns how the expert recovers from states its own errors lead to.
   if (o.action_noise >= 0) cfg.env.variation.action_noise = o.action_noise;
+  if (o.action_push >= 0) cfg.env.variation.action_push = o.action_push;
   cfg.gzip_level = o.gzip;
   cfg.video_dir = o.video;
   cfg.video_episodes = o.video_episodes;
@@ -105,6 +107,11 @@ void setup(CLI::App& root) {
                   "Std of Gaussian noise added to each executed action (DART-style perturbation; the demos record "
                   "the expert's clean actions). Default: the variation's (0 nominal)")
       ->check(CLI::Range(0.0, 2.0));
+  cmd->add_option("--action-push", opts->action_push,
+                  "Per-step probability of a detour: the next 4 executed actions move 2.4-6 cm in one random x/y "
+                  "direction whatever the expert commands (the demos record the expert's actions, so they show it "
+                  "re-centring from offsets). Default: the variation's (0)")
+      ->check(CLI::Range(0.0, 1.0));
   cmd->add_option("--gzip", opts->gzip, "Deflate level of the image datasets (-1 = none)")->check(CLI::Range(-1, 9));
   cmd->callback([opts] { run(*opts); });
 }

@@ -115,6 +115,9 @@ struct Env::Impl {
   int steps = 0;
   bool success = false;
   detail::Rng noise{0, 3};
+  detail::Rng push_rng{0, 4};  // detours (variation.action_push), their own stream
+  int push_left = 0;           // executed steps the current push still overrides
+  double push_xy[2]{};
   SimCounters counters;
 
   ~Impl() {
@@ -305,6 +308,8 @@ struct Env::Impl {
     mj_forward(m, d);
     steps = 0;
     noise = detail::Rng(s, 3);
+    push_rng = detail::Rng(s, 4);
+    push_left = 0;
     success = task->success(world_state());
   }
 
@@ -318,6 +323,19 @@ struct Env::Impl {
       }
       if (cfg.variation.action_noise > 0) v += cfg.variation.action_noise * noise.normal();
       a[k] = clampd(v, -1, 1);
+    }
+    if (cfg.variation.action_push > 0) {
+      if (push_left == 0 && push_rng.uniform01() < cfg.variation.action_push) {
+        const double ang = push_rng.uniform(0, 2 * M_PI), mag = push_rng.uniform(0.4, 1.0);
+        push_xy[0] = mag * std::cos(ang);
+        push_xy[1] = mag * std::sin(ang);
+        push_left = VariationConfig::kPushSteps;
+      }
+      if (push_left > 0) {
+        a[0] = push_xy[0];
+        a[1] = push_xy[1];
+        --push_left;
+      }
     }
     mjtNum tcp[3];
     for (int k = 0; k < 3; ++k) {

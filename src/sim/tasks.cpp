@@ -60,6 +60,7 @@ std::vector<std::string> VariationConfig::problems() const {
   bad(!(light_jitter >= 0 && light_jitter <= 0.9),
       "variation.light_jitter must be in [0, 0.9], got " + std::to_string(light_jitter));
   bad(!(action_noise >= 0 && action_noise <= 2), "variation.action_noise must be in [0, 2], got " + std::to_string(action_noise));
+  bad(!(action_push >= 0 && action_push <= 1), "variation.action_push must be in [0, 1], got " + std::to_string(action_push));
   bad(!(ee_start_jitter >= 0 && ee_start_jitter <= 0.1),
       "variation.ee_start_jitter must be in [0, 0.1], got " + std::to_string(ee_start_jitter));
   return out;
@@ -77,6 +78,8 @@ std::string VariationConfig::to_json() const {
   nlohmann::json j = {{"position_range_scale", position_range_scale}, {"n_distractors", n_distractors},
                       {"color_jitter", color_jitter},                 {"light_jitter", light_jitter},
                       {"action_noise", action_noise},                 {"ee_start_jitter", ee_start_jitter}};
+  // written only when used, so files recorded before the field existed resume unchanged
+  if (action_push != 0) j["action_push"] = action_push;
   return j.dump();
 }
 
@@ -100,6 +103,7 @@ VariationConfig VariationConfig::from_json(const std::string& text) {
     else if (k == "light_jitter") num(&v.light_jitter);
     else if (k == "action_noise") num(&v.action_noise);
     else if (k == "ee_start_jitter") num(&v.ee_start_jitter);
+    else if (k == "action_push") num(&v.action_push);
     else if (k == "n_distractors") {
       if (!it->is_number_integer()) throw SimError("variation config: field 'n_distractors' must be an integer");
       v.n_distractors = it->get<int>();
@@ -113,7 +117,7 @@ VariationConfig VariationConfig::from_json(const std::string& text) {
 bool VariationConfig::operator==(const VariationConfig& o) const {
   return position_range_scale == o.position_range_scale && n_distractors == o.n_distractors &&
          color_jitter == o.color_jitter && light_jitter == o.light_jitter && action_noise == o.action_noise &&
-         ee_start_jitter == o.ee_start_jitter;
+         ee_start_jitter == o.ee_start_jitter && action_push == o.action_push;
 }
 
 // ------------------------------------------------------------------ predicates

@@ -106,6 +106,49 @@ TEST(Env, RobotStateLayoutAndActionScale) {
   EXPECT_EQ(pa.robot_state, pb.robot_state);
 }
 
+// Detours (variation.action_push): with probability 1 a push starts at once and
+// overrides x/y of the next 4 executed actions with one direction of magnitude
+// 0.4-1, so a commanded standstill moves the tcp 2.4-6 cm in a straight line;
+// z and the gripper command are the caller's; the seed fixes the direction.
+TEST(Env, DetoursMoveTheTcpStraightAndKeepZAndGripper) {
+  auto run = [](std::uint64_t seed, double push, std::vector<std::array<double, 3>>* path) {
+    EnvConfig c;
+    c.task_id = "press_button";
+    c.render = false;
+    c.variation.action_push = push;
+    Env env(c);
+    env.reset(seed);
+    path->push_back(env.world_state().tcp_pos);
+    Observation o;
+    for (int k = 0; k < 4; ++k) {
+      o = env.step({0, 0, 0, 1});  // stand still, close the gripper
+      path->push_back(env.world_state().tcp_pos);
+    }
+    return o;
+  };
+  std::vector<std::array<double, 3>> p, q, r, still;
+  const Observation o = run(3, 1.0, &p);
+  run(3, 1.0, &q);
+  run(4, 1.0, &r);
+  run(3, 0.0, &still);
+  EXPECT_EQ(p, q);  // seeded
+  const double dx = p[4][0] - p[0][0], dy = p[4][1] - p[0][1];
+  const double d = std::hypot(dx, dy);
+  // the tcp trails its mocap target by < 2 mm after a 50 ms step
+  EXPECT_GT(d, 4 * 0.4 * kActionScale - 0.003);
+  EXPECT_LT(d, 4 * 1.0 * kActionScale + 0.003);
+  EXPECT_NEAR(p[4][2], p[0][2], 0.002);
+  // straight: every intermediate point lies on the line from start to end
+  for (int k = 1; k < 4; ++k) {
+    const double ex = p[k][0] - p[0][0], ey = p[k][1] - p[0][1];
+    EXPECT_LT(std::abs(ex * dy - ey * dx) / d, 0.002) << "step " << k;
+  }
+  EXPECT_LT(o.robot_state[3], 0.01f);  // the gripper closed as commanded
+  const double rd = std::hypot(r[4][0] - r[0][0], r[4][1] - r[0][1]);
+  EXPECT_GT(std::abs((r[4][0] - r[0][0]) * dy - (r[4][1] - r[0][1]) * dx) / (rd * d), 0.01);  // another direction
+  for (const auto& s : still) EXPECT_NEAR(std::hypot(s[0] - still[0][0], s[1] - still[0][1]), 0.0, 0.001);
+}
+
 TEST(Env, NonFiniteActionsAreCountedNotFatal) {
   Env env = make_env("open_drawer", /*render=*/false);
   env.reset(1);

@@ -58,10 +58,18 @@ TEST(Tasks, VariationValidationAndJsonRoundTrip) {
   bad.n_distractors = 4;
   bad.color_jitter = -1;
   bad.action_noise = std::nan("");
-  EXPECT_EQ(bad.problems().size(), 3u);
+  bad.action_push = 1.5;
+  EXPECT_EQ(bad.problems().size(), 4u);
   EXPECT_THROW(bad.validate(), SimError);
   const VariationConfig h = VariationConfig::harder();
   EXPECT_TRUE(VariationConfig::from_json(h.to_json()) == h);
+  // action_push is written only when used (files from before it resume unchanged)
+  EXPECT_EQ(h.to_json().find("action_push"), std::string::npos);
+  VariationConfig pushed = h;
+  pushed.action_push = 0.03;
+  EXPECT_NE(pushed.to_json().find("\"action_push\":0.03"), std::string::npos);
+  EXPECT_TRUE(VariationConfig::from_json(pushed.to_json()) == pushed);
+  EXPECT_FALSE(pushed == h);
   EXPECT_THROW(VariationConfig::from_json("{\"colour_jitter\": 1}"), SimError);
   EXPECT_THROW(VariationConfig::from_json("{\"n_distractors\": 1.5}"), SimError);
   EnvConfig c;

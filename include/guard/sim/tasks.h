@@ -20,6 +20,13 @@ struct VariationConfig {
   double light_jitter = 0.0;          // max relative change of light intensity and direction, 0..0.9
   double action_noise = 0.0;          // std of Gaussian noise added to every action component before clipping, >= 0
   double ee_start_jitter = 0.02;      // half-width (m) of the uniform offset of the initial gripper position, 0..0.1
+  // Detours (DART-style demonstrations with large, correlated perturbations):
+  // per-step probability, 0..1, that a push starts; a push replaces the x/y
+  // components of the next kPushSteps executed actions with one random
+  // direction of magnitude 0.4-1 (action units, so 2.4-6 cm in all), the
+  // gripper and z components are kept. The policy being recorded is not told.
+  double action_push = 0.0;
+  static constexpr int kPushSteps = 4;
 
   // The demonstration setting (all defaults).
   static VariationConfig nominal();
