@@ -49,9 +49,8 @@ struct Options {
   int threads = 1;
   std::uint64_t seed = 0;
   int overhead_reps = 5;
-  // GUARD's calibration window (chunk steps, inclusive): it must end before short
-  // successes do (close_drawer: ~7 chunk steps), or the conformal band has no curves
-  int calib_start = 1, calib_end = 3;
+  int calib_start = guard::rollout::kTabletopCalibStart;  // GUARD's calibration window (chunk steps)
+  int calib_end = guard::rollout::kTabletopCalibEnd;
 };
 
 double seconds_since(Clock::time_point t) { return std::chrono::duration<double>(Clock::now() - t).count(); }

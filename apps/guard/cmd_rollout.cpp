@@ -35,7 +35,7 @@ struct Options {
   bool frames = false;
   bool nominal = false;
   std::string variation;  // JSON object of VariationConfig fields overriding the chosen setting
-  int calib_start = 1, calib_end = 3;
+  int calib_start = guard::rollout::kTabletopCalibStart, calib_end = guard::rollout::kTabletopCalibEnd;
   int n_action_steps = 0;
   int saliency_steps = 0;
   int threads = 1;

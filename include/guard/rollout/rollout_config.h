@@ -24,6 +24,13 @@ struct ProbeVariant {
 // and the token-embedding target.
 std::vector<ProbeVariant> default_variants();
 
+// GUARD's calibration window for the tabletop suite (chunk steps, inclusive), the
+// default of `guard rollout`, `guard eval-policy` and `guard demo`: it must end
+// before short successes do (close_drawer: ~7 chunk steps), or the conformal band
+// has no calibration curves. ProbeConfig's own default (25-35) suits the paper's
+// longer episodes.
+inline constexpr int kTabletopCalibStart = 1, kTabletopCalibEnd = 3;
+
 struct RolloutConfig {
   std::vector<std::string> tasks;         // task ids (sim::resolve_task_list)
   int episodes_per_task = 50;
