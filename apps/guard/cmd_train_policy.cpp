@@ -63,6 +63,8 @@ void setup(CLI::App& root) {
   cmd->add_option("--decay-lr", o->job.train.decay_lr, "Final learning rate of the cosine decay");
   cmd->add_option("--clip", o->job.train.grad_clip_norm, "Gradient clipping norm (<= 0: off)");
   cmd->add_option("--shift", o->job.train.shift_pixels, "Random-shift augmentation in pixels (0: off)");
+  cmd->add_option("--state-noise", o->job.train.state_noise,
+                  "Std of Gaussian noise on the normalised training state (0: off; inference sees the clean state)");
   cmd->add_option("--tasks-per-batch", o->job.train.tasks_per_batch,
                   "Tasks mixed in each batch (one forward per task; 1: every batch from one task)")
       ->check(CLI::PositiveNumber);

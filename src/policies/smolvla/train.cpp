@@ -135,6 +135,8 @@ std::vector<std::string> TrainConfig::problems() const {
   if (warmup_steps < 0 || decay_steps < 0) out.push_back("train config: warmup_steps and decay_steps must be >= 0");
   if (!(decay_lr >= 0 && decay_lr <= lr)) out.push_back("train config: decay_lr must be in [0, lr]");
   if (shift_pixels < 0) out.push_back("train config: shift_pixels must be >= 0");
+  if (!(state_noise >= 0) || !std::isfinite(state_noise))
+    out.push_back("train config: state_noise must be a finite value >= 0, got " + std::to_string(state_noise));
   if (tasks_per_batch < 1) out.push_back("train config: tasks_per_batch must be >= 1, got " + std::to_string(tasks_per_batch));
   if (log_every <= 0) out.push_back("train config: log_every must be > 0");
   if (save_every < 0) out.push_back("train config: save_every must be >= 0");
@@ -237,6 +239,11 @@ struct Trainer::Impl {
         b.valid[i].narrow(0, 0, n).fill_(1.0);
       }
       b.inputs.state = policy->normalize_state(state);
+      if (cfg.state_noise > 0) {
+        // only the policy's own components; the zero padding up to max_state_dim stays zero
+        auto noise = torch::randn({n_g, c.state_dim}, gen, torch::kFloat) * cfg.state_noise;
+        b.inputs.state.narrow(1, 0, c.state_dim).add_(noise);
+      }
       const auto& tok = tokens.at(instruction);
       const auto L = static_cast<std::int64_t>(tok.ids.size());
       b.inputs.tokens = torch::tensor(tok.ids, torch::kLong).view({1, L}).expand({n_g, L}).contiguous();

@@ -211,6 +211,29 @@ TEST(SmolvlaTrain, TasksPerBatchMixesInstructionsAndStillLearns) {
   EXPECT_EQ(bad.problems().size(), 1u);
 }
 
+TEST(SmolvlaTrain, StateNoisePerturbsOnlyTheState) {
+  // Same policy, same step: the batch's frames, actions, flow noise and times are drawn as
+  // without state noise (a vanishing std gives the noise-free loss), a real std changes the
+  // loss (the noise reaches the state token), and the draw is seeded (twice the same).
+  TrainSetup a(4);
+  auto clean = quick(1);
+  const double l0 = Trainer(*a.policy, a.tok, a.demos, clean).loss_of_step(7);
+  auto tiny = clean;
+  tiny.state_noise = 1e-6;
+  EXPECT_NEAR(Trainer(*a.policy, a.tok, a.demos, tiny).loss_of_step(7), l0, 1e-5 * std::abs(l0));
+  auto noisy = clean;
+  noisy.state_noise = 2.0;
+  Trainer tn(*a.policy, a.tok, a.demos, noisy);
+  const double l1 = tn.loss_of_step(7);
+  EXPECT_GT(std::abs(l1 - l0), 1e-3 * std::abs(l0));
+  EXPECT_EQ(tn.loss_of_step(7), l1);
+  for (double bad : {-0.1, std::nan("")}) {
+    auto b = clean;
+    b.state_noise = bad;
+    EXPECT_EQ(b.problems().size(), 1u) << bad;
+  }
+}
+
 TEST(SmolvlaTrain, ResumeContinuesExactly) {
   const auto dir = tmp_dir("train_resume");
   TrainSetup a(4);

@@ -67,6 +67,10 @@ struct TrainConfig {
   std::int64_t decay_steps = 0;       // cosine decay length (0: = steps)
   double decay_lr = 2.5e-6;           // floor of the cosine decay
   std::int64_t shift_pixels = 4;      // random-shift augmentation in model pixels (0: off)
+  // Std of Gaussian noise added to the normalised state of every training sample (0: off), so
+  // the policy cannot steer by its own proprioception alone and has to look (the copycat problem
+  // of behaviour cloning). Inference always sees the clean state.
+  double state_noise = 0;
   // Instructions per batch: the batch is split into this many groups, one task each
   // (the prefix shares one language mask per forward), so a step's gradient mixes
   // tasks. 1 = every batch from one task.
