@@ -23,6 +23,15 @@ namespace fs = std::filesystem;
 
 namespace {
 
+// Threads of this process (/proc/self/task). fork() copies only the calling thread, so a
+// child forked after earlier tests started worker threads (the renderer's, libgomp's) can
+// deadlock on a lock one of them held.
+std::size_t thread_count() {
+  std::size_t n = 0;
+  for (const auto& e : fs::directory_iterator("/proc/self/task")) n += e.is_directory();
+  return n;
+}
+
 std::string temp_path(const std::string& name) {
   const fs::path dir = fs::temp_directory_path() / ("guard_test_demos_" + std::to_string(::getpid()));
   fs::create_directories(dir);
@@ -136,6 +145,9 @@ TEST(Demos, KilledCollectionResumesToTheSameFile) {
   DemoCollectConfig cfg = small_config(killed);
   cfg.tasks = {"press_button"};
   cfg.episodes_per_task = 6;
+  if (thread_count() > 1)
+    GTEST_SKIP() << "fork() needs a single-threaded process and " << thread_count()
+                 << " threads run here; ctest runs this test in a process of its own";
 
   int pipefd[2];
   ASSERT_EQ(pipe(pipefd), 0);
