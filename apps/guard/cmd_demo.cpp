@@ -1,5 +1,5 @@
 // guard demo [--out DIR] [--full]: the main job. With the shipped policy
-// (assets/policy/), collect monitored rollouts on the harder evaluation
+// (assets/policy/), collect monitored rollouts on the evaluation
 // resets, measure GUARD's overhead on that policy, run the task-held-out
 // comparison of GUARD and the nine baselines, draw the figures and the
 // saliency overlay, and print Table 1 and the online-detection summary.
@@ -134,12 +134,12 @@ void run(const Options& o) {
   auto policy = guard::rollout::SmolVlaLoopPolicy::load(o.policy);
 
   // 1. monitored rollouts (resumable)
-  stage(1, "monitored rollouts on the harder evaluation resets");
+  stage(1, "monitored rollouts on the evaluation resets");
   guard::rollout::RolloutConfig rc;
   rc.tasks = guard::sim::resolve_task_list("all");
   rc.episodes_per_task = episodes;
   rc.seed = o.seed;
-  rc.variation = guard::sim::VariationConfig::harder();
+  rc.variation = guard::sim::VariationConfig::evaluation();
   rc.probe.calib_start = o.calib_start;
   rc.probe.calib_end = o.calib_end;
   const std::string rollouts = (fs::path(o.out) / "rollouts.h5").string();

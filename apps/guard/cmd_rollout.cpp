@@ -34,6 +34,7 @@ struct Options {
   int samples = 16;
   bool frames = false;
   bool nominal = false;
+  bool harder = false;
   std::string variation;  // JSON object of VariationConfig fields overriding the chosen setting
   int calib_start = guard::rollout::kTabletopCalibStart, calib_end = guard::rollout::kTabletopCalibEnd;
   int n_action_steps = 0;
@@ -52,9 +53,11 @@ std::unique_ptr<guard::rollout::SmolVlaLoopPolicy> make_policy(const Options& o)
                                                              std::move(spec.tokenizer), o.n_action_steps);
 }
 
-// The reset distribution: nominal or harder, with --variation's fields on top.
+// The reset distribution: evaluation (default), nominal or harder, with --variation's fields on top.
 guard::sim::VariationConfig variation_of(const Options& o) {
-  const auto base = o.nominal ? guard::sim::VariationConfig::nominal() : guard::sim::VariationConfig::harder();
+  const auto base = o.nominal  ? guard::sim::VariationConfig::nominal()
+                    : o.harder ? guard::sim::VariationConfig::harder()
+                               : guard::sim::VariationConfig::evaluation();
   if (o.variation.empty()) return base;
   const auto patch = nlohmann::json::parse(o.variation, nullptr, false);
   if (!patch.is_object())
@@ -67,9 +70,9 @@ guard::sim::VariationConfig variation_of(const Options& o) {
   return v;
 }
 
-// How the reset distribution is named in outputs: "nominal" / "harder", plus the overrides.
+// How the reset distribution is named in outputs: "evaluation" / "nominal" / "harder", plus the overrides.
 std::string variation_label(const Options& o) {
-  const std::string base = o.nominal ? "nominal" : "harder";
+  const std::string base = o.nominal ? "nominal" : o.harder ? "harder" : "evaluation";
   return o.variation.empty() ? base : base + " + " + o.variation;
 }
 
@@ -243,9 +246,12 @@ void add_common(CLI::App* cmd, const std::shared_ptr<Options>& o) {
   cmd->add_option("--tasks", o->tasks, "'all' or comma-separated task ids");
   cmd->add_option("--seed", o->seed, "Seed of resets, sampling and probe noise");
   cmd->add_option("--samples", o->samples, "Extra chunks per step for FIPER/STAC")->check(CLI::NonNegativeNumber);
-  cmd->add_flag("--nominal", o->nominal, "Demonstration-like resets instead of the harder evaluation setting");
+  auto* nominal = cmd->add_flag("--nominal", o->nominal, "Demonstration-like resets instead of the evaluation setting");
+  cmd->add_flag("--harder", o->harder,
+                "The wide setting (1.5x ranges, 2 distractors, colour and light jitter) instead of the evaluation setting")
+      ->excludes(nominal);
   cmd->add_option("--variation", o->variation,
-                  "JSON object of reset-variation fields overriding --nominal / the harder setting, e.g. "
+                  "JSON object of reset-variation fields overriding the evaluation / --nominal / --harder setting, e.g. "
                   "'{\"n_distractors\": 1, \"position_range_scale\": 1.25}' (fields: docs/sim.md)");
   cmd->add_option("--calib-start", o->calib_start, "GUARD calibration window start (chunk step)");
   cmd->add_option("--calib-end", o->calib_end, "GUARD calibration window end (chunk step, inclusive)");

@@ -30,6 +30,16 @@ const char* fixture_name(Fixture f) {
 
 VariationConfig VariationConfig::nominal() { return VariationConfig{}; }
 
+VariationConfig VariationConfig::evaluation() {
+  VariationConfig v;
+  v.position_range_scale = 1.25;
+  v.n_distractors = 1;
+  // Actuation noise, as in harder(): without it successes are so short that they end
+  // inside GUARD's calibration window and the conformal band has no calibration curves.
+  v.action_noise = 0.1;
+  return v;
+}
+
 VariationConfig VariationConfig::harder() {
   VariationConfig v;
   v.position_range_scale = 1.5;

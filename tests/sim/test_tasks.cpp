@@ -54,6 +54,15 @@ TEST(Tasks, UnknownTaskIdNamesTheKnownOnes) {
 TEST(Tasks, VariationValidationAndJsonRoundTrip) {
   EXPECT_TRUE(VariationConfig::nominal().problems().empty());
   EXPECT_TRUE(VariationConfig::harder().problems().empty());
+  // The evaluation setting lies between the two: wider ranges and a distractor, no jitter.
+  const VariationConfig e = VariationConfig::evaluation();
+  EXPECT_TRUE(e.problems().empty());
+  EXPECT_TRUE(VariationConfig::from_json(e.to_json()) == e);
+  EXPECT_GT(e.position_range_scale, VariationConfig::nominal().position_range_scale);
+  EXPECT_LT(e.position_range_scale, VariationConfig::harder().position_range_scale);
+  EXPECT_EQ(e.n_distractors, 1);
+  EXPECT_EQ(e.color_jitter, 0.0);
+  EXPECT_EQ(e.action_noise, VariationConfig::harder().action_noise);
   VariationConfig bad;
   bad.n_distractors = 4;
   bad.color_jitter = -1;

@@ -35,7 +35,7 @@ struct RolloutConfig {
   std::vector<std::string> tasks;         // task ids (sim::resolve_task_list)
   int episodes_per_task = 50;
   std::uint64_t seed = 0;                 // fixes resets, sampling noise and probe noise
-  sim::VariationConfig variation = sim::VariationConfig::harder();
+  sim::VariationConfig variation = sim::VariationConfig::evaluation();
   int image_size = 64;
   ProbeConfig probe;                      // shared settings of every variant (rho/selection overridden)
   std::vector<ProbeVariant> variants = default_variants();

@@ -30,8 +30,13 @@ struct VariationConfig {
 
   // The demonstration setting (all defaults).
   static VariationConfig nominal();
-  // The harder evaluation setting: 1.5x position ranges, 2 distractors,
-  // colour jitter 0.12, light jitter 0.35, action noise 0.1, start jitter 0.04.
+  // The default evaluation setting of guard rollout / eval-policy / demo: 1.25x
+  // position ranges, 1 distractor, action noise 0.1 (start jitter as nominal).
+  // Chosen by measurement, between nominal() and harder(), so that the shipped
+  // policy fails naturally without failing almost everywhere (docs/sim.md).
+  static VariationConfig evaluation();
+  // The wide setting: 1.5x position ranges, 2 distractors, colour jitter 0.12,
+  // light jitter 0.35, action noise 0.1, start jitter 0.04.
   static VariationConfig harder();
   // Lists every out-of-range field with the accepted range; empty when valid.
   std::vector<std::string> problems() const;
