@@ -9,6 +9,7 @@
 #include <nlohmann/json.hpp>
 #include <sstream>
 #include <string>
+#include <utility>
 #include <unistd.h>
 
 #include "command.h"
@@ -53,11 +54,16 @@ std::unique_ptr<guard::rollout::SmolVlaLoopPolicy> make_policy(const Options& o)
                                                              std::move(spec.tokenizer), o.n_action_steps);
 }
 
-// The reset distribution: evaluation (default), nominal or harder, with --variation's fields on top.
+// The chosen reset setting before --variation: its name in outputs and its fields.
+std::pair<std::string, guard::sim::VariationConfig> base_setting(const Options& o) {
+  if (o.nominal) return {"nominal", guard::sim::VariationConfig::nominal()};
+  if (o.harder) return {"harder", guard::sim::VariationConfig::harder()};
+  return {"evaluation", guard::sim::VariationConfig::evaluation()};
+}
+
+// The reset distribution: the chosen setting with --variation's fields on top.
 guard::sim::VariationConfig variation_of(const Options& o) {
-  const auto base = o.nominal  ? guard::sim::VariationConfig::nominal()
-                    : o.harder ? guard::sim::VariationConfig::harder()
-                               : guard::sim::VariationConfig::evaluation();
+  const auto base = base_setting(o).second;
   if (o.variation.empty()) return base;
   const auto patch = nlohmann::json::parse(o.variation, nullptr, false);
   if (!patch.is_object())
@@ -70,9 +76,9 @@ guard::sim::VariationConfig variation_of(const Options& o) {
   return v;
 }
 
-// How the reset distribution is named in outputs: "evaluation" / "nominal" / "harder", plus the overrides.
+// How the reset distribution is named in outputs: the setting's name, plus the overrides.
 std::string variation_label(const Options& o) {
-  const std::string base = o.nominal ? "nominal" : o.harder ? "harder" : "evaluation";
+  const std::string base = base_setting(o).first;
   return o.variation.empty() ? base : base + " + " + o.variation;
 }
 
