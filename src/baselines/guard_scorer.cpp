@@ -27,17 +27,25 @@ nlohmann::json to_json(const GuardScorerConfig& c) {
           {"hidden", c.model.hidden},
           {"layers", c.model.layers},
           {"dropout", c.model.dropout},
+          {"heads", c.model.heads},
+          {"ff_dim", c.model.ff_dim},
+          {"positional", to_string(c.model.positional)},
+          {"max_len", c.model.max_len},
           {"lr", c.train.lr},
           {"weight_decay", c.train.weight_decay},
           {"batch_size", c.train.batch_size},
+          {"grad_clip", c.train.grad_clip},
           {"max_epochs", c.train.max_epochs},
           {"patience", c.train.patience},
           {"val_fraction", c.train.val_fraction},
           {"window", c.train.window.length},
           {"per_episode", c.train.window.per_episode},
+          {"short_episodes", to_string(c.train.window.short_episodes)},
+          {"no_lse", to_string(c.train.targets.no_lse)},
           {"seed", c.train.seed},
           {"alpha", c.alpha},
           {"grid_points", c.conformal.grid_points},
+          {"conformal_eps", c.conformal.eps},
           {"horizon", c.horizon},
           {"calibration_index", c.layout.calibration_index},
           {"lse_index", c.layout.lse_index}};
@@ -46,32 +54,49 @@ nlohmann::json to_json(const GuardScorerConfig& c) {
 GuardScorerConfig guard_config_from_json(const nlohmann::json& j, GuardScorerConfig c) {
   detail::JsonReader rd(j, "guard");
   std::string type = to_string(c.model.type);
+  std::string positional = to_string(c.model.positional);
+  std::string short_episodes = to_string(c.train.window.short_episodes);
+  std::string no_lse = to_string(c.train.targets.no_lse);
   rd.get("stream", c.stream);
   rd.get("type", type);
   rd.get("hidden", c.model.hidden);
   rd.get("layers", c.model.layers);
   rd.get("dropout", c.model.dropout);
+  rd.get("heads", c.model.heads);
+  rd.get("ff_dim", c.model.ff_dim);
+  rd.get("positional", positional);
+  rd.get("max_len", c.model.max_len);
   rd.get("lr", c.train.lr);
   rd.get("weight_decay", c.train.weight_decay);
   rd.get("batch_size", c.train.batch_size);
+  rd.get("grad_clip", c.train.grad_clip);
   rd.get("max_epochs", c.train.max_epochs);
   rd.get("patience", c.train.patience);
   rd.get("val_fraction", c.train.val_fraction);
   rd.get("window", c.train.window.length);
   rd.get("per_episode", c.train.window.per_episode);
+  rd.get("short_episodes", short_episodes);
+  rd.get("no_lse", no_lse);
   rd.get("seed", c.train.seed);
   rd.get("alpha", c.alpha);
   rd.get("grid_points", c.conformal.grid_points);
+  rd.get("conformal_eps", c.conformal.eps);
   rd.get("horizon", c.horizon);
   rd.get("calibration_index", c.layout.calibration_index);
   rd.get("lse_index", c.layout.lse_index);
   c.train.targets.lse_index = c.layout.lse_index;
   std::vector<std::string> extra;
-  try {
-    c.model.type = parse_classifier_type(type);
-  } catch (const std::exception& e) {
-    extra.push_back(e.what());
-  }
+  auto parse = [&extra](auto&& fn) {
+    try {
+      fn();
+    } catch (const std::exception& e) {
+      extra.push_back(e.what());
+    }
+  };
+  parse([&] { c.model.type = parse_classifier_type(type); });
+  parse([&] { c.model.positional = parse_positional_encoding(positional); });
+  parse([&] { c.train.window.short_episodes = parse_short_episode_rule(short_episodes); });
+  parse([&] { c.train.targets.no_lse = parse_no_lse_rule(no_lse); });
   for (auto& p : c.problems()) extra.push_back(p);
   rd.finish(extra);
   return c;

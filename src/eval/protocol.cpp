@@ -257,7 +257,7 @@ json run_protocol(const RolloutDataset& data, const EvalConfig& cfg) {
       run["unseen"] = metrics_json(unseen);
       if (method == "guard") {
         auto* g = dynamic_cast<baselines::GuardScorer*>(best.get());
-        guard_chosen[static_cast<std::size_t>(sp.index)] = baselines::guard_config_from_json(best->config(), {});
+        if (g) guard_chosen[static_cast<std::size_t>(sp.index)] = g->settings();
         if (g && g->detector()) {
           const auto& band = g->detector()->band();
           for (double a : cfg.alphas) {
@@ -289,7 +289,8 @@ json run_protocol(const RolloutDataset& data, const EvalConfig& cfg) {
     out["methods"][method].update(aggregate(runs));
   }
 
-  // GUARD's variants: same chosen configuration, another stream.
+  // GUARD's variants: each split's chosen configuration (its full settings, so on the default
+  // stream the refit reproduces Table 1's fit), trained again on another stream.
   const bool have_guard = std::find(methods.begin(), methods.end(), "guard") != methods.end();
   auto variant_runs = [&](const std::string& stream, const FeatureLayout& layout) {
     std::vector<json> runs;
@@ -325,7 +326,13 @@ json run_protocol(const RolloutDataset& data, const EvalConfig& cfg) {
       if (v.rfind("emb_", 0) != 0) continue;
       say(cfg, "saliency target: " + v);
       out["saliency_target"][v] = variant_runs(variant_stream(v), FeatureLayout{});
-      out["saliency_target"]["kv_top_10"] = out["methods"]["guard"];
+    }
+    // The KV-cache row is the same refit as Table 2's default row.
+    if (out.contains("saliency_target")) {
+      const std::string kv = data.default_variant.empty() ? "kv_top_10" : data.default_variant;
+      out["saliency_target"][kv] = out.contains("table2") && out["table2"].contains(kv)
+                                       ? out["table2"][kv]
+                                       : variant_runs(variant_stream(kv), FeatureLayout{});
     }
   }
   if (have_guard && cfg.leave_one_out) {

@@ -340,3 +340,74 @@ TEST(Guard, AdapterMatchesTheDetector) {
   GuardScorer w(*g->detector());
   EXPECT_EQ(w.step_scores(r), g->step_scores(r));
 }
+
+// Every setting survives the JSON round trip: the evaluation refits the chosen configuration
+// from it and a saved scorer is rebuilt from it, so a dropped field would train another model.
+TEST(Guard, ConfigJsonRoundTripKeepsEverySetting) {
+  GuardScorerConfig c;
+  c.stream = "guard/-E";
+  c.model.type = guard::ClassifierType::kTransformer;
+  c.model.hidden = 48;
+  c.model.layers = 3;
+  c.model.dropout = 0.35;
+  c.model.heads = 6;
+  c.model.ff_dim = 96;
+  c.model.positional = guard::PositionalEncoding::kLearned;
+  c.model.max_len = 40;
+  c.train.lr = 3e-4;
+  c.train.weight_decay = 0.02;
+  c.train.batch_size = 64;
+  c.train.grad_clip = 1.5;
+  c.train.max_epochs = 17;
+  c.train.patience = 3;
+  c.train.val_fraction = 0.25;
+  c.train.window.length = 12;
+  c.train.window.per_episode = 6;
+  c.train.window.short_episodes = guard::ShortEpisodeRule::kSkip;
+  c.train.targets.no_lse = guard::NoLseRule::kLastStep;
+  c.train.seed = 77;
+  c.alpha = 0.05;
+  c.conformal.grid_points = 51;
+  c.conformal.eps = 1e-4;
+  c.horizon = 33;
+  c.layout.calibration_index = 4;
+  c.layout.lse_index = 5;
+  const auto j = to_json(c);
+  const auto r = guard_config_from_json(j, {});
+  EXPECT_EQ(to_json(r), j);
+  EXPECT_EQ(r.stream, c.stream);
+  EXPECT_EQ(r.model.type, c.model.type);
+  EXPECT_EQ(r.model.hidden, 48);
+  EXPECT_EQ(r.model.layers, 3);
+  EXPECT_DOUBLE_EQ(r.model.dropout, 0.35);
+  EXPECT_EQ(r.model.heads, 6);
+  EXPECT_EQ(r.model.ff_dim, 96);
+  EXPECT_EQ(r.model.positional, guard::PositionalEncoding::kLearned);
+  EXPECT_EQ(r.model.max_len, 40);
+  EXPECT_DOUBLE_EQ(r.train.lr, 3e-4);
+  EXPECT_DOUBLE_EQ(r.train.weight_decay, 0.02);
+  EXPECT_EQ(r.train.batch_size, 64);
+  EXPECT_DOUBLE_EQ(r.train.grad_clip, 1.5);
+  EXPECT_EQ(r.train.max_epochs, 17);
+  EXPECT_EQ(r.train.patience, 3);
+  EXPECT_DOUBLE_EQ(r.train.val_fraction, 0.25);
+  EXPECT_EQ(r.train.window.length, 12);
+  EXPECT_EQ(r.train.window.per_episode, 6);
+  EXPECT_EQ(r.train.window.short_episodes, guard::ShortEpisodeRule::kSkip);
+  EXPECT_EQ(r.train.targets.no_lse, guard::NoLseRule::kLastStep);
+  EXPECT_EQ(r.train.targets.lse_index, 5);
+  EXPECT_EQ(r.train.seed, 77u);
+  EXPECT_DOUBLE_EQ(r.alpha, 0.05);
+  EXPECT_EQ(r.conformal.grid_points, 51);
+  EXPECT_DOUBLE_EQ(r.conformal.eps, 1e-4);
+  EXPECT_EQ(r.horizon, 33u);
+  EXPECT_EQ(r.layout.calibration_index, 4);
+  EXPECT_EQ(r.layout.lse_index, 5);
+  // Unknown names are refused with the field.
+  auto bad = j;
+  bad["positional"] = "rotary";
+  EXPECT_THROW(guard_config_from_json(bad, {}), std::invalid_argument);
+  bad = j;
+  bad["no_lse"] = "drop";
+  EXPECT_THROW(guard_config_from_json(bad, {}), std::invalid_argument);
+}

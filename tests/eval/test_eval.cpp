@@ -131,6 +131,16 @@ TEST(Protocol, ResultsHaveEveryMethodAndMetricAndTheReportRenders) {
       for (const auto& run : (*it)["per_split"])
         EXPECT_FALSE(run.contains("error")) << key << " " << it.key() << ": " << run.dump();
   EXPECT_TRUE(results["saliency_target"].contains("emb_top_10"));
+  // Table 2's default row refits each split's chosen configuration on the same stream, so it
+  // reproduces Table 1's GUARD fit (same settings and seed); the KV-cache row of the saliency-target
+  // table is that same refit.
+  const auto& t1 = results["methods"]["guard"]["per_split"];
+  const auto& t2 = results["table2"]["kv_top_10"]["per_split"];
+  ASSERT_EQ(t2.size(), t1.size());
+  for (std::size_t s = 0; s < t1.size(); ++s)
+    for (const char* part : {"seen", "unseen"})
+      EXPECT_NEAR(t2[s][part]["roc_auc"].get<double>(), t1[s][part]["roc_auc"].get<double>(), 1e-12) << s << " " << part;
+  EXPECT_EQ(results["saliency_target"]["kv_top_10"], results["table2"]["kv_top_10"]);
   const auto report = guard::eval::render_report(results);
   for (const char* needle : {"Table 1", "GUARD", "SAFE-LSTM", "STAC-single", "Table 2", "Leave-one-feature-out",
                              "conformal α = 0.05", "Policy success per task"})

@@ -29,8 +29,9 @@ struct GuardScorerConfig {
   // Every problem.
   std::vector<std::string> problems() const;
 };
-// JSON of the main fields (type, hidden, layers, dropout, lr, weight_decay, batch_size,
-// max_epochs, patience, window, per_episode, seed, alpha, grid_points).
+// JSON of every setting except n_features (taken from the data): the classifier's
+// architecture, the optimisation, windows and targets, the band, alpha, horizon and layout,
+// so guard_config_from_json(to_json(c), {}) trains and scores exactly as c does.
 nlohmann::json to_json(const GuardScorerConfig& c);
 // Parses over `base`; throws listing unknown keys and bad values.
 GuardScorerConfig guard_config_from_json(const nlohmann::json& j, GuardScorerConfig base);
@@ -42,6 +43,8 @@ class GuardScorer : public FailureScorer {
   explicit GuardScorer(const GuardScorerConfig& cfg);
   // Wraps an already fitted and calibrated detector.
   explicit GuardScorer(const Detector& detector, const GuardScorerConfig& cfg = {});
+  // The settings it was built with.
+  const GuardScorerConfig& settings() const { return cfg_; }
   // The assembled detector (null before calibrate()).
   const Detector* detector() const { return det_.get(); }
   // The rollout as a detect-area Episode (x = the guard stream, calib flags).
