@@ -463,6 +463,30 @@ SmolVLAConfig training_config(const std::string& name, const std::vector<Demo>& 
   return c;
 }
 
+double trim_loss_log(const std::string& path, std::int64_t steps_done) {
+  std::ifstream in(path);
+  if (!in) return 0.0;
+  std::vector<std::string> kept;
+  double seconds = 0.0;
+  for (std::string line; std::getline(in, line);) {
+    if (line.empty()) continue;
+    const json r = json::parse(line, nullptr, false);
+    if (!r.is_object() || !r.contains("step") || !r["step"].is_number_integer()) continue;  // a torn last line
+    if (r["step"].get<std::int64_t>() > steps_done) continue;
+    if (r.contains("seconds") && r["seconds"].is_number()) seconds = r["seconds"].get<double>();
+    kept.push_back(line);
+  }
+  in.close();
+  const std::string tmp = path + ".tmp";
+  {
+    std::ofstream out(tmp, std::ios::trunc);
+    for (const auto& line : kept) out << line << "\n";
+    if (!out) throw std::runtime_error(tmp + ": cannot write the trimmed loss log");
+  }
+  fs::rename(tmp, path);
+  return seconds;
+}
+
 TrainStep run_train_job(const TrainJob& job, const std::function<void(std::int64_t, std::int64_t, double)>& progress) {
   auto demos = load_demos(job.demos_path);
   if (job.state_dims < 0) throw std::invalid_argument("train job: state_dims must be >= 0 (0: all), got " + std::to_string(job.state_dims));
@@ -486,6 +510,9 @@ TrainStep run_train_job(const TrainJob& job, const std::function<void(std::int64
   if (job.resume) trainer.resume(fs::canonical(last).string());
   fs::create_directories(job.out_dir);
   const fs::path log_path = fs::path(job.out_dir) / "loss.jsonl";
+  // A resumed run continues the log: the lines a killed run wrote after its last checkpoint
+  // are dropped (those steps run again) and the clock goes on from the last kept line.
+  const double seconds_before = job.resume ? trim_loss_log(log_path.string(), trainer.steps_done()) : 0.0;
   std::ofstream log(log_path, job.resume ? std::ios::app : std::ios::trunc);
   const auto t0 = std::chrono::steady_clock::now();
   TrainStep last_step;
@@ -493,7 +520,7 @@ TrainStep run_train_job(const TrainJob& job, const std::function<void(std::int64
     last_step = trainer.step();
     if (!std::isfinite(last_step.loss))
       throw std::runtime_error("training diverged: loss is not finite at step " + std::to_string(last_step.step));
-    const double secs = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    const double secs = seconds_before + std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
     if (last_step.step % job.train.log_every == 0 || last_step.step == job.train.steps) {
       log << json({{"step", last_step.step}, {"loss", last_step.loss}, {"lr", last_step.lr},
                    {"grad_norm", last_step.grad_norm}, {"seconds", secs}}).dump() << "\n";

@@ -2,6 +2,7 @@
 // loss going down on a tiny synthetic task, determinism, exact resume, and a
 // trained checkpoint loading back through load_smolvla.
 #include <gtest/gtest.h>
+#include <nlohmann/json.hpp>
 #include <torch/torch.h>
 
 #include <cmath>
@@ -287,6 +288,52 @@ TEST(SmolvlaTrain, TrainJobWritesLogCheckpointsAndResumes) {
   auto direct = run_train_job(straight);
   EXPECT_EQ(resumed.step, 6);
   EXPECT_EQ(resumed.loss, direct.loss);
+}
+
+// A run killed after its step-2 checkpoint but after logging step 3: resuming drops the
+// repeated line, so the log has every step once, in order, with a clock that keeps running.
+TEST(SmolvlaTrain, ResumedLossLogHasEveryStepOnceAndAContinuingClock) {
+  const auto dir = tmp_dir("train_log_resume");
+  const std::string path = dir + "/demos.h5";
+  write_demo_file(path, synthetic_demos(2, 8, 5), 1);
+  TrainJob job;
+  job.demos_path = path;
+  job.out_dir = dir + "/run";
+  job.config_name = "tiny";
+  job.train = quick(3);
+  job.train.log_every = 1;
+  job.train.save_every = 2;
+  run_train_job(job);
+  // The kill: "last" still points at step 2, the log already has step 3 and a torn line.
+  const fs::path last = fs::path(job.out_dir) / "checkpoints" / "last";
+  const std::string step2 = fs::path(fs::canonical(last)).parent_path() / "000002";
+  ASSERT_TRUE(fs::exists(step2)) << step2;
+  fs::remove(last);
+  fs::create_directory_symlink("000002", last);
+  auto read_log = [&] {
+    std::vector<std::pair<std::int64_t, double>> rows;
+    std::ifstream in(job.out_dir + "/loss.jsonl");
+    for (std::string line; std::getline(in, line);) {
+      const auto r = nlohmann::json::parse(line);
+      rows.emplace_back(r["step"].get<std::int64_t>(), r["seconds"].get<double>());
+    }
+    return rows;
+  };
+  const double seconds_at_2 = read_log()[1].second;
+  { std::ofstream(job.out_dir + "/loss.jsonl", std::ios::app) << "{\"step\": 4, \"lo"; }
+  EXPECT_DOUBLE_EQ(trim_loss_log(job.out_dir + "/loss.jsonl", 2), seconds_at_2);
+  EXPECT_EQ(read_log().size(), 2u);  // the torn line and step 3 are gone
+  EXPECT_EQ(trim_loss_log(dir + "/none.jsonl", 2), 0.0);
+  job.resume = true;
+  job.train.steps = 5;
+  run_train_job(job);
+  const auto rows = read_log();
+  ASSERT_EQ(rows.size(), 5u);
+  for (std::size_t i = 0; i < rows.size(); ++i) {
+    EXPECT_EQ(rows[i].first, static_cast<std::int64_t>(i + 1));
+    if (i > 0) EXPECT_GE(rows[i].second, rows[i - 1].second) << i;
+  }
+  EXPECT_GE(rows[2].second, seconds_at_2);
 }
 
 TEST(SmolvlaTrain, KeepStateDimsKeepsTheLeadingComponents) {

@@ -135,6 +135,10 @@ struct TrainJob {
   TrainConfig train;
   bool resume = false;                // continue from out_dir/checkpoints/last
 };
+// Keeps the lines of a loss.jsonl with step <= steps_done (a resumed run repeats the later
+// ones) and returns the last kept line's "seconds" (0 when none or no file).
+double trim_loss_log(const std::string& path, std::int64_t steps_done);
+
 // Runs a job; progress(step, total, loss) is called after every step.
 TrainStep run_train_job(const TrainJob& job,
                         const std::function<void(std::int64_t, std::int64_t, double)>& progress = {});
