@@ -14,6 +14,8 @@
 #include <set>
 #include <sstream>
 #include <stdexcept>
+#include <utility>
+#include <vector>
 
 #include "guard/io/hdf5.h"
 #include "guard/io/safetensors.h"
@@ -463,20 +465,32 @@ SmolVLAConfig training_config(const std::string& name, const std::vector<Demo>& 
   return c;
 }
 
-double trim_loss_log(const std::string& path, std::int64_t steps_done) {
+namespace {
+
+// The records of a loss.jsonl (each line with its parsed object), skipping empty lines and
+// anything that is not an object with an integer "step" (a torn last line of a killed run).
+std::vector<std::pair<std::string, json>> read_loss_log(const std::string& path) {
+  std::vector<std::pair<std::string, json>> out;
   std::ifstream in(path);
-  if (!in) return 0.0;
-  std::vector<std::string> kept;
-  double seconds = 0.0;
   for (std::string line; std::getline(in, line);) {
     if (line.empty()) continue;
-    const json r = json::parse(line, nullptr, false);
-    if (!r.is_object() || !r.contains("step") || !r["step"].is_number_integer()) continue;  // a torn last line
+    json r = json::parse(line, nullptr, false);
+    if (r.is_object() && r.contains("step") && r["step"].is_number_integer()) out.emplace_back(line, std::move(r));
+  }
+  return out;
+}
+
+}  // namespace
+
+double trim_loss_log(const std::string& path, std::int64_t steps_done) {
+  if (!fs::exists(path)) return 0.0;
+  std::vector<std::string> kept;
+  double seconds = 0.0;
+  for (const auto& [line, r] : read_loss_log(path)) {
     if (r["step"].get<std::int64_t>() > steps_done) continue;
     if (r.contains("seconds") && r["seconds"].is_number()) seconds = r["seconds"].get<double>();
     kept.push_back(line);
   }
-  in.close();
   const std::string tmp = path + ".tmp";
   {
     std::ofstream out(tmp, std::ios::trunc);
@@ -536,14 +550,9 @@ TrainStep run_train_job(const TrainJob& job, const std::function<void(std::int64
     // step/loss columns from the whole log (a resumed run appends to it).
     const fs::path dat = fs::path(job.out_dir) / "loss.dat";
     {
-      std::ifstream in(log_path);
       std::ofstream out(dat);
-      for (std::string line; std::getline(in, line);) {
-        if (line.empty()) continue;
-        const json r = json::parse(line, nullptr, false);
-        if (r.is_object() && r.contains("step") && r.contains("loss"))
-          out << r["step"].get<long long>() << " " << r["loss"].get<double>() << "\n";
-      }
+      for (const auto& [line, r] : read_loss_log(log_path.string()))
+        if (r.contains("loss")) out << r["step"].get<long long>() << " " << r["loss"].get<double>() << "\n";
     }
     const fs::path png = fs::path(job.out_dir) / "loss.png";
     const std::string cmd = "gnuplot -e \"set terminal png size 800,500; set output '" + png.string() +
