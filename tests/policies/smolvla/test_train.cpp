@@ -97,6 +97,19 @@ TrainConfig quick(std::int64_t steps) {
   return t;
 }
 
+// A tiny-config job on two synthetic demos (8 steps, 5-dim state, n_cameras cameras) written to
+// dir/demos.h5, training `steps` quick steps into dir/run.
+TrainJob tiny_job(const std::string& dir, int n_cameras, std::int64_t steps) {
+  const std::string path = dir + "/demos.h5";
+  write_demo_file(path, synthetic_demos(2, 8, 5), n_cameras);
+  TrainJob job;
+  job.demos_path = path;
+  job.out_dir = dir + "/run";
+  job.config_name = "tiny";
+  job.train = quick(steps);
+  return job;
+}
+
 }  // namespace
 
 TEST(SmolvlaTrain, WarmupCosineScheduleClosedForm) {
@@ -261,13 +274,7 @@ TEST(SmolvlaTrain, ResumeContinuesExactly) {
 
 TEST(SmolvlaTrain, TrainJobWritesLogCheckpointsAndResumes) {
   const auto dir = tmp_dir("train_job");
-  const std::string path = dir + "/demos.h5";
-  write_demo_file(path, synthetic_demos(2, 8, 5), 2);
-  TrainJob job;
-  job.demos_path = path;
-  job.out_dir = dir + "/run";
-  job.config_name = "tiny";
-  job.train = quick(4);
+  TrainJob job = tiny_job(dir, 2, 4);
   job.train.log_every = 2;
   std::int64_t calls = 0;
   auto last = run_train_job(job, [&](std::int64_t, std::int64_t, double) { ++calls; });
@@ -294,13 +301,7 @@ TEST(SmolvlaTrain, TrainJobWritesLogCheckpointsAndResumes) {
 // repeated line, so the log has every step once, in order, with a clock that keeps running.
 TEST(SmolvlaTrain, ResumedLossLogHasEveryStepOnceAndAContinuingClock) {
   const auto dir = tmp_dir("train_log_resume");
-  const std::string path = dir + "/demos.h5";
-  write_demo_file(path, synthetic_demos(2, 8, 5), 1);
-  TrainJob job;
-  job.demos_path = path;
-  job.out_dir = dir + "/run";
-  job.config_name = "tiny";
-  job.train = quick(3);
+  TrainJob job = tiny_job(dir, 1, 3);
   job.train.log_every = 1;
   job.train.save_every = 2;
   run_train_job(job);
@@ -385,14 +386,8 @@ TEST(SmolvlaTrain, VisionOverridesResizeTheTower) {
 
 TEST(SmolvlaTrain, TrainJobWithFewerStateDimsSavesThemAndResumes) {
   const auto dir = tmp_dir("train_job_state");
-  const std::string path = dir + "/demos.h5";
-  write_demo_file(path, synthetic_demos(2, 8, 5), 1);  // the agentview camera only
-  TrainJob job;
-  job.demos_path = path;
-  job.out_dir = dir + "/run";
-  job.config_name = "tiny";
+  TrainJob job = tiny_job(dir, 1, 2);  // the agentview camera only
   job.state_dims = 3;
-  job.train = quick(2);
   run_train_job(job);
   auto loaded = load_smolvla(job.out_dir + "/checkpoints/last/pretrained_model");
   EXPECT_EQ(loaded->config().state_dim, 3);
