@@ -39,6 +39,7 @@ struct Options {
   std::string variation;  // JSON object of VariationConfig fields overriding the chosen setting
   int calib_start = guard::rollout::kTabletopCalibStart, calib_end = guard::rollout::kTabletopCalibEnd;
   int n_action_steps = 0;
+  double horizon_scale = 1.0;  // eval-policy only
   int saliency_steps = 0;
   int threads = 1;
   int jobs = 1;
@@ -89,6 +90,7 @@ guard::rollout::RolloutConfig make_config(const Options& o) {
   c.episodes_per_task = o.episodes;
   c.seed = o.seed;
   c.variation = variation_of(o);
+  c.horizon_scale = o.horizon_scale;
   c.n_samples = o.samples;
   c.record_frames = o.frames;
   c.probe.calib_start = o.calib_start;
@@ -221,6 +223,7 @@ void run_eval_policy(const Options& o, const std::string& out_dir) {
   j["seed"] = o.seed;
   j["variation"] = variation_label(o);
   j["n_action_steps"] = policy->n_action_steps();
+  j["horizon_scale"] = o.horizon_scale;
   j["shard"] = o.shard;
   if (o.json) {
     std::printf("%s\n", j.dump(2).c_str());
@@ -287,6 +290,10 @@ void setup(CLI::App& root) {
   ev->add_option("--shard", eo->shard, "i/n: run the episodes with index % n == i");
   ev->add_option("--out", *eval_out, "Folder for success.json and success.md");
   ev->add_flag("--json", eo->json, "Print JSON instead of the table");
+  ev->add_option("--horizon-scale", eo->horizon_scale,
+                 "Episode step limit as a multiple of each task's own (1: the benchmark's); does the policy succeed "
+                 "given more time?")
+      ->check(CLI::Range(0.05, 20.0));
   auto ol = std::make_shared<OpenLoopOptions>();
   ev->add_option("--demos", ol->demos,
                  "Open-loop check instead: the policy's chunks against the expert's actions on these demonstrations")

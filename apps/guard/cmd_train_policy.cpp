@@ -68,6 +68,9 @@ void setup(CLI::App& root) {
   cmd->add_option("--tasks-per-batch", o->job.train.tasks_per_batch,
                   "Tasks mixed in each batch (one forward per task; 1: every batch from one task)")
       ->check(CLI::PositiveNumber);
+  cmd->add_option("--flow-samples", o->job.train.flow_samples,
+                  "Flow-matching (time, noise) draws per sample, sharing the sample's prefix cache (1: one)")
+      ->check(CLI::PositiveNumber);
   cmd->add_option("--seed", o->job.train.seed, "Seed of the weights, batches, noise and augmentation");
   cmd->add_option("--log-every", o->job.train.log_every, "Steps between loss.jsonl lines")->check(CLI::PositiveNumber);
   cmd->add_option("--save-every", o->job.train.save_every, "Steps between checkpoints (0: only at the end)");

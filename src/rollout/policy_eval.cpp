@@ -30,16 +30,27 @@ PlainEpisode run_plain_episode(LoopPolicy& policy, const RolloutConfig& cfg, int
   PlainEpisode e;
   e.global_index = global_index;
   sim::Observation obs = env.reset(seed);
+  const auto& task = env.task();
+  e.subgoals_ever.assign(static_cast<std::size_t>(task.n_subgoals), false);
+  auto track = [&] {
+    const auto now = task.subgoals(env.world_state());
+    for (std::size_t k = 0; k < now.size() && k < e.subgoals_ever.size(); ++k)
+      if (now[k]) e.subgoals_ever[k] = true;
+    return now;
+  };
   while (!env.done()) {
     const auto noise = chunk_noise(seed, e.n_chunks, H, A);  // as run_episode() draws it
     const EncodedObservation enc = policy.encode(obs);
     const auto chunk = sample_flow(policy.head(), enc.cache, noise, K);
     const auto actions = policy.to_env_actions(chunk, static_cast<int>(H));
     for (const auto& a : actions) e.executed_chunk.insert(e.executed_chunk.end(), a.begin(), a.end());
-    for (int i = 0; i < std::min<int>(n_exec, static_cast<int>(actions.size())) && !env.done(); ++i)
+    for (int i = 0; i < std::min<int>(n_exec, static_cast<int>(actions.size())) && !env.done(); ++i) {
       obs = env.step(actions[static_cast<std::size_t>(i)]);
+      if (task.n_subgoals > 1) track();
+    }
     ++e.n_chunks;
   }
+  e.subgoals_end = track();
   e.length = env.steps();
   e.success = env.success();
   return e;
@@ -50,7 +61,14 @@ PolicyEvalResult evaluate_policy(LoopPolicy& policy, const RolloutConfig& cfg,
   cfg.validate();
   const auto t0 = std::chrono::steady_clock::now();
   PolicyEvalResult res;
-  for (const auto& t : cfg.tasks) res.tasks.push_back({t, 0, 0, 0.0});
+  for (const auto& t : cfg.tasks) {
+    TaskSuccess ts;
+    ts.task = t;
+    const auto n = static_cast<std::size_t>(sim::find_task(t).n_subgoals);
+    ts.subgoal_end.assign(n, 0);
+    ts.subgoal_ever.assign(n, 0);
+    res.tasks.push_back(ts);
+  }
   std::vector<int> mine;
   for (int i = 0; i < cfg.total_episodes(); ++i)
     if (i % cfg.shard_count == cfg.shard_index) mine.push_back(i);
@@ -69,6 +87,10 @@ PolicyEvalResult evaluate_policy(LoopPolicy& policy, const RolloutConfig& cfg,
         ++ts.episodes;
         ts.mean_length = length_sum[slot] / ts.episodes;
         ts.successes += e.success;
+        for (std::size_t k = 0; k < ts.subgoal_end.size() && k < e.subgoals_end.size(); ++k) {
+          ts.subgoal_end[k] += e.subgoals_end[k];
+          ts.subgoal_ever[k] += e.subgoals_ever[k];
+        }
         ++res.episodes;
         res.successes += e.success;
         if (on_episode) on_episode(res.episodes, total, res.successes);
@@ -85,7 +107,9 @@ std::string PolicyEvalResult::to_json() const {
                           {"episodes", t.episodes},
                           {"successes", t.successes},
                           {"success_rate", t.rate()},
-                          {"mean_length", t.mean_length}});
+                          {"mean_length", t.mean_length},
+                          {"subgoals_end", t.subgoal_end},
+                          {"subgoals_ever", t.subgoal_ever}});
   j["overall"] = {{"episodes", episodes}, {"successes", successes}, {"success_rate", rate()}};
   j["wall_s"] = wall_s;
   return j.dump(2);
@@ -93,14 +117,20 @@ std::string PolicyEvalResult::to_json() const {
 
 std::string PolicyEvalResult::to_markdown() const {
   std::ostringstream os;
-  os << "| task | successes | success rate | mean length (steps) |\n|---|---|---|---|\n";
+  os << "| task | successes | success rate | mean length (steps) | sub-goals met at the end (at some step) |\n"
+        "|---|---|---|---|---|\n";
   char buf[256];
   for (const auto& t : tasks) {
-    std::snprintf(buf, sizeof buf, "| `%s` | %d/%d | %.0f %% | %.0f |\n", t.task.c_str(), t.successes, t.episodes,
-                  100.0 * t.rate(), t.mean_length);
+    std::string goals;
+    if (t.subgoal_end.size() > 1)
+      for (std::size_t k = 0; k < t.subgoal_end.size(); ++k)
+        goals += (k ? ", " : "") + std::to_string(k + 1) + ": " + std::to_string(t.subgoal_end[k]) + " (" +
+                 std::to_string(t.subgoal_ever[k]) + ")";
+    std::snprintf(buf, sizeof buf, "| `%s` | %d/%d | %.0f %% | %.0f | %s |\n", t.task.c_str(), t.successes, t.episodes,
+                  100.0 * t.rate(), t.mean_length, goals.c_str());
     os << buf;
   }
-  std::snprintf(buf, sizeof buf, "| **all** | %d/%d | %.0f %% | |\n", successes, episodes, 100.0 * rate());
+  std::snprintf(buf, sizeof buf, "| **all** | %d/%d | %.0f %% | | |\n", successes, episodes, 100.0 * rate());
   os << buf;
   return os.str();
 }

@@ -1,6 +1,7 @@
 #include "guard/core/problems.h"
 #include "guard/rollout/rollout_config.h"
 
+#include <cmath>
 #include <set>
 #include <sstream>
 #include <stdexcept>
@@ -32,6 +33,8 @@ std::vector<std::string> RolloutConfig::problems() const {
     }
   }
   if (episodes_per_task < 1) add("episodes_per_task = " + std::to_string(episodes_per_task) + ", expected >= 1");
+  if (!(horizon_scale > 0) || !std::isfinite(horizon_scale))
+    add("horizon_scale = " + std::to_string(horizon_scale) + ", expected a finite value > 0");
   if (n_samples < 0) add("n_samples = " + std::to_string(n_samples) + ", expected >= 0");
   if (shard_count < 1 || shard_index < 0 || shard_index >= shard_count) {
     std::ostringstream os;

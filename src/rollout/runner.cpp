@@ -94,6 +94,8 @@ sim::EnvConfig episode_env_config(const RolloutConfig& cfg, int global_index) {
   ec.task_id = cfg.tasks.at(static_cast<std::size_t>(global_index / cfg.episodes_per_task));
   ec.image_size = cfg.image_size;
   ec.variation = cfg.variation;
+  if (cfg.horizon_scale != 1.0)
+    ec.max_steps = std::max(1, static_cast<int>(std::lround(sim::find_task(ec.task_id).max_steps * cfg.horizon_scale)));
   return ec;
 }
 

@@ -170,6 +170,45 @@ TEST_F(RolloutTest, PlainEvaluationExecutesTheMonitoredChunks) {
   EXPECT_EQ(res.tasks[0].episodes, 2);
   EXPECT_NEAR(res.tasks[1].mean_length, 0.5 * (eps[2].length + eps[3].length), 1e-9);
   EXPECT_NE(res.to_markdown().find("| **all** | " + std::to_string(successes) + "/4 |"), std::string::npos);
+  // One sub-goal per task here: its end-of-episode count is the success count.
+  for (std::size_t k = 0; k < res.tasks.size(); ++k) {
+    ASSERT_EQ(res.tasks[k].subgoal_end.size(), 1u);
+    EXPECT_EQ(res.tasks[k].subgoal_end[0], res.tasks[k].successes);
+    EXPECT_GE(res.tasks[k].subgoal_ever[0], res.tasks[k].subgoal_end[0]);
+  }
+}
+
+// Sub-goals of a two-step task are tracked per episode (success = both met at the end,
+// "ever" never below "end"), and --horizon-scale sets each task's step limit to
+// round(limit x scale): episodes that do not succeed last exactly that long.
+TEST_F(RolloutTest, SubgoalsAndHorizonScale) {
+  auto cfg = tiny_config();
+  cfg.tasks = {"drawer_put_cube", "press_button"};
+  cfg.horizon_scale = 0.1;
+  const int limits[] = {static_cast<int>(std::lround(0.1 * guard::sim::find_task("drawer_put_cube").max_steps)),
+                        static_cast<int>(std::lround(0.1 * guard::sim::find_task("press_button").max_steps))};
+  EXPECT_EQ(limits[0], 30);
+  EXPECT_EQ(limits[1], 10);
+  for (int i = 0; i < cfg.total_episodes(); ++i) {
+    const auto e = guard::rollout::run_plain_episode(*policy_, cfg, i);
+    const int task = i / cfg.episodes_per_task;
+    ASSERT_EQ(e.subgoals_end.size(), task == 0 ? 2u : 1u);
+    ASSERT_EQ(e.subgoals_ever.size(), e.subgoals_end.size());
+    bool all = true;
+    for (std::size_t k = 0; k < e.subgoals_end.size(); ++k) {
+      all = all && e.subgoals_end[k];
+      if (e.subgoals_end[k]) EXPECT_TRUE(e.subgoals_ever[k]);
+    }
+    EXPECT_EQ(all, e.success);
+    if (!e.success) EXPECT_EQ(e.length, limits[task]) << "episode " << i;
+    else EXPECT_LE(e.length, limits[task]);
+  }
+  const auto res = guard::rollout::evaluate_policy(*policy_, cfg);
+  EXPECT_EQ(res.tasks[0].subgoal_end.size(), 2u);
+  EXPECT_NE(res.to_markdown().find("| 1: "), std::string::npos);  // the two-step task's sub-goal column
+  EXPECT_NE(res.to_json().find("subgoals_ever"), std::string::npos);
+  cfg.horizon_scale = 0;
+  EXPECT_FALSE(cfg.problems().empty());
 }
 
 // Replaying the executed actions reproduces the recorded frames bit for bit.

@@ -20,6 +20,10 @@ struct PlainEpisode {
   bool success = false;
   int length = 0;    // control steps
   int n_chunks = 0;  // policy calls
+  // One flag per sub-goal of the task (TaskSpec::subgoals): met in the final
+  // state, and met after some control step (a sub-goal can be undone later,
+  // e.g. a cube knocked off its plate).
+  std::vector<bool> subgoals_end, subgoals_ever;
   std::vector<float> executed_chunk;  // (n_chunks, H, 4) full chunks, as EpisodeRecord::executed_chunk
 };
 
@@ -31,6 +35,9 @@ struct TaskSuccess {
   std::string task;
   int episodes = 0, successes = 0;
   double mean_length = 0;  // control steps, over all episodes
+  // Per sub-goal: episodes that end with it met, and episodes that met it at some
+  // step (partial progress of the two-step tasks; for one-goal tasks [0] = successes).
+  std::vector<int> subgoal_end, subgoal_ever;
   double rate() const { return episodes ? static_cast<double>(successes) / episodes : 0.0; }
 };
 
@@ -39,10 +46,12 @@ struct PolicyEvalResult {
   int episodes = 0, successes = 0;
   double wall_s = 0;
   double rate() const { return episodes ? static_cast<double>(successes) / episodes : 0.0; }
-  // {"tasks": [{"task", "episodes", "successes", "success_rate", "mean_length"}],
+  // {"tasks": [{"task", "episodes", "successes", "success_rate", "mean_length",
+  //   "subgoals_end", "subgoals_ever"}],
   //  "overall": {"episodes", "successes", "success_rate"}, "wall_s"}
   std::string to_json() const;
-  // A markdown table: task | success | rate | mean length, then the overall row.
+  // A markdown table: task | success | rate | mean length | sub-goals met at the
+  // end (ever), the last for tasks with more than one sub-goal; then the overall row.
   std::string to_markdown() const;
 };
 

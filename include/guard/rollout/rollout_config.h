@@ -37,6 +37,10 @@ struct RolloutConfig {
   std::uint64_t seed = 0;                 // fixes resets, sampling noise and probe noise
   sim::VariationConfig variation = sim::VariationConfig::evaluation();
   int image_size = 64;
+  // Episode length limit as a multiple of each task's own (TaskSpec::max_steps);
+  // 1 = the benchmark's limits. Only eval-policy exposes it (a rollout file
+  // does not record it).
+  double horizon_scale = 1.0;
   ProbeConfig probe;                      // shared settings of every variant (rho/selection overridden)
   std::vector<ProbeVariant> variants = default_variants();
   int n_samples = 16;                     // B extra chunks per step for FIPER/STAC (0 = none)

@@ -139,6 +139,7 @@ std::vector<std::string> TrainConfig::problems() const {
   if (shift_pixels < 0) out.push_back("train config: shift_pixels must be >= 0");
   if (!(state_noise >= 0) || !std::isfinite(state_noise))
     out.push_back("train config: state_noise must be a finite value >= 0, got " + std::to_string(state_noise));
+  if (flow_samples < 1) out.push_back("train config: flow_samples must be >= 1, got " + std::to_string(flow_samples));
   if (tasks_per_batch < 1) out.push_back("train config: tasks_per_batch must be >= 1, got " + std::to_string(tasks_per_batch));
   if (log_every <= 0) out.push_back("train config: log_every must be > 0");
   if (save_every < 0) out.push_back("train config: save_every must be >= 0");
@@ -178,6 +179,30 @@ struct Batch {
 };
 
 }  // namespace
+
+FlowError flow_matching_error(SmolVLA& policy, const PrefixInputs& inputs, const torch::Tensor& actions_in,
+                              const torch::Tensor& valid_in, std::int64_t M, at::Generator& gen) {
+  if (M < 1) throw std::invalid_argument("flow_matching_error: flow_samples must be >= 1, got " + std::to_string(M));
+  const auto& c = policy.config();
+  auto actions = M > 1 ? actions_in.repeat({M, 1, 1}) : actions_in;
+  auto valid = M > 1 ? valid_in.repeat({M, 1, 1}) : valid_in;
+  const auto n = actions.size(0);
+  auto noise = torch::randn(actions.sizes(), gen, torch::kFloat);
+  // Beta(1.5, 1) by inversion: CDF x^1.5 -> u^(1/1.5).
+  auto u = torch::rand({n}, gen, torch::kFloat);
+  auto t = torch::pow(u, 1.0 / 1.5) * 0.999 + 0.001;
+  auto tt = t.view({n, 1, 1});
+  auto x_t = tt * noise + (1 - tt) * actions;
+  auto target = noise - actions;
+  auto cache = policy.encode(inputs).cache;
+  if (M > 1)
+    for (std::size_t l = 0; l < cache.keys.size(); ++l) {
+      cache.keys[l] = cache.keys[l].repeat({M, 1, 1, 1});
+      cache.values[l] = cache.values[l].repeat({M, 1, 1, 1});
+    }
+  auto v = policy.expert().velocity(x_t, t, cache, nullptr);
+  return {((v - target).narrow(2, 0, c.action_dim).pow(2) * valid).sum(), valid.sum()};
+}
 
 struct Trainer::Impl {
   SmolVLA* policy;
@@ -260,22 +285,10 @@ struct Trainer::Impl {
   // Mean squared flow-matching error over every valid (sample, step, dim) of the
   // step's batch, whatever its grouping.
   torch::Tensor loss_for(std::int64_t s) {
-    const auto& c = policy->config();
     auto gen = at::detail::createCPUGenerator(mix(cfg.seed ^ 0xf10f, static_cast<std::uint64_t>(s)));
     torch::Tensor err_sum, valid_sum;
     for (auto& b : batch_for(s)) {
-      const auto n = b.actions.size(0);
-      auto noise = torch::randn(b.actions.sizes(), gen, torch::kFloat);
-      // Beta(1.5, 1) by inversion: CDF x^1.5 -> u^(1/1.5).
-      auto u = torch::rand({n}, gen, torch::kFloat);
-      auto t = torch::pow(u, 1.0 / 1.5) * 0.999 + 0.001;
-      auto tt = t.view({n, 1, 1});
-      auto x_t = tt * noise + (1 - tt) * b.actions;
-      auto target = noise - b.actions;
-      auto cache = policy->encode(b.inputs).cache;
-      auto v = policy->expert().velocity(x_t, t, cache, nullptr);
-      auto e = ((v - target).narrow(2, 0, c.action_dim).pow(2) * b.valid).sum();
-      auto w = b.valid.sum();
+      auto [e, w] = flow_matching_error(*policy, b.inputs, b.actions, b.valid, cfg.flow_samples, gen);
       err_sum = err_sum.defined() ? err_sum + e : e;
       valid_sum = valid_sum.defined() ? valid_sum + w : w;
     }

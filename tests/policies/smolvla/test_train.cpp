@@ -225,6 +225,78 @@ TEST(SmolvlaTrain, TasksPerBatchMixesInstructionsAndStillLearns) {
   EXPECT_EQ(bad.problems().size(), 1u);
 }
 
+// Second code path: M flow samples sharing one encoded prefix give the same error, and the
+// same parameter gradients, as encoding the batch tiled M times (every copy its own prefix
+// forward) with the same noise and times; the trainer with flow_samples = 1 is unchanged.
+TEST(SmolvlaTrain, FlowSamplesShareThePrefixLikeATiledBatch) {
+  TrainSetup a(6);
+  const auto& c = a.policy->config();
+  const std::int64_t B = 3, M = 4, H = c.expert.chunk_size, S = c.prefix.vision.image_size;
+  auto g = at::detail::createCPUGenerator(21);
+  PrefixInputs in;
+  in.images = torch::rand({B, c.prefix.n_cameras, 3, S, S}, g) * 2 - 1;
+  const auto tok = a.tok.encode_task("lift the cube", c.tokenizer_max_length);
+  const auto L = static_cast<std::int64_t>(tok.ids.size());
+  in.tokens = torch::tensor(tok.ids, torch::kLong).view({1, L}).expand({B, L}).contiguous();
+  std::vector<std::uint8_t> mk(tok.mask.begin(), tok.mask.end());
+  in.token_mask = torch::from_blob(mk.data(), {1, L}, torch::kUInt8).to(torch::kBool).expand({B, L}).contiguous();
+  in.state = torch::randn({B, c.prefix.max_state_dim}, g);
+  auto actions = torch::randn({B, H, c.expert.max_action_dim}, g);
+  auto valid = torch::ones({B, H, c.action_dim});
+  valid[2].narrow(0, H - 3, 3).zero_();  // a chunk cut short by the demo's end
+
+  a.policy->set_trainable(true);
+  auto grads = [&] {
+    std::vector<torch::Tensor> out;
+    for (auto& [name, p] : a.policy->named_parameters()) {
+      out.push_back(p.grad().defined() ? p.grad().clone() : torch::zeros_like(p));
+      if (p.grad().defined()) p.mutable_grad().zero_();
+    }
+    return out;
+  };
+  auto g1 = at::detail::createCPUGenerator(77);
+  auto shared = flow_matching_error(*a.policy, in, actions, valid, M, g1);
+  (shared.err_sum / shared.valid_sum).backward();
+  const auto grad_shared = grads();
+
+  PrefixInputs tiled = in;
+  tiled.images = in.images.repeat({M, 1, 1, 1, 1});
+  tiled.tokens = in.tokens.repeat({M, 1});
+  tiled.token_mask = in.token_mask.repeat({M, 1});
+  tiled.state = in.state.repeat({M, 1});
+  auto g2 = at::detail::createCPUGenerator(77);
+  auto sep = flow_matching_error(*a.policy, tiled, actions.repeat({M, 1, 1}), valid.repeat({M, 1, 1}), 1, g2);
+  (sep.err_sum / sep.valid_sum).backward();
+  const auto grad_sep = grads();
+
+  EXPECT_EQ(shared.valid_sum.item<double>(), static_cast<double>(M * (B * H - 3) * c.action_dim));
+  EXPECT_EQ(sep.valid_sum.item<double>(), shared.valid_sum.item<double>());
+  const double e = shared.err_sum.item<double>();
+  EXPECT_GT(e, 0);
+  EXPECT_NEAR(sep.err_sum.item<double>(), e, 1e-5 * e);
+  ASSERT_EQ(grad_shared.size(), grad_sep.size());
+  double diff = 0, norm = 0;
+  for (std::size_t i = 0; i < grad_shared.size(); ++i) {
+    diff += (grad_shared[i] - grad_sep[i]).pow(2).sum().item<double>();
+    norm += grad_sep[i].pow(2).sum().item<double>();
+  }
+  EXPECT_GT(norm, 0);
+  EXPECT_LT(std::sqrt(diff), 1e-4 * std::sqrt(norm));
+  // One draw per sample is the trainer's default, and more draws change the step's loss.
+  TrainSetup b(6);
+  auto one = quick(1), four = quick(1);
+  four.flow_samples = 4;
+  EXPECT_EQ(one.flow_samples, 1);
+  const double l1 = Trainer(*b.policy, b.tok, b.demos, one).loss_of_step(3);
+  const double l4 = Trainer(*b.policy, b.tok, b.demos, four).loss_of_step(3);
+  EXPECT_TRUE(std::isfinite(l4));
+  EXPECT_NE(l1, l4);
+  four.flow_samples = 0;
+  EXPECT_EQ(four.problems().size(), 1u);
+  auto g3 = at::detail::createCPUGenerator(1);
+  EXPECT_THROW(flow_matching_error(*a.policy, in, actions, valid, 0, g3), std::invalid_argument);
+}
+
 TEST(SmolvlaTrain, StateNoisePerturbsOnlyTheState) {
   // Same policy, same step: the batch's frames, actions, flow noise and times are drawn as
   // without state noise (a vanishing std gives the noise-free loss), a real std changes the

@@ -6,7 +6,8 @@
 //
 // Loss (LeRobot/openpi): t ~ Beta(1.5, 1) * 0.999 + 0.001, x_t = t noise +
 // (1 - t) a, target u = noise - a, mean squared error over the real action
-// dimensions of the non-padded chunk steps. A batch is drawn as tasks_per_batch
+// dimensions of the non-padded chunk steps, over flow_samples (t, noise) draws
+// per sample sharing the sample's prefix cache. A batch is drawn as tasks_per_batch
 // groups of one instruction each (one forward per group, so each forward's
 // language padding mask and cache labels are shared); the loss is the mean over
 // the whole batch.
@@ -18,6 +19,8 @@
 //   DIR/checkpoints/<step>/training_state/       optimizer_state.safetensors, training_step.json
 //   DIR/checkpoints/last                         symlink to the newest step folder
 #pragma once
+
+#include <ATen/core/Generator.h>
 
 #include <cstdint>
 #include <functional>
@@ -75,6 +78,11 @@ struct TrainConfig {
   // (the prefix shares one language mask per forward), so a step's gradient mixes
   // tasks. 1 = every batch from one task.
   std::int64_t tasks_per_batch = 1;
+  // Flow-matching (time, noise) draws per sample: the prefix (vision tower and VLM
+  // layers, most of a step's work) is encoded once per sample and the action expert
+  // run on M noised copies of its chunk against that one cache, so a step sees
+  // batch_size x M flow targets for about the price of batch_size (1 = one draw).
+  std::int64_t flow_samples = 1;
   std::uint64_t seed = 0;             // batches, noise, times, augmentation
   std::int64_t log_every = 10;        // loss.jsonl cadence
   std::int64_t save_every = 0;        // checkpoint cadence (0: only at the end)
@@ -84,6 +92,20 @@ struct TrainConfig {
   // The learning rate at optimisation step `step` (0-based).
   double lr_at(std::int64_t step) const;
 };
+
+// The flow-matching error of one batch (the trainer's loss is err_sum / valid_sum
+// over a step's groups): `actions` (B, H, max_action_dim) normalised and `valid`
+// (B, H, action_dim) 1 where a step exists. The prefix is encoded once; its cache
+// serves flow_samples tiled copies of the batch (copy m of sample i at row m B + i),
+// with noise (M B, H, A) and then u (M B) drawn from gen, t = u^(1/1.5) * 0.999 +
+// 0.001 (Beta(1.5, 1)), x_t = t noise + (1 - t) a, target noise - a. Returns the
+// summed squared error over the real action dims of valid steps and the number of
+// such entries.
+struct FlowError {
+  at::Tensor err_sum, valid_sum;
+};
+FlowError flow_matching_error(SmolVLA& policy, const PrefixInputs& inputs, const at::Tensor& actions,
+                              const at::Tensor& valid, std::int64_t flow_samples, at::Generator& gen);
 
 // One optimisation step's record.
 struct TrainStep {
