@@ -288,6 +288,9 @@ EpisodeFrames replay_frames(const EpisodeRecord& r, const sim::VariationConfig& 
 CollectionSummary collect_rollouts(LoopPolicy& policy, const RolloutConfig& cfg, const std::string& out_path,
                                    bool resume, const std::function<void(const Progress&)>& on_progress, int jobs) {
   cfg.validate();
+  if (cfg.horizon_scale != 1.0)  // the file does not record it; replay and the evaluation assume the task limits
+    throw std::invalid_argument("rollout config: horizon_scale = " + std::to_string(cfg.horizon_scale) +
+                                ", expected 1 for a rollout file (only eval-policy runs other step limits)");
   const auto t_start = Clock::now();
   CollectionSummary sum;
   std::set<int> have;

@@ -207,6 +207,8 @@ TEST_F(RolloutTest, SubgoalsAndHorizonScale) {
   EXPECT_EQ(res.tasks[0].subgoal_end.size(), 2u);
   EXPECT_NE(res.to_markdown().find("| 1: "), std::string::npos);  // the two-step task's sub-goal column
   EXPECT_NE(res.to_json().find("subgoals_ever"), std::string::npos);
+  EXPECT_THROW(guard::rollout::collect_rollouts(*policy_, cfg, tmp_path("scaled.h5"), false), std::invalid_argument);
+  EXPECT_FALSE(fs::exists(tmp_path("scaled.h5")));
   cfg.horizon_scale = 0;
   EXPECT_FALSE(cfg.problems().empty());
 }
