@@ -52,6 +52,11 @@ void setup(CLI::App& root) {
   cmd->add_option("--pixel-shuffle", o->job.vision.scale_factor,
                   "Pixel-shuffle factor (0: the config's; 1: one image token per patch)")
       ->check(CLI::NonNegativeNumber);
+  cmd->add_option("--text-width", o->job.text.width,
+                  "VLM text width, a multiple of 64 (0: the config's); the expert follows at 0.75x with the same heads")
+      ->check(CLI::NonNegativeNumber);
+  cmd->add_option("--text-layers", o->job.text.n_layers, "VLM text layers = expert layers (0: the config's)")
+      ->check(CLI::NonNegativeNumber);
   cmd->add_option("--state-dims", o->job.state_dims,
                   "First components of obs/robot_state the policy sees (0: all; 4 = tcp position + gripper opening, "
                   "without the velocities)")

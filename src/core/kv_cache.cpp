@@ -142,6 +142,16 @@ KVCache KVCache::repeat_batch(std::int64_t n) const {
   return map_cache(*this, [n](const at::Tensor& t) { return t.expand({n, -1, -1, -1}).contiguous(); });
 }
 
+KVCache KVCache::tile_batch(std::int64_t n) const {
+  if (n < 1) {
+    std::ostringstream os;
+    os << "kv cache: tile_batch needs n >= 1, got " << n;
+    throw std::invalid_argument(os.str());
+  }
+  if (n == 1) return *this;
+  return map_cache(*this, [n](const at::Tensor& t) { return t.repeat({n, 1, 1, 1}); });
+}
+
 KVCache KVCache::select_batch(std::int64_t b) const {
   return map_cache(*this, [b](const at::Tensor& t) { return t.narrow(0, b, 1); });
 }

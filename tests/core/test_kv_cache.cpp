@@ -102,3 +102,20 @@ TEST(KVCache, CopiesAreIndependentAndLeavesRequireGrad) {
   EXPECT_TRUE(torch::equal(r.select_batch(2).values[0], c.values[0]));
   EXPECT_THROW(r.repeat_batch(2), std::invalid_argument);
 }
+
+TEST(KVCache, TileBatchStacksWholeBatchCopiesAndPassesGradients) {
+  auto c = guard::testing::random_cache({}, 3).detached_leaves();  // batch 1, leaves
+  ASSERT_EQ(c.batch(), 1);
+  auto two = c.repeat_batch(2);
+  two.keys[0] = two.keys[0] + torch::arange(2).view({2, 1, 1, 1});  // tell the two samples apart
+  const auto t = two.tile_batch(3);
+  ASSERT_EQ(t.batch(), 6);
+  EXPECT_EQ(t.kinds, c.kinds);
+  for (std::int64_t m = 0; m < 3; ++m)
+    for (std::int64_t b = 0; b < 2; ++b) EXPECT_TRUE(torch::equal(t.keys[0][m * 2 + b], two.keys[0][b]));
+  EXPECT_EQ(c.tile_batch(1).keys[0].data_ptr(), c.keys[0].data_ptr());  // n = 1 shares the tensors
+  // each of the 2 x 3 rows sends its gradient to the one original row
+  t.values[1].sum().backward();
+  EXPECT_TRUE(torch::allclose(c.values[1].grad(), torch::full_like(c.values[1], 6.0)));
+  EXPECT_THROW(c.tile_batch(0), std::invalid_argument);
+}

@@ -53,6 +53,8 @@ struct KVCache {
   KVCache detached_leaves() const;
   // Copy with the batch dimension repeated n times (requires batch() == 1).
   KVCache repeat_batch(std::int64_t n) const;
+  // The whole batch tiled n times: row m * batch() + b holds sample b (any batch; keeps autograd).
+  KVCache tile_batch(std::int64_t n) const;
   // Batch element b of every layer, as a cache of batch 1.
   KVCache select_batch(std::int64_t b) const;
 };

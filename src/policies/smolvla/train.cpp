@@ -194,12 +194,7 @@ FlowError flow_matching_error(SmolVLA& policy, const PrefixInputs& inputs, const
   auto tt = t.view({n, 1, 1});
   auto x_t = tt * noise + (1 - tt) * actions;
   auto target = noise - actions;
-  auto cache = policy.encode(inputs).cache;
-  if (M > 1)
-    for (std::size_t l = 0; l < cache.keys.size(); ++l) {
-      cache.keys[l] = cache.keys[l].repeat({M, 1, 1, 1});
-      cache.values[l] = cache.values[l].repeat({M, 1, 1, 1});
-    }
+  const auto cache = policy.encode(inputs).cache.tile_batch(M);
   auto v = policy.expert().velocity(x_t, t, cache, nullptr);
   return {((v - target).narrow(2, 0, c.action_dim).pow(2) * valid).sum(), valid.sum()};
 }
@@ -424,7 +419,7 @@ void Trainer::resume(const std::string& step_dir) {
 // ---- job ----
 
 SmolVLAConfig training_config(const std::string& name, const std::vector<Demo>& demos, std::int64_t vocab_size,
-                              const VisionSize& vision) {
+                              const VisionSize& vision, const TextSize& text) {
   if (demos.empty()) throw std::invalid_argument("training_config: no demonstrations");
   const Demo& d = demos[0];
   SmolVLAConfig c;
@@ -463,6 +458,29 @@ SmolVLAConfig training_config(const std::string& name, const std::vector<Demo>& 
       throw std::invalid_argument("training_config: vision scale factor " + std::to_string(vision.scale_factor) +
                                   " does not divide the " + std::to_string(side) + " patches per side");
     v.scale_factor = vision.scale_factor;
+  }
+  if (text.width < 0 || text.n_layers < 0)
+    throw std::invalid_argument("training_config: text width and layers must be >= 0 (0: the config's)");
+  if (text.width > 0) {
+    if (text.width % 64 != 0)
+      throw std::invalid_argument("training_config: text width " + std::to_string(text.width) +
+                                  " is not a multiple of 64 (one query head per 32 channels, half as many KV heads)");
+    auto& t = c.prefix.text;
+    auto& e = c.expert;
+    t.width = text.width;
+    t.mlp_dim = 2 * text.width;
+    t.head_dim = 32;
+    t.n_heads = text.width / 32;
+    t.n_kv_heads = t.n_heads / 2;
+    e.width = text.width * 3 / 4;
+    e.mlp_dim = 2 * e.width;
+    e.head_dim = t.head_dim;
+    e.n_heads = t.n_heads;
+    e.n_kv_heads = t.n_kv_heads;
+  }
+  if (text.n_layers > 0) {
+    c.prefix.text.n_layers = text.n_layers;
+    c.expert.n_layers = text.n_layers;
   }
   c.prefix.text.vocab_size = vocab_size;
   c.prefix.n_cameras = static_cast<std::int64_t>(d.cameras.size());
@@ -530,7 +548,7 @@ TrainStep run_train_job(const TrainJob& job, const std::function<void(std::int64
     std::vector<std::string> texts;
     for (const auto& d : demos) texts.push_back(d.instruction);
     tok = std::make_unique<Tokenizer>(Tokenizer::build_word_level(texts));
-    policy = std::make_unique<SmolVLA>(training_config(job.config_name, demos, tok->vocab_size(), job.vision), job.train.seed);
+    policy = std::make_unique<SmolVLA>(training_config(job.config_name, demos, tok->vocab_size(), job.vision, job.text), job.train.seed);
     policy->normalizer() = fit_normalizer(demos, policy->config());
   }
   Trainer trainer(*policy, *tok, demos, job.train);

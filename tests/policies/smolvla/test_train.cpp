@@ -456,6 +456,64 @@ TEST(SmolvlaTrain, VisionOverridesResizeTheTower) {
   EXPECT_THROW(training_config("tiny", demos, 10, odd), std::invalid_argument);
 }
 
+TEST(SmolvlaTrain, TextOverridesResizeTheVlmAndTheExpertTogether) {
+  const auto demos = synthetic_demos(2, 3, 7);
+  const auto tok = Tokenizer::build_word_level({"lift the cube"});
+  TextSize t;
+  t.width = 128;
+  t.n_layers = 3;
+  const auto c = training_config("tiny", demos, tok.vocab_size(), {}, t);
+  EXPECT_EQ(c.prefix.text.width, 128);
+  EXPECT_EQ(c.prefix.text.mlp_dim, 256);
+  EXPECT_EQ(c.prefix.text.n_heads, 4);
+  EXPECT_EQ(c.prefix.text.n_kv_heads, 2);
+  EXPECT_EQ(c.prefix.text.n_layers, 3);
+  EXPECT_EQ(c.expert.width, 96);  // SmolVLA's 0.75 x
+  EXPECT_EQ(c.expert.mlp_dim, 192);
+  EXPECT_EQ(c.expert.n_heads, 4);
+  EXPECT_EQ(c.expert.n_kv_heads, 2);
+  EXPECT_EQ(c.expert.n_layers, 3);
+  SmolVLA built(c, 1);
+  built.normalizer() = fit_normalizer(demos, c);
+  // The resized policy trains: a finite flow-matching error whose gradient reaches the text layers.
+  const std::int64_t B = 2, H = c.expert.chunk_size, S = c.prefix.vision.image_size;
+  auto g = at::detail::createCPUGenerator(5);
+  PrefixInputs in;
+  in.images = torch::rand({B, c.prefix.n_cameras, 3, S, S}, g) * 2 - 1;
+  const auto enc = tok.encode_task("lift the cube", c.tokenizer_max_length);
+  const auto L = static_cast<std::int64_t>(enc.ids.size());
+  in.tokens = torch::tensor(enc.ids, torch::kLong).view({1, L}).expand({B, L}).contiguous();
+  std::vector<std::uint8_t> mk(enc.mask.begin(), enc.mask.end());
+  in.token_mask = torch::from_blob(mk.data(), {1, L}, torch::kUInt8).to(torch::kBool).expand({B, L}).contiguous();
+  in.state = torch::randn({B, c.prefix.max_state_dim}, g);
+  built.set_trainable(true);
+  const auto err = flow_matching_error(built, in, torch::randn({B, H, c.expert.max_action_dim}, g),
+                                       torch::ones({B, H, c.action_dim}), 1, g);
+  EXPECT_EQ(err.valid_sum.item<double>(), static_cast<double>(B * H * c.action_dim));
+  const double e = err.err_sum.item<double>();
+  EXPECT_TRUE(std::isfinite(e));
+  EXPECT_GT(e, 0);
+  (err.err_sum / err.valid_sum).backward();
+  int text_grads = 0;
+  for (auto& [name, p] : built.named_parameters())
+    if (name.find("text_model.layers.2.") != std::string::npos && p.grad().defined() && p.grad().abs().sum().item<double>() > 0)
+      ++text_grads;
+  EXPECT_GT(text_grads, 0);
+  // and survives a save / load with its sizes
+  const auto dir = tmp_dir("text_overrides");
+  save_smolvla(built, dir);
+  const auto back = load_smolvla(dir);
+  EXPECT_EQ(back->config().prefix.text.width, 128);
+  EXPECT_EQ(back->config().prefix.text.n_heads, 4);
+  EXPECT_EQ(back->config().prefix.text.n_kv_heads, 2);
+  EXPECT_EQ(back->config().prefix.text.n_layers, 3);
+  EXPECT_EQ(back->config().expert.width, 96);
+  EXPECT_EQ(back->config().expert.n_layers, 3);
+  TextSize odd;
+  odd.width = 96;  // 3 query heads cannot share KV heads two by two
+  EXPECT_THROW(training_config("tiny", demos, tok.vocab_size(), {}, odd), std::invalid_argument);
+}
+
 TEST(SmolvlaTrain, TrainJobWithFewerStateDimsSavesThemAndResumes) {
   const auto dir = tmp_dir("train_job_state");
   TrainJob job = tiny_job(dir, 1, 2);  // the agentview camera only

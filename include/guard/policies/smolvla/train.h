@@ -146,6 +146,14 @@ struct VisionSize {
   std::int64_t scale_factor = 0;  // pixel-shuffle factor (1: one image token per patch)
 };
 
+// VLM text sizes that replace a named config's (0: keep the config's value). The action
+// expert follows, as in SmolVLA: width 0.75 x the text width (MLP 2x), the text's head
+// counts (one query head per 32 channels, half as many KV heads) and as many layers.
+struct TextSize {
+  std::int64_t width = 0;     // text width, a multiple of 64
+  std::int64_t n_layers = 0;  // kept VLM layers = expert layers
+};
+
 // The whole job behind `guard train-policy`: loads demos, builds (or resumes)
 // the policy and its WordLevel tokenizer, trains, logs, checkpoints, plots.
 struct TrainJob {
@@ -153,6 +161,7 @@ struct TrainJob {
   std::string out_dir;
   std::string config_name = "small";  // "small" | "tiny"
   VisionSize vision;                  // optional overrides of the config's vision tower
+  TextSize text;                      // optional overrides of the config's VLM text part and expert
   std::int64_t state_dims = 0;        // first components of obs/robot_state the policy sees (0: all)
   TrainConfig train;
   bool resume = false;                // continue from out_dir/checkpoints/last
@@ -168,7 +177,7 @@ TrainStep run_train_job(const TrainJob& job,
 // The named policy configs for training ("small", "tiny"), sized to the demos
 // (cameras, frame size, state and action dims) and the vocabulary.
 SmolVLAConfig training_config(const std::string& name, const std::vector<Demo>& demos, std::int64_t vocab_size,
-                              const VisionSize& vision = {});
+                              const VisionSize& vision = {}, const TextSize& text = {});
 
 }  // namespace smolvla
 }  // namespace guard
