@@ -68,6 +68,22 @@ struct TrainSetup {
   }
 };
 
+// Random prefix inputs of batch B sharing one instruction: images in [-1, 1], then the
+// state, both drawn from g in that order.
+PrefixInputs random_prefix_inputs(const SmolVLAConfig& c, const Tokenizer& tok, const std::string& instruction,
+                                  std::int64_t B, at::Generator& g) {
+  const auto S = c.prefix.vision.image_size;
+  PrefixInputs in;
+  in.images = torch::rand({B, c.prefix.n_cameras, 3, S, S}, g) * 2 - 1;
+  const auto enc = tok.encode_task(instruction, c.tokenizer_max_length);
+  const auto L = static_cast<std::int64_t>(enc.ids.size());
+  in.tokens = torch::tensor(enc.ids, torch::kLong).view({1, L}).expand({B, L}).contiguous();
+  std::vector<std::uint8_t> mk(enc.mask.begin(), enc.mask.end());
+  in.token_mask = torch::from_blob(mk.data(), {1, L}, torch::kUInt8).to(torch::kBool).expand({B, L}).contiguous();
+  in.state = torch::randn({B, c.prefix.max_state_dim}, g);
+  return in;
+}
+
 // Writes demos in the simulation layout with their first n_cameras cameras
 // (agentview, then eye-in-hand), each marked complete.
 void write_demo_file(const std::string& path, const std::vector<Demo>& demos, int n_cameras) {
@@ -231,16 +247,9 @@ TEST(SmolvlaTrain, TasksPerBatchMixesInstructionsAndStillLearns) {
 TEST(SmolvlaTrain, FlowSamplesShareThePrefixLikeATiledBatch) {
   TrainSetup a(6);
   const auto& c = a.policy->config();
-  const std::int64_t B = 3, M = 4, H = c.expert.chunk_size, S = c.prefix.vision.image_size;
+  const std::int64_t B = 3, M = 4, H = c.expert.chunk_size;
   auto g = at::detail::createCPUGenerator(21);
-  PrefixInputs in;
-  in.images = torch::rand({B, c.prefix.n_cameras, 3, S, S}, g) * 2 - 1;
-  const auto tok = a.tok.encode_task("lift the cube", c.tokenizer_max_length);
-  const auto L = static_cast<std::int64_t>(tok.ids.size());
-  in.tokens = torch::tensor(tok.ids, torch::kLong).view({1, L}).expand({B, L}).contiguous();
-  std::vector<std::uint8_t> mk(tok.mask.begin(), tok.mask.end());
-  in.token_mask = torch::from_blob(mk.data(), {1, L}, torch::kUInt8).to(torch::kBool).expand({B, L}).contiguous();
-  in.state = torch::randn({B, c.prefix.max_state_dim}, g);
+  const PrefixInputs in = random_prefix_inputs(c, a.tok, "lift the cube", B, g);
   auto actions = torch::randn({B, H, c.expert.max_action_dim}, g);
   auto valid = torch::ones({B, H, c.action_dim});
   valid[2].narrow(0, H - 3, 3).zero_();  // a chunk cut short by the demo's end
@@ -476,16 +485,9 @@ TEST(SmolvlaTrain, TextOverridesResizeTheVlmAndTheExpertTogether) {
   SmolVLA built(c, 1);
   built.normalizer() = fit_normalizer(demos, c);
   // The resized policy trains: a finite flow-matching error whose gradient reaches the text layers.
-  const std::int64_t B = 2, H = c.expert.chunk_size, S = c.prefix.vision.image_size;
+  const std::int64_t B = 2, H = c.expert.chunk_size;
   auto g = at::detail::createCPUGenerator(5);
-  PrefixInputs in;
-  in.images = torch::rand({B, c.prefix.n_cameras, 3, S, S}, g) * 2 - 1;
-  const auto enc = tok.encode_task("lift the cube", c.tokenizer_max_length);
-  const auto L = static_cast<std::int64_t>(enc.ids.size());
-  in.tokens = torch::tensor(enc.ids, torch::kLong).view({1, L}).expand({B, L}).contiguous();
-  std::vector<std::uint8_t> mk(enc.mask.begin(), enc.mask.end());
-  in.token_mask = torch::from_blob(mk.data(), {1, L}, torch::kUInt8).to(torch::kBool).expand({B, L}).contiguous();
-  in.state = torch::randn({B, c.prefix.max_state_dim}, g);
+  const PrefixInputs in = random_prefix_inputs(c, tok, "lift the cube", B, g);
   built.set_trainable(true);
   const auto err = flow_matching_error(built, in, torch::randn({B, H, c.expert.max_action_dim}, g),
                                        torch::ones({B, H, c.action_dim}), 1, g);
