@@ -59,11 +59,9 @@ EncodedObservation SmolVlaLoopPolicy::encode(const sim::Observation& obs) {
     cams.push_back(smolvla::preprocess_frames_u8(u8, side));  // (1, 3, S, S)
   }
   in.images = torch::stack(cams, 1);  // (1, C, 3, S, S)
-  const auto tok = tokenizer_.encode_task(obs.instruction, c.tokenizer_max_length);
-  in.tokens = torch::tensor(tok.ids, torch::kLong).unsqueeze(0);
-  auto mask = torch::empty({1, static_cast<std::int64_t>(tok.mask.size())}, torch::kBool);
-  for (std::size_t i = 0; i < tok.mask.size(); ++i) mask[0][static_cast<std::int64_t>(i)] = static_cast<bool>(tok.mask[i]);
-  in.token_mask = mask;
+  auto lang = smolvla::language_tensors(tokenizer_.encode_task(obs.instruction, c.tokenizer_max_length), 1);
+  in.tokens = std::move(lang.tokens);
+  in.token_mask = std::move(lang.mask);
   auto state = torch::zeros({1, c.state_dim});
   for (std::int64_t i = 0; i < std::min<std::int64_t>(c.state_dim, sim::kRobotStateDim); ++i)
     state[0][i] = obs.robot_state[static_cast<std::size_t>(i)];

@@ -5,9 +5,24 @@
 #include <algorithm>
 #include <sstream>
 #include <stdexcept>
+#include <string>
+#include <vector>
 
 namespace guard {
 namespace smolvla {
+
+LanguageTensors language_tensors(const TokenizedText& text, std::int64_t batch) {
+  if (text.ids.size() != text.mask.size() || batch < 1)
+    throw std::invalid_argument("smolvla language_tensors: " + std::to_string(text.ids.size()) + " ids with " +
+                                std::to_string(text.mask.size()) + " mask entries for batch " + std::to_string(batch) +
+                                " (expected equal lengths and a batch >= 1)");
+  const auto L = static_cast<std::int64_t>(text.ids.size());
+  std::vector<std::uint8_t> mk(text.mask.begin(), text.mask.end());
+  LanguageTensors out;
+  out.tokens = torch::tensor(text.ids, torch::kLong).view({1, L}).expand({batch, L}).contiguous();
+  out.mask = torch::from_blob(mk.data(), {1, L}, torch::kUInt8).to(torch::kBool).expand({batch, L}).contiguous();
+  return out;
+}
 
 at::Tensor preprocess_images(const at::Tensor& images, std::int64_t side) {
   if (images.dim() != 4 || images.size(1) != 3) {

@@ -266,12 +266,9 @@ struct Trainer::Impl {
         auto noise = torch::randn({n_g, c.state_dim}, gen, torch::kFloat) * cfg.state_noise;
         b.inputs.state.narrow(1, 0, c.state_dim).add_(noise);
       }
-      const auto& tok = tokens.at(instruction);
-      const auto L = static_cast<std::int64_t>(tok.ids.size());
-      b.inputs.tokens = torch::tensor(tok.ids, torch::kLong).view({1, L}).expand({n_g, L}).contiguous();
-      std::vector<std::uint8_t> mk(tok.mask.begin(), tok.mask.end());
-      b.inputs.token_mask =
-          torch::from_blob(mk.data(), {1, L}, torch::kUInt8).to(torch::kBool).expand({n_g, L}).contiguous();
+      auto lang = language_tensors(tokens.at(instruction), n_g);
+      b.inputs.tokens = std::move(lang.tokens);
+      b.inputs.token_mask = std::move(lang.mask);
       out.push_back(std::move(b));
     }
     return out;

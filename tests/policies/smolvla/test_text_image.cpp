@@ -25,6 +25,26 @@ TEST(SmolvlaTokenizer, WordLevelWithWhitespaceSplit) {
   EXPECT_EQ(t.id_to_token(99), "");
 }
 
+// The batch tensors of one tokenised instruction: every row equals the ids and the
+// mask entry by entry, in the dtypes the prefix expects; a length mismatch is refused.
+TEST(SmolvlaTokenizer, LanguageTensorsRepeatTheTextOverTheBatch) {
+  TokenizedText text;
+  text.ids = {2, 3, 4, 5, 7, 1};
+  text.mask = {true, true, true, true, true, false};
+  const auto lt = language_tensors(text, 3);
+  ASSERT_EQ(lt.tokens.sizes(), (std::vector<std::int64_t>{3, 6}));
+  ASSERT_EQ(lt.mask.sizes(), (std::vector<std::int64_t>{3, 6}));
+  EXPECT_EQ(lt.tokens.scalar_type(), torch::kLong);
+  EXPECT_EQ(lt.mask.scalar_type(), torch::kBool);
+  for (std::int64_t b = 0; b < 3; ++b)
+    for (std::int64_t i = 0; i < 6; ++i) {
+      EXPECT_EQ(lt.tokens[b][i].item<std::int64_t>(), text.ids[static_cast<std::size_t>(i)]);
+      EXPECT_EQ(lt.mask[b][i].item<bool>(), text.mask[static_cast<std::size_t>(i)]);
+    }
+  text.mask.pop_back();
+  EXPECT_THROW(language_tensors(text, 2), std::invalid_argument);
+}
+
 TEST(SmolvlaTokenizer, ByteLevelBpe) {
   // Byte-level symbols: ' ' -> "Ġ" (U+0120), '\n' -> "Ċ" (U+010A).
   const std::string j = R"({"model":{"type":"BPE","vocab":{"a":0,"b":1,"c":2,"Ġ":3,"Ċ":4,"ab":5,"Ġa":6,"Ġab":7,"abc":8,"1":9,"2":10},

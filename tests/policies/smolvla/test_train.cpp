@@ -13,6 +13,7 @@
 
 #include "guard/io/hdf5.h"
 #include "guard/policies/smolvla/checkpoint.h"
+#include "guard/policies/smolvla/preprocess.h"
 #include "guard/policies/smolvla/train.h"
 #include "guard_test_config.h"
 
@@ -75,11 +76,9 @@ PrefixInputs random_prefix_inputs(const SmolVLAConfig& c, const Tokenizer& tok, 
   const auto S = c.prefix.vision.image_size;
   PrefixInputs in;
   in.images = torch::rand({B, c.prefix.n_cameras, 3, S, S}, g) * 2 - 1;
-  const auto enc = tok.encode_task(instruction, c.tokenizer_max_length);
-  const auto L = static_cast<std::int64_t>(enc.ids.size());
-  in.tokens = torch::tensor(enc.ids, torch::kLong).view({1, L}).expand({B, L}).contiguous();
-  std::vector<std::uint8_t> mk(enc.mask.begin(), enc.mask.end());
-  in.token_mask = torch::from_blob(mk.data(), {1, L}, torch::kUInt8).to(torch::kBool).expand({B, L}).contiguous();
+  auto lang = language_tensors(tok.encode_task(instruction, c.tokenizer_max_length), B);
+  in.tokens = lang.tokens;
+  in.token_mask = lang.mask;
   in.state = torch::randn({B, c.prefix.max_state_dim}, g);
   return in;
 }

@@ -8,6 +8,8 @@
 
 #include <cstdint>
 
+#include "guard/policies/smolvla/tokenizer.h"
+
 namespace guard {
 namespace smolvla {
 
@@ -17,6 +19,13 @@ at::Tensor preprocess_images(const at::Tensor& images, std::int64_t side);
 at::Tensor preprocess_frames_u8(const at::Tensor& frames, std::int64_t side);
 // The image of a missing camera: (B, 3, side, side) of -1.
 at::Tensor missing_camera(std::int64_t batch, std::int64_t side);
+
+// SmolVLA's language input for a batch sharing one instruction: the tokenised
+// text repeated over `batch` rows, ids (batch, L) int64 and mask (batch, L) bool.
+struct LanguageTensors {
+  at::Tensor tokens, mask;
+};
+LanguageTensors language_tensors(const TokenizedText& text, std::int64_t batch);
 
 }  // namespace smolvla
 }  // namespace guard
