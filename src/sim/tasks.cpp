@@ -186,6 +186,14 @@ Placement obj(Object o, Range x, Range y, Range yaw = {-0.3, 0.3}) {
   return Placement{false, static_cast<int>(o), x, y, yaw};
 }
 Placement fix(Fixture f, Range x, Range y) { return Placement{true, static_cast<int>(f), x, y, {0, 0}}; }
+// A cube the instruction names: its own square region of half-width kCubeRegion around (cx, cy), as
+// LIBERO gives every object its own small initialisation region. (Until 2026-12 the named cubes of a
+// task shared one region up to 27 cm wide, so the policy had to find a cube anywhere on half the table
+// and place it to 2-5 cm; a policy trained here from scratch in 45 minutes could not, see docs/sim.md.)
+constexpr double kCubeRegion = 0.04;
+Placement cube(Object o, double cx, double cy) {
+  return obj(o, {cx - kCubeRegion, cx + kCubeRegion}, {cy - kCubeRegion, cy + kCubeRegion});
+}
 
 // the task table
 std::vector<TaskSpec> build_tasks() {
@@ -198,8 +206,8 @@ std::vector<TaskSpec> build_tasks() {
     s.instruction = "put the red cube in the bowl";
     s.skill = "pick_place";
     s.max_steps = 160;
-    s.placements = {fix(Fixture::kBowl, {0.08, 0.2}, {-0.04, 0.14}), obj(Object::kRedCube, {-0.22, 0.05}, {-0.15, 0.12}),
-                    obj(Object::kGreenCube, {-0.22, 0.05}, {-0.15, 0.12})};
+    s.placements = {fix(Fixture::kBowl, {0.08, 0.2}, {-0.04, 0.14}), cube(Object::kRedCube, -0.12, -0.07),
+                    cube(Object::kGreenCube, -0.12, 0.11)};
     s.success_rule = "red cube centre within 0.05 m (xy) of the bowl centre, below 0.05 m, not held";
     t.push_back(s);
   }
@@ -210,8 +218,7 @@ std::vector<TaskSpec> build_tasks() {
     s.skill = "pick_place";
     s.max_steps = 160;
     s.placements = {fix(Fixture::kPlateLeft, plate_l_x, plate_y), fix(Fixture::kPlateRight, plate_r_x, plate_y),
-                    obj(Object::kGreenCube, {-0.14, 0.14}, {-0.16, -0.02}),
-                    obj(Object::kRedCube, {-0.14, 0.14}, {-0.16, -0.02})};
+                    cube(Object::kGreenCube, 0.09, -0.1), cube(Object::kRedCube, -0.09, -0.1)};
     s.success_rule = "green cube centre within 0.055 m (xy) of the right plate centre, below 0.045 m, not held";
     t.push_back(s);
   }
@@ -221,7 +228,7 @@ std::vector<TaskSpec> build_tasks() {
     s.instruction = "push the blue cube onto the green target";
     s.skill = "push";
     s.max_steps = 160;
-    s.placements = {obj(Object::kBlueCube, {-0.12, 0.12}, {-0.12, -0.04}), fix(Fixture::kTarget, {-0.15, 0.15}, {0.06, 0.14}),
+    s.placements = {cube(Object::kBlueCube, 0.0, -0.08), fix(Fixture::kTarget, {-0.1, 0.1}, {0.06, 0.14}),
                     obj(Object::kYellowCube, {0.2, 0.27}, {-0.15, 0.15})};
     s.success_rule = "blue cube centre within 0.03 m (xy) of the target centre";
     t.push_back(s);
@@ -264,8 +271,8 @@ std::vector<TaskSpec> build_tasks() {
     s.instruction = "stack the red cube on the blue cube";
     s.skill = "stack";
     s.max_steps = 160;
-    s.placements = {obj(Object::kBlueCube, {-0.2, 0.2}, {-0.14, 0.12}), obj(Object::kRedCube, {-0.2, 0.2}, {-0.14, 0.12}),
-                    obj(Object::kYellowCube, {-0.2, 0.2}, {-0.14, 0.12})};
+    s.placements = {cube(Object::kBlueCube, 0.08, -0.03), cube(Object::kRedCube, -0.1, -0.03),
+                    obj(Object::kYellowCube, {-0.06, 0.06}, {0.12, 0.18})};
     s.success_rule = "red cube centre within 0.02 m (xy) of the blue cube centre and 0.03-0.05 m above it, not held";
     t.push_back(s);
   }
@@ -276,9 +283,8 @@ std::vector<TaskSpec> build_tasks() {
     s.skill = "two_step";
     s.n_subgoals = 2;
     s.max_steps = 300;
-    s.placements = {fix(Fixture::kBasket, {0.1, 0.18}, {0.0, 0.12}), obj(Object::kRedCube, {-0.25, 0.0}, {-0.15, 0.14}),
-                    obj(Object::kYellowCube, {-0.25, 0.0}, {-0.15, 0.14}),
-                    obj(Object::kGreenCube, {-0.25, 0.0}, {-0.15, 0.14})};
+    s.placements = {fix(Fixture::kBasket, {0.1, 0.18}, {0.0, 0.12}), cube(Object::kRedCube, -0.17, -0.08),
+                    cube(Object::kYellowCube, -0.17, 0.1), obj(Object::kGreenCube, {-0.06, 0.02}, {-0.2, -0.12})};
     s.success_rule = "each of the red and yellow cube centres within 0.07 m (|dx|, |dy|) of the basket centre, below 0.06 m, not held";
     t.push_back(s);
   }
@@ -289,8 +295,8 @@ std::vector<TaskSpec> build_tasks() {
     s.skill = "two_step";
     s.n_subgoals = 2;
     s.max_steps = 300;
-    s.placements = {fix(Fixture::kCabinet, cab_x, cab_y), obj(Object::kBlueCube, {0.12, 0.25}, {-0.15, 0.05}),
-                    obj(Object::kRedCube, {0.12, 0.25}, {-0.15, 0.05})};
+    s.placements = {fix(Fixture::kCabinet, cab_x, cab_y), cube(Object::kBlueCube, 0.17, -0.1),
+                    obj(Object::kRedCube, {0.12, 0.25}, {0.05, 0.12})};
     s.drawer_opening = {0, 0};
     s.success_rule = "drawer opening >= 0.08 m and the blue cube inside the drawer tray, not held";
     t.push_back(s);
@@ -303,8 +309,7 @@ std::vector<TaskSpec> build_tasks() {
     s.n_subgoals = 2;
     s.max_steps = 300;
     s.placements = {fix(Fixture::kPlateLeft, plate_l_x, plate_y), fix(Fixture::kPlateRight, plate_r_x, plate_y),
-                    obj(Object::kRedCube, {-0.14, 0.14}, {-0.16, -0.02}),
-                    obj(Object::kGreenCube, {-0.14, 0.14}, {-0.16, -0.02})};
+                    cube(Object::kRedCube, -0.09, -0.1), cube(Object::kGreenCube, 0.09, -0.1)};
     s.success_rule = "red cube on the left plate and green cube on the right plate (plate rule: within 0.055 m xy, below 0.045 m, not held)";
     t.push_back(s);
   }

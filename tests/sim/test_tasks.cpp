@@ -1,7 +1,10 @@
 // Task registry, variation config and initial-state sampling.
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <cmath>
+#include <string>
+#include <vector>
 #include <set>
 
 #include "guard/sim/env.h"
@@ -142,4 +145,49 @@ TEST(Tasks, HarderVariationAddsDistractorsAndWidensRanges) {
   // nominal bowl x range is [0.08, 0.2]; the harder one is 1.5x as wide
   EXPECT_GT(harder_span, 1.3 * nominal_span);
   EXPECT_LE(nominal_span, 0.12 + 1e-9);
+}
+
+// Every cube an instruction names starts in its own 8 cm square (LIBERO-style
+// initialisation regions): the sampled positions fill that square under nominal
+// resets, stay inside the 1.25x square (10 cm) under evaluation(), and two named
+// cubes of one task never share a region.
+TEST(Tasks, NamedCubesStartInTheirOwnSmallRegions) {
+  int named_total = 0;
+  for (const auto& t : tabletop_tasks()) {
+    std::vector<const Placement*> named;
+    for (const auto& p : t.placements) {
+      if (p.is_fixture) continue;
+      std::string colour = object_name(static_cast<Object>(p.item));
+      colour = colour.substr(0, colour.find('_'));
+      if (t.instruction.find(colour + " cube") != std::string::npos) named.push_back(&p);
+    }
+    const bool moves_a_cube = t.skill == "pick_place" || t.skill == "stack" || t.skill == "push" || t.skill == "two_step";
+    EXPECT_EQ(!named.empty(), moves_a_cube) << t.id;
+    for (std::size_t i = 0; i < named.size(); ++i) {
+      const Placement& p = *named[i];
+      EXPECT_NEAR(p.x.hi - p.x.lo, 0.08, 1e-12) << t.id;
+      EXPECT_NEAR(p.y.hi - p.y.lo, 0.08, 1e-12) << t.id;
+      for (std::size_t j = i + 1; j < named.size(); ++j) {
+        const Placement& q = *named[j];
+        const bool disjoint = p.x.hi <= q.x.lo || q.x.hi <= p.x.lo || p.y.hi <= q.y.lo || q.y.hi <= p.y.lo;
+        EXPECT_TRUE(disjoint) << t.id;
+      }
+      const double cx = 0.5 * (p.x.lo + p.x.hi), cy = 0.5 * (p.y.lo + p.y.hi);
+      double nominal_max = 0, eval_max = 0;
+      for (std::uint64_t seed = 0; seed < 200; ++seed) {
+        const Vec3 n = sample_initial_state(t, VariationConfig::nominal(), seed).object_pos[static_cast<std::size_t>(p.item)];
+        const Vec3 e = sample_initial_state(t, VariationConfig::evaluation(), seed).object_pos[static_cast<std::size_t>(p.item)];
+        nominal_max = std::max({nominal_max, std::abs(n[0] - cx), std::abs(n[1] - cy)});
+        eval_max = std::max({eval_max, std::abs(e[0] - cx), std::abs(e[1] - cy)});
+      }
+      // 200 uniform draws per axis: the largest offset is within 4 % of the half-width
+      // with probability 1 - (1 - 0.04)^400 > 0.9999
+      EXPECT_GT(nominal_max, 0.04 * 0.96) << t.id;
+      EXPECT_LE(nominal_max, 0.04 + 1e-12) << t.id;
+      EXPECT_GT(eval_max, 0.04 + 1e-3) << t.id;
+      EXPECT_LE(eval_max, 0.05 + 1e-12) << t.id;
+      ++named_total;
+    }
+  }
+  EXPECT_EQ(named_total, 10);  // bowl, plate, push, drawer_put one each; stack, basket, two_plates two each
 }
