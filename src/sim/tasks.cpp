@@ -228,7 +228,7 @@ std::vector<TaskSpec> build_tasks() {
     s.instruction = "push the blue cube onto the green target";
     s.skill = "push";
     s.max_steps = 160;
-    s.placements = {cube(Object::kBlueCube, 0.0, -0.08), fix(Fixture::kTarget, {-0.1, 0.1}, {0.06, 0.14}),
+    s.placements = {cube(Object::kBlueCube, 0.0, -0.08), fix(Fixture::kTarget, {-0.04, 0.04}, {0.06, 0.14}),
                     obj(Object::kYellowCube, {0.2, 0.27}, {-0.15, 0.15})};
     s.success_rule = "blue cube centre within 0.03 m (xy) of the target centre";
     t.push_back(s);
@@ -295,8 +295,8 @@ std::vector<TaskSpec> build_tasks() {
     s.skill = "two_step";
     s.n_subgoals = 2;
     s.max_steps = 300;
-    s.placements = {fix(Fixture::kCabinet, cab_x, cab_y), cube(Object::kBlueCube, 0.17, -0.1),
-                    obj(Object::kRedCube, {0.12, 0.25}, {0.05, 0.12})};
+    s.placements = {fix(Fixture::kCabinet, {-0.1, -0.02}, cab_y), cube(Object::kBlueCube, 0.17, -0.1),
+                    obj(Object::kRedCube, {-0.27, -0.19}, {-0.2, -0.12})};
     s.drawer_opening = {0, 0};
     s.success_rule = "drawer opening >= 0.08 m and the blue cube inside the drawer tray, not held";
     t.push_back(s);

@@ -191,3 +191,33 @@ TEST(Tasks, NamedCubesStartInTheirOwnSmallRegions) {
   }
   EXPECT_EQ(named_total, 10);  // bowl, plate, push, drawer_put one each; stack, basket, two_plates two each
 }
+
+// The push target, like the cubes, has its own 8 cm square (until the second layout change of 2026-12-17 it spanned 20 cm in x);
+// in drawer_put_cube the unnamed red cube starts on the far side of the cabinet from the blue cube.
+TEST(Tasks, PushTargetSquareAndDrawerPutCubesOnOppositeSides) {
+  const TaskSpec& push = find_task("push_to_target");
+  const TaskSpec& drawer_put = find_task("drawer_put_cube");
+  const auto target = static_cast<std::size_t>(Fixture::kTarget);
+  const auto red = static_cast<std::size_t>(Object::kRedCube), blue = static_cast<std::size_t>(Object::kBlueCube);
+  double nominal_max_x = 0, eval_max_x = 0;
+  for (std::uint64_t seed = 0; seed < 200; ++seed) {
+    const auto n = sample_initial_state(push, VariationConfig::nominal(), seed);
+    const auto e = sample_initial_state(push, VariationConfig::evaluation(), seed);
+    ASSERT_TRUE(n.fixture_active[target]);
+    EXPECT_GE(n.fixture_pos[target][1], 0.06 - 1e-12);
+    EXPECT_LE(n.fixture_pos[target][1], 0.14 + 1e-12);
+    nominal_max_x = std::max(nominal_max_x, std::abs(n.fixture_pos[target][0]));
+    eval_max_x = std::max(eval_max_x, std::abs(e.fixture_pos[target][0]));
+    for (const auto& v : {VariationConfig::nominal(), VariationConfig::evaluation(), VariationConfig::harder()}) {
+      const auto s = sample_initial_state(drawer_put, v, seed);
+      ASSERT_TRUE(s.object_active[red] && s.object_active[blue]);
+      EXPECT_LE(s.object_pos[red][0], -0.17 + 1e-9) << "seed " << seed;  // left of the cabinet (its centre: -0.12 .. 0 at 1.5x)
+      EXPECT_GE(s.object_pos[blue][0], 0.11 - 1e-9) << "seed " << seed;   // right of it
+    }
+  }
+  // 200 uniform draws: the largest |x| is within 4 % of the 4 cm half-width with probability > 0.9999
+  EXPECT_GT(nominal_max_x, 0.04 * 0.96);
+  EXPECT_LE(nominal_max_x, 0.04 + 1e-12);
+  EXPECT_GT(eval_max_x, 0.04 + 1e-3);
+  EXPECT_LE(eval_max_x, 0.05 + 1e-12);
+}

@@ -529,6 +529,41 @@ double trim_loss_log(const std::string& path, std::int64_t steps_done) {
   return seconds;
 }
 
+std::string train_config_json(const TrainJob& job) {
+  const TrainConfig& t = job.train;
+  const json j = {
+      {"dataset", {{"demos", job.demos_path}, {"state_dims", job.state_dims}}},
+      {"policy",
+       {{"type", "smolvla"},
+        {"config", job.config_name},
+        {"vision", {{"width", job.vision.width}, {"n_layers", job.vision.n_layers}, {"scale_factor", job.vision.scale_factor}}},
+        {"text", {{"width", job.text.width}, {"n_layers", job.text.n_layers}}}}},
+      {"output_dir", job.out_dir},
+      {"resume", job.resume},
+      {"seed", t.seed},
+      {"steps", t.steps},
+      {"batch_size", t.batch_size},
+      {"log_freq", t.log_every},
+      {"save_freq", t.save_every},
+      {"optimizer",
+       {{"type", "adamw"},
+        {"lr", t.lr},
+        {"betas", {t.beta1, t.beta2}},
+        {"eps", t.adam_eps},
+        {"weight_decay", t.weight_decay},
+        {"grad_clip_norm", t.grad_clip_norm}}},
+      {"scheduler",
+       {{"type", "cosine_decay_with_warmup"},
+        {"peak_lr", t.lr},
+        {"decay_lr", t.decay_lr},
+        {"num_warmup_steps", t.warmup_steps},
+        {"num_decay_steps", t.decay_steps > 0 ? t.decay_steps : t.steps}}},
+      {"augmentation", {{"shift_pixels", t.shift_pixels}, {"state_noise", t.state_noise}}},
+      {"tasks_per_batch", t.tasks_per_batch},
+      {"flow_samples", t.flow_samples}};
+  return j.dump(2);
+}
+
 TrainStep run_train_job(const TrainJob& job, const std::function<void(std::int64_t, std::int64_t, double)>& progress) {
   auto demos = load_demos(job.demos_path);
   if (job.state_dims < 0) throw std::invalid_argument("train job: state_dims must be >= 0 (0: all), got " + std::to_string(job.state_dims));
@@ -557,6 +592,13 @@ TrainStep run_train_job(const TrainJob& job, const std::function<void(std::int64
   const double seconds_before = job.resume ? trim_loss_log(log_path.string(), trainer.steps_done()) : 0.0;
   std::ofstream log(log_path, job.resume ? std::ios::app : std::ios::trunc);
   const auto t0 = std::chrono::steady_clock::now();
+  const std::string config_text = train_config_json(job);
+  const auto save = [&] {
+    const fs::path file = fs::path(trainer.save_checkpoint(job.out_dir)) / "pretrained_model" / "train_config.json";
+    std::ofstream out(file);
+    out << config_text << "\n";
+    if (!out) throw std::runtime_error(file.string() + ": cannot write the training config");
+  };
   TrainStep last_step;
   while (trainer.steps_done() < job.train.steps) {
     last_step = trainer.step();
@@ -568,10 +610,10 @@ TrainStep run_train_job(const TrainJob& job, const std::function<void(std::int64
                    {"grad_norm", last_step.grad_norm}, {"seconds", secs}}).dump() << "\n";
       log.flush();
     }
-    if (job.train.save_every > 0 && last_step.step % job.train.save_every == 0) trainer.save_checkpoint(job.out_dir);
+    if (job.train.save_every > 0 && last_step.step % job.train.save_every == 0) save();
     if (progress) progress(last_step.step, job.train.steps, last_step.loss);
   }
-  trainer.save_checkpoint(job.out_dir);
+  save();
   log.close();
   // Plot with gnuplot when it is installed (scripts/setup.sh installs gnuplot-nox).
   if (std::system("command -v gnuplot > /dev/null 2>&1") == 0) {

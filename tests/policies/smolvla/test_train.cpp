@@ -365,6 +365,26 @@ TEST(SmolvlaTrain, TrainJobWritesLogCheckpointsAndResumes) {
   for (std::string line; std::getline(log, line);) ++lines;
   EXPECT_EQ(lines, 2);
   EXPECT_TRUE(fs::exists(job.out_dir + "/checkpoints/last/pretrained_model/config.json"));
+  // Every checkpoint says how it was made (LeRobot's train_config.json fields).
+  const auto read_config = [&] {
+    std::ifstream in(job.out_dir + "/checkpoints/last/pretrained_model/train_config.json");
+    return nlohmann::json::parse(in);
+  };
+  {
+    const auto c = read_config();
+    EXPECT_EQ(c.at("steps").get<std::int64_t>(), 4);
+    EXPECT_EQ(c.at("batch_size").get<std::int64_t>(), job.train.batch_size);
+    EXPECT_EQ(c.at("seed").get<std::uint64_t>(), job.train.seed);
+    EXPECT_EQ(c.at("log_freq").get<std::int64_t>(), 2);
+    EXPECT_EQ(c.at("dataset").at("demos").get<std::string>(), job.demos_path);
+    EXPECT_EQ(c.at("policy").at("config").get<std::string>(), job.config_name);
+    EXPECT_DOUBLE_EQ(c.at("optimizer").at("lr").get<double>(), job.train.lr);
+    EXPECT_DOUBLE_EQ(c.at("optimizer").at("betas").at(1).get<double>(), job.train.beta2);
+    EXPECT_EQ(c.at("scheduler").at("num_warmup_steps").get<std::int64_t>(), job.train.warmup_steps);
+    EXPECT_EQ(c.at("scheduler").at("num_decay_steps").get<std::int64_t>(), 4);  // decay_steps 0: = steps
+    EXPECT_EQ(c.at("augmentation").at("shift_pixels").get<std::int64_t>(), job.train.shift_pixels);
+    EXPECT_FALSE(c.at("resume").get<bool>());
+  }
   // Resume to 6 steps: same result as 6 straight steps.
   job.resume = true;
   job.train.steps = 6;
@@ -375,6 +395,9 @@ TEST(SmolvlaTrain, TrainJobWritesLogCheckpointsAndResumes) {
   auto direct = run_train_job(straight);
   EXPECT_EQ(resumed.step, 6);
   EXPECT_EQ(resumed.loss, direct.loss);
+  const auto c = read_config();  // the resumed run's newest checkpoint records the resumed job
+  EXPECT_EQ(c.at("steps").get<std::int64_t>(), 6);
+  EXPECT_TRUE(c.at("resume").get<bool>());
 }
 
 // A run killed after its step-2 checkpoint but after logging step 3: resuming drops the

@@ -16,6 +16,7 @@
 //   DIR/loss.jsonl                               {"step", "loss", "lr", "grad_norm", "seconds"} per logged step
 //   DIR/loss.png                                 gnuplot plot of loss.jsonl (when gnuplot is installed)
 //   DIR/checkpoints/<step>/pretrained_model/     LeRobot layout + tokenizer.json (load_smolvla reads it)
+//                                                + train_config.json (the job's settings, train_config_json)
 //   DIR/checkpoints/<step>/training_state/       optimizer_state.safetensors, training_step.json
 //   DIR/checkpoints/last                         symlink to the newest step folder
 #pragma once
@@ -169,6 +170,12 @@ struct TrainJob {
 // Keeps the lines of a loss.jsonl with step <= steps_done (a resumed run repeats the later
 // ones) and returns the last kept line's "seconds" (0 when none or no file).
 double trim_loss_log(const std::string& path, std::int64_t steps_done);
+
+// The job's settings laid out as LeRobot's train_config.json (dataset, policy, optimizer,
+// scheduler, steps, batch_size, seed, log / save cadence, plus this trainer's augmentation,
+// tasks_per_batch, flow_samples and resume): run_train_job writes it into every checkpoint's
+// pretrained_model folder, so a checkpoint says how it was made.
+std::string train_config_json(const TrainJob& job);
 
 // Runs a job; progress(step, total, loss) is called after every step.
 TrainStep run_train_job(const TrainJob& job,
