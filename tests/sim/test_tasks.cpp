@@ -147,6 +147,19 @@ TEST(Tasks, HarderVariationAddsDistractorsAndWidensRanges) {
   EXPECT_LE(nominal_span, 0.12 + 1e-9);
 }
 
+// The largest |offset| from a 4 cm half-width square's centre over n uniform draws: it comes
+// within 4 % of the edge (> 3.84 cm) under nominal resets with probability 1 - 0.96^n
+// (n = 400, two axes: 1 - 8e-8; n = 200, one axis: 1 - 3e-4), stays inside the square, and under
+// evaluation()'s 1.25x widening goes past it but stays within 5 cm.
+namespace {
+void expect_fills_the_square(double nominal_max, double eval_max, const std::string& what) {
+  EXPECT_GT(nominal_max, 0.04 * 0.96) << what;
+  EXPECT_LE(nominal_max, 0.04 + 1e-12) << what;
+  EXPECT_GT(eval_max, 0.04 + 1e-3) << what;
+  EXPECT_LE(eval_max, 0.05 + 1e-12) << what;
+}
+}  // namespace
+
 // Every cube an instruction names starts in its own 8 cm square (LIBERO-style
 // initialisation regions): the sampled positions fill that square under nominal
 // resets, stay inside the 1.25x square (10 cm) under evaluation(), and two named
@@ -180,12 +193,7 @@ TEST(Tasks, NamedCubesStartInTheirOwnSmallRegions) {
         nominal_max = std::max({nominal_max, std::abs(n[0] - cx), std::abs(n[1] - cy)});
         eval_max = std::max({eval_max, std::abs(e[0] - cx), std::abs(e[1] - cy)});
       }
-      // 200 uniform draws per axis: the largest offset is within 4 % of the half-width
-      // with probability 1 - (1 - 0.04)^400 > 0.9999
-      EXPECT_GT(nominal_max, 0.04 * 0.96) << t.id;
-      EXPECT_LE(nominal_max, 0.04 + 1e-12) << t.id;
-      EXPECT_GT(eval_max, 0.04 + 1e-3) << t.id;
-      EXPECT_LE(eval_max, 0.05 + 1e-12) << t.id;
+      expect_fills_the_square(nominal_max, eval_max, t.id);  // 200 draws x 2 axes
       ++named_total;
     }
   }
@@ -215,9 +223,5 @@ TEST(Tasks, PushTargetSquareAndDrawerPutCubesOnOppositeSides) {
       EXPECT_GE(s.object_pos[blue][0], 0.11 - 1e-9) << "seed " << seed;   // right of it
     }
   }
-  // 200 uniform draws: the largest |x| is within 4 % of the 4 cm half-width with probability > 0.9999
-  EXPECT_GT(nominal_max_x, 0.04 * 0.96);
-  EXPECT_LE(nominal_max_x, 0.04 + 1e-12);
-  EXPECT_GT(eval_max_x, 0.04 + 1e-3);
-  EXPECT_LE(eval_max_x, 0.05 + 1e-12);
+  expect_fills_the_square(nominal_max_x, eval_max_x, "push target x");  // 200 draws x 1 axis
 }
