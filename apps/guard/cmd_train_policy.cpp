@@ -73,6 +73,10 @@ void setup(CLI::App& root) {
   cmd->add_option("--tasks-per-batch", o->job.train.tasks_per_batch,
                   "Tasks mixed in each batch (one forward per task; 1: every batch from one task)")
       ->check(CLI::PositiveNumber);
+  cmd->add_option("--sampling", o->job.train.sampling,
+                  "demos: every task equally often (a demo, then a frame of it, uniformly); frames: every frame "
+                  "of the dataset equally likely (LeRobot's shuffling), so long tasks are trained on more")
+      ->check(CLI::IsMember({"demos", "frames"}));
   cmd->add_option("--flow-samples", o->job.train.flow_samples,
                   "Flow-matching (time, noise) draws per sample, sharing the sample's prefix cache (1: one)")
       ->check(CLI::PositiveNumber);

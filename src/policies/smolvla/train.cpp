@@ -4,6 +4,7 @@
 #include <nlohmann/json.hpp>
 #include <torch/torch.h>
 
+#include <algorithm>
 #include <chrono>
 #include <cmath>
 #include <cstdio>
@@ -140,6 +141,8 @@ std::vector<std::string> TrainConfig::problems() const {
   if (!(state_noise >= 0) || !std::isfinite(state_noise))
     out.push_back("train config: state_noise must be a finite value >= 0, got " + std::to_string(state_noise));
   if (flow_samples < 1) out.push_back("train config: flow_samples must be >= 1, got " + std::to_string(flow_samples));
+  if (sampling != "demos" && sampling != "frames")
+    out.push_back("train config: sampling must be 'demos' or 'frames', got '" + sampling + "'");
   if (tasks_per_batch < 1) out.push_back("train config: tasks_per_batch must be >= 1, got " + std::to_string(tasks_per_batch));
   if (log_every <= 0) out.push_back("train config: log_every must be > 0");
   if (save_every < 0) out.push_back("train config: save_every must be >= 0");
@@ -209,37 +212,76 @@ struct Trainer::Impl {
   std::vector<torch::Tensor> m, v;  // AdamW moments
   std::map<std::string, std::vector<std::size_t>> by_task;  // instruction -> demo indices
   std::map<std::string, TokenizedText> tokens;              // instruction -> tokens
+  // "frames" sampling: running frame counts, over all demos and over each task's demos
+  std::vector<std::int64_t> frames_end;                      // demo i's frames end at frames_end[i]
+  std::map<std::string, std::vector<std::int64_t>> task_frames_end;  // same over by_task[instruction]
 
-  // The batch of step s as G = min(tasks_per_batch, tasks) groups, one instruction each
-  // (the prefix shares a language mask across a batch): group g draws a task weighted
-  // by its number of demos (without replacement) and B/G (demo, start) pairs of it.
-  std::vector<Batch> batch_for(std::int64_t s) {
-    const auto& c = policy->config();
+  // A (demo, start frame) pair of the task: uniform over its demos and then their frames
+  // ("demos"), or uniform over all its frames ("frames").
+  std::pair<std::size_t, std::int64_t> draw_start(const std::string& instruction, std::mt19937_64& rng) const {
+    const auto& pool = by_task.at(instruction);
+    if (cfg.sampling == "frames") {
+      const auto& ends = task_frames_end.at(instruction);
+      const auto u = static_cast<std::int64_t>(rng() % static_cast<std::uint64_t>(ends.back()));
+      const auto k = static_cast<std::size_t>(std::upper_bound(ends.begin(), ends.end(), u) - ends.begin());
+      return {pool[k], u - (k ? ends[k - 1] : 0)};
+    }
+    const std::size_t i = pool[rng() % pool.size()];
+    return {i, static_cast<std::int64_t>(rng() % static_cast<std::uint64_t>((*demos)[i].steps))};
+  }
+  // The task of a draw: a demo uniformly ("demos") or a frame uniformly ("frames").
+  const std::string& draw_task(std::mt19937_64& rng) const {
+    if (cfg.sampling == "frames") {
+      const auto u = static_cast<std::int64_t>(rng() % static_cast<std::uint64_t>(frames_end.back()));
+      return (*demos)[static_cast<std::size_t>(std::upper_bound(frames_end.begin(), frames_end.end(), u) - frames_end.begin())]
+          .instruction;
+    }
+    return (*demos)[rng() % demos->size()].instruction;
+  }
+
+  // What step s draws, before any tensor is built: G = min(tasks_per_batch, tasks, B) groups,
+  // one instruction each (the prefix shares a language mask across a batch): group g draws a
+  // task not drawn yet (weighted by its demos, or its frames) and B/G (demo, start frame)
+  // pairs of it, all from one generator in that order.
+  std::vector<BatchDraw> draws_for(std::int64_t s) const {
     std::mt19937_64 rng(mix(cfg.seed, static_cast<std::uint64_t>(s)));
-    const auto B = cfg.batch_size, H = c.expert.chunk_size, A = c.expert.max_action_dim;
-    const auto S = c.prefix.vision.image_size, C = c.prefix.n_cameras;
+    const auto B = cfg.batch_size;
     const auto G = std::min<std::int64_t>({cfg.tasks_per_batch, static_cast<std::int64_t>(by_task.size()), B});
-    auto gen = at::detail::createCPUGenerator(mix(cfg.seed ^ 0x5eed, static_cast<std::uint64_t>(s)));
-    std::vector<Batch> out;
+    std::vector<BatchDraw> out;
     std::set<std::string> used;
     for (std::int64_t g = 0; g < G; ++g) {
-      // a demo drawn uniformly among those of tasks not used yet = a task weighted by its demos
-      std::string instruction;
+      // a demo (or frame) drawn uniformly among those of tasks not used yet = a task weighted
+      // by its demos (frames)
+      BatchDraw d;
       do {
-        instruction = (*demos)[rng() % demos->size()].instruction;
-      } while (used.count(instruction));
-      used.insert(instruction);
-      const auto& pool = by_task.at(instruction);
+        d.instruction = draw_task(rng);
+      } while (used.count(d.instruction));
+      used.insert(d.instruction);
       const auto n_g = B / G + (g < B % G ? 1 : 0);
+      for (std::int64_t i = 0; i < n_g; ++i) d.samples.push_back(draw_start(d.instruction, rng));
+      out.push_back(std::move(d));
+    }
+    return out;
+  }
+
+  // The batch of step s, one Batch per group of draws_for(s).
+  std::vector<Batch> batch_for(std::int64_t s) {
+    const auto& c = policy->config();
+    const auto H = c.expert.chunk_size, A = c.expert.max_action_dim;
+    const auto S = c.prefix.vision.image_size, C = c.prefix.n_cameras;
+    auto gen = at::detail::createCPUGenerator(mix(cfg.seed ^ 0x5eed, static_cast<std::uint64_t>(s)));
+    std::vector<Batch> out;
+    for (const BatchDraw& draw : draws_for(s)) {
+      const auto n_g = static_cast<std::int64_t>(draw.samples.size());
       Batch b;
-      b.instruction = instruction;
+      b.instruction = draw.instruction;
       b.inputs.images = torch::empty({n_g, C, 3, S, S});
       b.actions = torch::zeros({n_g, H, A});
       b.valid = torch::zeros({n_g, H, c.action_dim});
       auto state = torch::empty({n_g, c.state_dim});
       for (std::int64_t i = 0; i < n_g; ++i) {
-        const Demo& d = (*demos)[pool[rng() % pool.size()]];
-        const auto t0 = static_cast<std::int64_t>(rng() % static_cast<std::uint64_t>(d.steps));
+        const auto [demo_index, t0] = draw.samples[static_cast<std::size_t>(i)];
+        const Demo& d = (*demos)[demo_index];
         for (std::int64_t cam = 0; cam < C; ++cam) {
           const auto& frames = d.cameras[cam];
           auto f = torch::from_blob(const_cast<std::uint8_t*>(frames.data()) + t0 * d.height * d.width * 3,
@@ -266,7 +308,7 @@ struct Trainer::Impl {
         auto noise = torch::randn({n_g, c.state_dim}, gen, torch::kFloat) * cfg.state_noise;
         b.inputs.state.narrow(1, 0, c.state_dim).add_(noise);
       }
-      auto lang = language_tensors(tokens.at(instruction), n_g);
+      auto lang = language_tensors(tokens.at(draw.instruction), n_g);
       b.inputs.tokens = std::move(lang.tokens);
       b.inputs.token_mask = std::move(lang.mask);
       out.push_back(std::move(b));
@@ -311,6 +353,9 @@ Trainer::Trainer(SmolVLA& policy, const Tokenizer& tokenizer, const std::vector<
   impl_->cfg = config;
   for (std::size_t i = 0; i < demos.size(); ++i) {
     impl_->by_task[demos[i].instruction].push_back(i);
+    impl_->frames_end.push_back((i ? impl_->frames_end.back() : 0) + demos[i].steps);
+    auto& ends = impl_->task_frames_end[demos[i].instruction];
+    ends.push_back((ends.empty() ? 0 : ends.back()) + demos[i].steps);
     if (!impl_->tokens.count(demos[i].instruction))
       impl_->tokens[demos[i].instruction] = tokenizer.encode_task(demos[i].instruction, c.tokenizer_max_length);
   }
@@ -331,12 +376,13 @@ double Trainer::loss_of_step(std::int64_t s) {
   return impl_->loss_for(s).item<double>();
 }
 
-std::vector<std::pair<std::string, std::int64_t>> Trainer::batch_tasks(std::int64_t s) {
-  torch::NoGradGuard ng;
+std::vector<std::pair<std::string, std::int64_t>> Trainer::batch_tasks(std::int64_t s) const {
   std::vector<std::pair<std::string, std::int64_t>> out;
-  for (const auto& b : impl_->batch_for(s)) out.emplace_back(b.instruction, b.actions.size(0));
+  for (const auto& d : impl_->draws_for(s)) out.emplace_back(d.instruction, static_cast<std::int64_t>(d.samples.size()));
   return out;
 }
+
+std::vector<BatchDraw> Trainer::batch_draws(std::int64_t s) const { return impl_->draws_for(s); }
 
 TrainStep Trainer::step() {
   auto& I = *impl_;
@@ -560,6 +606,7 @@ std::string train_config_json(const TrainJob& job) {
         {"num_decay_steps", t.decay_steps > 0 ? t.decay_steps : t.steps}}},
       {"augmentation", {{"shift_pixels", t.shift_pixels}, {"state_noise", t.state_noise}}},
       {"tasks_per_batch", t.tasks_per_batch},
+      {"sampling", t.sampling},
       {"flow_samples", t.flow_samples}};
   return j.dump(2);
 }

@@ -240,6 +240,69 @@ TEST(SmolvlaTrain, TasksPerBatchMixesInstructionsAndStillLearns) {
   EXPECT_EQ(bad.problems().size(), 1u);
 }
 
+// Keeps the first T frames of a demo.
+void truncate(Demo& d, std::int64_t T) {
+  d.steps = T;
+  d.state.resize(static_cast<std::size_t>(T * d.state_dim));
+  d.actions.resize(static_cast<std::size_t>(T * d.action_dim));
+  for (auto& cam : d.cameras) cam.resize(static_cast<std::size_t>(T * d.height * d.width * 3));
+}
+
+// "demos" draws every task (and every demo of a task) equally often whatever its length;
+// "frames" makes every frame equally likely: tasks weighted by their frames, demos within a
+// task by their length, start frames uniform within the demo. Statistical check: each rate is
+// a binomial proportion over >= 500 draws, asserted within >= 3 standard deviations.
+TEST(SmolvlaTrain, FrameSamplingWeighsTasksAndDemosByTheirFrames) {
+  auto demos = synthetic_demos(4, 30, 2);  // demos 0, 2: "lift the cube"; 1, 3: "push the red block"
+  truncate(demos[0], 6);
+  truncate(demos[2], 24);  // lift: 6 + 24 = 30 frames, push: 30 + 30 = 60
+  Tokenizer tok = Tokenizer::build_word_level({"push the red block", "lift the cube"});
+  auto c = training_config("tiny", demos, tok.vocab_size());
+  SmolVLA policy(c, 1);
+  policy.normalizer() = fit_normalizer(demos, c);
+  struct Rates {
+    double push = 0, lift_demo0 = 0, t0_mean_demo2 = 0;
+  };
+  auto rates = [&](const std::string& sampling) {
+    auto cfg = quick(1);
+    cfg.sampling = sampling;
+    Trainer t(policy, tok, demos, cfg);
+    EXPECT_EQ(t.batch_draws(3)[0].samples, t.batch_draws(3)[0].samples);  // deterministic
+    int steps = 600, push = 0, lift = 0, demo0 = 0, n2 = 0;
+    double t0_sum2 = 0;
+    for (int s = 0; s < steps; ++s) {
+      const auto draws = t.batch_draws(s);
+      EXPECT_EQ(draws.size(), 1u);
+      const bool is_push = draws[0].instruction == "push the red block";
+      push += is_push;
+      for (const auto& [i, t0] : draws[0].samples) {
+        EXPECT_EQ(demos[i].instruction, draws[0].instruction);
+        EXPECT_GE(t0, 0);
+        EXPECT_LT(t0, demos[i].steps);
+        if (is_push) continue;
+        ++lift;
+        demo0 += i == 0;
+        if (i == 2) ++n2, t0_sum2 += static_cast<double>(t0);
+      }
+    }
+    return Rates{static_cast<double>(push) / steps, static_cast<double>(demo0) / lift, t0_sum2 / std::max(n2, 1)};
+  };
+  // 600 task draws (sd <= 0.021), >= 700 lift samples (sd <= 0.019), start frames of demo 2
+  // uniform on 0..23 (mean 11.5, sd of the mean <= 6.9 / sqrt(280) = 0.41)
+  const Rates f = rates("frames");
+  EXPECT_NEAR(f.push, 2.0 / 3.0, 0.07);
+  EXPECT_NEAR(f.lift_demo0, 0.2, 0.06);
+  EXPECT_NEAR(f.t0_mean_demo2, 11.5, 1.5);
+  const Rates d = rates("demos");
+  EXPECT_NEAR(d.push, 0.5, 0.07);
+  EXPECT_NEAR(d.lift_demo0, 0.5, 0.07);
+  EXPECT_NEAR(d.t0_mean_demo2, 11.5, 1.5);
+  auto bad = quick(1);
+  bad.sampling = "episodes";
+  ASSERT_EQ(bad.problems().size(), 1u);
+  EXPECT_NE(bad.problems()[0].find("sampling"), std::string::npos);
+}
+
 // Second code path: M flow samples sharing one encoded prefix give the same error, and the
 // same parameter gradients, as encoding the batch tiled M times (every copy its own prefix
 // forward) with the same noise and times; the trainer with flow_samples = 1 is unchanged.
@@ -356,6 +419,7 @@ TEST(SmolvlaTrain, TrainJobWritesLogCheckpointsAndResumes) {
   const auto dir = tmp_dir("train_job");
   TrainJob job = tiny_job(dir, 2, 4);
   job.train.log_every = 2;
+  job.train.sampling = "frames";  // a non-default value, to see it recorded
   std::int64_t calls = 0;
   auto last = run_train_job(job, [&](std::int64_t, std::int64_t, double) { ++calls; });
   EXPECT_EQ(last.step, 4);
@@ -383,6 +447,7 @@ TEST(SmolvlaTrain, TrainJobWritesLogCheckpointsAndResumes) {
     EXPECT_EQ(c.at("scheduler").at("num_warmup_steps").get<std::int64_t>(), job.train.warmup_steps);
     EXPECT_EQ(c.at("scheduler").at("num_decay_steps").get<std::int64_t>(), 4);  // decay_steps 0: = steps
     EXPECT_EQ(c.at("augmentation").at("shift_pixels").get<std::int64_t>(), job.train.shift_pixels);
+    EXPECT_EQ(c.at("sampling").get<std::string>(), job.train.sampling);
     EXPECT_FALSE(c.at("resume").get<bool>());
   }
   // Resume to 6 steps: same result as 6 straight steps.

@@ -79,6 +79,12 @@ struct TrainConfig {
   // (the prefix shares one language mask per forward), so a step's gradient mixes
   // tasks. 1 = every batch from one task.
   std::int64_t tasks_per_batch = 1;
+  // How a batch's (demo, start frame) pairs are drawn. "demos": a task weighted by its number
+  // of demos, then a demo of it and a start frame uniformly (every task equally often when they
+  // have equally many demos, whatever their length). "frames": every frame of the dataset
+  // equally likely, as LeRobot's data loader shuffles frames, so a 140-step two-step task is
+  // trained on five times as often as a 29-step one.
+  std::string sampling = "demos";
   // Flow-matching (time, noise) draws per sample: the prefix (vision tower and VLM
   // layers, most of a step's work) is encoded once per sample and the action expert
   // run on M noised copies of its chunk against that one cache, so a step sees
@@ -114,6 +120,12 @@ struct TrainStep {
   double loss = 0, lr = 0, grad_norm = 0;
 };
 
+// One group of a training batch: its instruction and (demo index, start frame) per sample.
+struct BatchDraw {
+  std::string instruction;
+  std::vector<std::pair<std::size_t, std::int64_t>> samples;
+};
+
 // The trainer: fixed policy, data and config; per-run state = step count and AdamW moments.
 class Trainer {
  public:
@@ -129,7 +141,9 @@ class Trainer {
   // Flow-matching loss of the batch step `step` would draw, without updating (for tests and logs).
   double loss_of_step(std::int64_t step);
   // The composition of that batch: (instruction, samples) per group, in draw order.
-  std::vector<std::pair<std::string, std::int64_t>> batch_tasks(std::int64_t step);
+  std::vector<std::pair<std::string, std::int64_t>> batch_tasks(std::int64_t step) const;
+  // Which (demo, start frame) pairs that batch holds, per group in draw order (no tensor is built).
+  std::vector<BatchDraw> batch_draws(std::int64_t step) const;
   // Writes DIR/checkpoints/<step>/{pretrained_model,training_state} and points "last" at it; returns the step folder.
   std::string save_checkpoint(const std::string& dir);
   // Restores the step count, AdamW moments and weights from a step folder (or DIR/checkpoints/last).
