@@ -3,7 +3,9 @@
 // see docs/sim.md), with a progress bar on stderr. A killed run loses at most
 // the episode in flight; --resume continues it.
 #include <chrono>
+#include <algorithm>
 #include <cstdio>
+#include <map>
 #include <memory>
 #include <string>
 
@@ -16,6 +18,7 @@ struct Options {
   std::string suite = "tabletop";
   std::string tasks = "all";
   int episodes = 10;
+  std::string episodes_for;  // "task=n,task=n"
   std::string out;
   bool resume = false;
   std::string video;
@@ -37,11 +40,35 @@ std::string hms(double s) {
   return buf;
 }
 
+// "close_drawer=30,drawer_put_cube=300" -> {task: count}; a malformed entry is an error naming it.
+std::map<std::string, int> parse_episodes_for(const std::string& text) {
+  std::map<std::string, int> out;
+  std::size_t start = 0;
+  while (start < text.size()) {
+    const std::size_t end = std::min(text.find(',', start), text.size());
+    const std::string item = text.substr(start, end - start);
+    const std::size_t eq = item.find('=');
+    std::size_t used = 0;
+    int n = 0;
+    try {
+      if (eq != std::string::npos) n = std::stoi(item.substr(eq + 1), &used);
+    } catch (const std::exception&) {
+      used = 0;
+    }
+    if (eq == std::string::npos || eq == 0 || used == 0 || eq + 1 + used != item.size())
+      throw CLI::ValidationError("--episodes-for", "expected task=count entries separated by commas, got '" + item + "'");
+    out[item.substr(0, eq)] = n;
+    start = end + 1;
+  }
+  return out;
+}
+
 void run(const Options& o) {
   guard::sim::DemoCollectConfig cfg;
   cfg.suite = o.suite;
   cfg.tasks = guard::sim::resolve_task_list(o.tasks);
   cfg.episodes_per_task = o.episodes;
+  cfg.episodes_for = parse_episodes_for(o.episodes_for);
   cfg.out_path = o.out;
   cfg.resume = o.resume;
   cfg.seed = o.seed;
@@ -96,6 +123,8 @@ void setup(CLI::App& root) {
   cmd->add_option("--suite", opts->suite, "Task suite (tabletop)");
   cmd->add_option("--tasks", opts->tasks, "'all' or comma-separated task ids");
   cmd->add_option("--episodes", opts->episodes, "Successful episodes per task")->check(CLI::Range(1, 50000));
+  cmd->add_option("--episodes-for", opts->episodes_for,
+                  "Per-task counts replacing --episodes for those tasks, e.g. close_drawer=30,drawer_put_cube=300");
   cmd->add_option("--out", opts->out, "Output HDF5 file")->required();
   cmd->add_flag("--resume", opts->resume, "Continue an existing file (drops an episode cut off by a crash)");
   cmd->add_option("--video", opts->video, "Directory for PNG frames and a contact sheet of the first episode(s) of each task");

@@ -129,6 +129,12 @@ std::vector<std::string> DemoCollectConfig::problems() const {
   }
   if (episodes_per_task < 1 || episodes_per_task > 50000)
     out.push_back("episodes: expected 1..50000 per task, got " + std::to_string(episodes_per_task));
+  for (const auto& [task, n] : episodes_for) {
+    if (std::find(tasks.begin(), tasks.end(), task) == tasks.end())
+      out.push_back("episodes_for: task '" + task + "' is not among the tasks collected");
+    if (n < 1 || n > 50000)
+      out.push_back("episodes_for: expected 1..50000 episodes for '" + task + "', got " + std::to_string(n));
+  }
   if (out_path.empty()) out.push_back("out: expected an output file path");
   if (gzip_level < -1 || gzip_level > 9) out.push_back("gzip_level: expected -1..9, got " + std::to_string(gzip_level));
   if (video_episodes < 0) out.push_back("video_episodes: expected >= 0, got " + std::to_string(video_episodes));
@@ -197,8 +203,8 @@ DemoCollectResult collect_demos(const DemoCollectConfig& cfg, const std::functio
 
   int total_target = 0, total_done = 0;
   for (const auto& t : cfg.tasks) {
-    total_target += cfg.episodes_per_task;
-    total_done += std::min(have[t], cfg.episodes_per_task);
+    total_target += cfg.episodes_of(t);
+    total_done += std::min(have[t], cfg.episodes_of(t));
   }
 
   for (const std::string& task_id : cfg.tasks) {
@@ -211,14 +217,15 @@ DemoCollectResult collect_demos(const DemoCollectConfig& cfg, const std::functio
     stats.task_id = task_id;
     stats.demos = have[task_id];
     stats.attempts = next_attempt[task_id];
-    if (stats.demos < cfg.episodes_per_task) {
+    const int wanted = cfg.episodes_of(task_id);
+    if (stats.demos < wanted) {
       Env env(ec);
       auto expert = make_expert(task_id);
       int videos = 0;
-      while (stats.demos < cfg.episodes_per_task) {
-        if (stats.attempts >= cfg.max_attempts())
+      while (stats.demos < wanted) {
+        if (stats.attempts >= cfg.max_attempts(task_id))
           throw SimError(path + ": task '" + task_id + "': only " + std::to_string(stats.demos) + " successful episodes in " +
-                         std::to_string(stats.attempts) + " attempts (expected " + std::to_string(cfg.episodes_per_task) + ")");
+                         std::to_string(stats.attempts) + " attempts (expected " + std::to_string(wanted) + ")");
         const int attempt = stats.attempts++;
         const std::uint64_t seed = cfg.seed + 100000ull * static_cast<std::uint64_t>(ti) + static_cast<std::uint64_t>(attempt);
         ExpertEpisode ep = run_expert_episode(env, *expert, seed, /*record=*/true);
@@ -241,7 +248,7 @@ DemoCollectResult collect_demos(const DemoCollectConfig& cfg, const std::functio
           DemoProgress p;
           p.task_id = task_id;
           p.task_demos = stats.demos;
-          p.task_target = cfg.episodes_per_task;
+          p.task_target = wanted;
           p.task_attempts = stats.attempts;
           p.total_demos = total_done;
           p.total_target = total_target;

@@ -210,6 +210,41 @@ TEST(Demos, KilledCollectionResumesToTheSameFile) {
   }
 }
 
+// Per-task counts: a task collected with another count than the rest keeps that many demos,
+// and they are the same episodes (seeds, actions) a collection of that task alone gives.
+TEST(Demos, PerTaskCountsKeepThoseEpisodes) {
+  const std::string out = temp_path("per_task.h5");
+  const std::string alone = temp_path("alone.h5");
+  DemoCollectConfig cfg = small_config(out);  // press_button, close_drawer
+  cfg.episodes_per_task = 1;
+  cfg.episodes_for = {{"close_drawer", 3}};
+  const DemoCollectResult r = collect_demos(cfg);
+  ASSERT_EQ(r.tasks.size(), 2u);
+  EXPECT_EQ(r.tasks[0].demos, 1);
+  EXPECT_EQ(r.tasks[1].demos, 3);
+  DemoCollectConfig ref = small_config(alone);
+  ref.tasks = {"close_drawer"};
+  ref.episodes_per_task = 3;
+  collect_demos(ref);
+  const auto names = list_demos(out), ref_names = list_demos(alone);
+  ASSERT_EQ(names.size(), 4u);
+  ASSERT_EQ(ref_names.size(), 3u);
+  EXPECT_EQ(read_demo(out, names[0]).task_id, "press_button");
+  for (std::size_t k = 0; k < 3; ++k) {
+    const DemoEpisode x = read_demo(out, names[k + 1]), y = read_demo(alone, ref_names[k]);
+    EXPECT_EQ(x.task_id, "close_drawer");
+    EXPECT_EQ(x.seed, y.seed);
+    EXPECT_EQ(x.actions, y.actions);
+  }
+  DemoCollectConfig bad = small_config(out);
+  bad.episodes_for = {{"open_drawer", 3}, {"close_drawer", 0}};  // not collected; count < 1
+  const auto p = bad.problems();
+  ASSERT_EQ(p.size(), 2u);
+  const std::string both = p[0] + " | " + p[1];
+  EXPECT_NE(both.find("'open_drawer' is not among"), std::string::npos) << both;
+  EXPECT_NE(both.find("for 'close_drawer', got 0"), std::string::npos) << both;
+}
+
 // A group without the commit marker (the episode in flight when a run died)
 // is invisible to readers and deleted by resume.
 TEST(Demos, IncompleteGroupIsIgnoredAndRemovedOnResume) {

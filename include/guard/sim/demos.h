@@ -19,6 +19,7 @@
 
 #include <cstdint>
 #include <functional>
+#include <map>
 #include <string>
 #include <vector>
 
@@ -31,6 +32,10 @@ struct DemoCollectConfig {
   std::string suite = "tabletop";   // only "tabletop" exists
   std::vector<std::string> tasks;   // task ids (see resolve_task_list)
   int episodes_per_task = 10;       // successful episodes to keep per task, >= 1
+  // Tasks that keep another number of episodes than episodes_per_task (task id -> count, >= 1;
+  // every id must be in `tasks`). Attempt seeds do not depend on the counts, so a task's first
+  // n demos are the same whatever its count.
+  std::map<std::string, int> episodes_for;
   std::string out_path;             // the HDF5 file
   bool resume = false;              // continue an existing file (otherwise it must not exist)
   std::uint64_t seed = 0;           // attempt k of task index t uses seed + 100000 * t + k
@@ -43,8 +48,13 @@ struct DemoCollectConfig {
   std::vector<std::string> problems() const;
   // Throws SimError naming every problem.
   void validate() const;
-  // Attempts allowed per task before giving up: 2 * episodes_per_task + 10.
-  int max_attempts() const { return 2 * episodes_per_task + 10; }
+  // Successful episodes to keep for one task.
+  int episodes_of(const std::string& task_id) const {
+    const auto it = episodes_for.find(task_id);
+    return it == episodes_for.end() ? episodes_per_task : it->second;
+  }
+  // Attempts allowed for one task before giving up: 2 * its episodes + 10.
+  int max_attempts(const std::string& task_id) const { return 2 * episodes_of(task_id) + 10; }
 };
 
 // Progress of a collection (passed to the callback after every attempt).
