@@ -639,7 +639,11 @@ TrainStep run_train_job(const TrainJob& job, const std::function<void(std::int64
   const double seconds_before = job.resume ? trim_loss_log(log_path.string(), trainer.steps_done()) : 0.0;
   std::ofstream log(log_path, job.resume ? std::ios::app : std::ios::trunc);
   const auto t0 = std::chrono::steady_clock::now();
-  const std::string config_text = train_config_json(job);
+  // recorded with the state components the policy sees (a resumed run's checkpoint fixes them,
+  // whatever --state-dims says; 0 = all is written as the count)
+  TrainJob recorded = job;
+  recorded.state_dims = policy->config().state_dim;
+  const std::string config_text = train_config_json(recorded);
   const auto save = [&] {
     const fs::path file = fs::path(trainer.save_checkpoint(job.out_dir)) / "pretrained_model" / "train_config.json";
     std::ofstream out(file);
@@ -662,6 +666,17 @@ TrainStep run_train_job(const TrainJob& job, const std::function<void(std::int64
   }
   save();
   log.close();
+  if (trainer.steps_done() > 0 && last_step.step == 0) {
+    // a resumed run that had already finished: no step ran here, so report its last logged one
+    last_step.step = trainer.steps_done();
+    const auto lines = read_loss_log(log_path.string());
+    if (!lines.empty()) {
+      const json& r = lines.back().second;
+      last_step.loss = r.value("loss", 0.0);
+      last_step.lr = r.value("lr", 0.0);
+      last_step.grad_norm = r.value("grad_norm", 0.0);
+    }
+  }
   // Plot with gnuplot when it is installed (scripts/setup.sh installs gnuplot-nox).
   if (std::system("command -v gnuplot > /dev/null 2>&1") == 0) {
     // step/loss columns from the whole log (a resumed run appends to it).

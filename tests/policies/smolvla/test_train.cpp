@@ -463,6 +463,13 @@ TEST(SmolvlaTrain, TrainJobWritesLogCheckpointsAndResumes) {
   const auto c = read_config();  // the resumed run's newest checkpoint records the resumed job
   EXPECT_EQ(c.at("steps").get<std::int64_t>(), 6);
   EXPECT_TRUE(c.at("resume").get<bool>());
+  // the state the policy sees (the synthetic demos' 5 components; the job said 0 = all)
+  EXPECT_EQ(c.at("dataset").at("state_dims").get<std::int64_t>(), 5);
+  // Resuming the finished run runs no step and reports its last logged one.
+  const auto again = run_train_job(job);
+  EXPECT_EQ(again.step, 6);
+  EXPECT_EQ(again.loss, resumed.loss);
+  EXPECT_EQ(again.lr, resumed.lr);
 }
 
 // A run killed after its step-2 checkpoint but after logging step 3: resuming drops the
