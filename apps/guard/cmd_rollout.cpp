@@ -244,7 +244,12 @@ void run_eval_policy(const Options& o, const std::string& out_dir) {
     if (!f) throw std::runtime_error(mp.string() + ": cannot write");
     std::fprintf(f, "%s", res.to_markdown().c_str());
     std::fclose(f);
-    std::fprintf(stderr, "eval-policy: wrote %s and %s\n", jp.c_str(), mp.c_str());
+    const auto ep = std::filesystem::path(out_dir) / "episodes.jsonl";
+    f = std::fopen(ep.c_str(), "w");
+    if (!f) throw std::runtime_error(ep.string() + ": cannot write");
+    std::fprintf(f, "%s", res.episodes_jsonl().c_str());
+    std::fclose(f);
+    std::fprintf(stderr, "eval-policy: wrote %s, %s and %s\n", jp.c_str(), mp.c_str(), ep.c_str());
   }
 }
 
@@ -288,7 +293,7 @@ void setup(CLI::App& root) {
   add_common(ev, eo);
   ev->add_option("--episodes", eo->episodes, "Episodes per task")->check(CLI::PositiveNumber);
   ev->add_option("--shard", eo->shard, "i/n: run the episodes with index % n == i");
-  ev->add_option("--out", *eval_out, "Folder for success.json and success.md");
+  ev->add_option("--out", *eval_out, "Folder for success.json, success.md and episodes.jsonl (each episode's outcome and final world state)");
   ev->add_flag("--json", eo->json, "Print JSON instead of the table");
   ev->add_option("--horizon-scale", eo->horizon_scale,
                  "Episode step limit as a multiple of each task's own (1: the benchmark's); does the policy succeed "

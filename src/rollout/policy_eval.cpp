@@ -3,6 +3,7 @@
 #include <ATen/Parallel.h>
 #include <torch/torch.h>
 
+#include <algorithm>
 #include <chrono>
 #include <cmath>
 #include <limits>
@@ -51,6 +52,7 @@ PlainEpisode run_plain_episode(LoopPolicy& policy, const RolloutConfig& cfg, int
     ++e.n_chunks;
   }
   e.subgoals_end = track();
+  e.end_state = env.world_state();
   e.length = env.steps();
   e.success = env.success();
   return e;
@@ -93,8 +95,21 @@ PolicyEvalResult evaluate_policy(LoopPolicy& policy, const RolloutConfig& cfg,
         }
         ++res.episodes;
         res.successes += e.success;
+        EpisodeOutcome o;
+        o.global_index = e.global_index;
+        o.task = ts.task;
+        o.seed = episode_seed(cfg.seed, e.global_index);
+        o.success = e.success;
+        o.length = e.length;
+        o.n_chunks = e.n_chunks;
+        o.subgoals_end = e.subgoals_end;
+        o.subgoals_ever = e.subgoals_ever;
+        o.end_state = e.end_state;
+        res.outcomes.push_back(std::move(o));
         if (on_episode) on_episode(res.episodes, total, res.successes);
       });
+  std::sort(res.outcomes.begin(), res.outcomes.end(),
+            [](const EpisodeOutcome& a, const EpisodeOutcome& b) { return a.global_index < b.global_index; });
   res.wall_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   return res;
 }
@@ -113,6 +128,44 @@ std::string PolicyEvalResult::to_json() const {
   j["overall"] = {{"episodes", episodes}, {"successes", successes}, {"success_rate", rate()}};
   j["wall_s"] = wall_s;
   return j.dump(2);
+}
+
+namespace {
+
+nlohmann::json vec3(const sim::Vec3& v) {
+  // 0.1 mm: enough to tell where things ended, short lines
+  auto r = [](double x) { return std::round(x * 1e4) / 1e4; };
+  return {r(v[0]), r(v[1]), r(v[2])};
+}
+
+nlohmann::json world_json(const sim::WorldState& ws) {
+  nlohmann::json objects = nlohmann::json::object(), fixtures = nlohmann::json::object();
+  for (std::size_t k = 0; k < sim::kNumObjects; ++k) {
+    const auto& o = ws.objects[k];
+    if (o.active) objects[sim::object_name(static_cast<sim::Object>(k))] = {{"pos", vec3(o.pos)}, {"grasped", o.grasped()}};
+  }
+  for (std::size_t k = 0; k < sim::kNumFixtures; ++k) {
+    const auto& f = ws.fixtures[k];
+    if (f.active) fixtures[sim::fixture_name(static_cast<sim::Fixture>(k))] = {{"pos", vec3(f.pos)}};
+  }
+  auto r = [](double x) { return std::round(x * 1e4) / 1e4; };
+  return {{"tcp", vec3(ws.tcp_pos)},          {"gripper_opening", r(ws.gripper_opening)},
+          {"drawer_opening", r(ws.drawer_opening)}, {"button_depth", r(ws.button_depth)},
+          {"objects", objects},               {"fixtures", fixtures}};
+}
+
+}  // namespace
+
+std::string PolicyEvalResult::episodes_jsonl() const {
+  std::string out;
+  for (const auto& o : outcomes) {
+    nlohmann::json j = {{"global_index", o.global_index}, {"task", o.task},         {"seed", o.seed},
+                        {"success", o.success},           {"length", o.length},     {"n_chunks", o.n_chunks},
+                        {"subgoals_end", o.subgoals_end}, {"subgoals_ever", o.subgoals_ever},
+                        {"end", world_json(o.end_state)}};
+    out += j.dump() + "\n";
+  }
+  return out;
 }
 
 std::string PolicyEvalResult::to_markdown() const {

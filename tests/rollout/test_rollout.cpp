@@ -6,6 +6,8 @@
 #include <cmath>
 #include <filesystem>
 #include <fstream>
+#include <nlohmann/json.hpp>
+#include <sstream>
 
 #include "guard/core/flow_sampler.h"
 #include "guard/io/hdf5.h"
@@ -170,6 +172,36 @@ TEST_F(RolloutTest, PlainEvaluationExecutesTheMonitoredChunks) {
   EXPECT_EQ(res.tasks[0].episodes, 2);
   EXPECT_NEAR(res.tasks[1].mean_length, 0.5 * (eps[2].length + eps[3].length), 1e-9);
   EXPECT_NE(res.to_markdown().find("| **all** | " + std::to_string(successes) + "/4 |"), std::string::npos);
+  // Per-episode outcomes, by global index, and their final world: the same as a rerun's.
+  ASSERT_EQ(res.outcomes.size(), 4u);
+  std::istringstream lines(res.episodes_jsonl());
+  std::string line;
+  for (std::size_t i = 0; i < 4; ++i) {
+    const auto& o = res.outcomes[i];
+    EXPECT_EQ(o.global_index, static_cast<int>(i));
+    EXPECT_EQ(o.task, cfg.tasks[i / 2]);
+    EXPECT_EQ(o.success, eps[i].success);
+    EXPECT_EQ(o.length, eps[i].length);
+    EXPECT_EQ(o.seed, guard::rollout::episode_seed(cfg.seed, static_cast<int>(i)));
+    const auto rerun = guard::rollout::run_plain_episode(*policy_, cfg, static_cast<int>(i));
+    for (int k = 0; k < 3; ++k) EXPECT_EQ(o.end_state.tcp_pos[k], rerun.end_state.tcp_pos[k]);
+    ASSERT_TRUE(std::getline(lines, line));
+    const auto j = nlohmann::json::parse(line);
+    EXPECT_EQ(j.at("task").get<std::string>(), o.task);
+    EXPECT_EQ(j.at("success").get<bool>(), o.success);
+    EXPECT_EQ(j.at("length").get<int>(), o.length);
+    for (int k = 0; k < 3; ++k) EXPECT_NEAR(j.at("end").at("tcp").at(k).get<double>(), o.end_state.tcp_pos[k], 5e-5);
+    // only what is on the table: every listed object is active, and every active one is listed
+    std::size_t active = 0;
+    for (std::size_t k = 0; k < guard::sim::kNumObjects; ++k) {
+      const auto name = guard::sim::object_name(static_cast<guard::sim::Object>(k));
+      active += o.end_state.objects[k].active;
+      EXPECT_EQ(j.at("end").at("objects").contains(name), o.end_state.objects[k].active) << name;
+    }
+    EXPECT_EQ(j.at("end").at("objects").size(), active);
+    EXPECT_GT(active, 0u);
+  }
+  EXPECT_FALSE(std::getline(lines, line));
   // One sub-goal per task here: its end-of-episode count is the success count.
   for (std::size_t k = 0; k < res.tasks.size(); ++k) {
     ASSERT_EQ(res.tasks[k].subgoal_end.size(), 1u);
@@ -290,6 +322,7 @@ TEST_F(RolloutTest, TwoJobsGiveTheSameFile) {
   const auto plain1 = guard::rollout::evaluate_policy(*policy_, tiny_config(), {}, 1);
   const auto plain2 = guard::rollout::evaluate_policy(*policy_, tiny_config(), {}, 2);
   EXPECT_EQ(plain1.to_markdown(), plain2.to_markdown());
+  EXPECT_EQ(plain1.episodes_jsonl(), plain2.episodes_jsonl());  // same episodes, same order
 }
 
 TEST_F(RolloutTest, MergedShardsEqualOneRun) {

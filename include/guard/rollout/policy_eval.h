@@ -11,6 +11,7 @@
 
 #include "guard/rollout/loop_policy.h"
 #include "guard/rollout/rollout_config.h"
+#include "guard/sim/world_state.h"
 
 namespace guard::rollout {
 
@@ -25,6 +26,7 @@ struct PlainEpisode {
   // e.g. a cube knocked off its plate).
   std::vector<bool> subgoals_end, subgoals_ever;
   std::vector<float> executed_chunk;  // (n_chunks, H, 4) full chunks, as EpisodeRecord::executed_chunk
+  sim::WorldState end_state;          // the world when the episode ended (why it failed)
 };
 
 // Runs episode `global_index` exactly as run_episode() executes it (same
@@ -41,8 +43,20 @@ struct TaskSuccess {
   double rate() const { return episodes ? static_cast<double>(successes) / episodes : 0.0; }
 };
 
+// One episode's outcome and the world it ended in.
+struct EpisodeOutcome {
+  int global_index = 0;
+  std::string task;
+  std::uint64_t seed = 0;  // its reset seed
+  bool success = false;
+  int length = 0, n_chunks = 0;
+  std::vector<bool> subgoals_end, subgoals_ever;
+  sim::WorldState end_state;
+};
+
 struct PolicyEvalResult {
   std::vector<TaskSuccess> tasks;  // config order
+  std::vector<EpisodeOutcome> outcomes;  // every episode of the shard, by global index
   int episodes = 0, successes = 0;
   double wall_s = 0;
   double rate() const { return episodes ? static_cast<double>(successes) / episodes : 0.0; }
@@ -53,6 +67,11 @@ struct PolicyEvalResult {
   // A markdown table: task | success | rate | mean length | sub-goals met at the
   // end (ever), the last for tasks with more than one sub-goal; then the overall row.
   std::string to_markdown() const;
+  // One JSON object per line and episode: global_index, task, seed, success, length, n_chunks,
+  // subgoals_end / subgoals_ever, and "end": the final world (tcp, gripper_opening,
+  // drawer_opening, button_depth, every object on the table with pos and grasped, every
+  // fixture with pos), to see how failures end without replaying them.
+  std::string episodes_jsonl() const;
 };
 
 // Every episode of this shard (global index % shard_count == shard_index) on
