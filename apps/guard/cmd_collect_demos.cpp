@@ -2,8 +2,8 @@
 // appends their successful episodes to an HDF5 file (robomimic/LIBERO layout,
 // see docs/sim.md), with a progress bar on stderr. A killed run loses at most
 // the episode in flight; --resume continues it.
-#include <chrono>
 #include <algorithm>
+#include <chrono>
 #include <cstdio>
 #include <map>
 #include <memory>
