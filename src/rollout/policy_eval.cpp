@@ -188,6 +188,50 @@ std::string PolicyEvalResult::to_markdown() const {
   return os.str();
 }
 
+namespace {
+
+// Running sums of the open-loop check for one task (or all).
+struct OpenLoopAcc {
+  int frames = 0, steps = 0, grip_ok = 0, other_steps = 0;
+  double move = 0, move_first = 0, expert = 0, move_other = 0;
+};
+
+// The observation of demo d at step t, with the camera frames of demo `cams` at its step tc
+// (tc = t, cams = d: the demo's own frames).
+sim::Observation demo_observation(const sim::DemoEpisode& d, int t, const sim::DemoEpisode& cams, int tc) {
+  sim::Observation obs;
+  const std::size_t frame = static_cast<std::size_t>(d.height) * d.width * 3;
+  obs.height = d.height, obs.width = d.width, obs.instruction = d.instruction;
+  obs.agentview_rgb.assign(cams.agentview_rgb.begin() + tc * frame, cams.agentview_rgb.begin() + (tc + 1) * frame);
+  obs.eye_in_hand_rgb.assign(cams.eye_in_hand_rgb.begin() + tc * frame, cams.eye_in_hand_rgb.begin() + (tc + 1) * frame);
+  for (std::size_t k = 0; k < obs.robot_state.size(); ++k)
+    obs.robot_state[k] = d.robot_state[static_cast<std::size_t>(t) * obs.robot_state.size() + k];
+  return obs;
+}
+
+// Mean squared error of the move components (x, y, z) of action p against the expert's e.
+double move_sq_error(const sim::Action& p, const float* e) {
+  double se = 0;
+  for (int k = 0; k < 3; ++k) {
+    const double diff = static_cast<double>(p[k]) - e[k];
+    se += diff * diff;
+  }
+  return se / 3;
+}
+
+OpenLoopTaskError summarize(const std::string& task, const OpenLoopAcc& x) {
+  OpenLoopTaskError r;
+  r.task = task;
+  r.frames = x.frames;
+  if (x.steps) r.mse_move = x.move / x.steps, r.grip_agreement = static_cast<double>(x.grip_ok) / x.steps,
+               r.expert_move_sq = x.expert / x.steps;
+  if (x.frames) r.mse_move_first = x.move_first / x.frames;
+  r.mse_move_other_images = x.other_steps ? x.move_other / x.other_steps : std::numeric_limits<double>::quiet_NaN();
+  return r;
+}
+
+}  // namespace
+
 OpenLoopResult open_loop_error(LoopPolicy& policy, const std::string& demos_path, int stride, std::uint64_t seed,
                                int max_demos_per_task) {
   if (stride < 1) throw std::invalid_argument("open-loop check: stride must be >= 1");
@@ -196,10 +240,6 @@ OpenLoopResult open_loop_error(LoopPolicy& policy, const std::string& demos_path
   if (names.empty()) throw std::runtime_error(demos_path + ": no complete demos (data/demo_<i> groups)");
   const int K = policy.n_flow_steps(), n_exec = policy.n_action_steps();
   const auto H = policy.head().chunk_size(), A = policy.head().action_dim();
-  struct Acc {
-    int frames = 0, steps = 0, grip_ok = 0, other_steps = 0;
-    double move = 0, move_first = 0, expert = 0, move_other = 0;
-  };
   // demos grouped by task (first-appearance order) from the attributes: demos beyond
   // max_demos_per_task are never read
   std::vector<std::string> order;
@@ -210,19 +250,9 @@ OpenLoopResult open_loop_error(LoopPolicy& policy, const std::string& demos_path
     if (list.empty()) order.push_back(task);
     if (max_demos_per_task <= 0 || static_cast<int>(list.size()) < max_demos_per_task) list.push_back(name);
   }
-  std::map<std::string, Acc> acc;
-  Acc total;
+  std::map<std::string, OpenLoopAcc> acc;
+  OpenLoopAcc total;
   std::uint64_t frame_index = 0;
-  auto observation = [](const sim::DemoEpisode& d, int t, const sim::DemoEpisode& cams, int tc) {
-    sim::Observation obs;
-    const std::size_t frame = static_cast<std::size_t>(d.height) * d.width * 3;
-    obs.height = d.height, obs.width = d.width, obs.instruction = d.instruction;
-    obs.agentview_rgb.assign(cams.agentview_rgb.begin() + tc * frame, cams.agentview_rgb.begin() + (tc + 1) * frame);
-    obs.eye_in_hand_rgb.assign(cams.eye_in_hand_rgb.begin() + tc * frame, cams.eye_in_hand_rgb.begin() + (tc + 1) * frame);
-    for (std::size_t k = 0; k < obs.robot_state.size(); ++k)
-      obs.robot_state[k] = d.robot_state[static_cast<std::size_t>(t) * obs.robot_state.size() + k];
-    return obs;
-  };
   for (const auto& task : order) {
     std::vector<sim::DemoEpisode> demos;
     for (const auto& name : by_task[task]) demos.push_back(sim::read_demo(demos_path, name));
@@ -239,27 +269,19 @@ OpenLoopResult open_loop_error(LoopPolicy& policy, const std::string& demos_path
           const auto enc = policy.encode(obs);
           return policy.to_env_actions(sample_flow(policy.head(), enc.cache, noise, K), n_exec);
         };
-        const auto actions = actions_for(observation(d, t, d, t));
+        const auto actions = actions_for(demo_observation(d, t, d, t));
         std::vector<sim::Action> swapped;
         if (other) {
           const int tc = d.steps > 1 ? static_cast<int>(std::lround(static_cast<double>(t) * (other->steps - 1) / (d.steps - 1))) : 0;
-          swapped = actions_for(observation(d, t, *other, tc));
+          swapped = actions_for(demo_observation(d, t, *other, tc));
         }
         const int n = std::min<int>(n_exec, d.steps - t);
         for (int i = 0; i < n; ++i) {
           const float* e = d.actions.data() + static_cast<std::size_t>(t + i) * 4;
-          auto sq_err = [&](const sim::Action& p) {
-            double se = 0;
-            for (int k = 0; k < 3; ++k) {
-              const double diff = static_cast<double>(p[k]) - e[k];
-              se += diff * diff;
-            }
-            return se / 3;
-          };
           const auto& p = actions[static_cast<std::size_t>(i)];
-          const double se = sq_err(p), ee = (double(e[0]) * e[0] + double(e[1]) * e[1] + double(e[2]) * e[2]) / 3;
-          const double so = other ? sq_err(swapped[static_cast<std::size_t>(i)]) : 0.0;
-          for (Acc* x : {&a, &total}) {
+          const double se = move_sq_error(p, e), ee = (double(e[0]) * e[0] + double(e[1]) * e[1] + double(e[2]) * e[2]) / 3;
+          const double so = other ? move_sq_error(swapped[static_cast<std::size_t>(i)], e) : 0.0;
+          for (OpenLoopAcc* x : {&a, &total}) {
             x->move += se, x->expert += ee, ++x->steps;
             x->grip_ok += (p[3] > 0) == (e[3] > 0);
             if (i == 0) x->move_first += se;
@@ -270,20 +292,10 @@ OpenLoopResult open_loop_error(LoopPolicy& policy, const std::string& demos_path
       }
     }
   }
-  auto finish = [](const std::string& task, const Acc& x) {
-    OpenLoopTaskError r;
-    r.task = task;
-    r.frames = x.frames;
-    if (x.steps) r.mse_move = x.move / x.steps, r.grip_agreement = static_cast<double>(x.grip_ok) / x.steps,
-                 r.expert_move_sq = x.expert / x.steps;
-    if (x.frames) r.mse_move_first = x.move_first / x.frames;
-    r.mse_move_other_images = x.other_steps ? x.move_other / x.other_steps : std::numeric_limits<double>::quiet_NaN();
-    return r;
-  };
   OpenLoopResult res;
   res.n_action_steps = n_exec;
-  for (const auto& t : order) res.tasks.push_back(finish(t, acc[t]));
-  res.all = finish("all", total);
+  for (const auto& t : order) res.tasks.push_back(summarize(t, acc[t]));
+  res.all = summarize("all", total);
   return res;
 }
 
