@@ -209,6 +209,14 @@ void run_open_loop(const Options& o, const OpenLoopOptions& ol) {
   }
 }
 
+// Writes text to path; a file that cannot be written or fully written is an error naming it.
+void write_text(const std::filesystem::path& path, const std::string& text) {
+  std::FILE* f = std::fopen(path.c_str(), "w");
+  if (!f) throw std::runtime_error(path.string() + ": cannot write");
+  const bool ok = std::fwrite(text.data(), 1, text.size(), f) == text.size();
+  if (std::fclose(f) != 0 || !ok) throw std::runtime_error(path.string() + ": cannot write");
+}
+
 void run_eval_policy(const Options& o, const std::string& out_dir) {
   at::set_num_threads(o.threads);
   auto policy = make_policy(o);
@@ -236,19 +244,10 @@ void run_eval_policy(const Options& o, const std::string& out_dir) {
     std::filesystem::create_directories(out_dir);
     const auto jp = std::filesystem::path(out_dir) / "success.json";
     const auto mp = std::filesystem::path(out_dir) / "success.md";
-    std::FILE* f = std::fopen(jp.c_str(), "w");
-    if (!f) throw std::runtime_error(jp.string() + ": cannot write");
-    std::fprintf(f, "%s\n", j.dump(2).c_str());
-    std::fclose(f);
-    f = std::fopen(mp.c_str(), "w");
-    if (!f) throw std::runtime_error(mp.string() + ": cannot write");
-    std::fprintf(f, "%s", res.to_markdown().c_str());
-    std::fclose(f);
     const auto ep = std::filesystem::path(out_dir) / "episodes.jsonl";
-    f = std::fopen(ep.c_str(), "w");
-    if (!f) throw std::runtime_error(ep.string() + ": cannot write");
-    std::fprintf(f, "%s", res.episodes_jsonl().c_str());
-    std::fclose(f);
+    write_text(jp, j.dump(2) + "\n");
+    write_text(mp, res.to_markdown());
+    write_text(ep, res.episodes_jsonl());
     std::fprintf(stderr, "eval-policy: wrote %s, %s and %s\n", jp.c_str(), mp.c_str(), ep.c_str());
   }
 }

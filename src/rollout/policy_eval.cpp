@@ -95,21 +95,13 @@ PolicyEvalResult evaluate_policy(LoopPolicy& policy, const RolloutConfig& cfg,
         }
         ++res.episodes;
         res.successes += e.success;
-        EpisodeOutcome o;
-        o.global_index = e.global_index;
-        o.task = ts.task;
-        o.seed = episode_seed(cfg.seed, e.global_index);
-        o.success = e.success;
-        o.length = e.length;
-        o.n_chunks = e.n_chunks;
-        o.subgoals_end = e.subgoals_end;
-        o.subgoals_ever = e.subgoals_ever;
-        o.end_state = e.end_state;
+        EpisodeOutcome o{ts.task, episode_seed(cfg.seed, e.global_index), e};
+        o.episode.executed_chunk = {};
         res.outcomes.push_back(std::move(o));
         if (on_episode) on_episode(res.episodes, total, res.successes);
       });
   std::sort(res.outcomes.begin(), res.outcomes.end(),
-            [](const EpisodeOutcome& a, const EpisodeOutcome& b) { return a.global_index < b.global_index; });
+            [](const EpisodeOutcome& a, const EpisodeOutcome& b) { return a.episode.global_index < b.episode.global_index; });
   res.wall_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   return res;
 }
@@ -132,11 +124,10 @@ std::string PolicyEvalResult::to_json() const {
 
 namespace {
 
-nlohmann::json vec3(const sim::Vec3& v) {
-  // 0.1 mm: enough to tell where things ended, short lines
-  auto r = [](double x) { return std::round(x * 1e4) / 1e4; };
-  return {r(v[0]), r(v[1]), r(v[2])};
-}
+// 0.1 mm: enough to tell where things ended, short lines
+double round4(double x) { return std::round(x * 1e4) / 1e4; }
+
+nlohmann::json vec3(const sim::Vec3& v) { return {round4(v[0]), round4(v[1]), round4(v[2])}; }
 
 nlohmann::json world_json(const sim::WorldState& ws) {
   nlohmann::json objects = nlohmann::json::object(), fixtures = nlohmann::json::object();
@@ -148,10 +139,12 @@ nlohmann::json world_json(const sim::WorldState& ws) {
     const auto& f = ws.fixtures[k];
     if (f.active) fixtures[sim::fixture_name(static_cast<sim::Fixture>(k))] = {{"pos", vec3(f.pos)}};
   }
-  auto r = [](double x) { return std::round(x * 1e4) / 1e4; };
-  return {{"tcp", vec3(ws.tcp_pos)},          {"gripper_opening", r(ws.gripper_opening)},
-          {"drawer_opening", r(ws.drawer_opening)}, {"button_depth", r(ws.button_depth)},
-          {"objects", objects},               {"fixtures", fixtures}};
+  return {{"tcp", vec3(ws.tcp_pos)},
+          {"gripper_opening", round4(ws.gripper_opening)},
+          {"drawer_opening", round4(ws.drawer_opening)},
+          {"button_depth", round4(ws.button_depth)},
+          {"objects", objects},
+          {"fixtures", fixtures}};
 }
 
 }  // namespace
@@ -159,10 +152,11 @@ nlohmann::json world_json(const sim::WorldState& ws) {
 std::string PolicyEvalResult::episodes_jsonl() const {
   std::string out;
   for (const auto& o : outcomes) {
-    nlohmann::json j = {{"global_index", o.global_index}, {"task", o.task},         {"seed", o.seed},
-                        {"success", o.success},           {"length", o.length},     {"n_chunks", o.n_chunks},
-                        {"subgoals_end", o.subgoals_end}, {"subgoals_ever", o.subgoals_ever},
-                        {"end", world_json(o.end_state)}};
+    const PlainEpisode& e = o.episode;
+    nlohmann::json j = {{"global_index", e.global_index}, {"task", o.task},         {"seed", o.seed},
+                        {"success", e.success},           {"length", e.length},     {"n_chunks", e.n_chunks},
+                        {"subgoals_end", e.subgoals_end}, {"subgoals_ever", e.subgoals_ever},
+                        {"end", world_json(e.end_state)}};
     out += j.dump() + "\n";
   }
   return out;

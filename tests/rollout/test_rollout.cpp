@@ -178,25 +178,25 @@ TEST_F(RolloutTest, PlainEvaluationExecutesTheMonitoredChunks) {
   std::string line;
   for (std::size_t i = 0; i < 4; ++i) {
     const auto& o = res.outcomes[i];
-    EXPECT_EQ(o.global_index, static_cast<int>(i));
+    EXPECT_EQ(o.episode.global_index, static_cast<int>(i));
     EXPECT_EQ(o.task, cfg.tasks[i / 2]);
-    EXPECT_EQ(o.success, eps[i].success);
-    EXPECT_EQ(o.length, eps[i].length);
+    EXPECT_EQ(o.episode.success, eps[i].success);
+    EXPECT_EQ(o.episode.length, eps[i].length);
     EXPECT_EQ(o.seed, guard::rollout::episode_seed(cfg.seed, static_cast<int>(i)));
     const auto rerun = guard::rollout::run_plain_episode(*policy_, cfg, static_cast<int>(i));
-    for (int k = 0; k < 3; ++k) EXPECT_EQ(o.end_state.tcp_pos[k], rerun.end_state.tcp_pos[k]);
+    for (int k = 0; k < 3; ++k) EXPECT_EQ(o.episode.end_state.tcp_pos[k], rerun.end_state.tcp_pos[k]);
     ASSERT_TRUE(std::getline(lines, line));
     const auto j = nlohmann::json::parse(line);
     EXPECT_EQ(j.at("task").get<std::string>(), o.task);
-    EXPECT_EQ(j.at("success").get<bool>(), o.success);
-    EXPECT_EQ(j.at("length").get<int>(), o.length);
-    for (int k = 0; k < 3; ++k) EXPECT_NEAR(j.at("end").at("tcp").at(k).get<double>(), o.end_state.tcp_pos[k], 5e-5);
+    EXPECT_EQ(j.at("success").get<bool>(), o.episode.success);
+    EXPECT_EQ(j.at("length").get<int>(), o.episode.length);
+    for (int k = 0; k < 3; ++k) EXPECT_NEAR(j.at("end").at("tcp").at(k).get<double>(), o.episode.end_state.tcp_pos[k], 5e-5);
     // only what is on the table: every listed object is active, and every active one is listed
     std::size_t active = 0;
     for (std::size_t k = 0; k < guard::sim::kNumObjects; ++k) {
       const auto name = guard::sim::object_name(static_cast<guard::sim::Object>(k));
-      active += o.end_state.objects[k].active;
-      EXPECT_EQ(j.at("end").at("objects").contains(name), o.end_state.objects[k].active) << name;
+      active += o.episode.end_state.objects[k].active;
+      EXPECT_EQ(j.at("end").at("objects").contains(name), o.episode.end_state.objects[k].active) << name;
     }
     EXPECT_EQ(j.at("end").at("objects").size(), active);
     EXPECT_GT(active, 0u);

@@ -45,13 +45,9 @@ struct TaskSuccess {
 
 // One episode's outcome and the world it ended in.
 struct EpisodeOutcome {
-  int global_index = 0;
   std::string task;
   std::uint64_t seed = 0;  // its reset seed
-  bool success = false;
-  int length = 0, n_chunks = 0;
-  std::vector<bool> subgoals_end, subgoals_ever;
-  sim::WorldState end_state;
+  PlainEpisode episode;    // without executed_chunk (not kept)
 };
 
 struct PolicyEvalResult {

@@ -216,27 +216,28 @@ struct Trainer::Impl {
   std::vector<std::int64_t> frames_end;                      // demo i's frames end at frames_end[i]
   std::map<std::string, std::vector<std::int64_t>> task_frames_end;  // same over by_task[instruction]
 
+  // A frame drawn uniformly from demos whose frames end at `ends` (running counts): the demo's
+  // position in `ends` and the frame within it.
+  static std::pair<std::size_t, std::int64_t> draw_frame(const std::vector<std::int64_t>& ends, std::mt19937_64& rng) {
+    const auto u = static_cast<std::int64_t>(rng() % static_cast<std::uint64_t>(ends.back()));
+    const auto k = static_cast<std::size_t>(std::upper_bound(ends.begin(), ends.end(), u) - ends.begin());
+    return {k, u - (k ? ends[k - 1] : 0)};
+  }
   // A (demo, start frame) pair of the task: uniform over its demos and then their frames
   // ("demos"), or uniform over all its frames ("frames").
   std::pair<std::size_t, std::int64_t> draw_start(const std::string& instruction, std::mt19937_64& rng) const {
     const auto& pool = by_task.at(instruction);
     if (cfg.sampling == "frames") {
-      const auto& ends = task_frames_end.at(instruction);
-      const auto u = static_cast<std::int64_t>(rng() % static_cast<std::uint64_t>(ends.back()));
-      const auto k = static_cast<std::size_t>(std::upper_bound(ends.begin(), ends.end(), u) - ends.begin());
-      return {pool[k], u - (k ? ends[k - 1] : 0)};
+      const auto [k, t0] = draw_frame(task_frames_end.at(instruction), rng);
+      return {pool[k], t0};
     }
     const std::size_t i = pool[rng() % pool.size()];
     return {i, static_cast<std::int64_t>(rng() % static_cast<std::uint64_t>((*demos)[i].steps))};
   }
   // The task of a draw: a demo uniformly ("demos") or a frame uniformly ("frames").
   const std::string& draw_task(std::mt19937_64& rng) const {
-    if (cfg.sampling == "frames") {
-      const auto u = static_cast<std::int64_t>(rng() % static_cast<std::uint64_t>(frames_end.back()));
-      return (*demos)[static_cast<std::size_t>(std::upper_bound(frames_end.begin(), frames_end.end(), u) - frames_end.begin())]
-          .instruction;
-    }
-    return (*demos)[rng() % demos->size()].instruction;
+    const std::size_t i = cfg.sampling == "frames" ? draw_frame(frames_end, rng).first : rng() % demos->size();
+    return (*demos)[i].instruction;
   }
 
   // What step s draws, before any tensor is built: G = min(tasks_per_batch, tasks, B) groups,
