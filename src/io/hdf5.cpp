@@ -32,6 +32,14 @@ std::string hdf5_reason() {
 
 [[noreturn]] void fail(const std::string& what) { throw Hdf5Error(what); }
 
+// HDF5 locks a file while a process has it open (shared for readers, exclusive for a writer);
+// its own message ("unable to lock file, errno = 11") does not say who holds it.
+std::string with_lock_hint(const std::string& reason) {
+  if (reason.find("unable to lock file") == std::string::npos) return reason;
+  return reason + ": another process has the file open (a writer excludes every other process); "
+                  "wait for it to finish or stop it";
+}
+
 std::string shape_str(const std::vector<std::int64_t>& s) {
   std::ostringstream os;
   os << "[";
@@ -577,14 +585,14 @@ Hdf5File Hdf5File::open(const std::string& filename, FileMode mode) {
     if (id < 0) {
       const std::string reason = hdf5_reason();
       if (file_exists() <= 0) fail(filename + ": expected an HDF5 file (bad signature or damaged metadata)" + reason);
-      fail(filename + ": cannot open" + reason);
+      fail(filename + ": cannot open" + with_lock_hint(reason));
     }
   };
   auto create = [&] {
     Handle fapl(H5Pcreate(H5P_FILE_ACCESS));
     // track attribute/link creation order is not needed; the 1.8 format keeps h5py compatibility
     id = H5Fcreate(filename.c_str(), H5F_ACC_TRUNC, H5P_DEFAULT, fapl.id());
-    if (id < 0) fail(filename + ": cannot create" + hdf5_reason());
+    if (id < 0) fail(filename + ": cannot create" + with_lock_hint(hdf5_reason()));
   };
   switch (mode) {
     case FileMode::kReadOnly: open_existing(H5F_ACC_RDONLY); break;

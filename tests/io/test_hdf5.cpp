@@ -2,12 +2,14 @@
 // path, appends, error messages, and an independent read through h5py.
 #include <gtest/gtest.h>
 
+#include <chrono>
 #include <cstdio>
 #include <cstdlib>
 #include <filesystem>
 #include <fstream>
 #include <numeric>
 #include <string>
+#include <thread>
 
 #include "guard/io/hdf5.h"
 #include "guard_test_config.h"
@@ -208,6 +210,36 @@ TEST(Hdf5, CreateOrAppendKeepsExistingContent) {
   }
   { Hdf5File t = Hdf5File::open(fn, FileMode::kCreate); }  // truncates
   EXPECT_TRUE(Hdf5File::open(fn, FileMode::kReadOnly).list_datasets().empty());
+}
+
+// A file another process holds open for writing (h5py here, as a second guard job would) is
+// refused with a message that says so, for readers and writers alike; once it lets go it opens.
+TEST(Hdf5, FileHeldByAnotherProcessIsNamed) {
+  if (std::system(GUARD_SYSTEM_PYTHON " -c 'import h5py' 2>/dev/null") != 0)
+    GTEST_SKIP() << "h5py is not installed for " GUARD_SYSTEM_PYTHON;
+  const std::string fn = temp_file("held.h5");
+  { Hdf5File f = Hdf5File::open(fn, FileMode::kCreate); }
+  const std::string held = temp_file("held.flag"), release = temp_file("release.flag");
+  const std::string script = temp_file("hold.py");
+  std::ofstream(script) << R"(import sys, os, time, h5py
+f = h5py.File(sys.argv[1], 'a')
+open(sys.argv[2], 'w').close()
+for _ in range(300):
+    if os.path.exists(sys.argv[3]): break
+    time.sleep(0.1)
+f.close()
+os.remove(sys.argv[2])
+)";
+  const std::string cmd = std::string(GUARD_SYSTEM_PYTHON) + " " + script + " " + fn + " " + held + " " + release + " &";
+  ASSERT_EQ(std::system(cmd.c_str()), 0);
+  for (int i = 0; i < 300 && !fs::exists(held); ++i) std::this_thread::sleep_for(std::chrono::milliseconds(100));
+  ASSERT_TRUE(fs::exists(held)) << "the holder did not start";
+  expect_error([&] { Hdf5File::open(fn, FileMode::kReadOnly); }, {"held.h5", "cannot open", "another process has the file open"});
+  expect_error([&] { Hdf5File::open(fn, FileMode::kCreateOrAppend); }, {"held.h5", "another process has the file open"});
+  std::ofstream(release) << "";
+  for (int i = 0; i < 300 && fs::exists(held); ++i) std::this_thread::sleep_for(std::chrono::milliseconds(100));
+  ASSERT_FALSE(fs::exists(held)) << "the holder did not let go";
+  EXPECT_TRUE(Hdf5File::open(fn, FileMode::kReadWrite).list_datasets().empty());
 }
 
 // An independent reader (h5py through Debian's python3) sees the same values,
