@@ -4,7 +4,6 @@
 #include <chrono>
 #include <cstdio>
 #include <filesystem>
-#include <fstream>
 #include <memory>
 #include <nlohmann/json.hpp>
 
@@ -47,8 +46,8 @@ void run(const Options& o) {
     per_method[it.key()] = s;
   }
   if (!o.keep.empty()) {
-    std::ofstream(fs::path(dir) / "results.json") << results.dump(2);
-    std::ofstream(fs::path(dir) / "report.md") << guard::eval::render_report(results);
+    guard_cli::write_text(fs::path(dir) / "results.json", results.dump(2));
+    guard_cli::write_text(fs::path(dir) / "report.md", guard::eval::render_report(results));
     guard::eval::render_figures(results, data, (fs::path(dir) / "figures").string());
   } else {
     fs::remove_all(dir);

@@ -13,7 +13,6 @@
 #include <chrono>
 #include <cstdio>
 #include <filesystem>
-#include <fstream>
 #include <memory>
 #include <nlohmann/json.hpp>
 #include <string>
@@ -179,8 +178,8 @@ void run(const Options& o) {
   stage(4, "report and figures");
   auto write_results = [&] {
     results["demo"]["wall_s"] = seconds_since(t_start);
-    std::ofstream(fs::path(o.out) / "results.json") << results.dump(2) << "\n";
-    std::ofstream(fs::path(o.out) / "report.md") << guard::eval::render_report(results);
+    guard_cli::write_text(fs::path(o.out) / "results.json", results.dump(2) + "\n");
+    guard_cli::write_text(fs::path(o.out) / "report.md", guard::eval::render_report(results));
   };
   write_results();
   const std::string fig_dir = (fs::path(o.out) / "figures").string();

@@ -44,8 +44,8 @@ void run(const Options& o) {
     if (!f) throw std::runtime_error(o.overhead + ": cannot read the overhead JSON");
     results["overhead"] = nlohmann::json::parse(f);
   }
-  std::ofstream(fs::path(o.out) / "results.json") << results.dump(2) << "\n";
-  std::ofstream(fs::path(o.out) / "report.md") << guard::eval::render_report(results);
+  guard_cli::write_text(fs::path(o.out) / "results.json", results.dump(2) + "\n");
+  guard_cli::write_text(fs::path(o.out) / "report.md", guard::eval::render_report(results));
   if (!o.no_figures) {
     for (const auto& p : guard::eval::render_figures(results, data, (fs::path(o.out) / "figures").string()))
       std::fprintf(stderr, "guard evaluate: wrote %s\n", p.c_str());

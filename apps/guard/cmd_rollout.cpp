@@ -209,14 +209,6 @@ void run_open_loop(const Options& o, const OpenLoopOptions& ol) {
   }
 }
 
-// Writes text to path; a file that cannot be written or fully written is an error naming it.
-void write_text(const std::filesystem::path& path, const std::string& text) {
-  std::FILE* f = std::fopen(path.c_str(), "w");
-  if (!f) throw std::runtime_error(path.string() + ": cannot write");
-  const bool ok = std::fwrite(text.data(), 1, text.size(), f) == text.size();
-  if (std::fclose(f) != 0 || !ok) throw std::runtime_error(path.string() + ": cannot write");
-}
-
 void run_eval_policy(const Options& o, const std::string& out_dir) {
   at::set_num_threads(o.threads);
   auto policy = make_policy(o);
@@ -245,9 +237,9 @@ void run_eval_policy(const Options& o, const std::string& out_dir) {
     const auto jp = std::filesystem::path(out_dir) / "success.json";
     const auto mp = std::filesystem::path(out_dir) / "success.md";
     const auto ep = std::filesystem::path(out_dir) / "episodes.jsonl";
-    write_text(jp, j.dump(2) + "\n");
-    write_text(mp, res.to_markdown());
-    write_text(ep, res.episodes_jsonl());
+    guard_cli::write_text(jp, j.dump(2) + "\n");
+    guard_cli::write_text(mp, res.to_markdown());
+    guard_cli::write_text(ep, res.episodes_jsonl());
     std::fprintf(stderr, "eval-policy: wrote %s, %s and %s\n", jp.c_str(), mp.c_str(), ep.c_str());
   }
 }

@@ -6,6 +6,8 @@
 
 #include <CLI/CLI.hpp>
 
+#include <filesystem>
+#include <string>
 #include <vector>
 
 namespace guard_cli {
@@ -20,6 +22,10 @@ int register_command(CommandSetup fn);
 
 // The "bench" subcommand group, created by main() before any setup runs.
 CLI::App& bench_group(CLI::App& root);
+
+// Writes text to path (replacing it); a file that cannot be opened, fully written or closed
+// throws an error naming it, so a command never reports results it did not write.
+void write_text(const std::filesystem::path& path, const std::string& text);
 
 }  // namespace guard_cli
 

@@ -4,6 +4,7 @@
 
 #include <cstdio>
 #include <exception>
+#include <stdexcept>
 
 #include "command.h"
 
@@ -20,6 +21,13 @@ int register_command(CommandSetup fn) {
 }
 
 CLI::App& bench_group(CLI::App& root) { return *root.get_subcommand("bench"); }
+
+void write_text(const std::filesystem::path& path, const std::string& text) {
+  std::FILE* f = std::fopen(path.c_str(), "w");
+  if (!f) throw std::runtime_error(path.string() + ": cannot write");
+  const bool ok = std::fwrite(text.data(), 1, text.size(), f) == text.size();
+  if (std::fclose(f) != 0 || !ok) throw std::runtime_error(path.string() + ": cannot write");
+}
 
 }  // namespace guard_cli
 
