@@ -10,6 +10,7 @@
 #include "guard/baselines/fiper.h"
 #include "guard/baselines/guard_scorer.h"
 #include "guard/baselines/logpzo.h"
+#include "guard/baselines/reference_scorers.h"
 #include "guard/baselines/safe.h"
 #include "guard/baselines/stac.h"
 #include "guard/detect/metrics.h"
@@ -115,12 +116,12 @@ double FailureScorer::threshold(std::size_t t) const {
   return tau_;
 }
 
-AlarmResult FailureScorer::alarm(const RolloutFeatures& r) const {
+AlarmResult FailureScorer::alarm(const RolloutFeatures& r, std::size_t first) const {
   if (!calibrated()) throw std::logic_error(method() + ": alarm() before calibrate()");
   const auto s = step_scores(r);
   AlarmResult a;
   a.n_windows = s.size();
-  for (std::size_t t = 0; t < s.size(); ++t) {
+  for (std::size_t t = first; t < s.size(); ++t) {
     if (s[t] > threshold(t)) {
       a.alarm = true;
       a.t_alarm = t;
@@ -177,6 +178,8 @@ std::vector<std::string> scorer_methods() {
           "logpzo", "fiper", "stac", "stac_single", "guard"};
 }
 
+std::vector<std::string> reference_methods() { return {"chance", "length"}; }
+
 std::unique_ptr<FailureScorer> make_scorer(const std::string& method, const nlohmann::json& config) {
   if (method == "safe_mlp" || method == "safe_lstm") {
     SafeConfig base;
@@ -206,8 +209,14 @@ std::unique_ptr<FailureScorer> make_scorer(const std::string& method, const nloh
     return std::make_unique<StacScorer>(stac_config_from_json(config, base));
   }
   if (method == "guard") return std::make_unique<GuardScorer>(guard_config_from_json(config, {}));
+  if (method == "length" || method == "chance") {
+    ReferenceConfig base;
+    base.kind = method == "length" ? ReferenceKind::kLength : ReferenceKind::kChance;
+    return std::make_unique<ReferenceScorer>(reference_config_from_json(config, base));
+  }
   std::string known;
   for (const auto& m : scorer_methods()) known += (known.empty() ? "" : " | ") + m;
+  for (const auto& m : reference_methods()) known += " | " + m;
   throw std::invalid_argument("unknown failure scorer \"" + method + "\" (expected " + known + ")");
 }
 
@@ -274,14 +283,15 @@ std::map<int, std::size_t> task_min_steps(const RolloutSet& set, const std::vect
 }
 
 ScorerEvaluation evaluate_scorer(const FailureScorer& scorer, const RolloutSet& set,
-                                 const std::vector<std::size_t>& indices) {
+                                 const std::vector<std::size_t>& indices,
+                                 const std::function<std::size_t(const RolloutFeatures&)>& alarm_from) {
   ScorerEvaluation ev;
   std::vector<int> labels;
   for (auto i : indices) {
     const auto& r = set.rollouts.at(i);
     ev.episode_scores.push_back(scorer.episode_score(r));
     labels.push_back(r.failed ? 1 : 0);
-    if (scorer.calibrated()) ev.alarms.push_back(scorer.alarm(r));
+    if (scorer.calibrated()) ev.alarms.push_back(scorer.alarm(r, alarm_from ? alarm_from(r) : 0));
   }
   const double nan = std::numeric_limits<double>::quiet_NaN();
   bool has_pos = false, has_neg = false;

@@ -241,8 +241,11 @@ void FiperScorer::fit(const RolloutSet& set, const std::vector<std::size_t>& tra
     const double range = hi[a] - lo[a];
     cell_[a] = range > 0.0 ? cfg_.cell_fraction * range : 1.0;  // a constant axis: one cell
   }
-  // provisional thresholds from the fitting successes (calibrate() replaces them)
+  // provisional thresholds from the fitting successes (calibrate() replaces them); the
+  // threshold-free score keeps these fit-time scales, so its ranking never depends on calibration
   set_thresholds(set, succ);
+  score_rnd_ = tau_rnd_;
+  score_ace_ = tau_ace_;
   calibrated_ = false;
 }
 
@@ -281,7 +284,7 @@ FiperScores FiperScorer::scores(const RolloutFeatures& r) const {
 std::vector<double> FiperScorer::step_scores(const RolloutFeatures& r) const {
   const auto s = scores(r);
   std::vector<double> out(s.rnd.size());
-  for (std::size_t t = 0; t < out.size(); ++t) out[t] = std::min(s.rnd_window[t] / tau_rnd_, s.ace_window[t] / tau_ace_);
+  for (std::size_t t = 0; t < out.size(); ++t) out[t] = std::min(s.rnd_window[t] / score_rnd_, s.ace_window[t] / score_ace_);
   return out;
 }
 
@@ -307,15 +310,15 @@ void FiperScorer::calibrate(const RolloutSet& set, const std::vector<std::size_t
 }
 
 double FiperScorer::threshold(std::size_t) const {
-  return calibrated() ? 1.0 : std::numeric_limits<double>::quiet_NaN();  // in threshold units of step_scores
+  return std::numeric_limits<double>::quiet_NaN();
 }
 
-AlarmResult FiperScorer::alarm(const RolloutFeatures& r) const {
+AlarmResult FiperScorer::alarm(const RolloutFeatures& r, std::size_t first) const {
   if (!calibrated()) throw std::logic_error("fiper: alarm() before calibrate()");
   const auto s = scores(r);
   AlarmResult a;
   a.n_windows = s.rnd.size();
-  for (std::size_t t = 0; t < s.rnd.size(); ++t)
+  for (std::size_t t = first; t < s.rnd.size(); ++t)
     if (s.rnd_window[t] > tau_rnd_ && s.ace_window[t] > tau_ace_) {  // both must exceed
       a.alarm = true;
       a.t_alarm = t;
@@ -328,7 +331,8 @@ AlarmResult FiperScorer::alarm(const RolloutFeatures& r) const {
 
 void FiperScorer::save_state(nlohmann::json& state, std::map<std::string, io::StTensor>& arrays) const {
   state = {{"dim", dim_},         {"origin", origin_},   {"cell", cell_},         {"tau_rnd", tau_rnd_},
-           {"tau_ace", tau_ace_}, {"calibrated", calibrated_}, {"val_history", val_}};
+           {"tau_ace", tau_ace_}, {"score_rnd", score_rnd_}, {"score_ace", score_ace_},
+           {"calibrated", calibrated_}, {"val_history", val_}};
   if (!mean_.empty()) {
     arrays["mean"] = detail::st_tensor(mean_, {dim_});
     arrays["scale"] = detail::st_tensor(scale_, {dim_});
@@ -343,6 +347,8 @@ void FiperScorer::load_state(const nlohmann::json& state, const io::Safetensors&
   cell_ = state.at("cell").get<std::array<double, 3>>();
   tau_rnd_ = state.at("tau_rnd").get<double>();
   tau_ace_ = state.at("tau_ace").get<double>();
+  score_rnd_ = state.value("score_rnd", tau_rnd_);  // files before the fix scored with the taus
+  score_ace_ = state.value("score_ace", tau_ace_);
   val_ = state.at("val_history").get<std::vector<double>>();
   mean_.clear();
   scale_.clear();

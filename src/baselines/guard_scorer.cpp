@@ -129,6 +129,7 @@ Episode GuardScorer::to_episode(const RolloutFeatures& r) const {
   else if (cfg_.layout.calibration_index >= 0 && cfg_.layout.calibration_index < ep.n_features)
     calibration_from_feature(ep, cfg_.layout.calibration_index);
   else ep.calib.assign(ep.length(), 0);
+  if (cfg_.layout.lse_index < 0 && r.lse.size() == ep.length()) ep.lse = r.lse;  // targets of a stream without b
   return ep;
 }
 
@@ -192,9 +193,13 @@ double GuardScorer::threshold(std::size_t t) const {
   return det_->band().threshold(u, det_->alpha());
 }
 
-AlarmResult GuardScorer::alarm(const RolloutFeatures& r) const {
+AlarmResult GuardScorer::alarm(const RolloutFeatures& r, std::size_t first) const {
   if (!det_) throw std::logic_error("guard: alarm() before calibrate()");
-  return det_->alarm(to_episode(r));
+  // Detector::alarm's rule; steps before `first` (when later than GUARD's own t0) cannot alarm,
+  // and the band keeps its time axis.
+  auto curve = det_->score_curve(to_episode(r));
+  for (std::size_t t = 0; t < first && t < curve.q.size(); ++t) curve.q[t] = -std::numeric_limits<double>::infinity();
+  return first_alarm(curve, det_->band(), det_->alpha());
 }
 
 void GuardScorer::save(const std::string& prefix) const {

@@ -65,6 +65,8 @@ std::vector<std::string> RolloutFeatures::problems() const {
         break;
       }
   }
+  if (!lse.empty() && lse.size() != T)
+    p.push_back(who + ": lse: " + std::to_string(lse.size()) + " flags, expected T = " + std::to_string(T));
   if (!calib.empty()) {
     if (calib.size() != T)
       p.push_back(who + ": calib: " + std::to_string(calib.size()) + " flags, expected T = " + std::to_string(T));
@@ -85,6 +87,7 @@ RolloutFeatures RolloutFeatures::prefix(std::size_t n) const {
   const std::size_t T = length();
   if (n > T) n = T;
   if (!calib.empty()) out.calib.assign(calib.begin(), calib.begin() + static_cast<std::ptrdiff_t>(std::min(n, calib.size())));
+  if (!lse.empty()) out.lse.assign(lse.begin(), lse.begin() + static_cast<std::ptrdiff_t>(std::min(n, lse.size())));
   for (const auto& [name, s] : streams) {
     FeatureStream c;
     c.step_shape = s.step_shape;

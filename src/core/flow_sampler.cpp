@@ -8,6 +8,21 @@
 
 namespace guard {
 
+at::Tensor executed_actions(const FlowActionHead& head, const at::Tensor& x) {
+  const std::int64_t a = head.executed_action_dim(), A = head.action_dim();
+  if (a < 1 || a > A) {
+    std::ostringstream os;
+    os << "executed_actions: the head executes " << a << " of its " << A << " action dimensions, expected 1.." << A;
+    throw std::invalid_argument(os.str());
+  }
+  if (x.dim() < 1 || x.size(-1) != A) {
+    std::ostringstream os;
+    os << "executed_actions: tensor of shape " << x.sizes() << ", expected the head's " << A << " action dimensions last";
+    throw std::invalid_argument(os.str());
+  }
+  return a == A ? x : x.narrow(-1, 0, a);
+}
+
 double flow_step_time(int k, int n_steps) { return 1.0 - static_cast<double>(k) / n_steps; }
 
 at::Tensor sample_flow(FlowActionHead& head, const KVCache& cache, const at::Tensor& noise,

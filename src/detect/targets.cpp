@@ -22,8 +22,11 @@ EpisodeTargets from_first_lse(const Episode& ep, const TargetConfig& cfg) {
   EpisodeTargets out;
   out.y.assign(T, 0.0f);
   if (!ep.failed) return out;
-  for (std::size_t t = 0; cfg.lse_index >= 0 && t < T; ++t)
-    if (ep.at(t, cfg.lse_index) > 0.5f) {
+  // b_t from its feature column, or (a stream without b, e.g. leave-one-out's) from ep.lse,
+  // so dropping b as an input leaves the targets as they were
+  const bool from_flags = cfg.lse_index < 0 && ep.lse.size() == T;
+  for (std::size_t t = 0; (cfg.lse_index >= 0 || from_flags) && t < T; ++t)
+    if (from_flags ? ep.lse[t] != 0 : ep.at(t, cfg.lse_index) > 0.5f) {
       out.t_lse = static_cast<long>(t);
       break;
     }

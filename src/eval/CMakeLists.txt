@@ -7,6 +7,7 @@ endif()
 add_library(guard_eval STATIC
   rollout_dataset.cpp
   splits.cpp
+  statistics.cpp
   protocol.cpp
   report.cpp
   synthetic_rollouts.cpp

@@ -5,14 +5,18 @@
 #include <algorithm>
 #include <chrono>
 #include <cmath>
+#include <fstream>
 #include <limits>
+#include <map>
 #include <memory>
+#include <set>
 #include <sstream>
 
 #include "guard/baselines/failure_scorer.h"
 #include "guard/baselines/grids.h"
 #include "guard/baselines/guard_scorer.h"
 #include "guard/detect/metrics.h"
+#include "guard/eval/statistics.h"
 #include "guard/probe/guard_probe.h"
 
 namespace guard::eval {
@@ -21,12 +25,22 @@ namespace {
 
 using nlohmann::json;
 using baselines::FailureScorer;
+using baselines::RolloutFeatures;
+using baselines::RolloutSet;
 const double kNaN = std::numeric_limits<double>::quiet_NaN();
 
 json num(double x) { return std::isfinite(x) ? json(x) : json(nullptr); }
 
 void say(const EvalConfig& cfg, const std::string& s) {
   if (cfg.log) cfg.log(s);
+}
+
+// GUARD's first post-calibration step t0 of a rollout: 1 + the last flagged step (0 without flags).
+std::size_t first_alarm_step(const RolloutFeatures& r) {
+  std::size_t t0 = 0;
+  for (std::size_t t = 0; t < r.calib.size(); ++t)
+    if (r.calib[t]) t0 = t + 1;
+  return t0;
 }
 
 // One candidate configuration of a method.
@@ -57,7 +71,9 @@ std::vector<Candidate> candidates_for(const std::string& method, const EvalConfi
     }
     return out;
   }
-  auto grid = baselines::hyperparameter_grid(method);
+  const auto refs = baselines::reference_methods();
+  auto grid = std::find(refs.begin(), refs.end(), method) != refs.end() ? std::vector<json>{json::object()}
+                                                                       : baselines::hyperparameter_grid(method);
   if (grid.empty()) grid.push_back(json::object());
   const std::size_t n = std::min(cfg.budget, grid.size());
   for (std::size_t k = 0; k < n; ++k) {
@@ -71,12 +87,18 @@ std::vector<Candidate> candidates_for(const std::string& method, const EvalConfi
   return out;
 }
 
-json metrics_json(const baselines::ScorerEvaluation& e) {
-  return {{"roc_auc", num(e.roc_auc)},
-          {"tpr", num(e.tpr)},
-          {"tnr", num(e.tnr)},
-          {"balanced_accuracy", num(e.balanced_accuracy)},
-          {"detection_time", num(e.mean_detection_time)}};
+// The training budget of a method's search: configurations x their epoch caps.
+json budget_of(const std::string& method, const std::vector<Candidate>& cands) {
+  json epochs = json::array();
+  for (const auto& c : cands) {
+    const auto& d = c.description;
+    if (d.contains("max_epochs")) epochs.push_back(d["max_epochs"]);
+    else if (d.contains("epochs")) epochs.push_back(d["epochs"]);
+  }
+  json b = {{"configurations", cands.size()}};
+  if (!epochs.empty()) b["epochs"] = epochs;
+  if (method == "length" || method == "chance") b["note"] = "nothing is learned";
+  return b;
 }
 
 json detection_json(const DetectionMetrics& m) {
@@ -86,7 +108,36 @@ json detection_json(const DetectionMetrics& m) {
           {"detection_time", num(m.mean_detection_time)}};
 }
 
-double auc_or_nan(const FailureScorer& s, const baselines::RolloutSet& set, const std::vector<std::size_t>& idx) {
+// Scores and metrics of one scorer on some episodes of a set.
+struct PartResult {
+  baselines::ScorerEvaluation ev;
+  ScoredEpisodes scored;
+  double within_auc = kNaN;
+};
+
+PartResult evaluate_part(const FailureScorer& s, const RolloutSet& set, const std::vector<std::size_t>& idx) {
+  PartResult p;
+  p.ev = baselines::evaluate_scorer(s, set, idx, first_alarm_step);
+  p.scored.scores = p.ev.episode_scores;
+  for (auto i : idx) {
+    p.scored.labels.push_back(set.rollouts[i].failed ? 1 : 0);
+    p.scored.tasks.push_back(set.rollouts[i].task_id);
+  }
+  p.within_auc = within_task_auc(p.scored.scores, p.scored.labels, p.scored.tasks);
+  return p;
+}
+
+json part_json(const PartResult& p) {
+  return {{"roc_auc", num(p.ev.roc_auc)},
+          {"within_task_auc", num(p.within_auc)},
+          {"tpr", num(p.ev.tpr)},
+          {"tnr", num(p.ev.tnr)},
+          {"balanced_accuracy", num(p.ev.balanced_accuracy)},
+          {"detection_time", num(p.ev.mean_detection_time)},
+          {"n", p.scored.scores.size()}};
+}
+
+double auc_or_nan(const FailureScorer& s, const RolloutSet& set, const std::vector<std::size_t>& idx) {
   try {
     return baselines::evaluate_scorer(s, set, idx).roc_auc;
   } catch (const std::exception&) {
@@ -95,7 +146,7 @@ double auc_or_nan(const FailureScorer& s, const baselines::RolloutSet& set, cons
 }
 
 // GUARD's thresholded metrics at one alpha, from its fitted detector.
-DetectionMetrics guard_at_alpha(const baselines::GuardScorer& g, const baselines::RolloutSet& set,
+DetectionMetrics guard_at_alpha(const baselines::GuardScorer& g, const RolloutSet& set,
                                 const std::vector<std::size_t>& idx, double alpha) {
   std::vector<AlarmResult> alarms;
   std::vector<int> labels;
@@ -140,16 +191,48 @@ json aggregate(const std::vector<json>& runs) {
   };
   const json* shape = &runs.front();
   for (const auto& r : runs)
-    if (r.contains("seen")) { shape = &r; break; }
+    if (r.contains("unseen")) { shape = &r; break; }
   walk(*shape, json::json_pointer());
   return {{"mean", mean}, {"std", sd}};
 }
 
+json interval_json(const Interval& i) {
+  return {{"estimate", num(i.estimate)}, {"lo", num(i.lo)}, {"hi", num(i.hi)}, {"n_resamples", i.n_resamples}};
+}
+
+std::string alpha_key(double a) { return std::to_string(a).substr(0, 4); }
+
+// The evaluation sets: `full` keeps the kept episodes whole, `view` cuts each at its task's
+// horizon (the headline); both index the same episodes.
+struct Views {
+  RolloutSet full, view;
+  std::vector<std::size_t> file_index;  // view/full index -> index in the dataset
+};
+
 }  // namespace
+
+std::vector<TaskHorizon> task_horizons(const RolloutSet& set) {
+  std::map<int, TaskHorizon> m;
+  for (const auto& r : set.rollouts) {
+    auto [it, fresh] = m.try_emplace(r.task_id);
+    TaskHorizon& h = it->second;
+    h.task_id = r.task_id;
+    h.cut = fresh ? r.length() : std::min(h.cut, r.length());
+    h.first_alarm_step = std::max(h.first_alarm_step, first_alarm_step(r));
+    ++h.episodes;
+  }
+  std::vector<TaskHorizon> out;
+  for (auto& [t, h] : m) {
+    h.monitored = h.cut > h.first_alarm_step ? h.cut - h.first_alarm_step : 0;
+    out.push_back(h);
+  }
+  return out;
+}
 
 std::vector<std::string> EvalConfig::problems() const {
   std::vector<std::string> out;
-  const auto known = baselines::scorer_methods();
+  auto known = baselines::scorer_methods();
+  for (const auto& m : baselines::reference_methods()) known.push_back(m);
   for (const auto& m : methods)
     if (std::find(known.begin(), known.end(), m) == known.end()) out.push_back("evaluate: unknown method '" + m + "'");
   for (double a : alphas)
@@ -157,6 +240,9 @@ std::vector<std::string> EvalConfig::problems() const {
   for (double a : alpha_sweep)
     if (!(a > 0 && a < 1)) out.push_back("evaluate: alpha_sweep value " + std::to_string(a) + " outside (0, 1)");
   if (budget < 1 || guard_budget < 1) out.push_back("evaluate: budgets must be >= 1");
+  if (variant_seeds < 1) out.push_back("evaluate: variant_seeds must be >= 1");
+  if (bootstrap < 0) out.push_back("evaluate: bootstrap must be >= 0");
+  if (min_monitored < 1) out.push_back("evaluate: min_monitored must be >= 1");
   for (const auto& p : guard_space.problems()) out.push_back("evaluate: guard search space: " + p);
   return out;
 }
@@ -167,73 +253,200 @@ void EvalConfig::use_quick_budget() {
                {"fiper", {{"max_epochs", 30}, {"target_hidden", {256, 256}}, {"predictor_hidden", {256, 256, 256}}, {"rnd_out", 64}}}};
 }
 
-json run_protocol(const RolloutDataset& data, const EvalConfig& cfg) {
+void write_scores_jsonl(const std::string& path, const std::vector<ScoreRow>& rows) {
+  std::ofstream f(path);
+  if (!f) throw std::runtime_error(path + ": cannot write");
+  for (const auto& r : rows)
+    f << json{{"method", r.method}, {"split", r.split}, {"episode", r.episode}, {"id", r.id}, {"task_id", r.task_id},
+              {"failed", r.failed}, {"role", r.role}, {"score", num(r.score)}}
+             .dump()
+      << "\n";
+  f.close();
+  if (!f) throw std::runtime_error(path + ": write failed");
+}
+
+json premise_statistics(const RolloutDataset& data, int n_resamples, std::uint64_t seed) {
+  const std::string top = variant_stream("kv_top_10"), rnd = variant_stream("kv_random_10"),
+                    least = variant_stream("kv_least_10");
+  json out = json::object();
+  if (data.set.rollouts.empty() || !data.set.rollouts.front().has(top) || !data.set.rollouts.front().has(rnd) ||
+      !data.set.rollouts.front().has(least))
+    return out;
+  // group -> per-episode values
+  struct Group {
+    std::vector<std::vector<double>> s_top, s_rnd, s_least, ordered;
+  };
+  std::map<std::string, Group> groups;
+  for (const auto& r : data.set.rollouts) {
+    const auto& a = r.stream(top);
+    const auto& b = r.stream(rnd);
+    const auto& c = r.stream(least);
+    std::vector<double> vt, vr, vl, vo;
+    for (std::size_t t = 0; t < r.length(); ++t) {
+      const double st = a.step(t)[0], sr = b.step(t)[0], sl = c.step(t)[0];  // S is feature 0
+      if (!std::isfinite(st) || !std::isfinite(sr) || !std::isfinite(sl)) continue;
+      vt.push_back(st);
+      vr.push_back(sr);
+      vl.push_back(sl);
+      vo.push_back(st > sr && sr > sl ? 1.0 : 0.0);
+    }
+    const std::string task = r.task_id < static_cast<int>(data.task_names.size()) && !data.task_names[r.task_id].empty()
+                                 ? data.task_names[r.task_id]
+                                 : std::to_string(r.task_id);
+    for (const std::string& key : {std::string("all"), std::string(r.failed ? "all/failure" : "all/success"),
+                                   task + (r.failed ? "/failure" : "/success")}) {
+      auto& g = groups[key];
+      g.s_top.push_back(vt);
+      g.s_rnd.push_back(vr);
+      g.s_least.push_back(vl);
+      g.ordered.push_back(vo);
+    }
+  }
+  std::uint64_t k = 0;
+  for (auto& [key, g] : groups) {
+    std::size_t steps = 0;
+    for (const auto& v : g.ordered) steps += v.size();
+    out[key] = {{"episodes", g.ordered.size()},
+                {"chunk_steps", steps},
+                {"mean_S_top", interval_json(pooled_mean_interval(g.s_top, n_resamples, seed + 4 * k))},
+                {"mean_S_random", interval_json(pooled_mean_interval(g.s_rnd, n_resamples, seed + 4 * k + 1))},
+                {"mean_S_least", interval_json(pooled_mean_interval(g.s_least, n_resamples, seed + 4 * k + 2))},
+                {"share_top_gt_random_gt_least", interval_json(pooled_mean_interval(g.ordered, n_resamples, seed + 4 * k + 3))}};
+    ++k;
+  }
+  return out;
+}
+
+json run_protocol(const RolloutDataset& data, const EvalConfig& cfg, std::vector<ScoreRow>* score_rows) {
   const auto problems = cfg.problems();
   if (!problems.empty()) throw std::invalid_argument(problems.front());
-  const auto& set = data.set;
-  const auto splits = make_splits(set, cfg.splits);
-  const std::vector<std::string> methods = cfg.methods.empty() ? baselines::scorer_methods() : cfg.methods;
+  std::vector<std::string> methods = cfg.methods;
+  if (methods.empty()) {
+    methods = baselines::reference_methods();
+    for (const auto& m : baselines::scorer_methods()) methods.push_back(m);
+  }
+  auto task_name = [&](int id) {
+    return id >= 0 && id < static_cast<int>(data.task_names.size()) && !data.task_names[id].empty() ? data.task_names[id]
+                                                                                                    : std::to_string(id);
+  };
 
   json out;
   // dataset summary: per-task success
   {
     json per_task = json::object();
     int succ = 0;
-    for (const auto& r : set.rollouts) {
-      const std::string name = r.task_id < static_cast<int>(data.task_names.size()) ? data.task_names[r.task_id] : std::to_string(r.task_id);
-      auto& e = per_task[name];
+    for (const auto& r : data.set.rollouts) {
+      auto& e = per_task[task_name(r.task_id)];
       if (e.is_null()) e = {{"task_id", r.task_id}, {"episodes", 0}, {"successes", 0}};
       e["episodes"] = e["episodes"].get<int>() + 1;
       e["successes"] = e["successes"].get<int>() + (r.failed ? 0 : 1);
       succ += r.failed ? 0 : 1;
     }
     for (auto& [k, v] : per_task.items()) v["success_rate"] = v["successes"].get<double>() / v["episodes"].get<double>();
-    out["dataset"] = {{"episodes", set.size()},
-                      {"success_rate", double(succ) / set.size()},
+    out["dataset"] = {{"episodes", data.set.size()},
+                      {"success_rate", double(succ) / data.set.size()},
                       {"per_task", per_task},
                       {"variants", data.variants},
-                      {"default_variant", data.default_variant}};
+                      {"default_variant", data.default_variant},
+                      {"n_action_steps", data.n_action_steps}};
   }
+
+  // horizons: each task's cut, GUARD's first alarm step, the monitored horizon; short tasks left out
+  Views v;
+  {
+    std::set<int> excluded;
+    json hz = json::object();
+    for (const auto& h : task_horizons(data.set)) {
+      const bool keep = static_cast<int>(h.monitored) >= cfg.min_monitored;
+      if (!keep) excluded.insert(h.task_id);
+      hz[task_name(h.task_id)] = {{"task_id", h.task_id},
+                                  {"cut", h.cut},
+                                  {"first_alarm_step", h.first_alarm_step},
+                                  {"monitored", h.monitored},
+                                  {"included", keep}};
+    }
+    std::map<int, std::size_t> cut;
+    for (const auto& h : task_horizons(data.set)) cut[h.task_id] = h.cut;
+    for (std::size_t i = 0; i < data.set.rollouts.size(); ++i) {
+      const auto& r = data.set.rollouts[i];
+      if (excluded.count(r.task_id)) continue;
+      v.full.rollouts.push_back(r);
+      v.view.rollouts.push_back(cfg.horizon == Horizon::kTaskMin ? r.prefix(cut[r.task_id]) : r);
+      v.file_index.push_back(i);
+    }
+    if (v.full.rollouts.empty()) throw std::invalid_argument("evaluate: every task is monitored for fewer than " +
+                                                             std::to_string(cfg.min_monitored) + " chunk steps");
+    json names = json::array();
+    for (int t : excluded) names.push_back(task_name(t));
+    out["horizons"] = {{"per_task", hz},
+                       {"excluded_tasks", names},
+                       {"min_monitored", cfg.min_monitored},
+                       {"rule", cfg.horizon == Horizon::kTaskMin
+                                    ? "every episode scored on chunk steps t < its task's shortest episode (SAFE's task_min_step); "
+                                      "alarms from the first step after GUARD's calibration window, for every method"
+                                    : "every episode scored on all its steps (leaks episode length)"}};
+  }
+  const auto& full = v.full;
+  const auto& view = v.view;
+  const auto splits = make_splits(full, cfg.splits);
+
   out["protocol"] = {{"n_splits", cfg.splits.n_splits},
                      {"n_unseen", cfg.splits.n_unseen},
                      {"train_fraction", cfg.splits.train_fraction},
+                     {"selection_fraction", cfg.splits.selection_fraction},
                      {"seed", cfg.splits.seed},
                      {"budget", cfg.budget},
                      {"guard_budget", cfg.guard_budget},
+                     {"guard_max_epochs", cfg.guard_train.max_epochs},
                      {"alphas", cfg.alphas},
                      {"overrides", cfg.overrides},
-                     {"selection", "eval-seen ROC-AUC; threshold calibrated on eval-seen successes"}};
-  for (const auto& sp : splits)
+                     {"variant_seeds", cfg.variant_seeds},
+                     {"bootstrap", cfg.bootstrap},
+                     {"horizon", cfg.horizon == Horizon::kTaskMin ? "task_min" : "episode"},
+                     {"selection", "ROC-AUC on the selection episodes; thresholds and GUARD's band calibrated on the selection "
+                                   "successes; reported on seen-test and unseen, never used to choose"}};
+  for (const auto& sp : splits) {
+    json unseen_names = json::array();
+    for (int t : sp.unseen_tasks) unseen_names.push_back(task_name(t));
     out["splits"].push_back({{"index", sp.index},
                              {"seen_tasks", sp.seen_tasks},
                              {"unseen_tasks", sp.unseen_tasks},
+                             {"unseen_task_names", unseen_names},
                              {"n_train", sp.train.size()},
-                             {"n_eval_seen", sp.eval_seen.size()},
-                             {"n_eval_unseen", sp.eval_unseen.size()}});
+                             {"n_selection", sp.selection.size()},
+                             {"n_seen_test", sp.seen_test.size()},
+                             {"n_unseen", sp.unseen.size()}});
+  }
 
+  // per method and split: the reported episodes' scores (for the paired differences)
+  std::map<std::string, std::vector<ScoredEpisodes>> unseen_scores, seen_scores;
   std::vector<baselines::GuardScorerConfig> guard_chosen(splits.size());
   for (const auto& method : methods) {
     std::vector<json> runs;
+    json budget;
     for (const auto& sp : splits) {
       const auto t0 = std::chrono::steady_clock::now();
       json run;
       std::unique_ptr<FailureScorer> best;
       double best_auc = -1;
       json search = json::array();
-      for (const auto& c : candidates_for(method, cfg, data.n_action_steps)) {
+      const auto cands = candidates_for(method, cfg, data.n_action_steps);
+      if (budget.is_null()) budget = budget_of(method, cands);
+      for (const auto& c : cands) {
         std::unique_ptr<FailureScorer> s;
         double auc = kNaN;
         std::string error;
         try {
           s = c.make();
-          s->fit(set, sp.train);
-          auc = auc_or_nan(*s, set, sp.eval_seen);
+          s->fit(full, sp.train);
+          auc = auc_or_nan(*s, view, sp.selection);
         } catch (const std::exception& e) {
           error = e.what();
         }
-        search.push_back({{"config", c.description}, {"eval_seen_auc", num(auc)}, {"error", error}});
-        if (s && std::isfinite(auc) && auc > best_auc) {
-          best_auc = auc;
+        search.push_back({{"config", c.description}, {"selection_auc", num(auc)}, {"error", error}});
+        // a method that cannot rank (constant scores: auc 0.5) is still reported
+        if (s && (std::isfinite(auc) ? auc : 0.0) > best_auc) {
+          best_auc = std::isfinite(auc) ? auc : 0.0;
           best = std::move(s);
         }
       }
@@ -242,109 +455,207 @@ json run_protocol(const RolloutDataset& data, const EvalConfig& cfg) {
         run["error"] = "every configuration failed";
         say(cfg, method + " split " + std::to_string(sp.index) + ": every configuration failed");
         runs.push_back(run);
+        unseen_scores[method].push_back({});
+        seen_scores[method].push_back({});
         continue;
       }
       run["config"] = best->config();
       try {
-        best->calibrate(set, sp.eval_seen);
+        best->calibrate(view, sp.selection);
       } catch (const std::exception& e) {
         run["calibration_error"] = e.what();
       }
-      baselines::ScorerEvaluation seen, unseen;
-      seen = baselines::evaluate_scorer(*best, set, sp.eval_seen);
-      unseen = baselines::evaluate_scorer(*best, set, sp.eval_unseen);
-      run["seen"] = metrics_json(seen);
-      run["unseen"] = metrics_json(unseen);
+      const auto seen = evaluate_part(*best, view, sp.seen_test);
+      const auto unseen = evaluate_part(*best, view, sp.unseen);
+      run["seen"] = part_json(seen);
+      run["unseen"] = part_json(unseen);
+      unseen_scores[method].push_back(unseen.scored);
+      seen_scores[method].push_back(seen.scored);
+      if (cfg.whole_episode_table && cfg.horizon == Horizon::kTaskMin)
+        run["whole_episode"] = {{"seen", {{"roc_auc", num(auc_or_nan(*best, full, sp.seen_test))}}},
+                                {"unseen", {{"roc_auc", num(auc_or_nan(*best, full, sp.unseen))}}}};
+      if (score_rows) {
+        const std::pair<const char*, const std::vector<std::size_t>*> roles[] = {
+            {"train", &sp.train}, {"selection", &sp.selection}, {"seen-test", &sp.seen_test}, {"unseen", &sp.unseen}};
+        for (const auto& [role, idx] : roles)
+          for (auto i : *idx) {
+            const auto& r = view.rollouts[i];
+            double q = kNaN;
+            try {
+              q = best->episode_score(r);
+            } catch (const std::exception&) {
+            }
+            score_rows->push_back({method, sp.index, v.file_index[i], r.id, r.task_id, r.failed, role, q});
+          }
+      }
       if (method == "guard") {
         auto* g = dynamic_cast<baselines::GuardScorer*>(best.get());
         if (g) guard_chosen[static_cast<std::size_t>(sp.index)] = g->settings();
         if (g && g->detector()) {
           const auto& band = g->detector()->band();
-          for (double a : cfg.alphas) {
-            const std::string key = std::to_string(a).substr(0, 4);
+          for (double a : cfg.alphas)
             // The band's order statistic: with n calibration curves every alpha below
             // 1/(n+1) picks the largest score, so neighbouring alphas can alarm alike.
-            run["alphas"][key] = {{"seen", detection_json(guard_at_alpha(*g, set, sp.eval_seen, a))},
-                                  {"unseen", detection_json(guard_at_alpha(*g, set, sp.eval_unseen, a))},
-                                  {"band", {{"n_calibration", band.n()},
-                                            {"k_alpha", band.k_alpha(a)},
-                                            {"lambda", num(band.lambda(a))}}}};
-          }
-          for (double a : cfg.alpha_sweep) {
-            const std::string key = std::to_string(a).substr(0, 4);
-            run["alpha_sweep"][key] = {{"seen", detection_json(guard_at_alpha(*g, set, sp.eval_seen, a))},
-                                       {"unseen", detection_json(guard_at_alpha(*g, set, sp.eval_unseen, a))}};
-          }
+            run["alphas"][alpha_key(a)] = {{"seen", detection_json(guard_at_alpha(*g, view, sp.seen_test, a))},
+                                           {"unseen", detection_json(guard_at_alpha(*g, view, sp.unseen, a))},
+                                           {"band", {{"n_calibration", band.n()},
+                                                     {"k_alpha", band.k_alpha(a)},
+                                                     {"lambda", num(band.lambda(a))}}}};
+          for (double a : cfg.alpha_sweep)
+            run["alpha_sweep"][alpha_key(a)] = {{"seen", detection_json(guard_at_alpha(*g, view, sp.seen_test, a))},
+                                                {"unseen", detection_json(guard_at_alpha(*g, view, sp.unseen, a))}};
         }
       }
       run["seconds"] = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
       std::ostringstream os;
-      os << method << " split " << sp.index << ": seen AUC " << run["seen"]["roc_auc"].dump() << ", unseen AUC "
+      os << method << " split " << sp.index << ": seen-test AUC " << run["seen"]["roc_auc"].dump() << ", unseen AUC "
          << run["unseen"]["roc_auc"].dump() << " (" << search.size() << " configs, " << run["seconds"].get<double>()
          << " s)";
       say(cfg, os.str());
       runs.push_back(run);
     }
-    out["methods"][method] = {{"per_split", runs}};
+    double seconds = 0;
+    for (const auto& r : runs) seconds += r.value("seconds", 0.0);
+    out["methods"][method] = {{"per_split", runs}, {"budget", budget}, {"seconds", seconds}};
     out["methods"][method].update(aggregate(runs));
   }
 
-  // GUARD's variants: each split's chosen configuration (its full settings, so on the default
-  // stream the refit reproduces Table 1's fit), trained again on another stream.
+  // Paired differences: GUARD minus each other method, over the same reported episodes.
   const bool have_guard = std::find(methods.begin(), methods.end(), "guard") != methods.end();
-  auto variant_runs = [&](const std::string& stream, const FeatureLayout& layout) {
-    std::vector<json> runs;
-    for (const auto& sp : splits) {
-      auto gc = guard_chosen[static_cast<std::size_t>(sp.index)];
-      gc.stream = stream;
-      gc.layout = layout;
-      gc.train.targets.lse_index = layout.lse_index;  // the targets read b_t where this stream has it
-      json run;
-      try {
-        baselines::GuardScorer s(gc);
-        s.fit(set, sp.train);
-        run["seen"] = {{"roc_auc", num(auc_or_nan(s, set, sp.eval_seen))}};
-        run["unseen"] = {{"roc_auc", num(auc_or_nan(s, set, sp.eval_unseen))}};
-      } catch (const std::exception& e) {
-        run["error"] = e.what();
+  if (have_guard) {
+    std::uint64_t k = 0;
+    for (const auto& method : methods) {
+      if (method == "guard") continue;
+      json d;
+      for (const auto& [part, table] : {std::pair<const char*, decltype(&unseen_scores)>{"unseen", &unseen_scores},
+                                        {"seen", &seen_scores}}) {
+        const auto& g = (*table)["guard"];
+        const auto& b = (*table)[method];
+        // splits where either method has no scores are left out of both
+        std::vector<ScoredEpisodes> ga, bb;
+        int wins = 0, compared = 0;
+        for (std::size_t s = 0; s < g.size() && s < b.size(); ++s) {
+          if (g[s].scores.empty() || b[s].scores.empty()) continue;
+          ga.push_back(g[s]);
+          bb.push_back(b[s]);
+          const bool two = std::count(g[s].labels.begin(), g[s].labels.end(), 1) > 0 &&
+                           std::count(g[s].labels.begin(), g[s].labels.end(), 0) > 0;
+          if (!two) continue;
+          ++compared;
+          if (roc_auc(g[s].scores, g[s].labels) > roc_auc(b[s].scores, b[s].labels)) ++wins;
+        }
+        d[part] = {{"roc_auc", interval_json(paired_auc_difference(ga, bb, cfg.bootstrap, cfg.bootstrap_seed + 2 * k))},
+                   {"within_task_auc",
+                    interval_json(paired_auc_difference(ga, bb, cfg.bootstrap, cfg.bootstrap_seed + 2 * k + 1, 0.95, true))},
+                   {"guard_wins_splits", wins},
+                   {"splits_compared", compared}};
       }
+      out["paired_differences"][method] = d;
+      ++k;
+    }
+    out["paired_differences_note"] =
+        "GUARD minus the method: mean over splits of the ROC-AUC difference on the same episodes; 95 % percentile "
+        "interval of a paired bootstrap over episodes, stratified by split and outcome";
+  }
+
+  // GUARD's variants: each split's chosen configuration (its full settings, so on the default
+  // stream the seed-0 refit reproduces Table 1's fit), trained again on another stream with
+  // variant_seeds training seeds; per split the mean over seeds.
+  std::map<std::string, std::vector<double>> variant_unseen;  // stream key -> per-split seed-mean unseen AUC
+  auto variant_runs = [&](const std::string& key, const std::string& stream, const FeatureLayout& layout) {
+    std::vector<json> runs;
+    std::vector<double> unseen_means;
+    for (const auto& sp : splits) {
+      json run;
+      std::vector<double> seen_aucs, unseen_aucs;
+      for (int seed = 0; seed < cfg.variant_seeds; ++seed) {
+        auto gc = guard_chosen[static_cast<std::size_t>(sp.index)];
+        gc.stream = stream;
+        gc.layout = layout;
+        gc.train.targets.lse_index = layout.lse_index;  // b_t from the stream, or from the default stream's flags
+        gc.train.seed += static_cast<std::uint64_t>(seed);
+        try {
+          baselines::GuardScorer s(gc);
+          s.fit(full, sp.train);
+          seen_aucs.push_back(auc_or_nan(s, view, sp.seen_test));
+          unseen_aucs.push_back(auc_or_nan(s, view, sp.unseen));
+        } catch (const std::exception& e) {
+          run["error"] = e.what();
+        }
+      }
+      auto mean = [](const std::vector<double>& xs) {
+        double s = 0;
+        int n = 0;
+        for (double x : xs)
+          if (std::isfinite(x)) { s += x; ++n; }
+        return n ? s / n : kNaN;
+      };
+      run["seen"] = {{"roc_auc", num(mean(seen_aucs))}};
+      run["unseen"] = {{"roc_auc", num(mean(unseen_aucs))}};
+      json per_seed = json::array();
+      for (std::size_t i = 0; i < unseen_aucs.size(); ++i) per_seed.push_back({{"seen", num(seen_aucs[i])}, {"unseen", num(unseen_aucs[i])}});
+      run["per_seed"] = per_seed;
+      unseen_means.push_back(mean(unseen_aucs));
       runs.push_back(run);
     }
+    variant_unseen[key] = unseen_means;
     json j = {{"per_split", runs}};
     j.update(aggregate(runs));
+    j["unseen_interval"] = interval_json(mean_interval(unseen_means, cfg.bootstrap, cfg.bootstrap_seed + 17));
     return j;
   };
-  if (have_guard && cfg.table2) {
-    for (const auto& v : data.variants) {
-      if (v.rfind("kv_", 0) != 0) continue;
-      say(cfg, "table 2: " + v);
-      out["table2"][v] = variant_runs(variant_stream(v), FeatureLayout{});
+  const std::string kv_default = data.default_variant.empty() ? "kv_top_10" : data.default_variant;
+  auto add_differences = [&](json& table) {
+    if (!variant_unseen.count(kv_default)) return;
+    const auto& base = variant_unseen[kv_default];
+    for (auto it = table.begin(); it != table.end(); ++it) {
+      const auto key = it.key();
+      std::string vkey = key;
+      if (!variant_unseen.count(vkey)) vkey = "-" + key;  // leave-one-out rows
+      if (!variant_unseen.count(vkey) || vkey == kv_default) continue;
+      std::vector<double> diff;
+      const auto& x = variant_unseen[vkey];
+      for (std::size_t s = 0; s < x.size() && s < base.size(); ++s) diff.push_back(x[s] - base[s]);
+      (*it)["unseen_minus_default"] = interval_json(mean_interval(diff, cfg.bootstrap, cfg.bootstrap_seed + 29));
     }
+  };
+  if (have_guard && cfg.table2) {
+    for (const auto& var : data.variants) {
+      if (var.rfind("kv_", 0) != 0) continue;
+      say(cfg, "table 2: " + var);
+      out["table2"][var] = variant_runs(var, variant_stream(var), FeatureLayout{});
+    }
+    add_differences(out["table2"]);
   }
   if (have_guard && cfg.embedding_target) {
-    for (const auto& v : data.variants) {
-      if (v.rfind("emb_", 0) != 0) continue;
-      say(cfg, "saliency target: " + v);
-      out["saliency_target"][v] = variant_runs(variant_stream(v), FeatureLayout{});
+    for (const auto& var : data.variants) {
+      if (var.rfind("emb_", 0) != 0) continue;
+      say(cfg, "saliency target: " + var);
+      out["saliency_target"][var] = variant_runs(var, variant_stream(var), FeatureLayout{});
     }
     // The KV-cache row is the same refit as Table 2's default row.
     if (out.contains("saliency_target")) {
-      const std::string kv = data.default_variant.empty() ? "kv_top_10" : data.default_variant;
-      out["saliency_target"][kv] = out.contains("table2") && out["table2"].contains(kv)
-                                       ? out["table2"][kv]
-                                       : variant_runs(variant_stream(kv), FeatureLayout{});
+      out["saliency_target"][kv_default] = out.contains("table2") && out["table2"].contains(kv_default)
+                                               ? out["table2"][kv_default]
+                                               : variant_runs(kv_default, variant_stream(kv_default), FeatureLayout{});
+      add_differences(out["saliency_target"]);
     }
   }
   if (have_guard && cfg.leave_one_out) {
+    if (!variant_unseen.count(kv_default) && !cfg.table2)
+      variant_runs(kv_default, variant_stream(kv_default), FeatureLayout{});
     for (int f = 0; f < static_cast<int>(kGuardFeatureNames.size()); ++f) {
       FeatureLayout layout;
       auto shift = [f](int idx) { return idx == f ? -1 : (idx > f ? idx - 1 : idx); };
       layout.calibration_index = shift(kGuardFeatureC);
       layout.lse_index = shift(kGuardFeatureB);
       say(cfg, std::string("leave one out: -") + kGuardFeatureNames[f]);
-      out["leave_one_out"][kGuardFeatureNames[f]] = variant_runs(drop_feature_stream(f), layout);
+      out["leave_one_out"][kGuardFeatureNames[f]] =
+          variant_runs(std::string("-") + kGuardFeatureNames[f], drop_feature_stream(f), layout);
     }
+    add_differences(out["leave_one_out"]);
   }
+  out["premise"] = premise_statistics(data, cfg.bootstrap > 0 ? std::min(cfg.bootstrap, 1000) : 0, cfg.bootstrap_seed + 41);
   return out;
 }
 

@@ -69,8 +69,10 @@ RolloutDataset read_rollout_dataset(const std::string& path, const DatasetOption
     if (options.leave_one_out_streams)
       for (int j = 0; j < static_cast<int>(kGuardFeatureNames.size()); ++j)
         rf.streams[drop_feature_stream(j)] = features_stream(def->features, j);
-    for (int t = 0; t < r.n_chunks; ++t)
+    for (int t = 0; t < r.n_chunks; ++t) {
       rf.calib.push_back(def->features[static_cast<std::size_t>(t) * 7 + kGuardFeatureC] > 0.5 ? 1 : 0);
+      rf.lse.push_back(def->features[static_cast<std::size_t>(t) * 7 + kGuardFeatureB] > 0.5 ? 1 : 0);
+    }
     if (static_cast<int>(ds.task_names.size()) <= r.task_id) ds.task_names.resize(r.task_id + 1);
     ds.task_names[r.task_id] = r.task_name;
     ds.set.rollouts.push_back(std::move(rf));

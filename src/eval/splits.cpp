@@ -9,45 +9,89 @@
 
 namespace guard::eval {
 
+namespace {
+
+// n choose k as a double (enough to compare with a split count).
+double choose(int n, int k) {
+  double c = 1;
+  for (int i = 1; i <= k; ++i) c = c * (n - k + i) / i;
+  return c;
+}
+
+// The held-out task sets of every split (see make_splits).
+std::vector<std::set<int>> unseen_sets(const std::vector<int>& tasks, const SplitConfig& cfg) {
+  std::mt19937_64 rng(cfg.seed);
+  std::vector<int> order = tasks;
+  for (std::size_t i = order.size(); i > 1; --i) std::swap(order[i - 1], order[rng() % i]);
+  const int n_blocks = static_cast<int>((order.size() + cfg.n_unseen - 1) / cfg.n_unseen);
+  std::vector<std::set<int>> out;
+  auto fresh = [&out](const std::set<int>& s) { return std::find(out.begin(), out.end(), s) == out.end(); };
+  for (int s = 0; s < std::min(cfg.n_splits, n_blocks); ++s) {
+    std::set<int> u;
+    for (int k = 0; k < cfg.n_unseen; ++k) u.insert(order[static_cast<std::size_t>(s * cfg.n_unseen + k) % order.size()]);
+    if (fresh(u)) out.push_back(u);
+  }
+  while (static_cast<int>(out.size()) < cfg.n_splits) {
+    std::vector<int> pick = tasks;
+    for (std::size_t i = pick.size(); i > 1; --i) std::swap(pick[i - 1], pick[rng() % i]);
+    std::set<int> u(pick.begin(), pick.begin() + cfg.n_unseen);
+    if (fresh(u)) out.push_back(u);
+  }
+  return out;
+}
+
+}  // namespace
+
 std::vector<TaskSplit> make_splits(const baselines::RolloutSet& set, const SplitConfig& cfg) {
   std::set<int> task_set;
   for (const auto& r : set.rollouts) task_set.insert(r.task_id);
   std::vector<int> tasks(task_set.begin(), task_set.end());
-  if (cfg.n_splits < 1 || cfg.n_unseen < 1 || static_cast<int>(tasks.size()) <= cfg.n_unseen)
+  const int n_tasks = static_cast<int>(tasks.size());
+  if (cfg.n_splits < 1 || cfg.n_unseen < 1 || n_tasks <= cfg.n_unseen)
     throw std::invalid_argument("splits: " + std::to_string(tasks.size()) + " tasks cannot hold out " +
                                 std::to_string(cfg.n_unseen) + " per split (need more tasks than held out)");
-  if (!(cfg.train_fraction > 0 && cfg.train_fraction < 1))
-    throw std::invalid_argument("splits: train_fraction must be in (0, 1)");
-  std::mt19937_64 rng(cfg.seed);
-  std::vector<int> order = tasks;
-  for (std::size_t i = order.size(); i > 1; --i) std::swap(order[i - 1], order[rng() % i]);
+  if (!(cfg.train_fraction > 0 && cfg.selection_fraction > 0 && cfg.train_fraction + cfg.selection_fraction < 1))
+    throw std::invalid_argument("splits: train_fraction and selection_fraction must be > 0 and leave a seen-test share (sum < 1), got " +
+                                std::to_string(cfg.train_fraction) + " and " + std::to_string(cfg.selection_fraction));
+  if (static_cast<double>(cfg.n_splits) > choose(n_tasks, cfg.n_unseen))
+    throw std::invalid_argument("splits: " + std::to_string(cfg.n_splits) + " distinct splits asked for, but " +
+                                std::to_string(n_tasks) + " tasks have only " +
+                                std::to_string(static_cast<long long>(choose(n_tasks, cfg.n_unseen))) + " sets of " +
+                                std::to_string(cfg.n_unseen));
+  const auto held_out = unseen_sets(tasks, cfg);
 
   std::vector<TaskSplit> out;
   for (int s = 0; s < cfg.n_splits; ++s) {
     TaskSplit sp;
     sp.index = s;
-    std::set<int> unseen;
-    for (int k = 0; k < cfg.n_unseen; ++k)
-      unseen.insert(order[static_cast<std::size_t>(s * cfg.n_unseen + k) % order.size()]);
+    const std::set<int>& unseen = held_out[static_cast<std::size_t>(s)];
     for (int t : tasks) (unseen.count(t) ? sp.unseen_tasks : sp.seen_tasks).push_back(t);
-    // per (task, label) stratum: shuffle, first round(frac * n) to train
+    // per (task, label) stratum: shuffle, then train | selection | seen-test
     std::map<std::pair<int, bool>, std::vector<std::size_t>> strata;
     for (std::size_t i = 0; i < set.rollouts.size(); ++i) {
       const auto& r = set.rollouts[i];
       if (unseen.count(r.task_id))
-        sp.eval_unseen.push_back(i);
+        sp.unseen.push_back(i);
       else
         strata[{r.task_id, r.failed}].push_back(i);
     }
     std::mt19937_64 srng(cfg.seed * 1000003 + static_cast<std::uint64_t>(s) + 1);
     for (auto& [key, idx] : strata) {
       for (std::size_t i = idx.size(); i > 1; --i) std::swap(idx[i - 1], idx[srng() % i]);
-      auto n_train = static_cast<std::size_t>(std::lround(cfg.train_fraction * static_cast<double>(idx.size())));
-      if (idx.size() >= 2) n_train = std::clamp<std::size_t>(n_train, 1, idx.size() - 1);
-      for (std::size_t j = 0; j < idx.size(); ++j) (j < n_train ? sp.train : sp.eval_seen).push_back(idx[j]);
+      const auto n = idx.size();
+      auto n_train = static_cast<std::size_t>(std::lround(cfg.train_fraction * static_cast<double>(n)));
+      auto n_sel = static_cast<std::size_t>(std::lround(cfg.selection_fraction * static_cast<double>(n)));
+      if (n >= 3) {
+        n_train = std::clamp<std::size_t>(n_train, 1, n - 2);
+        n_sel = std::clamp<std::size_t>(n_sel, 1, n - 1 - n_train);
+      } else {
+        n_train = std::min(n_train, n);
+        n_sel = std::min(n_sel, n - n_train);
+      }
+      for (std::size_t j = 0; j < n; ++j)
+        (j < n_train ? sp.train : j < n_train + n_sel ? sp.selection : sp.seen_test).push_back(idx[j]);
     }
-    std::sort(sp.train.begin(), sp.train.end());
-    std::sort(sp.eval_seen.begin(), sp.eval_seen.end());
+    for (auto* part : {&sp.train, &sp.selection, &sp.seen_test}) std::sort(part->begin(), part->end());
     out.push_back(std::move(sp));
   }
   return out;

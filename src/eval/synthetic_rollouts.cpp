@@ -39,7 +39,8 @@ int write_synthetic_rollouts(const std::string& path, const SyntheticRolloutConf
       r.instruction = "synthetic task " + std::to_string(task);
       r.seed = rollout::episode_seed(c.seed, n);
       r.success = u(rng) >= c.failure_rate;
-      const int T = c.min_chunks + static_cast<int>(rng() % static_cast<std::uint64_t>(c.max_chunks - c.min_chunks + 1));
+      int T = c.min_chunks + static_cast<int>(rng() % static_cast<std::uint64_t>(c.max_chunks - c.min_chunks + 1));
+      if (c.failure_extra_chunks >= 0 && !r.success) T = c.max_chunks + c.failure_extra_chunks;
       r.n_chunks = T;
       r.length = T * 2;
       const int onset = c.calib_end + 1 + static_cast<int>(rng() % static_cast<std::uint64_t>(std::max(1, T - c.calib_end - 3)));

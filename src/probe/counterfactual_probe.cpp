@@ -41,7 +41,8 @@ std::vector<ProbeResponses> counterfactual_probe_many(FlowActionHead& head, cons
   auto n_tilde = probe_input(actions, xi, lambda_p).expand({rows, -1, -1}).contiguous();  // (1 + 3P, H, A)
   auto t = torch::full({rows}, lambda_p, n_tilde.options());
   AttentionTap tap;
-  auto r = head.velocity(n_tilde, t, batch, &tap);  // (1 + 3P, H, A)
+  // responses on the executed dimensions only: the padding never reaches the robot
+  auto r = executed_actions(head, head.velocity(n_tilde, t, batch, &tap));  // (1 + 3P, H, a)
   if (!tap.probs.defined())
     throw std::logic_error("counterfactual_probe: the action head did not fill the attention tap");
 

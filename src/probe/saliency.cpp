@@ -37,7 +37,7 @@ SaliencyPass saliency_pass(FlowActionHead& head, const KVCache& cache, const at:
   torch::AutoGradMode enable_grad(true);
   KVCache leaves = cache.detached_leaves();
   at::Tensor actions = sample_flow(head, leaves, noise, n_steps, grad_steps);
-  at::Tensor phi = actions.flatten().norm();
+  at::Tensor phi = executed_actions(head, actions).flatten().norm();  // padding dims excluded
 
   std::vector<at::Tensor> inputs;
   inputs.reserve(2 * leaves.keys.size());

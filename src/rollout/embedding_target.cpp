@@ -37,7 +37,7 @@ EmbeddingProbe embedding_probe(LoopPolicy& policy, const EncodedObservation& enc
       g = torch::autograd::grad(outputs, {e}, grad_outputs, false, false, /*allow_unused=*/true)[0];
     } else {
       auto A = sample_flow(policy.head(), cache, noise, cfg.n_flow_steps, cfg.grad_steps());
-      auto phi = A.flatten().norm();
+      auto phi = executed_actions(policy.head(), A).flatten().norm();
       g = torch::autograd::grad({phi}, {e}, {}, false, false, /*allow_unused=*/true)[0];
     }
     out.saliency = g.defined() ? g[0].norm(2, -1).nan_to_num(0.0).detach() : torch::zeros({enc.embeddings.size(1)});

@@ -8,6 +8,7 @@
 #include <cmath>
 #include <cstdio>
 #include <filesystem>
+#include <unistd.h>
 #include <random>
 
 #include "guard/baselines/embedding_scorers.h"
@@ -253,11 +254,35 @@ TEST(Fiper, RndScoreFallsOnTrainingData) {
       if (s.rnd_window[t] > tr && s.ace_window[t] > ta) first = static_cast<long>(t);
     EXPECT_EQ(a.alarm, first >= 0);
     if (a.alarm) EXPECT_EQ(static_cast<long>(a.t_alarm), first);
-    // the scalar is the AND rule in threshold units
+    // the threshold-free scalar is the min of both windows over their fit-time scales
+    const auto [sr, sa] = f->score_scales();
     const auto sc = f->step_scores(r);
     for (std::size_t t = 0; t < sc.size(); ++t)
-      EXPECT_EQ(sc[t] > 1.0, s.rnd_window[t] > tr && s.ace_window[t] > ta);
+      EXPECT_DOUBLE_EQ(sc[t], std::min(s.rnd_window[t] / sr, s.ace_window[t] / sa));
   }
+}
+
+// FIPER's ROC score must not depend on calibrate(): calibrating on other successes moves the
+// alarm thresholds but leaves every episode score (hence the ROC-AUC) exactly as it was.
+TEST(Fiper, EpisodeScoresDoNotDependOnCalibration) {
+  auto m = make_scorer("fiper", cases()[7].config);
+  m->fit(data(), range(0, 60));
+  std::vector<double> before;
+  for (std::size_t i = 100; i < 150; ++i) before.push_back(m->episode_score(data().rollouts[i]));
+  auto* f = dynamic_cast<FiperScorer*>(m.get());
+  ASSERT_NE(f, nullptr);
+  m->calibrate(data(), range(60, 100));
+  const auto t1 = f->thresholds();
+  for (std::size_t i = 100; i < 150; ++i) EXPECT_EQ(m->episode_score(data().rollouts[i]), before[i - 100]);
+  m->calibrate(data(), range(100, 150));
+  const auto t2 = f->thresholds();
+  EXPECT_TRUE(t1.first != t2.first || t1.second != t2.second);  // the thresholds did move
+  for (std::size_t i = 100; i < 150; ++i) EXPECT_EQ(m->episode_score(data().rollouts[i]), before[i - 100]);
+  // and a saved and loaded scorer scores the same
+  const auto prefix = (std::filesystem::temp_directory_path() / ("guard_fiper_scales_" + std::to_string(::getpid()))).string();
+  m->save(prefix);
+  auto back = load_scorer(prefix);
+  for (std::size_t i = 100; i < 150; ++i) EXPECT_EQ(back->episode_score(data().rollouts[i]), before[i - 100]);
 }
 
 TEST(Stac, ConsistentChunksScoreZeroAndSingleMatchesHand) {

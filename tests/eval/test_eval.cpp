@@ -7,6 +7,8 @@
 #include <filesystem>
 #include <cstdio>
 #include <fstream>
+#include <map>
+#include <random>
 #include <set>
 
 #include "guard/baselines/failure_scorer.h"
@@ -15,6 +17,11 @@
 #include "guard/eval/report.h"
 #include "guard/eval/rollout_dataset.h"
 #include "guard/eval/splits.h"
+#include "guard/eval/statistics.h"
+#include "guard/detect/metrics.h"
+#include "guard/baselines/guard_scorer.h"
+#include "guard/detect/targets.h"
+#include "guard/probe/guard_probe.h"
 #include "guard/eval/synthetic_rollouts.h"
 
 namespace fs = std::filesystem;
@@ -40,30 +47,43 @@ TEST(Splits, HoldOutWholeTasksAndNeverMixEpisodes) {
   guard::eval::SplitConfig sc;
   sc.seed = 3;
   auto splits = guard::eval::make_splits(ds.set, sc);
-  ASSERT_EQ(splits.size(), 3u);
+  ASSERT_EQ(splits.size(), 10u);
   std::set<int> all_unseen;
+  std::set<std::vector<int>> distinct;
   for (const auto& sp : splits) {
     ASSERT_EQ(sp.unseen_tasks.size(), 3u);
     ASSERT_EQ(sp.seen_tasks.size(), 7u);
+    EXPECT_TRUE(distinct.insert(sp.unseen_tasks).second) << "split " << sp.index << " repeats a held-out set";
     for (int t : sp.unseen_tasks) all_unseen.insert(t);
+    // train, selection, seen-test and unseen are disjoint and cover the set
     std::set<std::size_t> seen_idx;
-    for (auto* part : {&sp.train, &sp.eval_seen, &sp.eval_unseen})
+    for (auto* part : {&sp.train, &sp.selection, &sp.seen_test, &sp.unseen})
       for (auto i : *part) EXPECT_TRUE(seen_idx.insert(i).second) << "episode " << i << " in two partitions";
     EXPECT_EQ(seen_idx.size(), ds.set.size());
     const std::set<int> unseen(sp.unseen_tasks.begin(), sp.unseen_tasks.end());
-    for (auto i : sp.eval_unseen) EXPECT_TRUE(unseen.count(ds.set.rollouts[i].task_id));
-    for (auto* part : {&sp.train, &sp.eval_seen})
+    for (auto i : sp.unseen) EXPECT_TRUE(unseen.count(ds.set.rollouts[i].task_id));
+    for (auto* part : {&sp.train, &sp.selection, &sp.seen_test}) {
+      EXPECT_FALSE(part->empty());
       for (auto i : *part) EXPECT_FALSE(unseen.count(ds.set.rollouts[i].task_id));
-    // 60/40 within each seen task and label (rounded)
-    const double frac = double(sp.train.size()) / double(sp.train.size() + sp.eval_seen.size());
-    EXPECT_NEAR(frac, 0.6, 0.08);
+    }
+    // 50/25/25 within each seen task and label (rounded)
+    const double n_seen = double(sp.train.size() + sp.selection.size() + sp.seen_test.size());
+    EXPECT_NEAR(sp.train.size() / n_seen, 0.5, 0.08);
+    EXPECT_NEAR(sp.selection.size() / n_seen, 0.25, 0.08);
   }
-  EXPECT_EQ(all_unseen.size(), 9u);  // three splits hold out different tasks
+  EXPECT_EQ(all_unseen.size(), 10u);  // the first four splits rotate through every task
   auto again = guard::eval::make_splits(ds.set, sc);
-  for (std::size_t s = 0; s < 3; ++s) {
+  for (std::size_t s = 0; s < splits.size(); ++s) {
     EXPECT_EQ(again[s].train, splits[s].train);
+    EXPECT_EQ(again[s].selection, splits[s].selection);
     EXPECT_EQ(again[s].unseen_tasks, splits[s].unseen_tasks);
   }
+  auto bad = sc;
+  bad.selection_fraction = 0.5;  // no seen-test share left
+  EXPECT_THROW(guard::eval::make_splits(ds.set, bad), std::invalid_argument);
+  bad = sc;
+  bad.n_splits = 121;  // C(10, 3) = 120 distinct held-out sets
+  EXPECT_THROW(guard::eval::make_splits(ds.set, bad), std::invalid_argument);
   sc.n_unseen = 10;
   EXPECT_THROW(guard::eval::make_splits(ds.set, sc), std::invalid_argument);
 }
@@ -87,6 +107,9 @@ TEST(Protocol, ResultsHaveEveryMethodAndMetricAndTheReportRenders) {
   auto ds = guard::eval::read_rollout_dataset(synthetic_file());
   guard::eval::EvalConfig cfg;
   cfg.splits.seed = 1;
+  cfg.splits.n_splits = 3;
+  cfg.variant_seeds = 1;
+  cfg.bootstrap = 200;
   cfg.budget = 1;
   cfg.guard_budget = 1;
   cfg.guard_train.max_epochs = 10;
@@ -95,8 +118,30 @@ TEST(Protocol, ResultsHaveEveryMethodAndMetricAndTheReportRenders) {
                    {"logpzo", {{"epochs", 20}}},
                    {"fiper", {{"max_epochs", 10}, {"target_hidden", {64, 64}}, {"predictor_hidden", {64, 64, 64}}, {"rnd_out", 32}}}};
   cfg.log = [](const std::string& s) { std::fprintf(stderr, "[eval] %s\n", s.c_str()); };
-  auto results = guard::eval::run_protocol(ds, cfg);
-  for (const auto& m : guard::baselines::scorer_methods()) {
+  std::vector<guard::eval::ScoreRow> rows;
+  auto results = guard::eval::run_protocol(ds, cfg, &rows);
+  auto all_methods = guard::baselines::reference_methods();
+  for (const auto& m : guard::baselines::scorer_methods()) all_methods.push_back(m);
+  // one score per (method, split, episode), every episode once per split in its role
+  EXPECT_EQ(rows.size(), all_methods.size() * 3 * ds.set.size());
+  std::map<std::string, int> roles;
+  for (const auto& r : rows) ++roles[r.role];
+  for (const char* role : {"train", "selection", "seen-test", "unseen"}) EXPECT_GT(roles[role], 0) << role;
+  // the horizons: every task cut at its shortest episode, the monitored part after t0 = 5
+  for (auto it = results["horizons"]["per_task"].begin(); it != results["horizons"]["per_task"].end(); ++it) {
+    EXPECT_EQ((*it)["first_alarm_step"].get<int>(), 5) << it.key();
+    EXPECT_EQ((*it)["monitored"].get<int>(), (*it)["cut"].get<int>() - 5) << it.key();
+  }
+  // a paired difference against every other method, with an interval around its estimate
+  for (const auto& m : all_methods) {
+    if (m == "guard") continue;
+    ASSERT_TRUE(results["paired_differences"].contains(m)) << m;
+    const auto& d = results["paired_differences"][m]["unseen"]["roc_auc"];
+    EXPECT_LE(d["lo"].get<double>(), d["estimate"].get<double>() + 1e-12) << m;
+    EXPECT_GE(d["hi"].get<double>(), d["estimate"].get<double>() - 1e-12) << m;
+  }
+  EXPECT_TRUE(results["premise"].contains("all"));
+  for (const auto& m : all_methods) {
     ASSERT_TRUE(results["methods"].contains(m)) << m;
     const auto& j = results["methods"][m];
     ASSERT_EQ(j["per_split"].size(), 3u) << m;
@@ -108,8 +153,10 @@ TEST(Protocol, ResultsHaveEveryMethodAndMetricAndTheReportRenders) {
     }
     EXPECT_TRUE(j["mean"]["seen"]["roc_auc"].is_number()) << m;
   }
-  // The synthetic failures are visible in GUARD's stream.
-  EXPECT_GT(results["methods"]["guard"]["mean"]["seen"]["roc_auc"].get<double>(), 0.8);
+  // The synthetic failures are visible in GUARD's stream (seen-test is ~14 episodes per split
+  // cut at the task horizon, so the bound is loose).
+  EXPECT_GT(results["methods"]["guard"]["mean"]["seen"]["roc_auc"].get<double>(), 0.7);
+  EXPECT_GT(results["methods"]["guard"]["mean"]["unseen"]["roc_auc"].get<double>(), 0.7);
   EXPECT_TRUE(results["methods"]["guard"]["mean"]["alphas"].contains("0.05"));
   // Each split records which calibration score its band sits on: k = min(n, ceil((n + 1)(1 - alpha))).
   for (const auto& run : results["methods"]["guard"]["per_split"]) {
@@ -131,6 +178,7 @@ TEST(Protocol, ResultsHaveEveryMethodAndMetricAndTheReportRenders) {
       for (const auto& run : (*it)["per_split"])
         EXPECT_FALSE(run.contains("error")) << key << " " << it.key() << ": " << run.dump();
   EXPECT_TRUE(results["saliency_target"].contains("emb_top_10"));
+  EXPECT_TRUE(results["leave_one_out"]["b"].contains("unseen_minus_default"));
   // Table 2's default row refits each split's chosen configuration on the same stream, so it
   // reproduces Table 1's GUARD fit (same settings and seed); the KV-cache row of the saliency-target
   // table is that same refit.
@@ -140,7 +188,7 @@ TEST(Protocol, ResultsHaveEveryMethodAndMetricAndTheReportRenders) {
   for (std::size_t s = 0; s < t1.size(); ++s)
     for (const char* part : {"seen", "unseen"})
       EXPECT_NEAR(t2[s][part]["roc_auc"].get<double>(), t1[s][part]["roc_auc"].get<double>(), 1e-12) << s << " " << part;
-  EXPECT_EQ(results["saliency_target"]["kv_top_10"], results["table2"]["kv_top_10"]);
+  EXPECT_EQ(results["saliency_target"]["kv_top_10"].dump(), results["table2"]["kv_top_10"].dump());
   const auto report = guard::eval::render_report(results);
   for (const char* needle : {"Table 1", "GUARD", "SAFE-LSTM", "STAC-single", "Table 2", "Leave-one-feature-out",
                              "conformal α = 0.05", "Policy success per task"})
@@ -158,4 +206,131 @@ TEST(Protocol, ResultsHaveEveryMethodAndMetricAndTheReportRenders) {
     EXPECT_EQ(std::string(magic + 1, 3), "PNG") << p;
   }
   fs::remove_all(dir);
+}
+
+// Only length separates the outcomes (no failure signal; every failure runs past every
+// success): under the protocol every method, the length row included, sits near chance,
+// while the same runs scored on whole episodes let length alone decide.
+TEST(Protocol, LengthAloneGivesChanceUnderTheTaskHorizon) {
+  at::set_num_threads(1);
+  auto p = (fs::temp_directory_path() / ("guard_eval_leak_" + std::to_string(::getpid()) + ".h5")).string();
+  guard::eval::SyntheticRolloutConfig sc;
+  sc.seed = 9;
+  sc.signal = 0.0;
+  sc.episodes_per_task = 16;
+  sc.failure_extra_chunks = 6;
+  guard::eval::write_synthetic_rollouts(p, sc);
+  auto ds = guard::eval::read_rollout_dataset(p);
+  guard::eval::EvalConfig cfg;
+  cfg.splits.seed = 2;
+  cfg.splits.n_splits = 4;
+  cfg.methods = {"chance", "length", "knn_euclidean", "safe_mlp", "guard"};
+  cfg.budget = 1;
+  cfg.guard_budget = 1;
+  cfg.guard_train.max_epochs = 8;
+  cfg.overrides = {{"safe_mlp", {{"epochs", 40}}}};
+  cfg.table2 = cfg.embedding_target = cfg.leave_one_out = false;
+  cfg.bootstrap = 0;
+  auto results = guard::eval::run_protocol(ds, cfg);
+  for (const auto& m : cfg.methods) {
+    const auto& mean = results["methods"][m]["mean"];
+    std::printf("%s: unseen %.3f seen-test %.3f whole-episode unseen %.3f\n", m.c_str(), mean["unseen"]["roc_auc"].get<double>(),
+                mean["seen"]["roc_auc"].get<double>(), mean["whole_episode"]["unseen"]["roc_auc"].get<double>());
+    // 4 splits x ~48 unseen episodes: sd of a mean AUC under the null ~0.05; 0.15 is 3 sd
+    EXPECT_NEAR(mean["unseen"]["roc_auc"].get<double>(), 0.5, 0.15) << m;
+    EXPECT_NEAR(mean["seen"]["roc_auc"].get<double>(), 0.5, 0.15) << m;
+    // within a task the cut makes every episode equally long: length ties exactly
+    if (m == "length") EXPECT_DOUBLE_EQ(mean["unseen"]["within_task_auc"].get<double>(), 0.5);
+  }
+  // on whole episodes the same length row separates perfectly: the leak this protocol removes
+  EXPECT_GT(results["methods"]["length"]["mean"]["whole_episode"]["unseen"]["roc_auc"].get<double>(), 0.99);
+  fs::remove(p);
+}
+
+// Paired bootstrap on cases with a known answer.
+TEST(Statistics, PairedBootstrapKnownAnswers) {
+  using guard::eval::ScoredEpisodes;
+  std::vector<ScoredEpisodes> perfect, constant, noisy;
+  std::mt19937_64 rng(4);
+  std::normal_distribution<double> g;
+  for (int s = 0; s < 3; ++s) {
+    ScoredEpisodes p, c, n;
+    for (int i = 0; i < 30; ++i) {
+      const int y = i % 3 == 0;
+      p.labels.push_back(y);
+      p.scores.push_back(y ? 1.0 + i : -1.0 - i);  // every failure above every success
+      c.labels.push_back(y);
+      c.scores.push_back(0.25);                    // ties everywhere: AUC 1/2
+      n.labels.push_back(y);
+      n.scores.push_back(g(rng));
+    }
+    perfect.push_back(p);
+    constant.push_back(c);
+    noisy.push_back(n);
+  }
+  // AUC 1 against 1/2 in every split and every resample (strata keep both classes)
+  auto d = guard::eval::paired_auc_difference(perfect, constant, 500, 1);
+  EXPECT_DOUBLE_EQ(d.estimate, 0.5);
+  EXPECT_DOUBLE_EQ(d.lo, 0.5);
+  EXPECT_DOUBLE_EQ(d.hi, 0.5);
+  EXPECT_EQ(d.n_resamples, 500);
+  // a method against itself: exactly 0
+  auto z = guard::eval::paired_auc_difference(noisy, noisy, 300, 2);
+  EXPECT_EQ(z.estimate, 0.0);
+  EXPECT_EQ(z.lo, 0.0);
+  EXPECT_EQ(z.hi, 0.0);
+  // perfect against noise: the estimate is 1 - mean AUC(noise), inside its own interval, which is
+  // strictly above 0 and below 1/2 + a margin
+  double mean_noise = 0;
+  for (const auto& n : noisy) mean_noise += guard::roc_auc(n.scores, n.labels) / 3.0;
+  auto pn = guard::eval::paired_auc_difference(perfect, noisy, 1000, 3);
+  EXPECT_NEAR(pn.estimate, 1.0 - mean_noise, 1e-12);
+  EXPECT_LT(pn.lo, pn.estimate);
+  EXPECT_GT(pn.hi, pn.estimate);
+  EXPECT_GT(pn.lo, 0.2);
+  // mismatched episodes are refused
+  auto short_split = noisy;
+  short_split[1].labels.pop_back();
+  short_split[1].scores.pop_back();
+  EXPECT_THROW(guard::eval::paired_auc_difference(noisy, short_split, 10, 1), std::invalid_argument);
+  // the mean interval of a constant is that constant
+  auto m = guard::eval::mean_interval({0.7, 0.7, 0.7}, 100, 1);
+  EXPECT_DOUBLE_EQ(m.lo, 0.7);
+  EXPECT_DOUBLE_EQ(m.hi, 0.7);
+}
+
+TEST(Statistics, WithinTaskAucUsesOnlyPairsOfOneTask) {
+  // task 0: failure 3 vs success 1, 2 -> 2 wins of 2; task 1: failure 0 vs success 5 -> 0 of 1;
+  // pooled over pairs: 2 / 3. A cross-task ordering (task 1's success above all) is ignored.
+  const std::vector<double> s{3, 1, 2, 0, 5};
+  const std::vector<int> y{1, 0, 0, 1, 0}, task{0, 0, 0, 1, 1};
+  EXPECT_DOUBLE_EQ(guard::eval::within_task_auc(s, y, task), 2.0 / 3.0);
+  // a score constant within each task gives exactly 1/2, whatever it is across tasks
+  EXPECT_DOUBLE_EQ(guard::eval::within_task_auc({7, 7, 7, 1, 1}, y, task), 0.5);
+  EXPECT_TRUE(std::isnan(guard::eval::within_task_auc({1, 2}, {1, 1}, {0, 0})));
+}
+
+// Leaving b out of the classifier's inputs must not change its training targets: the
+// targets of the "-b" stream read b_t from the default stream's flags.
+TEST(Protocol, LeaveOneOutWithoutBKeepsTheTargets) {
+  auto ds = guard::eval::read_rollout_dataset(synthetic_file());
+  int checked = 0;
+  for (const auto& r : ds.set.rollouts) {
+    if (!r.failed) continue;
+    guard::baselines::GuardScorerConfig full, minus_b;
+    full.stream = guard::baselines::streams::kGuard;
+    minus_b.stream = guard::eval::drop_feature_stream(guard::kGuardFeatureB);
+    minus_b.layout.lse_index = -1;
+    minus_b.layout.calibration_index = guard::kGuardFeatureC;
+    minus_b.train.targets.lse_index = -1;
+    const auto ef = guard::baselines::GuardScorer(full).to_episode(r);
+    const auto eb = guard::baselines::GuardScorer(minus_b).to_episode(r);
+    EXPECT_EQ(eb.n_features, 6);
+    const auto tf = guard::from_first_lse(ef, full.train.targets);
+    const auto tb = guard::from_first_lse(eb, minus_b.train.targets);
+    EXPECT_EQ(tb.y, tf.y) << r.id;
+    EXPECT_EQ(tb.t_lse, tf.t_lse) << r.id;
+    checked += tf.t_lse >= 0;
+  }
+  EXPECT_GT(checked, 5);  // failures with a low-sensitivity event were compared
 }

@@ -48,7 +48,70 @@ class ZeroHead : public guard::FlowActionHead {
   std::int64_t action_dim() const override { return 3; }
 };
 
+// The analytic head on the first 3 of 3 + P action dimensions, and padding
+// dimensions whose velocity depends on the cache and on the padded input with
+// weight `junk`: a policy's untrained padding. The padding never feeds back into
+// the executed dimensions, so with executed_action_dim() = 3 nothing GUARD
+// measures may depend on `junk`.
+class PaddedHead : public guard::FlowActionHead {
+ public:
+  PaddedHead(std::uint64_t seed, double junk, bool executed_only)
+      : inner_({4, 3, 2, 5}, seed), junk_(junk), executed_only_(executed_only) {}
+  at::Tensor velocity(const at::Tensor& x, const at::Tensor& t, const guard::KVCache& cache, guard::AttentionTap* tap) override {
+    auto real = inner_.velocity(x.narrow(-1, 0, 3), t, cache, tap);
+    const auto B = x.size(0);
+    auto from_cache = cache.values.back().pow(2).mean({1, 2, 3}).view({B, 1, 1}) + cache.keys.back().mean({1, 2, 3}).view({B, 1, 1});
+    auto pad = junk_ * (from_cache * torch::ones({B, 4, kPad}, x.options()) + 3.0 * x.narrow(-1, 3, kPad));
+    return torch::cat({real, pad}, -1);
+  }
+  std::int64_t chunk_size() const override { return 4; }
+  std::int64_t action_dim() const override { return 3 + kPad; }
+  std::int64_t executed_action_dim() const override { return executed_only_ ? 3 : 3 + kPad; }
+  static constexpr std::int64_t kPad = 5;
+
+ private:
+  guard::AnalyticHead inner_;
+  double junk_;
+  bool executed_only_;
+};
+
 }  // namespace
+
+// The probe runs on the executed action: Phi, the saliency, the executed chunk's
+// first dimensions and every diagnostic are the same whatever the padding does;
+// measured over the padded tensor (executed_action_dim = A) they are not.
+TEST(GuardProbe, PaddingDimensionsCannotChangePhiSOrB) {
+  auto cfg = small_config();
+  PaddedHead quiet(131, 0.0, true), loud(131, 40.0, true), loud_all(131, 40.0, false);
+  guard::GuardProbe pq(cfg), pl(cfg), pa(cfg);
+  for (auto* p : {&pq, &pl, &pa}) p->reset(9);
+  double max_s_gap_all = 0;
+  for (int t = 0; t < 6; ++t) {
+    auto cache = guard::testing::random_cache({}, 700 + t);
+    auto noise = guard::gaussian_noise({1, 4, 3 + PaddedHead::kPad}, 800 + t);
+    guard::SaliencyPass q, l, a;
+    const auto sq = pq.step(quiet, cache, noise, &q);
+    const auto sl = pl.step(loud, cache, noise, &l);
+    const auto sa = pa.step(loud_all, cache, noise, &a);
+    ASSERT_TRUE(sq.ok && sl.ok && sa.ok);
+    // the executed dims of the chunk do not depend on the padding; the padding does differ
+    EXPECT_TRUE(torch::allclose(q.actions.narrow(-1, 0, 3), l.actions.narrow(-1, 0, 3), 0, 1e-6));
+    EXPECT_GT((q.actions.narrow(-1, 3, PaddedHead::kPad) - l.actions.narrow(-1, 3, PaddedHead::kPad)).abs().max().item<double>(), 1.0);
+    // Phi's gradient (the saliency) and the selection it makes are unchanged
+    EXPECT_TRUE(torch::allclose(q.saliency, l.saliency, 1e-5, 1e-7)) << "step " << t;
+    EXPECT_EQ(sq.selection.visual, sl.selection.visual);
+    EXPECT_EQ(sq.selection.language, sl.selection.language);
+    const auto fq = sq.features(), fl = sl.features();
+    for (int k = 0; k < 7; ++k) EXPECT_NEAR(fq[k], fl[k], 1e-5 * (1 + std::abs(fq[k]))) << "feature " << k << " step " << t;
+    EXPECT_NEAR(sq.norm_plus, sl.norm_plus, 1e-6 * (1 + sq.norm_plus));
+    max_s_gap_all = std::max(max_s_gap_all, std::abs(sa.S - sq.S) / (std::abs(sq.S) + 1e-12));
+  }
+  // Over the padded tensor the same rollout measures the padding (the bug this guards against).
+  EXPECT_GT(max_s_gap_all, 0.1);
+  // the executed part of a tensor is checked
+  EXPECT_THROW(guard::executed_actions(quiet, torch::zeros({1, 4, 3})), std::invalid_argument);
+  EXPECT_EQ(guard::executed_actions(quiet, torch::zeros({1, 4, 8})).size(-1), 3);
+}
 
 TEST(GuardProbe, StepMatchesItsPartsComputedByHand) {
   guard::AnalyticHead head({4, 3, 2, 5}, 61);

@@ -14,6 +14,7 @@
 
 #include <cstddef>
 #include <cstdint>
+#include <functional>
 #include <map>
 #include <memory>
 #include <nlohmann/json.hpp>
@@ -81,8 +82,11 @@ class FailureScorer {
   virtual bool calibrated() const;
   // Threshold at step t (NaN when not calibrated).
   virtual double threshold(std::size_t t) const;
-  // First step with s_t > threshold(t); d = (t+1)/T, 1 when none. Throws when not calibrated.
-  virtual AlarmResult alarm(const RolloutFeatures& r) const;
+  // First step t >= first with s_t > threshold(t); d = (t+1)/T, 1 when none. `first` is the
+  // protocol's earliest alarm step, the same for every method (GUARD cannot alarm before the
+  // end of its calibration window). Throws when not calibrated.
+  virtual AlarmResult alarm(const RolloutFeatures& r, std::size_t first) const;
+  AlarmResult alarm(const RolloutFeatures& r) const { return alarm(r, 0); }
   // Failed rollouts that calibrate() skipped.
   std::size_t n_calibration_failures_ignored() const { return n_calib_failures_; }
 
@@ -107,8 +111,11 @@ class FailureScorer {
   friend std::unique_ptr<FailureScorer> load_scorer(const std::string& prefix);
 };
 
-// Names of every method make_scorer knows, in the order of the paper's tables.
+// Names of every detector make_scorer knows, in the order of the paper's tables.
 std::vector<std::string> scorer_methods();
+// The reference rows that know only time or nothing ("chance", "length"; reference_scorers.h),
+// which make_scorer also builds.
+std::vector<std::string> reference_methods();
 // A new, unfitted scorer of `method` with `config` merged over its defaults.
 // Throws std::invalid_argument naming the method and every problem (unknown key, bad value).
 std::unique_ptr<FailureScorer> make_scorer(const std::string& method, const nlohmann::json& config = nlohmann::json::object());
@@ -127,8 +134,10 @@ struct ScorerEvaluation {
   std::vector<AlarmResult> alarms;      // (n,) empty when the scorer is not calibrated
   double tpr = 0.0, tnr = 0.0, balanced_accuracy = 0.0, mean_detection_time = 0.0;  // NaN when uncalibrated
 };
-// Scores and (when calibrated) alarms every rollout in `indices`.
+// Scores and (when calibrated) alarms every rollout in `indices`; alarms may start at
+// first_alarm_step(r) of each rollout when `alarm_from` is given (else at step 0).
 ScorerEvaluation evaluate_scorer(const FailureScorer& scorer, const RolloutSet& set,
-                                 const std::vector<std::size_t>& indices);
+                                 const std::vector<std::size_t>& indices,
+                                 const std::function<std::size_t(const RolloutFeatures&)>& alarm_from = {});
 
 }  // namespace guard::baselines

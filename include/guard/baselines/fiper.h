@@ -73,6 +73,9 @@ struct FiperScores {
 };
 
 // FIPER behind FailureScorer (threshold rule: kMethod, the AND of two quantiles).
+// step_scores() = min(rnd_window / s_rnd, ace_window / s_ace) with scales s fixed at fit()
+// (the quantiles on the fitting successes), so the episode score and its ROC-AUC do not
+// change when calibrate() moves the alarm thresholds.
 class FiperScorer : public FailureScorer {
  public:
   // An unfitted scorer (throws on an invalid config).
@@ -85,6 +88,8 @@ class FiperScorer : public FailureScorer {
   FiperScores scores(const RolloutFeatures& r) const;
   // (tau_rnd, tau_ace) in use.
   std::pair<double, double> thresholds() const { return {tau_rnd_, tau_ace_}; }
+  // (s_rnd, s_ace): the fit-time scales of step_scores().
+  std::pair<double, double> score_scales() const { return {score_rnd_, score_ace_}; }
   // ACE grid origin and cell sizes fitted on the training predictions.
   const std::array<double, 3>& ace_cell() const { return cell_; }
   // Validation RND loss per epoch.
@@ -97,8 +102,10 @@ class FiperScorer : public FailureScorer {
   bool fitted() const override { return target_ != nullptr; }
   std::vector<double> step_scores(const RolloutFeatures& r) const override;
   void calibrate(const RolloutSet& set, const std::vector<std::size_t>& calib) override;
+  // NaN: the AND of two thresholds has no single value on step_scores' scale (see thresholds()).
   double threshold(std::size_t t) const override;
-  AlarmResult alarm(const RolloutFeatures& r) const override;
+  AlarmResult alarm(const RolloutFeatures& r, std::size_t first) const override;
+  using FailureScorer::alarm;
 
  protected:
   const ThresholdConfig& threshold_config() const override { return thr_; }
@@ -113,7 +120,8 @@ class FiperScorer : public FailureScorer {
   std::vector<float> mean_, scale_;
   std::shared_ptr<detail::MlpBox> target_, predictor_;
   std::array<double, 3> origin_{}, cell_{};
-  double tau_rnd_ = 1.0, tau_ace_ = 1.0;
+  double tau_rnd_ = 1.0, tau_ace_ = 1.0;       // alarm thresholds (calibrate() sets them)
+  double score_rnd_ = 1.0, score_ace_ = 1.0;   // fit-time scales of the threshold-free score
   std::vector<double> val_;
 };
 

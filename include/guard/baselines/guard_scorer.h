@@ -60,7 +60,8 @@ class GuardScorer : public FailureScorer {
   void calibrate(const RolloutSet& set, const std::vector<std::size_t>& calib) override;
   bool calibrated() const override { return det_ != nullptr; }
   double threshold(std::size_t t) const override;
-  AlarmResult alarm(const RolloutFeatures& r) const override;
+  AlarmResult alarm(const RolloutFeatures& r, std::size_t first) const override;
+  using FailureScorer::alarm;
   void save(const std::string& prefix) const override;
 
  protected:

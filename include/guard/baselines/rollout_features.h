@@ -52,6 +52,8 @@ struct RolloutFeatures {
   int task_id = 0;                                // task index (seen/unseen splits)
   bool failed = false;                            // label: true = failure (positive class)
   std::vector<std::uint8_t> calib;                // (T,) GUARD calibration flags c_t; empty = none
+  std::vector<std::uint8_t> lse;                  // (T,) GUARD's low-sensitivity events b_t of the default
+                                                  // stream (training targets of a stream without b); empty = none
   std::map<std::string, FeatureStream> streams;  // by name
 
   // T (of the first stream; 0 without streams).

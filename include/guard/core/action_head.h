@@ -32,6 +32,14 @@ class FlowActionHead {
   virtual std::int64_t chunk_size() const = 0;
   // Action dimension the head works in (A; padded dimension for SmolVLA).
   virtual std::int64_t action_dim() const = 0;
+  // The leading dimensions of each action the policy executes (its output
+  // features); the remaining action_dim() - executed_action_dim() are padding
+  // the policy never sends to the robot. GUARD's saliency target Phi and its
+  // probe responses are measured on these dimensions only.
+  virtual std::int64_t executed_action_dim() const { return action_dim(); }
 };
+
+// The executed part x[..., :executed_action_dim()] of an action tensor of the head.
+at::Tensor executed_actions(const FlowActionHead& head, const at::Tensor& x);
 
 }  // namespace guard

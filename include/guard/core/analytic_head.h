@@ -23,6 +23,7 @@ struct AnalyticHeadConfig {
   std::int64_t action_dim = 3;   // A
   std::int64_t n_heads = 2;      // must equal the cache's H_kv
   std::int64_t head_dim = 5;     // D, must equal the cache's D
+  std::int64_t executed_action_dim = 0;  // leading dims the policy executes, 1..A (0 = all A)
 };
 
 class AnalyticHead : public FlowActionHead {
@@ -34,6 +35,9 @@ class AnalyticHead : public FlowActionHead {
                       AttentionTap* tap) override;
   std::int64_t chunk_size() const override { return config_.chunk_size; }
   std::int64_t action_dim() const override { return config_.action_dim; }
+  std::int64_t executed_action_dim() const override {
+    return config_.executed_action_dim > 0 ? config_.executed_action_dim : config_.action_dim;
+  }
 
   const AnalyticHeadConfig& config() const { return config_; }
   at::Tensor wq() const { return wq_; }  // (n_heads, D, A)

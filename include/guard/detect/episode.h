@@ -29,6 +29,7 @@ struct Episode {
   int n_features = 0;           // F
   std::vector<float> x;         // (T, F) row-major features x_{0:T-1}
   std::vector<uint8_t> calib;   // (T,) calibration flags c_t in {0,1}
+  std::vector<uint8_t> lse;     // (T,) low-sensitivity events b_t when x has no b_t column (targets); may be empty
 
   // Number of steps T.
   std::size_t length() const { return n_features > 0 ? x.size() / static_cast<std::size_t>(n_features) : 0; }

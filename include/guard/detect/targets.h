@@ -21,7 +21,8 @@ enum class NoLseRule {
 // Options of from_first_lse.
 struct TargetConfig {
   int lse_index = 6;                         // feature index of b_t in x_t (GUARD layout default);
-                                             // -1: the stream has no b_t, every failure takes the no-LSE rule
+                                             // -1: the stream has no b_t column: b_t comes from the episode's
+                                             // lse flags, and without them every failure takes the no-LSE rule
   NoLseRule no_lse = NoLseRule::kAllPositive;  // rule for failures with no LSE (counted)
 
   // Every problem for streams of n_features features.

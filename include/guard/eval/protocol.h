@@ -1,10 +1,17 @@
 // The comparison protocol (paper section 4 and appendix "Evaluation
-// Benchmarks"): on every task-held-out split each method is fitted on train,
-// its hyper-parameters chosen by eval-seen ROC-AUC, its online threshold
-// calibrated on the eval-seen successes, and the chosen run reported on
-// eval-seen and eval-unseen. GUARD's variants (Table 2, the embedding
-// target, leave-one-feature-out) reuse GUARD's chosen configuration of the
-// split and change only the stream.
+// Benchmarks"), made valid for this benchmark:
+//   - task-held-out splits (splits.h): each method is fitted on train, its
+//     hyper-parameters chosen by ROC-AUC on selection, its online threshold
+//     (GUARD: the conformal band) calibrated on the selection successes, and it
+//     is reported on seen-test and unseen episodes it never saw;
+//   - no episode-length leak: every episode is scored on the chunk steps every
+//     episode of its task has (SAFE's t < task_min_step), and every method may
+//     alarm only from the first step after GUARD's calibration window;
+//   - reference rows that know only time ("length") or nothing ("chance");
+//   - paired GUARD-minus-baseline differences with bootstrap intervals over
+//     episodes (stratified by split and outcome), and splits won;
+//   - GUARD's variants (Table 2, the embedding target, leave-one-feature-out)
+//     refit each split's chosen configuration with several seeds.
 #pragma once
 
 #include <cstddef>
@@ -19,9 +26,15 @@
 
 namespace guard::eval {
 
+// Which steps an episode is scored on.
+enum class Horizon {
+  kTaskMin,   // t < task_min_step: the shortest episode of the task (the valid protocol)
+  kEpisode,   // every step of the episode (leaks length: failures run to the step limit)
+};
+
 struct EvalConfig {
   SplitConfig splits;
-  std::vector<std::string> methods;        // make_scorer names; empty = every method, GUARD included
+  std::vector<std::string> methods;        // make_scorer names; empty = the references and every method
   std::size_t budget = 6;                  // configurations tried per baseline (strided subset of its grid)
   // Keys merged into every grid point of a method, e.g. {"safe_lstm": {"epochs": 100}}
   // to cap training for a budget (recorded in results.json).
@@ -31,20 +44,58 @@ struct EvalConfig {
   TrainConfig guard_train;                 // GUARD settings not searched (epochs, patience, ...)
   std::vector<double> alphas = {0.05, 0.10};                       // reported conformal levels
   std::vector<double> alpha_sweep = {0.01, 0.02, 0.05, 0.1, 0.15, 0.2, 0.3, 0.4, 0.5};
+  Horizon horizon = Horizon::kTaskMin;     // the headline's scoring horizon
+  int min_monitored = 3;                   // tasks monitored for fewer chunk steps are left out (named)
+  bool whole_episode_table = true;         // also report the chosen runs on whole episodes (leaks length)
   bool table2 = true;                      // rho / selection-mode variants
   bool embedding_target = true;            // token-embedding saliency target
   bool leave_one_out = true;               // retrain without each of the 7 features
+  int variant_seeds = 3;                   // refits per variant and split (training seeds)
+  int bootstrap = 2000;                    // bootstrap resamples of every interval
+  std::uint64_t bootstrap_seed = 0;
   std::function<void(const std::string&)> log;  // progress lines (may be empty)
 
-  // Every problem (unknown method, empty lists, alphas outside (0, 1)).
+  // Every problem (unknown method, empty lists, alphas outside (0, 1), ...).
   std::vector<std::string> problems() const;
   // Caps training for a short run (GUARD 20 epochs, SAFE 100, LogpZO 50, FIPER 30 with
   // networks of width 256/64); the caps land in results.json under protocol.overrides.
   void use_quick_budget();
 };
 
+// One line of scores.jsonl: a method's episode score of one episode on one split.
+struct ScoreRow {
+  std::string method;
+  int split = 0;
+  std::size_t episode = 0;  // index in the rollout file (file order)
+  std::string id;
+  int task_id = 0;
+  bool failed = false;
+  std::string role;         // "train" | "selection" | "seen-test" | "unseen"
+  double score = 0;         // on the headline horizon
+};
+
 // Runs everything; returns results.json's content (every number, the chosen
-// configurations, the split composition, seeds, per-task success).
-nlohmann::json run_protocol(const RolloutDataset& data, const EvalConfig& config);
+// configurations, the split composition, horizons, budgets, seeds, per-task
+// success, the paired differences, the premise statistics). With `scores`,
+// also every (method, split, episode) score.
+nlohmann::json run_protocol(const RolloutDataset& data, const EvalConfig& config, std::vector<ScoreRow>* scores = nullptr);
+
+// Writes scores.jsonl (one JSON object per row); throws naming the file.
+void write_scores_jsonl(const std::string& path, const std::vector<ScoreRow>& rows);
+
+// The premise at the probe level, from the rollouts alone (no classifier): per
+// task and outcome, the mean S of the top, random and least-salient KV variants
+// at rho 10 % and the share of chunk steps where S_top > S_random > S_least,
+// each with a bootstrap interval over episodes. Empty when the file lacks a variant.
+nlohmann::json premise_statistics(const RolloutDataset& data, int n_resamples, std::uint64_t seed);
+
+// Per task: the scoring cut (task_min_step, chunk steps), GUARD's first
+// post-calibration step, and the monitored horizon between them.
+struct TaskHorizon {
+  int task_id = 0;
+  std::size_t cut = 0, first_alarm_step = 0, monitored = 0;
+  std::size_t episodes = 0;
+};
+std::vector<TaskHorizon> task_horizons(const baselines::RolloutSet& set);
 
 }  // namespace guard::eval

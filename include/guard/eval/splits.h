@@ -1,7 +1,9 @@
 // Task-held-out splits (paper appendix "Evaluation Benchmarks"): each split
-// holds out whole tasks as unseen; the seen tasks' episodes are split 60/40
-// into train and eval-seen, stratified by success. No episode is in two
-// partitions of a split.
+// holds out whole tasks as unseen; the seen tasks' episodes are split three
+// ways, stratified by task and outcome: train (fitting), selection
+// (hyper-parameters, thresholds, GUARD's band) and seen-test (reported only).
+// No episode is in two partitions of a split, and nothing reported on
+// seen-test or unseen was used to choose anything.
 #pragma once
 
 #include <cstddef>
@@ -16,20 +18,27 @@ struct TaskSplit {
   int index = 0;
   std::vector<int> seen_tasks, unseen_tasks;   // task ids, sorted
   std::vector<std::size_t> train;              // seen-task episodes for fitting
-  std::vector<std::size_t> eval_seen;          // held-out seen-task episodes (selection, calibration)
-  std::vector<std::size_t> eval_unseen;        // every episode of the unseen tasks
+  std::vector<std::size_t> selection;          // seen-task episodes for choosing configurations and calibrating
+  std::vector<std::size_t> seen_test;          // seen-task episodes, reported only
+  std::vector<std::size_t> unseen;             // every episode of the unseen tasks
 };
 
 struct SplitConfig {
-  int n_splits = 3;
-  int n_unseen = 3;              // tasks held out per split
-  double train_fraction = 0.6;   // of each seen task's successes and failures
+  int n_splits = 10;
+  int n_unseen = 3;                // tasks held out per split
+  double train_fraction = 0.5;     // of each seen (task, outcome) stratum
+  double selection_fraction = 0.25;  // of each stratum; the rest is seen-test
   std::uint64_t seed = 0;
 };
 
-// The splits: tasks are shuffled once (seeded) and split i holds out tasks
-// [i n_unseen, (i+1) n_unseen) of that order (wrapping), so splits hold out
-// different tasks. Throws when there are not more tasks than n_unseen.
+// The splits. The held-out task sets are distinct: the first ceil(tasks /
+// n_unseen) splits take consecutive blocks of one seeded shuffle of the tasks
+// (wrapping), so every task is held out at least once; further splits draw
+// seeded random sets not used before. Within a (task, outcome) stratum of n
+// episodes, round(train_fraction n) go to train and round(selection_fraction n)
+// to selection (each part at least 1 when n >= 3), the rest to seen-test.
+// Throws when there are not more tasks than n_unseen, when the fractions leave
+// no seen-test share, or when more distinct splits are asked for than exist.
 std::vector<TaskSplit> make_splits(const baselines::RolloutSet& set, const SplitConfig& config);
 
 }  // namespace guard::eval

@@ -16,6 +16,8 @@ struct SyntheticRolloutConfig {
   int min_chunks = 14, max_chunks = 22;  // T per episode
   double failure_rate = 0.5;
   double signal = 1.0;                   // strength of every failure signal (0 = none)
+  int failure_extra_chunks = -1;         // >= 0: failures last max_chunks + this (as failures that run
+                                         // to the step limit), successes min..max; -1: both min..max
   int calib_start = 2, calib_end = 4;    // GUARD calibration window
   std::uint64_t seed = 0;
 };

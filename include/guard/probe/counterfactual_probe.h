@@ -11,11 +11,13 @@
 
 namespace guard {
 
+// Responses are the velocity's executed dimensions a = head.executed_action_dim()
+// (the probe input itself is the full padded chunk the head works in).
 struct ProbeResponses {
-  at::Tensor r_plus;     // (H, A) response under Z
-  at::Tensor r_vis;      // (H, A) under Z^-vis
-  at::Tensor r_lang;     // (H, A) under Z^-lang
-  at::Tensor r_both;     // (H, A) under Z^-both
+  at::Tensor r_plus;     // (H, a) response under Z
+  at::Tensor r_vis;      // (H, a) under Z^-vis
+  at::Tensor r_lang;     // (H, a) under Z^-lang
+  at::Tensor r_both;     // (H, a) under Z^-both
   at::Tensor attention;  // (heads, Q, N) final-layer attention under Z (from the same call)
   double norm_plus = 0;  // ||r+||_2
   double diff_vis = 0;   // ||r+ - r^-vis||_2

@@ -1,6 +1,7 @@
 // Saliency over the token-indexed KV cache (paper section 3.2, eq. 2):
 // g_i = || d Phi(A) / d z_i ||_2 with Phi(A) = ||vec(A)||_2 and z_i the keys
-// and values of position i in every layer and head.
+// and values of position i in every layer and head. A is the executed action:
+// the head's executed_action_dim() leading dimensions, never the padding.
 #pragma once
 
 #include <ATen/core/Tensor.h>

@@ -37,6 +37,12 @@ std::vector<std::string> ExpertConfig::problems() const {
   positive("mlp_dim", mlp_dim);
   positive("chunk_size", chunk_size);
   positive("max_action_dim", max_action_dim);
+  if (executed_action_dim < 0 || executed_action_dim > max_action_dim) {
+    std::ostringstream os;
+    os << "expert config: executed_action_dim = " << executed_action_dim << ", expected 0 (all) .. max_action_dim = "
+       << max_action_dim;
+    out.push_back(os.str());
+  }
   if (n_heads > 0 && n_kv_heads > 0 && n_heads % n_kv_heads != 0) {
     std::ostringstream os;
     os << "expert config: n_heads = " << n_heads << " is not a multiple of n_kv_heads = " << n_kv_heads;
@@ -145,6 +151,10 @@ ActionExpert::~ActionExpert() = default;
 
 std::int64_t ActionExpert::chunk_size() const { return impl_->config.chunk_size; }
 std::int64_t ActionExpert::action_dim() const { return impl_->config.max_action_dim; }
+std::int64_t ActionExpert::executed_action_dim() const {
+  const auto a = impl_->config.executed_action_dim;
+  return a > 0 ? a : impl_->config.max_action_dim;
+}
 const ExpertConfig& ActionExpert::config() const { return impl_->config; }
 torch::nn::Module& ActionExpert::module() { return *impl_->root; }
 

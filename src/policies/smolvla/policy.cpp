@@ -190,7 +190,9 @@ void SmolVLAConfig::validate() const { throw_if_problems(problems()); }
 SmolVLA::SmolVLA(const SmolVLAConfig& config, std::uint64_t seed) : config_(config) {
   config.validate();
   prefix_ = std::make_unique<VlmPrefix>(config.prefix, seed);
-  expert_ = std::make_unique<ActionExpert>(config.expert, seed + 1);
+  ExpertConfig expert = config.expert;
+  expert.executed_action_dim = config.action_dim;  // GUARD's probe reads the executed dims, not the padding
+  expert_ = std::make_unique<ActionExpert>(expert, seed + 1);
 }
 
 SmolVLA::~SmolVLA() = default;

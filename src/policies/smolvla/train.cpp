@@ -178,7 +178,7 @@ struct Batch {
   std::string instruction;  // every sample's (the prefix shares one language mask per forward)
   PrefixInputs inputs;
   torch::Tensor actions;  // (B, H, A) normalised, zero-padded
-  torch::Tensor valid;    // (B, H, action_dim) 1 where the step exists (and the dim is real)
+  torch::Tensor valid;    // (B, H, 1) 1 where the step exists
 };
 
 }  // namespace
@@ -186,7 +186,11 @@ struct Batch {
 FlowError flow_matching_error(SmolVLA& policy, const PrefixInputs& inputs, const torch::Tensor& actions_in,
                               const torch::Tensor& valid_in, std::int64_t M, at::Generator& gen) {
   if (M < 1) throw std::invalid_argument("flow_matching_error: flow_samples must be >= 1, got " + std::to_string(M));
-  const auto& c = policy.config();
+  if (valid_in.dim() != 3 || valid_in.size(2) != 1) {
+    std::ostringstream os;
+    os << "flow_matching_error: valid has shape " << valid_in.sizes() << ", expected (B, H, 1)";
+    throw std::invalid_argument(os.str());
+  }
   auto actions = M > 1 ? actions_in.repeat({M, 1, 1}) : actions_in;
   auto valid = M > 1 ? valid_in.repeat({M, 1, 1}) : valid_in;
   const auto n = actions.size(0);
@@ -199,7 +203,9 @@ FlowError flow_matching_error(SmolVLA& policy, const PrefixInputs& inputs, const
   auto target = noise - actions;
   const auto cache = policy.encode(inputs).cache.tile_batch(M);
   auto v = policy.expert().velocity(x_t, t, cache, nullptr);
-  return {((v - target).narrow(2, 0, c.action_dim).pow(2) * valid).sum(), valid.sum()};
+  // Every dimension, padding included: the zero-padded targets train the padding toward 0
+  // (LeRobot/openpi), so the padded inputs at low t look as they did in training.
+  return {((v - target).pow(2) * valid).sum(), valid.sum() * static_cast<double>(v.size(2))};
 }
 
 struct Trainer::Impl {
@@ -278,7 +284,7 @@ struct Trainer::Impl {
       b.instruction = draw.instruction;
       b.inputs.images = torch::empty({n_g, C, 3, S, S});
       b.actions = torch::zeros({n_g, H, A});
-      b.valid = torch::zeros({n_g, H, c.action_dim});
+      b.valid = torch::zeros({n_g, H, 1});
       auto state = torch::empty({n_g, c.state_dim});
       for (std::int64_t i = 0; i < n_g; ++i) {
         const auto [demo_index, t0] = draw.samples[static_cast<std::size_t>(i)];
@@ -608,7 +614,8 @@ std::string train_config_json(const TrainJob& job) {
       {"augmentation", {{"shift_pixels", t.shift_pixels}, {"state_noise", t.state_noise}}},
       {"tasks_per_batch", t.tasks_per_batch},
       {"sampling", t.sampling},
-      {"flow_samples", t.flow_samples}};
+      {"flow_samples", t.flow_samples},
+      {"loss", "flow matching, mean over every max_action_dim dimension of valid steps (zero-padded targets)"}};
   return j.dump(2);
 }
 

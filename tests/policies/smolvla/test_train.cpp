@@ -313,7 +313,7 @@ TEST(SmolvlaTrain, FlowSamplesShareThePrefixLikeATiledBatch) {
   auto g = at::detail::createCPUGenerator(21);
   const PrefixInputs in = random_prefix_inputs(c, a.tok, "lift the cube", B, g);
   auto actions = torch::randn({B, H, c.expert.max_action_dim}, g);
-  auto valid = torch::ones({B, H, c.action_dim});
+  auto valid = torch::ones({B, H, 1});
   valid[2].narrow(0, H - 3, 3).zero_();  // a chunk cut short by the demo's end
 
   a.policy->set_trainable(true);
@@ -340,7 +340,7 @@ TEST(SmolvlaTrain, FlowSamplesShareThePrefixLikeATiledBatch) {
   (sep.err_sum / sep.valid_sum).backward();
   const auto grad_sep = grads();
 
-  EXPECT_EQ(shared.valid_sum.item<double>(), static_cast<double>(M * (B * H - 3) * c.action_dim));
+  EXPECT_EQ(shared.valid_sum.item<double>(), static_cast<double>(M * (B * H - 3) * c.expert.max_action_dim));
   EXPECT_EQ(sep.valid_sum.item<double>(), shared.valid_sum.item<double>());
   const double e = shared.err_sum.item<double>();
   EXPECT_GT(e, 0);
@@ -584,8 +584,8 @@ TEST(SmolvlaTrain, TextOverridesResizeTheVlmAndTheExpertTogether) {
   const PrefixInputs in = random_prefix_inputs(c, tok, "lift the cube", B, g);
   built.set_trainable(true);
   const auto err = flow_matching_error(built, in, torch::randn({B, H, c.expert.max_action_dim}, g),
-                                       torch::ones({B, H, c.action_dim}), 1, g);
-  EXPECT_EQ(err.valid_sum.item<double>(), static_cast<double>(B * H * c.action_dim));
+                                       torch::ones({B, H, 1}), 1, g);
+  EXPECT_EQ(err.valid_sum.item<double>(), static_cast<double>(B * H * c.expert.max_action_dim));
   const double e = err.err_sum.item<double>();
   EXPECT_TRUE(std::isfinite(e));
   EXPECT_GT(e, 0);

@@ -39,6 +39,7 @@ struct ExpertConfig {
   std::int64_t self_attn_every_n_layers = 2;  // layer i is self-attention when i % n == 0, else cross
   std::int64_t chunk_size = 50;             // H action tokens per chunk
   std::int64_t max_action_dim = 32;         // A (actions zero-padded to this)
+  std::int64_t executed_action_dim = 0;     // leading dims the policy executes, 1..A (0 = all A; SmolVLA sets its action_dim)
   double rms_norm_eps = 1e-5;               // RMSNorm epsilon (SmolLM2's; UNCERTAIN in the notes)
   double rope_base = 10000.0;               // RoPE max wavelength
   double min_period = 4e-3;                 // sinusoidal time embedding, smallest period
@@ -82,6 +83,7 @@ class ActionExpert : public FlowActionHead {
 
   std::int64_t chunk_size() const override;
   std::int64_t action_dim() const override;
+  std::int64_t executed_action_dim() const override;
 
   // The configuration the expert was built with.
   const ExpertConfig& config() const;

@@ -101,13 +101,13 @@ struct TrainConfig {
 };
 
 // The flow-matching error of one batch (the trainer's loss is err_sum / valid_sum
-// over a step's groups): `actions` (B, H, max_action_dim) normalised and `valid`
-// (B, H, action_dim) 1 where a step exists. The prefix is encoded once; its cache
+// over a step's groups): `actions` (B, H, max_action_dim) normalised and zero-padded,
+// `valid` (B, H, 1) 1 where a step exists. The prefix is encoded once; its cache
 // serves flow_samples tiled copies of the batch (copy m of sample i at row m B + i),
 // with noise (M B, H, A) and then u (M B) drawn from gen, t = u^(1/1.5) * 0.999 +
 // 0.001 (Beta(1.5, 1)), x_t = t noise + (1 - t) a, target noise - a. Returns the
-// summed squared error over the real action dims of valid steps and the number of
-// such entries.
+// summed squared error over every action dim of valid steps, the zero padding
+// included (as LeRobot and openpi train it), and the number of such entries.
 struct FlowError {
   at::Tensor err_sum, valid_sum;
 };
