@@ -18,6 +18,7 @@
 #include <string>
 
 #include "command.h"
+#include "protocol_flags.h"
 #include "guard/core/timing.h"
 #include "guard/eval/figures.h"
 #include "guard/eval/protocol.h"
@@ -50,6 +51,8 @@ struct Options {
   int overhead_reps = 5;
   int calib_start = guard::rollout::kTabletopCalibStart;  // GUARD's calibration window (chunk steps)
   int calib_end = guard::rollout::kTabletopCalibEnd;
+  int n_action_steps = guard::rollout::kTabletopNActionSteps;  // executed per chunk (0: the policy's)
+  guard_cli::ProtocolFlags protocol;
 };
 
 double seconds_since(Clock::time_point t) { return std::chrono::duration<double>(Clock::now() - t).count(); }
@@ -130,7 +133,7 @@ void run(const Options& o) {
   const int episodes = o.episodes > 0 ? o.episodes : (o.full ? 50 : 20);
   std::fprintf(stderr, "guard demo: %s run, policy %s, %d episodes per task, %d job(s), output %s\n",
                o.full ? "full" : "reduced", o.policy.c_str(), episodes, o.jobs, o.out.c_str());
-  auto policy = guard::rollout::SmolVlaLoopPolicy::load(o.policy);
+  auto policy = guard::rollout::SmolVlaLoopPolicy::load(o.policy, o.n_action_steps);
 
   // 1. monitored rollouts (resumable)
   stage(1, "monitored rollouts on the evaluation resets");
@@ -165,11 +168,14 @@ void run(const Options& o) {
   // Training epochs are capped in both modes (SAFE 100, LogpZO 50, FIPER 30, GUARD 20): the
   // published uncapped epochs take hours on 2 cores (`guard evaluate` without --quick runs them).
   ec.use_quick_budget();
+  o.protocol.apply(ec);
   ec.budget = o.full ? 6 : 2;        // configurations per baseline
   ec.guard_budget = o.full ? 6 : 3;  // GUARD configurations
   const auto t_eval = Clock::now();
   ec.log = [&](const std::string& s) { std::fprintf(stderr, "  [%4.0f s] %s\n", seconds_since(t_eval), s.c_str()); };
-  auto results = guard::eval::run_protocol(data, ec);
+  std::vector<guard::eval::ScoreRow> scores;
+  auto results = guard::eval::run_protocol(data, ec, &scores);
+  guard::eval::write_scores_jsonl((fs::path(o.out) / "scores.jsonl").string(), scores);
   results["overhead"] = overhead;
   results["demo"] = {{"mode", o.full ? "full" : "reduced"}, {"policy", o.policy}, {"episodes_per_task", episodes},
                      {"jobs", o.jobs}, {"seed", o.seed}};
@@ -185,7 +191,10 @@ void run(const Options& o) {
   const std::string fig_dir = (fs::path(o.out) / "figures").string();
   auto pngs = guard::eval::render_figures(results, data, fig_dir);
   pngs.push_back(guard::eval::render_saliency_overlay(overlay_episodes(rollouts, *policy), fig_dir));
-  for (const auto& p : pngs) std::fprintf(stderr, "guard demo: wrote %s\n", p.c_str());
+  for (const auto& p : pngs) {
+    std::fprintf(stderr, "guard demo: wrote %s\n", p.c_str());
+    results["figures"].push_back(fs::relative(p, o.out).string());
+  }
   write_results();
 
   // 5. summary
@@ -208,6 +217,8 @@ void setup(CLI::App& root) {
   cmd->add_option("--calib-start", o->calib_start, "GUARD calibration window start (chunk step)")->check(CLI::NonNegativeNumber);
   cmd->add_option("--calib-end", o->calib_end, "GUARD calibration window end (chunk step, inclusive)")->check(CLI::NonNegativeNumber);
   cmd->add_option("--overhead-reps", o->overhead_reps, "Timed repetitions of the overhead measurement")->check(CLI::PositiveNumber);
+  cmd->add_option("--n-action-steps", o->n_action_steps, "Actions executed per chunk (0: the policy's)")->check(CLI::NonNegativeNumber)->capture_default_str();
+  o->protocol.add_to(cmd);
   cmd->callback([o] { run(*o); });
 }
 

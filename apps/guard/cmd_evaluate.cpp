@@ -8,6 +8,7 @@
 #include <string>
 
 #include "command.h"
+#include "protocol_flags.h"
 #include "guard/eval/figures.h"
 #include "guard/eval/protocol.h"
 #include "guard/eval/report.h"
@@ -23,6 +24,7 @@ struct Options {
   std::size_t budget = 6, guard_budget = 6;
   std::vector<std::string> methods;
   bool quick = false, no_ablations = false, no_figures = false;
+  guard_cli::ProtocolFlags protocol;
 };
 
 void run(const Options& o) {
@@ -36,9 +38,12 @@ void run(const Options& o) {
   cfg.methods = o.methods;
   cfg.table2 = cfg.embedding_target = cfg.leave_one_out = !o.no_ablations;
   if (o.quick) cfg.use_quick_budget();
+  o.protocol.apply(cfg);
   cfg.log = [](const std::string& s) { std::fprintf(stderr, "guard evaluate: %s\n", s.c_str()); };
   std::fprintf(stderr, "guard evaluate: %zu rollouts from %s\n", data.set.size(), o.rollouts.c_str());
-  auto results = guard::eval::run_protocol(data, cfg);
+  std::vector<guard::eval::ScoreRow> scores;
+  auto results = guard::eval::run_protocol(data, cfg, &scores);
+  guard::eval::write_scores_jsonl((fs::path(o.out) / "scores.jsonl").string(), scores);
   if (!o.overhead.empty()) {
     std::ifstream f(o.overhead);
     if (!f) throw std::runtime_error(o.overhead + ": cannot read the overhead JSON");
@@ -47,8 +52,12 @@ void run(const Options& o) {
   guard_cli::write_text(fs::path(o.out) / "results.json", results.dump(2) + "\n");
   guard_cli::write_text(fs::path(o.out) / "report.md", guard::eval::render_report(results));
   if (!o.no_figures) {
-    for (const auto& p : guard::eval::render_figures(results, data, (fs::path(o.out) / "figures").string()))
+    for (const auto& p : guard::eval::render_figures(results, data, (fs::path(o.out) / "figures").string())) {
       std::fprintf(stderr, "guard evaluate: wrote %s\n", p.c_str());
+      results["figures"].push_back(fs::relative(p, o.out).string());
+    }
+    guard_cli::write_text(fs::path(o.out) / "results.json", results.dump(2) + "\n");
+    guard_cli::write_text(fs::path(o.out) / "report.md", guard::eval::render_report(results));
   }
   std::printf("%s\n%s", guard::eval::render_table1(results).c_str(), guard::eval::render_online_summary(results).c_str());
   std::fprintf(stderr, "guard evaluate: wrote %s/results.json and %s/report.md\n", o.out.c_str(), o.out.c_str());
@@ -58,7 +67,7 @@ void setup(CLI::App& root) {
   auto o = std::make_shared<Options>();
   auto* cmd = root.add_subcommand("evaluate", "Compare GUARD with the baselines on a rollout file (task-held-out splits)");
   cmd->add_option("--rollouts", o->rollouts, "Monitored rollouts (guard rollout --out)")->required()->check(CLI::ExistingFile);
-  cmd->add_option("--out", o->out, "Output folder (results.json, report.md, figures/)");
+  cmd->add_option("--out", o->out, "Output folder (results.json, scores.jsonl, report.md, figures/)");
   cmd->add_option("--seed", o->seed, "Seed of the splits and the searches");
   cmd->add_option("--budget", o->budget, "Configurations tried per baseline");
   cmd->add_option("--guard-budget", o->guard_budget, "GUARD configurations tried");
@@ -67,6 +76,7 @@ void setup(CLI::App& root) {
   cmd->add_flag("--quick", o->quick, "Cap training epochs (reduced budget, recorded in results.json)");
   cmd->add_flag("--no-ablations", o->no_ablations, "Skip Table 2, leave-one-feature-out and the embedding target");
   cmd->add_flag("--no-figures", o->no_figures, "Do not draw the PNG figures");
+  o->protocol.add_to(cmd);
   cmd->callback([o] { run(*o); });
 }
 

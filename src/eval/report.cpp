@@ -47,8 +47,8 @@ std::vector<std::string> mark(const std::vector<double>& v, const std::vector<st
 }
 
 std::vector<std::string> method_order(const json& results) {
-  static const std::vector<std::string> paper = {"safe_lstm", "safe_mlp", "knn_euclidean", "knn_cosine",
-                                                 "mahalanobis", "pca_kmeans", "logpzo", "fiper",
+  static const std::vector<std::string> paper = {"chance", "length", "safe_lstm", "safe_mlp", "knn_euclidean",
+                                                 "knn_cosine", "mahalanobis", "pca_kmeans", "logpzo", "fiper",
                                                  "stac", "stac_single", "guard"};
   std::vector<std::string> out;
   if (!results.contains("methods")) return out;
@@ -59,6 +59,32 @@ std::vector<std::string> method_order(const json& results) {
   return out;
 }
 
+bool is_reference(const std::string& m) { return m == "chance" || m == "length"; }
+
+// "+1.23 [-0.50, 2.90]" in points from an interval object.
+std::string diff_text(const json& d) {
+  if (!d.is_object() || !d.contains("estimate") || !d["estimate"].is_number()) return "—";
+  char b[96];
+  const double e = d["estimate"].get<double>() * 100;
+  if (d["lo"].is_number() && d["hi"].is_number())
+    std::snprintf(b, sizeof b, "%+.1f [%+.1f, %+.1f]", e, d["lo"].get<double>() * 100, d["hi"].get<double>() * 100);
+  else
+    std::snprintf(b, sizeof b, "%+.1f", e);
+  return b;
+}
+
+// "48.2 [45.0, 51.3]" in percent from an interval object.
+std::string interval_text(const json& d) {
+  if (!d.is_object() || !d.contains("estimate") || !d["estimate"].is_number()) return "—";
+  char b[96];
+  if (d["lo"].is_number() && d["hi"].is_number())
+    std::snprintf(b, sizeof b, "%.1f [%.1f, %.1f]", 100 * d["estimate"].get<double>(), 100 * d["lo"].get<double>(),
+                  100 * d["hi"].get<double>());
+  else
+    std::snprintf(b, sizeof b, "%.1f", 100 * d["estimate"].get<double>());
+  return b;
+}
+
 }  // namespace
 
 std::string method_display_name(const std::string& m) {
@@ -66,7 +92,7 @@ std::string method_display_name(const std::string& m) {
       {"safe_lstm", "SAFE-LSTM"}, {"safe_mlp", "SAFE-MLP"},     {"knn_euclidean", "Euclidean k-NN"},
       {"knn_cosine", "Cosine k-NN"}, {"mahalanobis", "Mahalanobis"}, {"pca_kmeans", "PCA-KMeans"},
       {"logpzo", "LogpZO"},       {"fiper", "FIPER"},          {"stac", "STAC"},
-      {"stac_single", "STAC-single"}, {"guard", "GUARD"}};
+      {"stac_single", "STAC-single"}, {"guard", "GUARD"}, {"chance", "Chance"}, {"length", "Length (steps so far)"}};
   auto it = names.find(m);
   return it == names.end() ? m : it->second;
 }
@@ -78,22 +104,42 @@ std::string render_table1(const json& r) {
   for (const auto& m : methods) {
     const auto& j = r["methods"][m];
     const double s = at(j, "/mean/seen/roc_auc"), u = at(j, "/mean/unseen/roc_auc");
-    seen.push_back(s);
-    unseen.push_back(u);
-    avg.push_back(std::isfinite(s) && std::isfinite(u) ? (s + u) / 2 : std::nan(""));
+    const bool ref = is_reference(m);  // reference rows are not ranked
+    seen.push_back(ref ? std::nan("") : s);
+    unseen.push_back(ref ? std::nan("") : u);
+    avg.push_back(!ref && std::isfinite(s) && std::isfinite(u) ? (s + u) / 2 : std::nan(""));
     ts.push_back(pct_sd(s, at(j, "/std/seen/roc_auc")));
     tu.push_back(pct_sd(u, at(j, "/std/unseen/roc_auc")));
-    ta.push_back(pct(avg.back()));
+    ta.push_back(pct(std::isfinite(s) && std::isfinite(u) ? (s + u) / 2 : std::nan("")));
   }
   ts = mark(seen, ts);
   tu = mark(unseen, tu);
   ta = mark(avg, ta);
   std::ostringstream os;
-  os << "| Method | Seen ROC-AUC (%) | Unseen ROC-AUC (%) | Average |\n|---|---|---|---|\n";
-  for (std::size_t i = 0; i < methods.size(); ++i)
-    os << "| " << method_display_name(methods[i]) << " | " << ts[i] << " | " << tu[i] << " | " << ta[i] << " |\n";
+  os << "| Method | Seen-test ROC-AUC (%) | Unseen ROC-AUC (%) | Average | Unseen within-task AUC (%) | "
+        "GUARD − method, unseen (points, 95 % CI) | Splits GUARD wins (unseen) |\n|---|---|---|---|---|---|---|\n";
+  const json pd = r.value("paired_differences", json::object());
+  for (std::size_t i = 0; i < methods.size(); ++i) {
+    const auto& m = methods[i];
+    const auto& j = r["methods"][m];
+    std::string name = method_display_name(m);
+    if (is_reference(m)) name = "*" + name + "* (reference)";
+    std::string d = "—", w = "—";
+    if (pd.contains(m)) {
+      d = diff_text(pd[m]["unseen"]["roc_auc"]);
+      w = std::to_string(pd[m]["unseen"].value("guard_wins_splits", 0)) + " / " +
+          std::to_string(pd[m]["unseen"].value("splits_compared", 0));
+    }
+    os << "| " << name << " | " << ts[i] << " | " << tu[i] << " | " << ta[i] << " | "
+       << pct_sd(at(j, "/mean/unseen/within_task_auc"), at(j, "/std/unseen/within_task_auc")) << " | " << d << " | " << w
+       << " |\n";
+  }
   os << "\nMean ± standard deviation over " << r.value("splits", json::array()).size()
-     << " task-held-out splits; **best**, <u>second best</u> per column.\n";
+     << " task-held-out splits; **best**, <u>second best</u> per column among the detectors (the reference rows are "
+        "not ranked). Seen-test episodes were used for nothing but this table; unseen tasks were never seen in "
+        "training or selection. Within-task AUC counts only (failure, success) pairs of the same task. The difference "
+        "column is GUARD minus the method on the same unseen episodes, with a paired bootstrap interval over episodes "
+        "(stratified by split and outcome).\n";
   return os.str();
 }
 
@@ -103,10 +149,11 @@ std::string render_online_summary(const json& r) {
         "|---|---|---|---|---|---|---|\n";
   for (const auto& m : method_order(r)) {
     const auto& j = r["methods"][m];
+    if (!j.contains("mean") || !j["mean"].contains("seen") || !j["mean"]["seen"].contains("tpr")) continue;
     auto row = [&](const std::string& thr, const std::string& base) {
       for (const char* part : {"seen", "unseen"}) {
         const std::string p = base + "/" + part;
-        os << "| " << method_display_name(m) << " | " << thr << " | " << part << " | " << pct(at(j, p + "/tpr"))
+        os << "| " << method_display_name(m) << " | " << thr << " | " << (std::string(part) == "seen" ? "seen-test" : part) << " | " << pct(at(j, p + "/tpr"))
            << " | " << pct(at(j, p + "/tnr")) << " | " << pct(at(j, p + "/balanced_accuracy")) << " | "
            << pct(at(j, p + "/detection_time")) << " |\n";
       }
@@ -118,7 +165,8 @@ std::string render_online_summary(const json& r) {
       row("own calibration", "/mean");
     }
   }
-  os << "\nDetection time: first alarm as a share of the rollout, missed failures count 100 %.\n";
+  os << "\nEvery method may alarm only from the first chunk step after GUARD's calibration window, on the scored "
+        "horizon of the task. Detection time: first alarm as a share of that horizon, missed failures count 100 %.\n";
   // GUARD's band per alpha: which calibration score it sits on.
   const json* g = r["methods"].contains("guard") ? &r["methods"]["guard"] : nullptr;
   if (g && g->contains("per_split") && (*g)["per_split"].is_array()) {
@@ -203,40 +251,104 @@ std::string render_overhead(const json& o) {
   return os.str();
 }
 
+std::string render_settings(const json& r) {
+  std::ostringstream os;
+  const json p = r.value("protocol", json::object());
+  os << "- Episodes: " << r["dataset"].value("episodes", 0) << " monitored rollouts, policy success "
+     << pct(at(r, "/dataset/success_rate")) << " %; " << r["dataset"].value("n_action_steps", 0)
+     << " actions executed per chunk.\n";
+  os << "- Splits: " << p.value("n_splits", 0) << " task-held-out splits, " << p.value("n_unseen", 0)
+     << " unseen tasks each (listed in results.json); seen tasks' episodes " << pct(p.value("train_fraction", 0.0))
+     << " % train / " << pct(p.value("selection_fraction", 0.0)) << " % selection / the rest seen-test, stratified by task and outcome.\n";
+  os << "- Selection: " << p.value("selection", std::string()) << ".\n";
+  os << "- Search budget: " << p.value("budget", 0) << " configurations per baseline, " << p.value("guard_budget", 0)
+     << " for GUARD (GUARD's epochs capped at " << p.value("guard_max_epochs", 0) << "); caps: " << p.value("overrides", json::object()).dump()
+     << "; per method in results.json (methods.*.budget).\n";
+  os << "- Horizon: " << (r.contains("horizons") ? r["horizons"].value("rule", std::string()) : std::string("whole episodes")) << ".\n";
+  os << "- Variants (Table 2, saliency target, leave-one-out): each split's chosen GUARD configuration refit with "
+     << p.value("variant_seeds", 1) << " training seed(s); intervals: bootstrap over splits (" << p.value("bootstrap", 0)
+     << " resamples).\n";
+  return os.str();
+}
+
+std::string render_horizons(const json& r) {
+  std::ostringstream os;
+  if (!r.contains("horizons")) return "";
+  os << "| Task | Cut (chunk steps) | First alarm step | Monitored chunk steps | In the tables |\n|---|---|---|---|---|\n";
+  for (auto it = r["horizons"]["per_task"].begin(); it != r["horizons"]["per_task"].end(); ++it)
+    os << "| " << it.key() << " | " << (*it)["cut"] << " | " << (*it)["first_alarm_step"] << " | " << (*it)["monitored"]
+       << " | " << ((*it).value("included", true) ? "yes" : "no (fewer than " + r["horizons"]["min_monitored"].dump() + ")")
+       << " |\n";
+  os << "\nCut: the task's shortest episode (SAFE's task_min_step); every episode of the task is scored on chunk "
+        "steps before it, so no score can see how long an episode ran. Monitored: the steps after GUARD's calibration "
+        "window up to the cut.\n";
+  return os.str();
+}
+
 std::string render_report(const json& r) {
   std::ostringstream os;
   os << "# GUARD evaluation report\n\n";
-  if (r.contains("dataset"))
-    os << r["dataset"].value("episodes", 0) << " rollouts, overall policy success "
-       << pct(at(r, "/dataset/success_rate")) << " %.\n\n";
+  if (r.contains("dataset")) os << "## Settings\n\n" << render_settings(r) << "\n";
   os << "## Table 1: failure-success separability (ROC-AUC)\n\n" << render_table1(r) << "\n";
+  if (r.contains("horizons")) os << "## Scored horizon per task\n\n" << render_horizons(r) << "\n";
   os << "## Online failure detection\n\n" << render_online_summary(r) << "\n";
 
-  auto variant_table = [&](const char* key, const char* title, const char* first_col) {
+  // the chosen runs scored on whole episodes: what the protocol removes
+  bool whole = false;
+  for (const auto& m : method_order(r)) whole = whole || (r["methods"][m].contains("mean") && r["methods"][m]["mean"].contains("whole_episode"));
+  if (whole) {
+    os << "## Secondary: the same runs scored on whole episodes (leaks episode length)\n\n"
+          "| Method | Seen-test ROC-AUC (%) | Unseen ROC-AUC (%) |\n|---|---|---|\n";
+    for (const auto& m : method_order(r)) {
+      const auto& j = r["methods"][m];
+      os << "| " << method_display_name(m) << " | " << pct_sd(at(j, "/mean/whole_episode/seen/roc_auc"), at(j, "/std/whole_episode/seen/roc_auc"))
+         << " | " << pct_sd(at(j, "/mean/whole_episode/unseen/roc_auc"), at(j, "/std/whole_episode/unseen/roc_auc")) << " |\n";
+    }
+    os << "\nA failure runs to the step limit, a success stops early: on whole episodes the length row alone "
+          "separates them, so these numbers are not a comparison of detectors.\n\n";
+  }
+
+  auto variant_table = [&](const char* key, const char* title, const char* first_col, const std::string& prefix) {
     if (!r.contains(key)) return;
-    os << "## " << title << "\n\n| " << first_col << " | Seen ROC-AUC (%) | Unseen ROC-AUC (%) |\n|---|---|---|\n";
+    os << "## " << title << "\n\n| " << first_col
+       << " | Seen-test ROC-AUC (%) | Unseen ROC-AUC (%) | Unseen, 95 % CI over splits | Unseen − default (points, 95 % CI) |\n|---|---|---|---|---|\n";
     for (auto it = r[key].begin(); it != r[key].end(); ++it)
-      os << "| " << it.key() << " | " << pct_sd(at(*it, "/mean/seen/roc_auc"), at(*it, "/std/seen/roc_auc")) << " | "
-         << pct_sd(at(*it, "/mean/unseen/roc_auc"), at(*it, "/std/unseen/roc_auc")) << " |\n";
-    os << "\n";
-  };
-  variant_table("table2", "Table 2: cache-ablation fraction and selection mode", "Variant");
-  if (r.contains("leave_one_out") && r.contains("methods") && r["methods"].contains("guard")) {
-    os << "## Leave-one-feature-out\n\n| Removed | Seen ROC-AUC (%) | Unseen ROC-AUC (%) |\n|---|---|---|\n";
-    os << "| none (full) | " << pct(at(r["methods"]["guard"], "/mean/seen/roc_auc")) << " | "
-       << pct(at(r["methods"]["guard"], "/mean/unseen/roc_auc")) << " |\n";
-    for (auto it = r["leave_one_out"].begin(); it != r["leave_one_out"].end(); ++it)
-      os << "| " << it.key() << " | " << pct(at(*it, "/mean/seen/roc_auc")) << " | " << pct(at(*it, "/mean/unseen/roc_auc"))
+      os << "| " << prefix << it.key() << " | " << pct_sd(at(*it, "/mean/seen/roc_auc"), at(*it, "/std/seen/roc_auc")) << " | "
+         << pct_sd(at(*it, "/mean/unseen/roc_auc"), at(*it, "/std/unseen/roc_auc")) << " | "
+         << interval_text(it->value("unseen_interval", json())) << " | " << diff_text(it->value("unseen_minus_default", json()))
          << " |\n";
     os << "\n";
+  };
+  variant_table("table2", "Table 2: cache-ablation fraction and selection mode", "Variant", "");
+  variant_table("leave_one_out", "Leave-one-feature-out", "Removed", "−");
+  if (r.contains("leave_one_out"))
+    os << "b is the low-sensitivity event (LSE) flag, b_t = 1 when S_t falls below the episode-calibrated threshold "
+          "θ_t after the calibration window; the training targets switch to 1 at a failure's first LSE. Without b as "
+          "an input the targets still come from b.\n\n";
+  variant_table("saliency_target", "Saliency and ablation target: KV cache vs token embeddings", "Target", "");
+  if (r.contains("premise") && r["premise"].is_object() && !r["premise"].empty()) {
+    os << "## The premise at the probe level (no classifier)\n\n| Group | Episodes | Chunk steps | mean S, top 10 % | "
+          "mean S, random 10 % | mean S, least 10 % | share S_top > S_random > S_least (%) |\n|---|---|---|---|---|---|---|\n";
+    for (auto it = r["premise"].begin(); it != r["premise"].end(); ++it) {
+      auto three = [](const json& d) {
+        if (!d.contains("estimate") || !d["estimate"].is_number()) return std::string("—");
+        char b[96];
+        std::snprintf(b, sizeof b, "%.3f [%.3f, %.3f]", d["estimate"].get<double>(), d.value("lo", 0.0), d.value("hi", 0.0));
+        return std::string(b);
+      };
+      os << "| " << it.key() << " | " << (*it)["episodes"] << " | " << (*it)["chunk_steps"] << " | " << three((*it)["mean_S_top"])
+         << " | " << three((*it)["mean_S_random"]) << " | " << three((*it)["mean_S_least"]) << " | "
+         << interval_text((*it)["share_top_gt_random_gt_least"]) << " |\n";
+    }
+    os << "\nS = ||r+ − r−both|| / ||r+||, the response change when the selected 10 % of visual and language cache "
+          "entries are mean-ablated; every variant from the same policy call. Intervals: bootstrap over episodes.\n\n";
   }
-  variant_table("saliency_target", "Saliency and ablation target: KV cache vs token embeddings", "Target");
   if (r.contains("methods") && r["methods"].contains("guard") && r["methods"]["guard"].contains("mean") &&
       r["methods"]["guard"]["mean"].contains("alpha_sweep")) {
     os << "## Sensitivity to the conformal level α (GUARD, unseen tasks)\n\n| α | TPR (%) | TNR (%) | Balanced acc. (%) |\n|---|---|---|---|\n";
     const auto& sw = r["methods"]["guard"]["mean"]["alpha_sweep"];
     for (auto it = sw.begin(); it != sw.end(); ++it)
-      os << "| " << it.key() << " | " << pct(at(*it, "/unseen/tpr")) << " | " << pct(at(*it, "/unseen/tnr")) << " | "
+      os << "| α = " << it.key() << " | " << pct(at(*it, "/unseen/tpr")) << " | " << pct(at(*it, "/unseen/tnr")) << " | "
          << pct(at(*it, "/unseen/balanced_accuracy")) << " |\n";
     os << "\n";
   }
@@ -246,6 +358,10 @@ std::string render_report(const json& r) {
     for (auto it = r["dataset"]["per_task"].begin(); it != r["dataset"]["per_task"].end(); ++it)
       os << "| " << it.key() << " | " << (*it)["episodes"] << " | " << pct(at(*it, "/success_rate")) << " |\n";
     os << "\n";
+  }
+  if (r.contains("figures") && r["figures"].is_array() && !r["figures"].empty()) {
+    os << "## Figures\n\n";
+    for (const auto& f : r["figures"]) os << "![" << f.get<std::string>() << "](" << f.get<std::string>() << ")\n\n";
   }
   return os.str();
 }

@@ -147,7 +147,10 @@ TEST_P(ScorerTest, AllProperties) {
     EXPECT_EQ(m->alarm(r).alarm, l->alarm(r).alarm);
     EXPECT_EQ(m->alarm(r).t_alarm, l->alarm(r).t_alarm);
   }
-  for (std::size_t t : {0u, 5u, 40u}) EXPECT_NEAR(m->threshold(t), l->threshold(t), 1e-9 * (1 + std::abs(m->threshold(t))));
+  for (std::size_t t : {0u, 5u, 40u}) {
+    if (std::isnan(m->threshold(t))) EXPECT_TRUE(std::isnan(l->threshold(t))) << cs.method;  // FIPER: an AND of two
+    else EXPECT_NEAR(m->threshold(t), l->threshold(t), 1e-9 * (1 + std::abs(m->threshold(t))));
+  }
 
   // determinism: a second fit with the same seed gives identical scores
   auto b = make_scorer(cs.method, cs.config);

@@ -25,11 +25,19 @@ struct ProbeVariant {
 std::vector<ProbeVariant> default_variants();
 
 // GUARD's calibration window for the tabletop suite (chunk steps, inclusive), the
-// default of `guard rollout`, `guard eval-policy` and `guard demo`: it must end
-// before short successes do (close_drawer: ~7 chunk steps), or the conformal band
-// has no calibration curves. ProbeConfig's own default (25-35) suits the paper's
-// longer episodes.
-inline constexpr int kTabletopCalibStart = 1, kTabletopCalibEnd = 3;
+// default of `guard rollout`, `guard eval-policy` and `guard demo`: the protocol
+// scores each task on the chunk steps before its shortest episode, and only the
+// steps after this window are monitored, so it must end early. Measured on the
+// shipped policy (10 episodes per task, seed 0) with 4 actions per chunk, the
+// shortest episodes have 5 (press_button) to 75 chunk steps: steps 0-1 leave every
+// task >= 3 monitored steps, the median task ~14. ProbeConfig's own default (25-35)
+// suits the paper's longer episodes.
+inline constexpr int kTabletopCalibStart = 0, kTabletopCalibEnd = 1;
+// Actions executed per chunk in `guard demo` (0: the policy's own n_action_steps).
+// The shipped policy's own 8 (of a chunk of 10) leave press_button 3 and close_drawer
+// 4 chunk steps in their shortest episodes, the median task 8: too few to monitor
+// after any calibration window; 4 doubles every horizon.
+inline constexpr int kTabletopNActionSteps = 4;
 
 struct RolloutConfig {
   std::vector<std::string> tasks;         // task ids (sim::resolve_task_list)

@@ -1,0 +1,43 @@
+// The comparison protocol's flags, shared by `guard evaluate` and `guard demo`
+// so they mean the same in both.
+#pragma once
+
+#include <CLI/CLI.hpp>
+
+#include <string>
+
+#include "guard/eval/protocol.h"
+
+namespace guard_cli {
+
+struct ProtocolFlags {
+  int splits = 10;
+  int unseen_per_split = 3;
+  int variant_seeds = 3;
+  int bootstrap = 2000;
+  std::string horizon = "task_min";
+  int min_monitored = 3;
+
+  void add_to(CLI::App* cmd) {
+    cmd->add_option("--splits", splits, "Task-held-out splits (distinct held-out task sets)")->check(CLI::PositiveNumber)->capture_default_str();
+    cmd->add_option("--unseen-per-split", unseen_per_split, "Tasks held out per split")->check(CLI::PositiveNumber)->capture_default_str();
+    cmd->add_option("--variant-seeds", variant_seeds, "Training seeds of every Table 2 / leave-one-out / saliency-target refit")
+        ->check(CLI::PositiveNumber)->capture_default_str();
+    cmd->add_option("--bootstrap", bootstrap, "Bootstrap resamples of every interval")->check(CLI::NonNegativeNumber)->capture_default_str();
+    cmd->add_option("--horizon", horizon,
+                    "Scored steps: task_min (t < the task's shortest episode, no length leak) or episode (whole episodes, leaks length)")
+        ->check(CLI::IsMember({"task_min", "episode"}))->capture_default_str();
+    cmd->add_option("--min-monitored", min_monitored, "Tasks monitored for fewer chunk steps after the calibration window are left out")
+        ->check(CLI::PositiveNumber)->capture_default_str();
+  }
+  void apply(guard::eval::EvalConfig& c) const {
+    c.splits.n_splits = splits;
+    c.splits.n_unseen = unseen_per_split;
+    c.variant_seeds = variant_seeds;
+    c.bootstrap = bootstrap;
+    c.horizon = horizon == "episode" ? guard::eval::Horizon::kEpisode : guard::eval::Horizon::kTaskMin;
+    c.min_monitored = min_monitored;
+  }
+};
+
+}  // namespace guard_cli
