@@ -37,36 +37,43 @@ std::string fmt(double x) {
 
 std::vector<std::string> render_figures(const json& r, const RolloutDataset& data, const std::string& dir) {
   fs::create_directories(dir);
+  const fs::path dd = detail::figure_data_dir(dir);  // scripts and data: the figures folder holds PNGs only
   std::vector<std::string> out;
 
-  // 1. online detection on unseen tasks
+  // 1. online detection on unseen tasks: mean balanced accuracy with its sd over splits
   if (r.contains("methods")) {
-    std::ofstream d(fs::path(dir) / "online_detection.dat");
-    d << "# method balanced_accuracy_unseen detection_time_unseen (percent)\n";
+    std::ofstream d(dd / "online_detection.dat");
+    d << "# method balanced_accuracy_unseen sd detection_time_unseen sd (percent, over splits)\n";
     for (auto it = r["methods"].begin(); it != r["methods"].end(); ++it) {
       const auto& m = it.value();
       if (it.key() == "guard" && m.contains("mean") && m["mean"].contains("alphas")) {
-        for (auto a = m["mean"]["alphas"].begin(); a != m["mean"]["alphas"].end(); ++a)
-          d << "\"GUARD a=" << a.key() << "\" " << fmt(100 * at(*a, "/unseen/balanced_accuracy")) << " "
-            << fmt(100 * at(*a, "/unseen/detection_time")) << "\n";
-      } else {
+        for (auto a = m["mean"]["alphas"].begin(); a != m["mean"]["alphas"].end(); ++a) {
+          const std::string p = "/std/alphas/" + a.key() + "/unseen/";
+          d << "\"GUARD α=" << a.key() << "\" " << fmt(100 * at(*a, "/unseen/balanced_accuracy")) << " "
+            << fmt(100 * at(m, p + "balanced_accuracy")) << " " << fmt(100 * at(*a, "/unseen/detection_time")) << " "
+            << fmt(100 * at(m, p + "detection_time")) << "\n";
+        }
+      } else if (std::isfinite(at(m, "/mean/unseen/balanced_accuracy"))) {
         d << "\"" << method_display_name(it.key()) << "\" " << fmt(100 * at(m, "/mean/unseen/balanced_accuracy")) << " "
-          << fmt(100 * at(m, "/mean/unseen/detection_time")) << "\n";
+          << fmt(100 * at(m, "/std/unseen/balanced_accuracy")) << " " << fmt(100 * at(m, "/mean/unseen/detection_time"))
+          << " " << fmt(100 * at(m, "/std/unseen/detection_time")) << "\n";
       }
     }
     d.close();
     out.push_back(run_gnuplot(dir, "online_detection",
-                              "set title 'Online failure detection, unseen tasks'\n"
-                              "set style fill solid 0.7\nset boxwidth 0.6\nset yrange [0:100]\nset y2range [0:100]\n"
+                              "set title 'Online failure detection, unseen tasks (mean ± sd over splits)'\n"
+                              "set style fill solid 0.7\nset boxwidth 0.6\nset yrange [0:105]\nset y2range [0:105]\n"
                               "set ytics nomirror\nset y2tics\nset ylabel 'balanced accuracy (%)'\n"
-                              "set y2label 'detection time (% of rollout)'\nset xtics rotate by -35\nset key top left\n"
-                              "plot 'online_detection.dat' using 0:2:xtic(1) with boxes lc rgb '#4a7ebb' title 'balanced accuracy', \\\n"
-                              "     '' using 0:3 axes x1y2 with points pt 7 ps 1.6 lc rgb '#d9534f' title 'detection time'\n"));
+                              "set y2label 'detection time (% of the scored horizon)'\nset xtics rotate by -50 font 'Sans,9'\n"
+                              "set bmargin 9\nset key top left\nset xrange [-0.7:*]\n"
+                              "plot 'online_detection.dat' using 0:2:3:xtic(1) with boxerrorbars lc rgb '#4a7ebb' title 'balanced accuracy', \\\n"
+                              "     '' using ($0+0.25):4:5 axes x1y2 with yerrorbars pt 7 ps 1.2 lc rgb '#d9534f' title 'detection time'\n",
+                              1200, 660));
   }
 
   // 2. alpha sensitivity
   if (r.contains("/methods/guard/mean/alpha_sweep"_json_pointer)) {
-    std::ofstream d(fs::path(dir) / "alpha_sensitivity.dat");
+    std::ofstream d(dd / "alpha_sensitivity.dat");
     d << "# alpha tpr tnr balanced_accuracy (unseen, percent)\n";
     const auto& sw = r["methods"]["guard"]["mean"]["alpha_sweep"];
     for (auto it = sw.begin(); it != sw.end(); ++it)
@@ -74,15 +81,15 @@ std::vector<std::string> render_figures(const json& r, const RolloutDataset& dat
         << fmt(100 * at(*it, "/unseen/balanced_accuracy")) << "\n";
     d.close();
     out.push_back(run_gnuplot(dir, "alpha_sensitivity",
-                              "set title 'GUARD: conformal level alpha, unseen tasks'\nset xlabel 'alpha'\nset ylabel '%'\n"
-                              "set yrange [0:105]\nset key bottom right\nset grid\n"
+                              "set title 'GUARD: conformal level α, unseen tasks (mean over splits)'\nset xlabel 'α'\nset ylabel '%'\n"
+                              "set yrange [0:105]\nset xrange [0:*]\nset key bottom right\nset grid\n"
                               "plot 'alpha_sensitivity.dat' u 1:2 w lp pt 7 title 'TPR', '' u 1:3 w lp pt 5 title 'TNR', "
                               "'' u 1:4 w lp pt 9 lw 2 title 'balanced accuracy'\n"));
   }
 
   // 3. entropy-sensitivity phase plot, 4. failed episodes aligned at the first LSE
   {
-    std::ofstream ok(fs::path(dir) / "phase_success.dat"), bad(fs::path(dir) / "phase_failure.dat");
+    std::ofstream ok(dd / "phase_success.dat"), bad(dd / "phase_failure.dat");
     std::map<int, std::vector<std::array<double, 5>>> aligned;  // relative index -> rows of S, theta, E, B, G
     double e_max = 0, s_max = 0;
     for (const auto& ro : data.set.rollouts) {
@@ -115,7 +122,7 @@ std::vector<std::string> render_figures(const json& r, const RolloutDataset& dat
                                   "plot 'phase_success.dat' u 1:2 w points pt 7 ps 0.4 lc rgb '#4a7ebb' title 'success', "
                                   "'phase_failure.dat' u 1:2 w points pt 7 ps 0.4 lc rgb '#d9534f' title 'failure'" +
                                   contours + "\n"));
-    std::ofstream a(fs::path(dir) / "failed_aligned_lse.dat");
+    std::ofstream a(dd / "failed_aligned_lse.dat");
     a << "# rel_index n mean_S sd_S mean_theta sd_theta mean_E sd_E mean_B sd_B mean_G sd_G\n";
     for (const auto& [rel, rows] : aligned) {
       if (rows.size() < 2) continue;
@@ -133,7 +140,9 @@ std::vector<std::string> render_figures(const json& r, const RolloutDataset& dat
     a.close();
     std::string plots;
     const char* names[] = {"S", "theta", "E", "B", "G"};
-    std::string script = "set multiplot layout 1,5 title 'Failed episodes aligned at the first LSE (mean +- sd)'\nset xlabel 'steps from first LSE'\n";
+    std::string script =
+        "set multiplot layout 1,5 title 'Failed episodes aligned at their first low-sensitivity event (LSE: b_t = 1, S_t below θ_t after calibration), mean ± sd' font 'Sans,10'\n"
+        "set xlabel 'chunk steps from the first LSE'\n";
     for (int k = 0; k < 5; ++k) {
       const int mc = 3 + 2 * k, sc = 4 + 2 * k;
       script += "set title '" + std::string(names[k]) + "'\nset arrow 1 from 0, graph 0 to 0, graph 1 nohead dt 2 lc rgb 'red'\n" +

@@ -7,18 +7,30 @@
 
 namespace guard::eval::detail {
 
-std::string run_gnuplot(const std::string& dir, const std::string& name, const std::string& script, int width,
+std::string figure_data_dir(const std::string& figures_dir) {
+  namespace fs = std::filesystem;
+  fs::path d = fs::path(figures_dir);
+  if (d.filename().empty()) d = d.parent_path();  // a trailing slash
+  const fs::path data = d.parent_path() / (d.filename().string() + "_data");
+  fs::create_directories(data);
+  return data.string();
+}
+
+std::string run_gnuplot(const std::string& figures_dir, const std::string& name, const std::string& script, int width,
                         int height) {
   namespace fs = std::filesystem;
-  const std::string gp = (fs::path(dir) / (name + ".gp")).string();
-  const std::string png = (fs::path(dir) / (name + ".png")).string();
+  fs::create_directories(figures_dir);
+  const std::string data = figure_data_dir(figures_dir);
+  const std::string gp = (fs::path(data) / (name + ".gp")).string();
+  const std::string png = fs::absolute(fs::path(figures_dir) / (name + ".png")).string();
   {
     std::ofstream f(gp);
-    f << "set terminal pngcairo size " << width << "," << height << " font 'Sans,11'\nset output '" << name
-      << ".png'\n"
+    f << "set encoding utf8\nset terminal pngcairo size " << width << "," << height << " font 'Sans,11'\nset output '" << png
+      << "'\n"
       << script;
+    if (!f) throw std::runtime_error("figure " + name + ": cannot write " + gp);
   }
-  const std::string cmd = "cd '" + dir + "' && gnuplot '" + name + ".gp' 2>&1";
+  const std::string cmd = "cd '" + data + "' && gnuplot '" + name + ".gp' 2>&1";
   FILE* p = popen(cmd.c_str(), "r");
   if (!p) throw std::runtime_error("figure " + name + ": cannot run gnuplot");
   std::string out;

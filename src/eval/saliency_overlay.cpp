@@ -117,7 +117,7 @@ std::string render_saliency_overlay(const std::vector<OverlayEpisode>& episodes,
       for (int cam = 0; cam < 2; ++cam) {
         const auto& img = cam == 0 ? ep.frames.agentview[static_cast<std::size_t>(t)] : ep.frames.eye_in_hand[static_cast<std::size_t>(t)];
         const std::string file = "overlay_" + std::to_string(file_no++) + ".rgb";
-        std::ofstream(fs::path(dir) / file, std::ios::binary).write(reinterpret_cast<const char*>(img.data()),
+        std::ofstream(fs::path(detail::figure_data_dir(dir)) / file, std::ios::binary).write(reinterpret_cast<const char*>(img.data()),
                                                                     static_cast<std::streamsize>(img.size()));
         const double h = (block_h - 0.045) / 2;
         const double oy = y0 + 0.04 + (1 - cam) * h;

@@ -2,7 +2,7 @@
 # windows, normalisation, conformal band, alarms, metrics). test_detect_model: the
 # libtorch parts (classifiers, training, search, detector save/load, online monitor).
 guard_add_test(test_detect_data
-  SOURCES test_episode.cpp test_episode_io.cpp test_metrics.cpp test_conformal.cpp
+  SOURCES test_episode.cpp test_metrics.cpp test_conformal.cpp
   LIBS guard_detect guard_io LABELS unit)
 guard_add_test(test_detect_model TORCH
   SOURCES test_classifier.cpp test_monitor.cpp

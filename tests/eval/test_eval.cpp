@@ -205,7 +205,11 @@ TEST(Protocol, ResultsHaveEveryMethodAndMetricAndTheReportRenders) {
     f.read(magic, 4);
     EXPECT_EQ(std::string(magic + 1, 3), "PNG") << p;
   }
+  // the figures folder holds figures only (scripts and data sit in <figures>_data)
+  for (const auto& e : fs::directory_iterator(dir)) EXPECT_EQ(e.path().extension(), ".png") << e.path();
+  EXPECT_TRUE(fs::exists(fs::path(dir + "_data") / "online_detection.dat"));
   fs::remove_all(dir);
+  fs::remove_all(dir + "_data");
 }
 
 // Only length separates the outcomes (no failure signal; every failure runs past every
