@@ -3,9 +3,10 @@
 // resets, measure GUARD's overhead on that policy, run the task-held-out
 // comparison of GUARD and the nine baselines, draw the figures and the
 // saliency overlay, and print Table 1 and the online-detection summary.
-// Reduced (default): 10 tasks x 20 episodes, 2 configurations per baseline
-// and 3 for GUARD, ~15 min on 2 cores. --full: 50 episodes per task, 6 and
-// 6 configurations. Both cap the training epochs (EvalConfig::use_quick_budget).
+// Reduced (default): 10 tasks x 20 episodes, 3 configurations per method;
+// --full: 50 episodes per task, 6 configurations per method. Both run 10
+// task-held-out splits on the task horizon (protocol.h), 4 actions per chunk,
+// and cap the training epochs (EvalConfig::use_quick_budget).
 // Re-running with the same --out resumes the rollout collection.
 #include <ATen/Parallel.h>
 #include <torch/torch.h>
@@ -169,8 +170,9 @@ void run(const Options& o) {
   // published uncapped epochs take hours on 2 cores (`guard evaluate` without --quick runs them).
   ec.use_quick_budget();
   o.protocol.apply(ec);
-  ec.budget = o.full ? 6 : 2;        // configurations per baseline
-  ec.guard_budget = o.full ? 6 : 3;  // GUARD configurations
+  // the same number of configurations for every method (its epoch caps: results.json, methods.*.budget)
+  ec.budget = o.full ? 6 : 3;
+  ec.guard_budget = ec.budget;
   const auto t_eval = Clock::now();
   ec.log = [&](const std::string& s) { std::fprintf(stderr, "  [%4.0f s] %s\n", seconds_since(t_eval), s.c_str()); };
   std::vector<guard::eval::ScoreRow> scores;
@@ -208,7 +210,7 @@ void setup(CLI::App& root) {
   auto o = std::make_shared<Options>();
   auto* cmd = root.add_subcommand("demo", "The end-to-end demo: rollouts of the shipped policy, the comparison, report and figures");
   cmd->add_option("--out", o->out, "Output folder (rollouts.h5, results.json, report.md, figures/); re-running resumes");
-  cmd->add_flag("--full", o->full, "Paper-scale run: 50 episodes per task, 6 configurations per method (epochs capped)");
+  cmd->add_flag("--full", o->full, "Paper-scale run: 50 episodes per task, 6 configurations per method (epochs capped; reduced: 20 and 3)");
   cmd->add_option("--policy", o->policy, "Policy checkpoint folder (default: the shipped policy)");
   cmd->add_option("--episodes", o->episodes, "Episodes per task (default 20, or 50 with --full)")->check(CLI::NonNegativeNumber);
   cmd->add_option("--jobs", o->jobs, "Episodes run in parallel")->check(CLI::PositiveNumber);

@@ -17,6 +17,8 @@ struct ProtocolFlags {
   int bootstrap = 2000;
   std::string horizon = "task_min";
   int min_monitored = 3;
+  int jobs = 2;     // splits fitted side by side (methods whose fits allow it: all but GUARD)
+  int threads = 1;  // libtorch threads per job
 
   void add_to(CLI::App* cmd) {
     cmd->add_option("--splits", splits, "Task-held-out splits (distinct held-out task sets)")->check(CLI::PositiveNumber)->capture_default_str();
@@ -27,6 +29,10 @@ struct ProtocolFlags {
     cmd->add_option("--horizon", horizon,
                     "Scored steps: task_min (t < the task's shortest episode, no length leak) or episode (whole episodes, leaks length)")
         ->check(CLI::IsMember({"task_min", "episode"}))->capture_default_str();
+    cmd->add_option("--eval-jobs", jobs, "Splits fitted side by side in the comparison (same numbers as 1)")
+        ->check(CLI::PositiveNumber)->capture_default_str();
+    cmd->add_option("--eval-threads", threads, "libtorch threads of every fit in the comparison (results depend on it; recorded)")
+        ->check(CLI::PositiveNumber)->capture_default_str();
     cmd->add_option("--min-monitored", min_monitored, "Tasks monitored for fewer chunk steps after the calibration window are left out")
         ->check(CLI::PositiveNumber)->capture_default_str();
   }
@@ -37,6 +43,8 @@ struct ProtocolFlags {
     c.bootstrap = bootstrap;
     c.horizon = horizon == "episode" ? guard::eval::Horizon::kEpisode : guard::eval::Horizon::kTaskMin;
     c.min_monitored = min_monitored;
+    c.threads = threads;
+    c.jobs = jobs;
   }
 };
 

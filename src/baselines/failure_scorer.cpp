@@ -180,6 +180,13 @@ std::vector<std::string> scorer_methods() {
 
 std::vector<std::string> reference_methods() { return {"chance", "length"}; }
 
+std::mutex& global_generator_mutex() {
+  static std::mutex m;
+  return m;
+}
+
+bool parallel_fit_safe(const std::string& method) { return method != "guard"; }
+
 std::unique_ptr<FailureScorer> make_scorer(const std::string& method, const nlohmann::json& config) {
   if (method == "safe_mlp" || method == "safe_lstm") {
     SafeConfig base;

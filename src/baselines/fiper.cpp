@@ -170,11 +170,14 @@ void FiperScorer::fit(const RolloutSet& set, const std::vector<std::size_t>& tra
   auto Xtr = standardized(tr_rows.data(), n_tr, dim_, mean_, scale_);
   auto Xva = n_va > 0 ? standardized(va_rows.data(), n_va, dim_, mean_, scale_) : torch::Tensor();
 
-  torch::manual_seed(cfg_.seed);
-  target_ = detail::make_mlp(dim_, cfg_.target_hidden, cfg_.rnd_out, detail::Act::kReLU);
-  predictor_ = detail::make_mlp(dim_, cfg_.predictor_hidden, cfg_.rnd_out, detail::Act::kReLU);
-  orthogonal_init(target_->net);
-  orthogonal_init(predictor_->net);
+  {
+    std::lock_guard<std::mutex> lock(global_generator_mutex());  // seeded init, safe beside other fits
+    torch::manual_seed(cfg_.seed);
+    target_ = detail::make_mlp(dim_, cfg_.target_hidden, cfg_.rnd_out, detail::Act::kReLU);
+    predictor_ = detail::make_mlp(dim_, cfg_.predictor_hidden, cfg_.rnd_out, detail::Act::kReLU);
+    orthogonal_init(target_->net);
+    orthogonal_init(predictor_->net);
+  }
   for (auto& p : target_->net->parameters()) p.set_requires_grad(false);
   torch::Tensor Ytr, Yva;
   {

@@ -96,9 +96,13 @@ void LogpZOScorer::fit(const RolloutSet& set, const std::vector<std::size_t>& tr
     }
   }
   for (int c = 0; c < (cfg_.two_sided ? 2 : 1); ++c) {
-    torch::manual_seed(cfg_.seed + static_cast<std::uint64_t>(c));
+    std::shared_ptr<detail::MlpBox> net;
+    {
+      std::lock_guard<std::mutex> lock(global_generator_mutex());  // seeded init, safe beside other fits
+      torch::manual_seed(cfg_.seed + static_cast<std::uint64_t>(c));
+      net = detail::make_mlp(dim_ + 1, {cfg_.hidden, cfg_.hidden}, dim_, detail::Act::kSiLU);
+    }
     auto gen = at::detail::createCPUGenerator(cfg_.seed * 2 + 17 + static_cast<std::uint64_t>(c));
-    auto net = detail::make_mlp(dim_ + 1, {cfg_.hidden, cfg_.hidden}, dim_, detail::Act::kSiLU);
     const int64_t n = static_cast<int64_t>(rows[c].size()) / dim_;
     auto X = standardize(detail::rows_tensor(rows[c], n, dim_), mean_, scale_);
     torch::optim::Adam opt(net->net->parameters(), torch::optim::AdamOptions(cfg_.lr));

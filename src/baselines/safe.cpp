@@ -156,6 +156,7 @@ std::vector<float> SafeScorer::pooled(const RolloutFeatures& r, std::size_t* T) 
 }
 
 void SafeScorer::make_net() {
+  std::lock_guard<std::mutex> lock(global_generator_mutex());  // seeded init, safe beside other fits
   torch::manual_seed(cfg_.seed);
   net_ = std::make_shared<detail::SafeNetBox>();
   net_->net = detail::SafeNet(cfg_.model == SafeModel::kLstm, in_dim_, cfg_.hidden);

@@ -5,11 +5,15 @@
 #include <algorithm>
 #include <chrono>
 #include <cmath>
+#include <cstdio>
 #include <fstream>
 #include <limits>
 #include <map>
 #include <memory>
 #include <set>
+#include <atomic>
+#include <mutex>
+#include <thread>
 #include <sstream>
 
 #include "guard/baselines/failure_scorer.h"
@@ -143,6 +147,27 @@ double auc_or_nan(const FailureScorer& s, const RolloutSet& set, const std::vect
   } catch (const std::exception&) {
     return kNaN;
   }
+}
+
+// Within-task ROC-AUC of a scorer's episode scores (NaN on error).
+double within_or_nan(const FailureScorer& s, const RolloutSet& set, const std::vector<std::size_t>& idx) {
+  try {
+    std::vector<double> q;
+    std::vector<int> y, task;
+    for (auto i : idx) {
+      q.push_back(s.episode_score(set.rollouts[i]));
+      y.push_back(set.rollouts[i].failed ? 1 : 0);
+      task.push_back(set.rollouts[i].task_id);
+    }
+    return within_task_auc(q, y, task);
+  } catch (const std::exception&) {
+    return kNaN;
+  }
+}
+
+// Both ROC-AUCs of a scorer on some episodes.
+json aucs_json(const FailureScorer& s, const RolloutSet& set, const std::vector<std::size_t>& idx) {
+  return {{"roc_auc", num(auc_or_nan(s, set, idx))}, {"within_task_auc", num(within_or_nan(s, set, idx))}};
 }
 
 // GUARD's thresholded metrics at one alpha, from its fitted detector.
@@ -320,6 +345,14 @@ json premise_statistics(const RolloutDataset& data, int n_resamples, std::uint64
 json run_protocol(const RolloutDataset& data, const EvalConfig& cfg, std::vector<ScoreRow>* score_rows) {
   const auto problems = cfg.problems();
   if (!problems.empty()) throw std::invalid_argument(problems.front());
+  // intra-op threads for the fits (restored on return); the numbers depend on the count, so it is recorded
+  struct ThreadScope {
+    int before;
+    explicit ThreadScope(int n) : before(at::get_num_threads()) {
+      if (n > 0) at::set_num_threads(n);
+    }
+    ~ThreadScope() { at::set_num_threads(before); }
+  } thread_scope(0);
   std::vector<std::string> methods = cfg.methods;
   if (methods.empty()) {
     methods = baselines::reference_methods();
@@ -403,6 +436,9 @@ json run_protocol(const RolloutDataset& data, const EvalConfig& cfg, std::vector
                      {"variant_seeds", cfg.variant_seeds},
                      {"bootstrap", cfg.bootstrap},
                      {"horizon", cfg.horizon == Horizon::kTaskMin ? "task_min" : "episode"},
+                     {"metric", cfg.within_task ? "within_task_auc" : "roc_auc"},
+                     {"threads_per_job", cfg.threads},
+                     {"jobs", cfg.jobs},
                      {"selection", "ROC-AUC on the selection episodes; thresholds and GUARD's band calibrated on the selection "
                                    "successes; reported on seen-test and unseen, never used to choose"}};
   for (const auto& sp : splits) {
@@ -418,105 +454,146 @@ json run_protocol(const RolloutDataset& data, const EvalConfig& cfg, std::vector
                              {"n_unseen", sp.unseen.size()}});
   }
 
+  // One split of one method: search, calibrate, evaluate. Fills its own slot only, so the splits
+  // of a method whose fits are thread-safe (baselines::parallel_fit_safe) can run side by side.
+  struct SplitOutcome {
+    json run;
+    ScoredEpisodes seen, unseen;
+    std::vector<ScoreRow> rows;
+    baselines::GuardScorerConfig chosen;
+  };
+  std::mutex log_mutex;
+  auto run_split = [&](const std::string& method, const TaskSplit& sp, SplitOutcome& o) {
+    const auto t0 = std::chrono::steady_clock::now();
+    json& run = o.run;
+    std::unique_ptr<FailureScorer> best;
+    double best_auc = -1;
+    json search = json::array();
+    for (const auto& c : candidates_for(method, cfg, data.n_action_steps)) {
+      std::unique_ptr<FailureScorer> s;
+      double auc = kNaN;
+      std::string error;
+      try {
+        s = c.make();
+        s->fit(full, sp.train);
+        auc = cfg.within_task ? within_or_nan(*s, view, sp.selection) : auc_or_nan(*s, view, sp.selection);
+      } catch (const std::exception& e) {
+        error = e.what();
+      }
+      search.push_back({{"config", c.description}, {"selection_auc", num(auc)}, {"error", error}});
+      // a method that cannot rank (constant scores: auc 0.5) is still reported
+      if (s && (std::isfinite(auc) ? auc : 0.0) > best_auc) {
+        best_auc = std::isfinite(auc) ? auc : 0.0;
+        best = std::move(s);
+      }
+    }
+    run["search"] = search;
+    if (!best) {
+      run["error"] = "every configuration failed";
+      std::lock_guard<std::mutex> lock(log_mutex);
+      say(cfg, method + " split " + std::to_string(sp.index) + ": every configuration failed");
+      return;
+    }
+    run["config"] = best->config();
+    try {
+      best->calibrate(view, sp.selection);
+    } catch (const std::exception& e) {
+      run["calibration_error"] = e.what();
+    }
+    const auto seen = evaluate_part(*best, view, sp.seen_test);
+    const auto unseen = evaluate_part(*best, view, sp.unseen);
+    run["seen"] = part_json(seen);
+    run["unseen"] = part_json(unseen);
+    o.unseen = unseen.scored;
+    o.seen = seen.scored;
+    if (cfg.whole_episode_table && cfg.horizon == Horizon::kTaskMin)
+      run["whole_episode"] = {{"seen", aucs_json(*best, full, sp.seen_test)}, {"unseen", aucs_json(*best, full, sp.unseen)}};
+    if (score_rows) {
+      const std::pair<const char*, const std::vector<std::size_t>*> roles[] = {
+          {"train", &sp.train}, {"selection", &sp.selection}, {"seen-test", &sp.seen_test}, {"unseen", &sp.unseen}};
+      for (const auto& [role, idx] : roles)
+        for (auto i : *idx) {
+          const auto& r = view.rollouts[i];
+          double q = kNaN;
+          try {
+            q = best->episode_score(r);
+          } catch (const std::exception&) {
+          }
+          o.rows.push_back({method, sp.index, v.file_index[i], r.id, r.task_id, r.failed, role, q});
+        }
+    }
+    if (method == "guard") {
+      auto* g = dynamic_cast<baselines::GuardScorer*>(best.get());
+      if (g) o.chosen = g->settings();
+      if (g && g->detector()) {
+        const auto& band = g->detector()->band();
+        for (double a : cfg.alphas)
+          // The band's order statistic: with n calibration curves every alpha below
+          // 1/(n+1) picks the largest score, so neighbouring alphas can alarm alike.
+          run["alphas"][alpha_key(a)] = {{"seen", detection_json(guard_at_alpha(*g, view, sp.seen_test, a))},
+                                         {"unseen", detection_json(guard_at_alpha(*g, view, sp.unseen, a))},
+                                         {"band", {{"n_calibration", band.n()},
+                                                   {"k_alpha", band.k_alpha(a)},
+                                                   {"lambda", num(band.lambda(a))}}}};
+        for (double a : cfg.alpha_sweep)
+          run["alpha_sweep"][alpha_key(a)] = {{"seen", detection_json(guard_at_alpha(*g, view, sp.seen_test, a))},
+                                              {"unseen", detection_json(guard_at_alpha(*g, view, sp.unseen, a))}};
+      }
+    }
+    run["seconds"] = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    const char* metric = cfg.within_task ? "within_task_auc" : "roc_auc";
+    char line[256];
+    std::snprintf(line, sizeof line, "%s split %d: %s seen-test %.3f, unseen %.3f (%zu configs, %.1f s)", method.c_str(),
+                  sp.index, metric, run["seen"][metric].is_number() ? run["seen"][metric].get<double>() : kNaN,
+                  run["unseen"][metric].is_number() ? run["unseen"][metric].get<double>() : kNaN, search.size(),
+                  run["seconds"].get<double>());
+    std::lock_guard<std::mutex> lock(log_mutex);
+    say(cfg, line);
+  };
+
   // per method and split: the reported episodes' scores (for the paired differences)
   std::map<std::string, std::vector<ScoredEpisodes>> unseen_scores, seen_scores;
   std::vector<baselines::GuardScorerConfig> guard_chosen(splits.size());
   for (const auto& method : methods) {
-    std::vector<json> runs;
-    json budget;
-    for (const auto& sp : splits) {
-      const auto t0 = std::chrono::steady_clock::now();
-      json run;
-      std::unique_ptr<FailureScorer> best;
-      double best_auc = -1;
-      json search = json::array();
-      const auto cands = candidates_for(method, cfg, data.n_action_steps);
-      if (budget.is_null()) budget = budget_of(method, cands);
-      for (const auto& c : cands) {
-        std::unique_ptr<FailureScorer> s;
-        double auc = kNaN;
-        std::string error;
-        try {
-          s = c.make();
-          s->fit(full, sp.train);
-          auc = auc_or_nan(*s, view, sp.selection);
-        } catch (const std::exception& e) {
-          error = e.what();
-        }
-        search.push_back({{"config", c.description}, {"selection_auc", num(auc)}, {"error", error}});
-        // a method that cannot rank (constant scores: auc 0.5) is still reported
-        if (s && (std::isfinite(auc) ? auc : 0.0) > best_auc) {
-          best_auc = std::isfinite(auc) ? auc : 0.0;
-          best = std::move(s);
-        }
-      }
-      run["search"] = search;
-      if (!best) {
-        run["error"] = "every configuration failed";
-        say(cfg, method + " split " + std::to_string(sp.index) + ": every configuration failed");
-        runs.push_back(run);
-        unseen_scores[method].push_back({});
-        seen_scores[method].push_back({});
-        continue;
-      }
-      run["config"] = best->config();
-      try {
-        best->calibrate(view, sp.selection);
-      } catch (const std::exception& e) {
-        run["calibration_error"] = e.what();
-      }
-      const auto seen = evaluate_part(*best, view, sp.seen_test);
-      const auto unseen = evaluate_part(*best, view, sp.unseen);
-      run["seen"] = part_json(seen);
-      run["unseen"] = part_json(unseen);
-      unseen_scores[method].push_back(unseen.scored);
-      seen_scores[method].push_back(seen.scored);
-      if (cfg.whole_episode_table && cfg.horizon == Horizon::kTaskMin)
-        run["whole_episode"] = {{"seen", {{"roc_auc", num(auc_or_nan(*best, full, sp.seen_test))}}},
-                                {"unseen", {{"roc_auc", num(auc_or_nan(*best, full, sp.unseen))}}}};
-      if (score_rows) {
-        const std::pair<const char*, const std::vector<std::size_t>*> roles[] = {
-            {"train", &sp.train}, {"selection", &sp.selection}, {"seen-test", &sp.seen_test}, {"unseen", &sp.unseen}};
-        for (const auto& [role, idx] : roles)
-          for (auto i : *idx) {
-            const auto& r = view.rollouts[i];
-            double q = kNaN;
-            try {
-              q = best->episode_score(r);
-            } catch (const std::exception&) {
-            }
-            score_rows->push_back({method, sp.index, v.file_index[i], r.id, r.task_id, r.failed, role, q});
+    const auto t_method = std::chrono::steady_clock::now();
+    std::vector<SplitOutcome> outcomes(splits.size());
+    const int jobs = baselines::parallel_fit_safe(method) ? std::max(1, std::min<int>(cfg.jobs, static_cast<int>(splits.size()))) : 1;
+    const int threads = cfg.threads;  // per fit, whatever the jobs: the numbers never depend on --eval-jobs
+    if (threads > 0) at::set_num_threads(threads);
+    if (jobs == 1) {
+      for (std::size_t i = 0; i < splits.size(); ++i) run_split(method, splits[i], outcomes[i]);
+    } else {
+      std::atomic<std::size_t> next{0};
+      std::vector<std::exception_ptr> errors(static_cast<std::size_t>(jobs));
+      std::vector<std::thread> pool;
+      for (int w = 0; w < jobs; ++w)
+        pool.emplace_back([&, w] {
+          try {
+            if (threads > 0) at::set_num_threads(threads);  // per thread (OpenMP keeps it per thread)
+            for (std::size_t i = next++; i < splits.size(); i = next++) run_split(method, splits[i], outcomes[i]);
+          } catch (...) {
+            errors[static_cast<std::size_t>(w)] = std::current_exception();
           }
-      }
-      if (method == "guard") {
-        auto* g = dynamic_cast<baselines::GuardScorer*>(best.get());
-        if (g) guard_chosen[static_cast<std::size_t>(sp.index)] = g->settings();
-        if (g && g->detector()) {
-          const auto& band = g->detector()->band();
-          for (double a : cfg.alphas)
-            // The band's order statistic: with n calibration curves every alpha below
-            // 1/(n+1) picks the largest score, so neighbouring alphas can alarm alike.
-            run["alphas"][alpha_key(a)] = {{"seen", detection_json(guard_at_alpha(*g, view, sp.seen_test, a))},
-                                           {"unseen", detection_json(guard_at_alpha(*g, view, sp.unseen, a))},
-                                           {"band", {{"n_calibration", band.n()},
-                                                     {"k_alpha", band.k_alpha(a)},
-                                                     {"lambda", num(band.lambda(a))}}}};
-          for (double a : cfg.alpha_sweep)
-            run["alpha_sweep"][alpha_key(a)] = {{"seen", detection_json(guard_at_alpha(*g, view, sp.seen_test, a))},
-                                                {"unseen", detection_json(guard_at_alpha(*g, view, sp.unseen, a))}};
-        }
-      }
-      run["seconds"] = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-      std::ostringstream os;
-      os << method << " split " << sp.index << ": seen-test AUC " << run["seen"]["roc_auc"].dump() << ", unseen AUC "
-         << run["unseen"]["roc_auc"].dump() << " (" << search.size() << " configs, " << run["seconds"].get<double>()
-         << " s)";
-      say(cfg, os.str());
-      runs.push_back(run);
+        });
+      for (auto& t : pool) t.join();
+      for (auto& e : errors)
+        if (e) std::rethrow_exception(e);
     }
-    double seconds = 0;
-    for (const auto& r : runs) seconds += r.value("seconds", 0.0);
-    out["methods"][method] = {{"per_split", runs}, {"budget", budget}, {"seconds", seconds}};
+    std::vector<json> runs;
+    for (std::size_t i = 0; i < splits.size(); ++i) {
+      auto& o = outcomes[i];
+      runs.push_back(std::move(o.run));
+      unseen_scores[method].push_back(std::move(o.unseen));
+      seen_scores[method].push_back(std::move(o.seen));
+      if (score_rows) score_rows->insert(score_rows->end(), o.rows.begin(), o.rows.end());
+      if (method == "guard") guard_chosen[i] = o.chosen;
+    }
+    const double seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t_method).count();
+    out["methods"][method] = {{"per_split", runs},
+                              {"budget", budget_of(method, candidates_for(method, cfg, data.n_action_steps))},
+                              {"seconds", seconds},
+                              {"parallel_splits", jobs},
+                              {"threads", threads > 0 ? threads : at::get_num_threads()}};
     out["methods"][method].update(aggregate(runs));
   }
 
@@ -533,11 +610,17 @@ json run_protocol(const RolloutDataset& data, const EvalConfig& cfg, std::vector
         const auto& b = (*table)[method];
         // splits where either method has no scores are left out of both
         std::vector<ScoredEpisodes> ga, bb;
-        int wins = 0, compared = 0;
+        int wins = 0, compared = 0, wins_within = 0, compared_within = 0;
         for (std::size_t s = 0; s < g.size() && s < b.size(); ++s) {
           if (g[s].scores.empty() || b[s].scores.empty()) continue;
           ga.push_back(g[s]);
           bb.push_back(b[s]);
+          const double wg = within_task_auc(g[s].scores, g[s].labels, g[s].tasks),
+                       wb = within_task_auc(b[s].scores, b[s].labels, b[s].tasks);
+          if (std::isfinite(wg) && std::isfinite(wb)) {
+            ++compared_within;
+            if (wg > wb) ++wins_within;
+          }
           const bool two = std::count(g[s].labels.begin(), g[s].labels.end(), 1) > 0 &&
                            std::count(g[s].labels.begin(), g[s].labels.end(), 0) > 0;
           if (!two) continue;
@@ -548,7 +631,9 @@ json run_protocol(const RolloutDataset& data, const EvalConfig& cfg, std::vector
                    {"within_task_auc",
                     interval_json(paired_auc_difference(ga, bb, cfg.bootstrap, cfg.bootstrap_seed + 2 * k + 1, 0.95, true))},
                    {"guard_wins_splits", wins},
-                   {"splits_compared", compared}};
+                   {"splits_compared", compared},
+                   {"guard_wins_splits_within_task", wins_within},
+                   {"splits_compared_within_task", compared_within}};
       }
       out["paired_differences"][method] = d;
       ++k;
@@ -561,6 +646,7 @@ json run_protocol(const RolloutDataset& data, const EvalConfig& cfg, std::vector
   // GUARD's variants: each split's chosen configuration (its full settings, so on the default
   // stream the seed-0 refit reproduces Table 1's fit), trained again on another stream with
   // variant_seeds training seeds; per split the mean over seeds.
+  if (cfg.threads > 0) at::set_num_threads(cfg.threads);  // GUARD refits, one at a time
   std::map<std::string, std::vector<double>> variant_unseen;  // stream key -> per-split seed-mean unseen AUC
   auto variant_runs = [&](const std::string& key, const std::string& stream, const FeatureLayout& layout) {
     std::vector<json> runs;
@@ -577,8 +663,8 @@ json run_protocol(const RolloutDataset& data, const EvalConfig& cfg, std::vector
         try {
           baselines::GuardScorer s(gc);
           s.fit(full, sp.train);
-          seen_aucs.push_back(auc_or_nan(s, view, sp.seen_test));
-          unseen_aucs.push_back(auc_or_nan(s, view, sp.unseen));
+          seen_aucs.push_back(cfg.within_task ? within_or_nan(s, view, sp.seen_test) : auc_or_nan(s, view, sp.seen_test));
+          unseen_aucs.push_back(cfg.within_task ? within_or_nan(s, view, sp.unseen) : auc_or_nan(s, view, sp.unseen));
         } catch (const std::exception& e) {
           run["error"] = e.what();
         }
@@ -590,8 +676,9 @@ json run_protocol(const RolloutDataset& data, const EvalConfig& cfg, std::vector
           if (std::isfinite(x)) { s += x; ++n; }
         return n ? s / n : kNaN;
       };
-      run["seen"] = {{"roc_auc", num(mean(seen_aucs))}};
-      run["unseen"] = {{"roc_auc", num(mean(unseen_aucs))}};
+      const char* metric = cfg.within_task ? "within_task_auc" : "roc_auc";
+      run["seen"] = {{metric, num(mean(seen_aucs))}};
+      run["unseen"] = {{metric, num(mean(unseen_aucs))}};
       json per_seed = json::array();
       for (std::size_t i = 0; i < unseen_aucs.size(); ++i) per_seed.push_back({{"seen", num(seen_aucs[i])}, {"unseen", num(unseen_aucs[i])}});
       run["per_seed"] = per_seed;

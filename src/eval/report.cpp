@@ -61,6 +61,11 @@ std::vector<std::string> method_order(const json& results) {
 
 bool is_reference(const std::string& m) { return m == "chance" || m == "length"; }
 
+// The headline metric's key ("within_task_auc" or "roc_auc").
+std::string metric_of(const json& r) {
+  return r.contains("protocol") ? r["protocol"].value("metric", std::string("roc_auc")) : std::string("roc_auc");
+}
+
 // "+1.23 [-0.50, 2.90]" in points from an interval object.
 std::string diff_text(const json& d) {
   if (!d.is_object() || !d.contains("estimate") || !d["estimate"].is_number()) return "—";
@@ -99,25 +104,30 @@ std::string method_display_name(const std::string& m) {
 
 std::string render_table1(const json& r) {
   const auto methods = method_order(r);
+  const std::string key = metric_of(r);
+  const bool within = key == "within_task_auc";
   std::vector<double> seen, unseen, avg;
   std::vector<std::string> ts, tu, ta;
   for (const auto& m : methods) {
     const auto& j = r["methods"][m];
-    const double s = at(j, "/mean/seen/roc_auc"), u = at(j, "/mean/unseen/roc_auc");
+    const double s = at(j, "/mean/seen/" + key), u = at(j, "/mean/unseen/" + key);
     const bool ref = is_reference(m);  // reference rows are not ranked
     seen.push_back(ref ? std::nan("") : s);
     unseen.push_back(ref ? std::nan("") : u);
     avg.push_back(!ref && std::isfinite(s) && std::isfinite(u) ? (s + u) / 2 : std::nan(""));
-    ts.push_back(pct_sd(s, at(j, "/std/seen/roc_auc")));
-    tu.push_back(pct_sd(u, at(j, "/std/unseen/roc_auc")));
+    ts.push_back(pct_sd(s, at(j, "/std/seen/" + key)));
+    tu.push_back(pct_sd(u, at(j, "/std/unseen/" + key)));
     ta.push_back(pct(std::isfinite(s) && std::isfinite(u) ? (s + u) / 2 : std::nan("")));
   }
   ts = mark(seen, ts);
   tu = mark(unseen, tu);
   ta = mark(avg, ta);
+  const std::string other = within ? "roc_auc" : "within_task_auc";
+  const std::string label = within ? "within-task ROC-AUC" : "ROC-AUC";
+  const std::string other_label = within ? "pooled ROC-AUC" : "within-task ROC-AUC";
   std::ostringstream os;
-  os << "| Method | Seen-test ROC-AUC (%) | Unseen ROC-AUC (%) | Average | Unseen within-task AUC (%) | "
-        "GUARD − method, unseen (points, 95 % CI) | Splits GUARD wins (unseen) |\n|---|---|---|---|---|---|---|\n";
+  os << "| Method | Seen-test " << label << " (%) | Unseen " << label << " (%) | Average | Unseen " << other_label
+     << " (%) | GUARD − method, unseen (points, 95 % CI) | Splits GUARD wins (unseen) |\n|---|---|---|---|---|---|---|\n";
   const json pd = r.value("paired_differences", json::object());
   for (std::size_t i = 0; i < methods.size(); ++i) {
     const auto& m = methods[i];
@@ -126,20 +136,25 @@ std::string render_table1(const json& r) {
     if (is_reference(m)) name = "*" + name + "* (reference)";
     std::string d = "—", w = "—";
     if (pd.contains(m)) {
-      d = diff_text(pd[m]["unseen"]["roc_auc"]);
-      w = std::to_string(pd[m]["unseen"].value("guard_wins_splits", 0)) + " / " +
-          std::to_string(pd[m]["unseen"].value("splits_compared", 0));
+      d = diff_text(pd[m]["unseen"][key]);
+      const std::string suffix = within ? "_within_task" : "";
+      w = std::to_string(pd[m]["unseen"].value("guard_wins_splits" + suffix, 0)) + " / " +
+          std::to_string(pd[m]["unseen"].value("splits_compared" + suffix, 0));
     }
     os << "| " << name << " | " << ts[i] << " | " << tu[i] << " | " << ta[i] << " | "
-       << pct_sd(at(j, "/mean/unseen/within_task_auc"), at(j, "/std/unseen/within_task_auc")) << " | " << d << " | " << w
-       << " |\n";
+       << pct_sd(at(j, "/mean/unseen/" + other), at(j, "/std/unseen/" + other)) << " | " << d << " | " << w << " |\n";
   }
   os << "\nMean ± standard deviation over " << r.value("splits", json::array()).size()
      << " task-held-out splits; **best**, <u>second best</u> per column among the detectors (the reference rows are "
         "not ranked). Seen-test episodes were used for nothing but this table; unseen tasks were never seen in "
-        "training or selection. Within-task AUC counts only (failure, success) pairs of the same task. The difference "
-        "column is GUARD minus the method on the same unseen episodes, with a paired bootstrap interval over episodes "
-        "(stratified by split and outcome).\n";
+        "training or selection. ";
+  if (within)
+    os << "Within-task ROC-AUC counts only (failure, success) pairs of the same task: each task is scored on its own "
+          "horizon, and the tasks differ in horizon and success rate, so a pooled ROC-AUC lets the horizon alone rank "
+          "episodes (see the length row in the pooled column); within a task every episode is scored on the same steps "
+          "and the length row is exactly 50. ";
+  os << "The difference column is GUARD minus the method on the same unseen episodes, with a paired bootstrap "
+        "interval over episodes (stratified by split and outcome).\n";
   return os.str();
 }
 
@@ -298,11 +313,12 @@ std::string render_report(const json& r) {
   for (const auto& m : method_order(r)) whole = whole || (r["methods"][m].contains("mean") && r["methods"][m]["mean"].contains("whole_episode"));
   if (whole) {
     os << "## Secondary: the same runs scored on whole episodes (leaks episode length)\n\n"
-          "| Method | Seen-test ROC-AUC (%) | Unseen ROC-AUC (%) |\n|---|---|---|\n";
+          "| Method | Seen-test ROC-AUC (%) | Unseen ROC-AUC (%) | Unseen within-task ROC-AUC (%) |\n|---|---|---|---|\n";
     for (const auto& m : method_order(r)) {
       const auto& j = r["methods"][m];
       os << "| " << method_display_name(m) << " | " << pct_sd(at(j, "/mean/whole_episode/seen/roc_auc"), at(j, "/std/whole_episode/seen/roc_auc"))
-         << " | " << pct_sd(at(j, "/mean/whole_episode/unseen/roc_auc"), at(j, "/std/whole_episode/unseen/roc_auc")) << " |\n";
+         << " | " << pct_sd(at(j, "/mean/whole_episode/unseen/roc_auc"), at(j, "/std/whole_episode/unseen/roc_auc")) << " | "
+         << pct_sd(at(j, "/mean/whole_episode/unseen/within_task_auc"), at(j, "/std/whole_episode/unseen/within_task_auc")) << " |\n";
     }
     os << "\nA failure runs to the step limit, a success stops early: on whole episodes the length row alone "
           "separates them, so these numbers are not a comparison of detectors.\n\n";
@@ -310,11 +326,13 @@ std::string render_report(const json& r) {
 
   auto variant_table = [&](const char* key, const char* title, const char* first_col, const std::string& prefix) {
     if (!r.contains(key)) return;
-    os << "## " << title << "\n\n| " << first_col
-       << " | Seen-test ROC-AUC (%) | Unseen ROC-AUC (%) | Unseen, 95 % CI over splits | Unseen − default (points, 95 % CI) |\n|---|---|---|---|---|\n";
+    const std::string mk = metric_of(r);
+    const std::string ml = mk == "within_task_auc" ? "within-task ROC-AUC" : "ROC-AUC";
+    os << "## " << title << "\n\n| " << first_col << " | Seen-test " << ml << " (%) | Unseen " << ml
+       << " (%) | Unseen, 95 % CI over splits | Unseen − default (points, 95 % CI) |\n|---|---|---|---|---|\n";
     for (auto it = r[key].begin(); it != r[key].end(); ++it)
-      os << "| " << prefix << it.key() << " | " << pct_sd(at(*it, "/mean/seen/roc_auc"), at(*it, "/std/seen/roc_auc")) << " | "
-         << pct_sd(at(*it, "/mean/unseen/roc_auc"), at(*it, "/std/unseen/roc_auc")) << " | "
+      os << "| " << prefix << it.key() << " | " << pct_sd(at(*it, "/mean/seen/" + mk), at(*it, "/std/seen/" + mk)) << " | "
+         << pct_sd(at(*it, "/mean/unseen/" + mk), at(*it, "/std/unseen/" + mk)) << " | "
          << interval_text(it->value("unseen_interval", json())) << " | " << diff_text(it->value("unseen_minus_default", json()))
          << " |\n";
     os << "\n";

@@ -187,7 +187,7 @@ TEST(Protocol, ResultsHaveEveryMethodAndMetricAndTheReportRenders) {
   ASSERT_EQ(t2.size(), t1.size());
   for (std::size_t s = 0; s < t1.size(); ++s)
     for (const char* part : {"seen", "unseen"})
-      EXPECT_NEAR(t2[s][part]["roc_auc"].get<double>(), t1[s][part]["roc_auc"].get<double>(), 1e-12) << s << " " << part;
+      EXPECT_NEAR(t2[s][part]["within_task_auc"].get<double>(), t1[s][part]["within_task_auc"].get<double>(), 1e-12) << s << " " << part;
   EXPECT_EQ(results["saliency_target"]["kv_top_10"].dump(), results["table2"]["kv_top_10"].dump());
   const auto report = guard::eval::render_report(results);
   for (const char* needle : {"Table 1", "GUARD", "SAFE-LSTM", "STAC-single", "Table 2", "Leave-one-feature-out",
@@ -337,4 +337,33 @@ TEST(Protocol, LeaveOneOutWithoutBKeepsTheTargets) {
     checked += tf.t_lse >= 0;
   }
   EXPECT_GT(checked, 5);  // failures with a low-sensitivity event were compared
+}
+
+// Splits fitted side by side (--eval-jobs 2) give exactly the numbers of one after another:
+// the seeded initialisations take the global-generator lock, training draws from own generators.
+TEST(Protocol, ParallelSplitsGiveTheSameNumbers) {
+  at::set_num_threads(1);
+  auto ds = guard::eval::read_rollout_dataset(synthetic_file());
+  guard::eval::EvalConfig cfg;
+  cfg.splits.seed = 4;
+  cfg.splits.n_splits = 4;
+  cfg.methods = {"safe_lstm", "safe_mlp", "logpzo", "fiper", "pca_kmeans", "stac"};
+  cfg.budget = 2;
+  cfg.overrides = {{"safe_lstm", {{"epochs", 15}}}, {"safe_mlp", {{"epochs", 15}}}, {"logpzo", {{"epochs", 8}}},
+                   {"fiper", {{"max_epochs", 4}, {"target_hidden", {32, 32}}, {"predictor_hidden", {32, 32, 32}}, {"rnd_out", 16}}}};
+  cfg.table2 = cfg.embedding_target = cfg.leave_one_out = false;
+  cfg.bootstrap = 50;
+  cfg.threads = 1;
+  cfg.jobs = 1;
+  auto one = guard::eval::run_protocol(ds, cfg);
+  cfg.jobs = 2;
+  auto two = guard::eval::run_protocol(ds, cfg);
+  for (const auto& m : cfg.methods) {
+    EXPECT_EQ(two["methods"][m]["parallel_splits"].get<int>(), 2) << m;
+    auto a = one["methods"][m]["per_split"], b = two["methods"][m]["per_split"];
+    for (auto* runs : {&a, &b})
+      for (auto& r : *runs) r.erase("seconds");
+    EXPECT_EQ(a.dump(), b.dump()) << m;
+  }
+  EXPECT_EQ(one["paired_differences"].dump(), two["paired_differences"].dump());
 }

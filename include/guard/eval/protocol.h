@@ -45,6 +45,10 @@ struct EvalConfig {
   std::vector<double> alphas = {0.05, 0.10};                       // reported conformal levels
   std::vector<double> alpha_sweep = {0.01, 0.02, 0.05, 0.1, 0.15, 0.2, 0.3, 0.4, 0.5};
   Horizon horizon = Horizon::kTaskMin;     // the headline's scoring horizon
+  // Selection and headline metric: ROC-AUC within tasks (pairs of one task only), which no
+  // per-task horizon can move (the length row gives exactly 0.5), or the paper's pooled ROC-AUC,
+  // which the tasks' different horizons and success rates confound (reported beside it).
+  bool within_task = true;
   int min_monitored = 3;                   // tasks monitored for fewer chunk steps are left out (named)
   bool whole_episode_table = true;         // also report the chosen runs on whole episodes (leaks length)
   bool table2 = true;                      // rho / selection-mode variants
@@ -53,6 +57,9 @@ struct EvalConfig {
   int variant_seeds = 3;                   // refits per variant and split (training seeds)
   int bootstrap = 2000;                    // bootstrap resamples of every interval
   std::uint64_t bootstrap_seed = 0;
+  int threads = 0;                         // libtorch intra-op threads while it runs (0: leave as set); recorded
+  int jobs = 1;                            // splits fitted side by side for methods whose fits allow it
+                                           // (every method but GUARD; same numbers as jobs = 1)
   std::function<void(const std::string&)> log;  // progress lines (may be empty)
 
   // Every problem (unknown method, empty lists, alphas outside (0, 1), ...).
