@@ -77,6 +77,10 @@ void setup(CLI::App& root) {
                   "demos: every task equally often (a demo, then a frame of it, uniformly); frames: every frame "
                   "of the dataset equally likely (LeRobot's shuffling), so long tasks are trained on more")
       ->check(CLI::IsMember({"demos", "frames"}));
+  cmd->add_option("--padding-loss", o->job.train.padding_loss,
+                  "Loss over the zero-padded action dims: balanced (real-dims mean + padding mean), all (LeRobot's "
+                  "mean over every dim) or none (real dims only)")
+      ->check(CLI::IsMember({"balanced", "all", "none"}))->capture_default_str();
   cmd->add_option("--flow-samples", o->job.train.flow_samples,
                   "Flow-matching (time, noise) draws per sample, sharing the sample's prefix cache (1: one)")
       ->check(CLI::PositiveNumber);

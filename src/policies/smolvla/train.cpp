@@ -141,6 +141,8 @@ std::vector<std::string> TrainConfig::problems() const {
   if (!(state_noise >= 0) || !std::isfinite(state_noise))
     out.push_back("train config: state_noise must be a finite value >= 0, got " + std::to_string(state_noise));
   if (flow_samples < 1) out.push_back("train config: flow_samples must be >= 1, got " + std::to_string(flow_samples));
+  if (padding_loss != "balanced" && padding_loss != "all" && padding_loss != "none")
+    out.push_back("train config: padding_loss must be 'balanced', 'all' or 'none', got '" + padding_loss + "'");
   if (sampling != "demos" && sampling != "frames")
     out.push_back("train config: sampling must be 'demos' or 'frames', got '" + sampling + "'");
   if (tasks_per_batch < 1) out.push_back("train config: tasks_per_batch must be >= 1, got " + std::to_string(tasks_per_batch));
@@ -183,8 +185,23 @@ struct Batch {
 
 }  // namespace
 
+at::Tensor padding_weights(std::int64_t a, std::int64_t A, const std::string& mode) {
+  if (a < 1 || a > A) throw std::invalid_argument("padding_weights: action_dim " + std::to_string(a) + " outside 1.." + std::to_string(A));
+  auto w = torch::zeros({A});
+  if (mode == "all") {
+    w.fill_(1.0 / static_cast<double>(A));
+  } else if (mode == "none" || mode == "balanced") {
+    w.narrow(0, 0, a).fill_(1.0 / static_cast<double>(a));
+    if (mode == "balanced" && A > a) w.narrow(0, a, A - a).fill_(1.0 / static_cast<double>(A - a));
+  } else {
+    throw std::invalid_argument("padding_loss must be 'balanced', 'all' or 'none', got '" + mode + "'");
+  }
+  return w;
+}
+
 FlowError flow_matching_error(SmolVLA& policy, const PrefixInputs& inputs, const torch::Tensor& actions_in,
-                              const torch::Tensor& valid_in, std::int64_t M, at::Generator& gen) {
+                              const torch::Tensor& valid_in, std::int64_t M, at::Generator& gen,
+                              const torch::Tensor& dim_weights) {
   if (M < 1) throw std::invalid_argument("flow_matching_error: flow_samples must be >= 1, got " + std::to_string(M));
   if (valid_in.dim() != 3 || valid_in.size(2) != 1) {
     std::ostringstream os;
@@ -203,9 +220,11 @@ FlowError flow_matching_error(SmolVLA& policy, const PrefixInputs& inputs, const
   auto target = noise - actions;
   const auto cache = policy.encode(inputs).cache.tile_batch(M);
   auto v = policy.expert().velocity(x_t, t, cache, nullptr);
-  // Every dimension, padding included: the zero-padded targets train the padding toward 0
-  // (LeRobot/openpi), so the padded inputs at low t look as they did in training.
-  return {((v - target).pow(2) * valid).sum(), valid.sum() * static_cast<double>(v.size(2))};
+  // Every dimension, weighted: with the padding's weight > 0 the zero-padded targets train it
+  // toward 0 (LeRobot/openpi), so the padded inputs at low t look as they did in training.
+  if (dim_weights.dim() != 1 || dim_weights.size(0) != v.size(2))
+    throw std::invalid_argument("flow_matching_error: dim_weights must have " + std::to_string(v.size(2)) + " entries");
+  return {((v - target).pow(2) * valid * dim_weights.view({1, 1, -1})).sum(), valid.sum()};
 }
 
 struct Trainer::Impl {
@@ -323,13 +342,15 @@ struct Trainer::Impl {
     return out;
   }
 
-  // Mean squared flow-matching error over every valid (sample, step, dim) of the
-  // step's batch, whatever its grouping.
+  // Mean over every valid (sample, step) of the step's batch, whatever its grouping, of the
+  // squared flow-matching error summed over the dims with padding_weights(cfg.padding_loss).
   torch::Tensor loss_for(std::int64_t s) {
+    const auto& c = policy->config();
+    const auto dim_weights = padding_weights(c.action_dim, c.expert.max_action_dim, cfg.padding_loss);
     auto gen = at::detail::createCPUGenerator(mix(cfg.seed ^ 0xf10f, static_cast<std::uint64_t>(s)));
     torch::Tensor err_sum, valid_sum;
     for (auto& b : batch_for(s)) {
-      auto [e, w] = flow_matching_error(*policy, b.inputs, b.actions, b.valid, cfg.flow_samples, gen);
+      auto [e, w] = flow_matching_error(*policy, b.inputs, b.actions, b.valid, cfg.flow_samples, gen, dim_weights);
       err_sum = err_sum.defined() ? err_sum + e : e;
       valid_sum = valid_sum.defined() ? valid_sum + w : w;
     }
@@ -615,7 +636,7 @@ std::string train_config_json(const TrainJob& job) {
       {"tasks_per_batch", t.tasks_per_batch},
       {"sampling", t.sampling},
       {"flow_samples", t.flow_samples},
-      {"loss", "flow matching, mean over every max_action_dim dimension of valid steps (zero-padded targets)"}};
+      {"padding_loss", t.padding_loss}};
   return j.dump(2);
 }
 

@@ -326,7 +326,8 @@ TEST(SmolvlaTrain, FlowSamplesShareThePrefixLikeATiledBatch) {
     return out;
   };
   auto g1 = at::detail::createCPUGenerator(77);
-  auto shared = flow_matching_error(*a.policy, in, actions, valid, M, g1);
+  const auto w = padding_weights(c.action_dim, c.expert.max_action_dim, "balanced");
+  auto shared = flow_matching_error(*a.policy, in, actions, valid, M, g1, w);
   (shared.err_sum / shared.valid_sum).backward();
   const auto grad_shared = grads();
 
@@ -336,11 +337,11 @@ TEST(SmolvlaTrain, FlowSamplesShareThePrefixLikeATiledBatch) {
   tiled.token_mask = in.token_mask.repeat({M, 1});
   tiled.state = in.state.repeat({M, 1});
   auto g2 = at::detail::createCPUGenerator(77);
-  auto sep = flow_matching_error(*a.policy, tiled, actions.repeat({M, 1, 1}), valid.repeat({M, 1, 1}), 1, g2);
+  auto sep = flow_matching_error(*a.policy, tiled, actions.repeat({M, 1, 1}), valid.repeat({M, 1, 1}), 1, g2, w);
   (sep.err_sum / sep.valid_sum).backward();
   const auto grad_sep = grads();
 
-  EXPECT_EQ(shared.valid_sum.item<double>(), static_cast<double>(M * (B * H - 3) * c.expert.max_action_dim));
+  EXPECT_EQ(shared.valid_sum.item<double>(), static_cast<double>(M * (B * H - 3)));
   EXPECT_EQ(sep.valid_sum.item<double>(), shared.valid_sum.item<double>());
   const double e = shared.err_sum.item<double>();
   EXPECT_GT(e, 0);
@@ -365,7 +366,7 @@ TEST(SmolvlaTrain, FlowSamplesShareThePrefixLikeATiledBatch) {
   four.flow_samples = 0;
   EXPECT_EQ(four.problems().size(), 1u);
   auto g3 = at::detail::createCPUGenerator(1);
-  EXPECT_THROW(flow_matching_error(*a.policy, in, actions, valid, 0, g3), std::invalid_argument);
+  EXPECT_THROW(flow_matching_error(*a.policy, in, actions, valid, 0, g3, w), std::invalid_argument);
 }
 
 TEST(SmolvlaTrain, StateNoisePerturbsOnlyTheState) {
@@ -584,8 +585,9 @@ TEST(SmolvlaTrain, TextOverridesResizeTheVlmAndTheExpertTogether) {
   const PrefixInputs in = random_prefix_inputs(c, tok, "lift the cube", B, g);
   built.set_trainable(true);
   const auto err = flow_matching_error(built, in, torch::randn({B, H, c.expert.max_action_dim}, g),
-                                       torch::ones({B, H, 1}), 1, g);
-  EXPECT_EQ(err.valid_sum.item<double>(), static_cast<double>(B * H * c.expert.max_action_dim));
+                                       torch::ones({B, H, 1}), 1, g,
+                                       padding_weights(c.action_dim, c.expert.max_action_dim, "all"));
+  EXPECT_EQ(err.valid_sum.item<double>(), static_cast<double>(B * H));
   const double e = err.err_sum.item<double>();
   EXPECT_TRUE(std::isfinite(e));
   EXPECT_GT(e, 0);
@@ -626,4 +628,47 @@ TEST(SmolvlaTrain, TrainJobWithFewerStateDimsSavesThemAndResumes) {
   job.state_dims = 6;  // more than the file has
   job.out_dir = dir + "/bad";
   EXPECT_THROW(run_train_job(job), std::invalid_argument);
+}
+
+// The padding modes weigh the per-dimension squared errors as documented: "none" equals the
+// real dims' mean alone, "balanced" that plus the padding's mean, "all" the mean over every dim;
+// with the same noise and times the three errors are these closed forms of one residual.
+TEST(SmolvlaTrain, PaddingLossWeightsTheDimensions) {
+  const auto n = padding_weights(4, 32, "none"), b = padding_weights(4, 32, "balanced"), a = padding_weights(4, 32, "all");
+  EXPECT_DOUBLE_EQ(n.sum().item<double>(), 1.0);
+  EXPECT_DOUBLE_EQ(n.narrow(0, 4, 28).abs().sum().item<double>(), 0.0);
+  EXPECT_NEAR(b.sum().item<double>(), 2.0, 1e-6);
+  EXPECT_NEAR(b[10].item<double>(), 1.0 / 28, 1e-7);  // float32
+  EXPECT_NEAR(a.sum().item<double>(), 1.0, 1e-6);
+  EXPECT_THROW(padding_weights(4, 32, "some"), std::invalid_argument);
+  EXPECT_THROW(padding_weights(33, 32, "all"), std::invalid_argument);
+  TrainSetup s(6);
+  const auto& c = s.policy->config();
+  const std::int64_t B = 2, H = c.expert.chunk_size, A = c.expert.max_action_dim, k = c.action_dim;
+  auto g = at::detail::createCPUGenerator(31);
+  const PrefixInputs in = random_prefix_inputs(c, s.tok, "lift the cube", B, g);
+  auto actions = torch::zeros({B, H, A});
+  actions.narrow(2, 0, k).copy_(torch::randn({B, H, k}, g));
+  auto valid = torch::ones({B, H, 1});
+  // per-dimension squared errors from one-hot weights, all with the same generator seed
+  std::vector<double> per_dim(static_cast<std::size_t>(A));
+  for (std::int64_t d = 0; d < A; ++d) {
+    auto gd = at::detail::createCPUGenerator(99);
+    auto oh = torch::zeros({A});
+    oh[d] = 1.0;
+    per_dim[static_cast<std::size_t>(d)] = flow_matching_error(*s.policy, in, actions, valid, 1, gd, oh).err_sum.item<double>();
+  }
+  double real = 0, pad = 0;
+  for (std::int64_t d = 0; d < A; ++d) (d < k ? real : pad) += per_dim[static_cast<std::size_t>(d)];
+  EXPECT_GT(pad, 0);  // the padding has an error to train away
+  for (const auto& [mode, expect] : {std::pair<const char*, double>{"none", real / k},
+                                     {"balanced", real / k + pad / (A - k)},
+                                     {"all", (real + pad) / A}}) {
+    auto gm = at::detail::createCPUGenerator(99);
+    const double e = flow_matching_error(*s.policy, in, actions, valid, 1, gm, padding_weights(k, A, mode)).err_sum.item<double>();
+    EXPECT_NEAR(e, expect, 1e-4 * expect) << mode;
+  }
+  auto bad = quick(1);
+  bad.padding_loss = "padded";
+  EXPECT_EQ(bad.problems().size(), 1u);
 }

@@ -5,8 +5,8 @@
 // checkpoints and a JSON-lines loss log.
 //
 // Loss (LeRobot/openpi): t ~ Beta(1.5, 1) * 0.999 + 0.001, x_t = t noise +
-// (1 - t) a, target u = noise - a, mean squared error over the real action
-// dimensions of the non-padded chunk steps, over flow_samples (t, noise) draws
+// (1 - t) a, target u = noise - a, squared error over the action dimensions
+// (padding_loss: real and zero-padded dims) of the non-padded chunk steps, over flow_samples (t, noise) draws
 // per sample sharing the sample's prefix cache. A batch is drawn as tasks_per_batch
 // groups of one instruction each (one forward per group, so each forward's
 // language padding mask and cache labels are shared); the loss is the mean over
@@ -90,6 +90,15 @@ struct TrainConfig {
   // run on M noised copies of its chunk against that one cache, so a step sees
   // batch_size x M flow targets for about the price of batch_size (1 = one draw).
   std::int64_t flow_samples = 1;
+  // Which action dimensions the loss covers. The chunk is zero-padded from action_dim to
+  // max_action_dim; the expert sees (and at inference denoises) the padding too.
+  //   "balanced": mean error of the real dims + mean error of the padded dims, each group
+  //               weighted 1, so the padding is trained toward its zero target without
+  //               outweighing the action (default);
+  //   "all":      mean over every dim, LeRobot's and openpi's loss (the real dims get
+  //               action_dim / max_action_dim of the weight: 4 of 32 here);
+  //   "none":     the real dims only (the padding is never trained; policies before this option).
+  std::string padding_loss = "balanced";
   std::uint64_t seed = 0;             // batches, noise, times, augmentation
   std::int64_t log_every = 10;        // loss.jsonl cadence
   std::int64_t save_every = 0;        // checkpoint cadence (0: only at the end)
@@ -102,17 +111,22 @@ struct TrainConfig {
 
 // The flow-matching error of one batch (the trainer's loss is err_sum / valid_sum
 // over a step's groups): `actions` (B, H, max_action_dim) normalised and zero-padded,
-// `valid` (B, H, 1) 1 where a step exists. The prefix is encoded once; its cache
+// `valid` (B, H, 1) 1 where a step exists, `dim_weights` (max_action_dim) the weight of
+// each dimension's squared error (padding_weights). The prefix is encoded once; its cache
 // serves flow_samples tiled copies of the batch (copy m of sample i at row m B + i),
 // with noise (M B, H, A) and then u (M B) drawn from gen, t = u^(1/1.5) * 0.999 +
 // 0.001 (Beta(1.5, 1)), x_t = t noise + (1 - t) a, target noise - a. Returns the
-// summed squared error over every action dim of valid steps, the zero padding
-// included (as LeRobot and openpi train it), and the number of such entries.
+// weighted squared error sum_{valid steps} sum_d w_d e_d^2 and the number of valid steps.
 struct FlowError {
   at::Tensor err_sum, valid_sum;
 };
 FlowError flow_matching_error(SmolVLA& policy, const PrefixInputs& inputs, const at::Tensor& actions,
-                              const at::Tensor& valid, std::int64_t flow_samples, at::Generator& gen);
+                              const at::Tensor& valid, std::int64_t flow_samples, at::Generator& gen,
+                              const at::Tensor& dim_weights);
+// Per-dimension weights (max_action_dim) of a padding_loss mode: "balanced" 1/a on the a real
+// dims and 1/(A - a) on the padding, "all" 1/A everywhere, "none" 1/a on the real dims and 0.
+// Throws on an unknown mode.
+at::Tensor padding_weights(std::int64_t action_dim, std::int64_t max_action_dim, const std::string& mode);
 
 // One optimisation step's record.
 struct TrainStep {
