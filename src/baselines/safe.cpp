@@ -198,6 +198,8 @@ void SafeScorer::fit(const RolloutSet& set, const std::vector<std::size_t>& trai
   const double n_s = static_cast<double>(N) - static_cast<double>(n_fail);
   const double w_f = static_cast<double>(N) / (static_cast<double>(n_fail) + 1.0), w_s = static_cast<double>(N) / (n_s + 1.0);
   auto Wt = Y * w_f + (1.0 - Y) * w_s;  // (N,) class weights
+  std::vector<int64_t> len64(lens.begin(), lens.end());
+  auto Lens = torch::tensor(len64, torch::kLong);  // (N,) steps per rollout
 
   make_net();
   auto& net = net_->net;
@@ -213,18 +215,32 @@ void SafeScorer::fit(const RolloutSet& set, const std::vector<std::size_t>& trai
     int nb = 0;
     for (int64_t b = 0; b < N; b += cfg_.batch_size) {
       auto idx = perm.narrow(0, b, std::min<int64_t>(cfg_.batch_size, N - b));
-      auto x = X.index_select(0, idx), m = M.index_select(0, idx), y = Y.index_select(0, idx), w = Wt.index_select(0, idx);
-      auto p = torch::sigmoid(net->forward(x));  // (n, T)
-      torch::Tensor per_step;
-      if (cfg_.model == SafeModel::kMlp) {
-        auto s = (p * m).cumsum(1);
-        per_step = s * (1.0 - 2.0 * y).unsqueeze(1);  // +s on successes, -s on failures
-      } else {
-        per_step = torch::binary_cross_entropy(p.clamp(1e-7, 1.0 - 1e-7), y.unsqueeze(1).expand_as(p),
-                                               {}, at::Reduction::None);
+      // The batch's loss is a sum of per-rollout terms, so it is computed in two buckets of
+      // rollouts sorted by length, each padded only to its own longest: the same loss and
+      // gradient as one padded batch, for ~60 % of the recurrent work (rollouts run 5-75 steps).
+      const auto n_b = idx.size(0);
+      auto by_len = idx.index_select(0, std::get<1>(Lens.index_select(0, idx).sort(c10::optional<bool>(true), /*dim=*/0, /*descending=*/false)));
+      torch::Tensor loss = torch::zeros({});
+      for (int64_t k = 0; k < 2; ++k) {
+        const int64_t lo = n_b * k / 2, hi = n_b * (k + 1) / 2;
+        if (hi <= lo) continue;
+        auto sub = by_len.narrow(0, lo, hi - lo);
+        const int64_t Tk = std::max<int64_t>(1, Lens.index_select(0, sub).max().item<int64_t>());
+        auto x = X.index_select(0, sub).narrow(1, 0, Tk), m = M.index_select(0, sub).narrow(1, 0, Tk);
+        auto y = Y.index_select(0, sub), w = Wt.index_select(0, sub);
+        auto p = torch::sigmoid(net->forward(x));  // (n_k, T_k)
+        torch::Tensor per_step;
+        if (cfg_.model == SafeModel::kMlp) {
+          auto s = (p * m).cumsum(1);
+          per_step = s * (1.0 - 2.0 * y).unsqueeze(1);  // +s on successes, -s on failures
+        } else {
+          per_step = torch::binary_cross_entropy(p.clamp(1e-7, 1.0 - 1e-7), y.unsqueeze(1).expand_as(p),
+                                                 {}, at::Reduction::None);
+        }
+        auto seq = (per_step * m).sum(1) / m.sum(1).clamp_min(1.0);
+        loss = loss + (w * seq).sum();
       }
-      auto seq = (per_step * m).sum(1) / m.sum(1).clamp_min(1.0);
-      auto loss = (w * seq).mean();
+      loss = loss / static_cast<double>(n_b);
       torch::Tensor l2 = torch::zeros({});
       for (auto& W : weights) l2 = l2 + W.pow(2).sum();
       loss = loss + cfg_.lambda * l2;
