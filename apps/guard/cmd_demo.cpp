@@ -169,7 +169,7 @@ void run(const Options& o) {
   // Training epochs are capped in both modes (SAFE 100, LogpZO 50, FIPER 30, GUARD 20): the
   // published uncapped epochs take hours on 2 cores (`guard evaluate` without --quick runs them).
   ec.use_quick_budget();
-  o.protocol.apply(ec);
+  o.protocol.apply(ec, o.full ? 3 : 1);  // the reduced run refits each variant once (time budget)
   // the same number of configurations for every method (its epoch caps: results.json, methods.*.budget)
   ec.budget = o.full ? 6 : 3;
   ec.guard_budget = ec.budget;

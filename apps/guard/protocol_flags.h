@@ -13,7 +13,7 @@ namespace guard_cli {
 struct ProtocolFlags {
   int splits = 10;
   int unseen_per_split = 3;
-  int variant_seeds = 3;
+  int variant_seeds = 0;  // 0: the command's default (3; the reduced guard demo 1)
   int bootstrap = 2000;
   std::string horizon = "task_min";
   int min_monitored = 3;
@@ -23,8 +23,9 @@ struct ProtocolFlags {
   void add_to(CLI::App* cmd) {
     cmd->add_option("--splits", splits, "Task-held-out splits (distinct held-out task sets)")->check(CLI::PositiveNumber)->capture_default_str();
     cmd->add_option("--unseen-per-split", unseen_per_split, "Tasks held out per split")->check(CLI::PositiveNumber)->capture_default_str();
-    cmd->add_option("--variant-seeds", variant_seeds, "Training seeds of every Table 2 / leave-one-out / saliency-target refit")
-        ->check(CLI::PositiveNumber)->capture_default_str();
+    cmd->add_option("--variant-seeds", variant_seeds,
+                    "Training seeds of every Table 2 / leave-one-out / saliency-target refit (default 3; the reduced guard demo 1)")
+        ->check(CLI::PositiveNumber);
     cmd->add_option("--bootstrap", bootstrap, "Bootstrap resamples of every interval")->check(CLI::NonNegativeNumber)->capture_default_str();
     cmd->add_option("--horizon", horizon,
                     "Scored steps: task_min (t < the task's shortest episode, no length leak) or episode (whole episodes, leaks length)")
@@ -36,10 +37,10 @@ struct ProtocolFlags {
     cmd->add_option("--min-monitored", min_monitored, "Tasks monitored for fewer chunk steps after the calibration window are left out")
         ->check(CLI::PositiveNumber)->capture_default_str();
   }
-  void apply(guard::eval::EvalConfig& c) const {
+  void apply(guard::eval::EvalConfig& c, int default_variant_seeds = 3) const {
     c.splits.n_splits = splits;
     c.splits.n_unseen = unseen_per_split;
-    c.variant_seeds = variant_seeds;
+    c.variant_seeds = variant_seeds > 0 ? variant_seeds : default_variant_seeds;
     c.bootstrap = bootstrap;
     c.horizon = horizon == "episode" ? guard::eval::Horizon::kEpisode : guard::eval::Horizon::kTaskMin;
     c.min_monitored = min_monitored;
