@@ -439,8 +439,9 @@ json run_protocol(const RolloutDataset& data, const EvalConfig& cfg, std::vector
                      {"metric", cfg.within_task ? "within_task_auc" : "roc_auc"},
                      {"threads_per_job", cfg.threads},
                      {"jobs", cfg.jobs},
-                     {"selection", "ROC-AUC on the selection episodes; thresholds and GUARD's band calibrated on the selection "
-                                   "successes; reported on seen-test and unseen, never used to choose"}};
+                     {"selection", std::string(cfg.within_task ? "within-task ROC-AUC" : "pooled ROC-AUC") +
+                                       " on the selection episodes; thresholds and GUARD's band calibrated on the selection "
+                                       "successes; reported on seen-test and unseen, never used to choose"}};
   for (const auto& sp : splits) {
     json unseen_names = json::array();
     for (int t : sp.unseen_tasks) unseen_names.push_back(task_name(t));
