@@ -28,6 +28,15 @@ namespace fs = std::filesystem;
 
 namespace {
 
+// A protocol on the synthetic file with short settings (plumbing, not the published budgets).
+guard::eval::EvalConfig short_config(std::uint64_t split_seed, int n_splits) {
+  at::set_num_threads(1);
+  guard::eval::EvalConfig cfg;
+  cfg.splits.seed = split_seed;
+  cfg.splits.n_splits = n_splits;
+  return cfg;
+}
+
 std::string synthetic_file() {
   static std::string path = [] {
     auto p = (fs::temp_directory_path() / ("guard_eval_test_" + std::to_string(::getpid()) + ".h5")).string();
@@ -103,11 +112,8 @@ TEST(Dataset, StreamsFollowTheRolloutLayout) {
 }
 
 TEST(Protocol, ResultsHaveEveryMethodAndMetricAndTheReportRenders) {
-  at::set_num_threads(1);
   auto ds = guard::eval::read_rollout_dataset(synthetic_file());
-  guard::eval::EvalConfig cfg;
-  cfg.splits.seed = 1;
-  cfg.splits.n_splits = 3;
+  auto cfg = short_config(1, 3);
   cfg.variant_seeds = 1;
   cfg.bootstrap = 200;
   cfg.budget = 1;
@@ -225,9 +231,7 @@ TEST(Protocol, LengthAloneGivesChanceUnderTheTaskHorizon) {
   sc.failure_extra_chunks = 6;
   guard::eval::write_synthetic_rollouts(p, sc);
   auto ds = guard::eval::read_rollout_dataset(p);
-  guard::eval::EvalConfig cfg;
-  cfg.splits.seed = 2;
-  cfg.splits.n_splits = 4;
+  auto cfg = short_config(2, 4);
   cfg.methods = {"chance", "length", "knn_euclidean", "safe_mlp", "guard"};
   cfg.budget = 1;
   cfg.guard_budget = 1;
@@ -342,11 +346,8 @@ TEST(Protocol, LeaveOneOutWithoutBKeepsTheTargets) {
 // Splits fitted side by side (--eval-jobs 2) give exactly the numbers of one after another:
 // the seeded initialisations take the global-generator lock, training draws from own generators.
 TEST(Protocol, ParallelSplitsGiveTheSameNumbers) {
-  at::set_num_threads(1);
   auto ds = guard::eval::read_rollout_dataset(synthetic_file());
-  guard::eval::EvalConfig cfg;
-  cfg.splits.seed = 4;
-  cfg.splits.n_splits = 4;
+  auto cfg = short_config(4, 4);
   cfg.methods = {"safe_lstm", "safe_mlp", "logpzo", "fiper", "pca_kmeans", "stac"};
   cfg.budget = 2;
   cfg.overrides = {{"safe_lstm", {{"epochs", 15}}}, {"safe_mlp", {{"epochs", 15}}}, {"logpzo", {{"epochs", 8}}},
