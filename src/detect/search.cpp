@@ -176,11 +176,11 @@ SearchResult hyperparameter_search(const EpisodeSet& set, const std::vector<std:
                                    const std::vector<std::size_t>& eval_indices, const SearchSpace& space,
                                    const SearchConfig& cfg) {
   if (train_indices.empty()) throw std::invalid_argument("hyperparameter_search: empty training split");
-  if (eval_indices.empty()) throw std::invalid_argument("hyperparameter_search: empty eval-seen split");
+  if (eval_indices.empty()) throw std::invalid_argument("hyperparameter_search: empty selection split");
   std::vector<int> labels;
   for (std::size_t i : eval_indices) labels.push_back(set.episodes.at(i).failed ? 1 : 0);
   if (std::count(labels.begin(), labels.end(), 1) == 0 || std::count(labels.begin(), labels.end(), 0) == 0)
-    throw std::invalid_argument("hyperparameter_search: eval-seen split needs both failures and successes");
+    throw std::invalid_argument("hyperparameter_search: selection split needs both failures and successes");
   std::ofstream log;
   if (!cfg.log_path.empty()) {
     log.open(cfg.log_path, std::ios::app);

@@ -1,5 +1,5 @@
 # guard_eval: the comparison protocol (task-held-out splits, search on
-# eval-seen, thresholded metrics), results.json, report.md and figures.
+# selection, the task horizon, paired intervals), results.json, scores.jsonl, report.md and figures.
 if(NOT TARGET guard_baselines OR NOT TARGET guard_rollout)
   message(STATUS "guard_eval: skipped (needs the baselines and rollout areas)")
   return()

@@ -65,7 +65,7 @@ std::vector<std::string> render_figures(const json& r, const RolloutDataset& dat
                               "set style fill solid 0.7\nset boxwidth 0.6\nset yrange [0:105]\nset y2range [0:105]\n"
                               "set ytics nomirror\nset y2tics\nset ylabel 'balanced accuracy (%)'\n"
                               "set y2label 'detection time (% of the scored horizon)'\nset xtics rotate by -50 font 'Sans,9'\n"
-                              "set bmargin 9\nset key top left\nset xrange [-0.7:*]\n"
+                              "set bmargin 9\nset key outside top center horizontal\nset offsets 0.6, 0.6, 0, 0\n"
                               "plot 'online_detection.dat' using 0:2:3:xtic(1) with boxerrorbars lc rgb '#4a7ebb' title 'balanced accuracy', \\\n"
                               "     '' using ($0+0.25):4:5 axes x1y2 with yerrorbars pt 7 ps 1.2 lc rgb '#d9534f' title 'detection time'\n",
                               1200, 660));

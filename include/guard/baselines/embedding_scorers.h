@@ -56,7 +56,7 @@ std::vector<double> kmeans(const std::vector<double>& rows, int d, int k, int ma
 struct EmbeddingScorerConfig {
   std::string stream = streams::kEmbedding;  // which stream (T, D) to read
   bool two_sided = true;         // s = d(x, S) - d(x, F); false: d(x, S) only
-  bool cumulative = false;       // cumulative sum of s_t over t (chosen on eval-seen)
+  bool cumulative = false;       // cumulative sum of s_t over t (chosen on the selection split)
   int k = 10;                    // k-NN neighbours, {1, 5, 10}
   KnnMetric metric = KnnMetric::kEuclidean;  // k-NN distance
   double ridge = 1e-4;           // Mahalanobis covariance ridge

@@ -1,5 +1,5 @@
 // The published hyper-parameter grids, as data: each grid point is a JSON config
-// that make_scorer(method, point) accepts. Selection on eval-seen is the evaluation's job.
+// that make_scorer(method, point) accepts. Selection (on the selection split) is the evaluation's job.
 #pragma once
 
 #include <nlohmann/json.hpp>

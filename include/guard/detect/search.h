@@ -1,7 +1,7 @@
 // Hyper-parameter search over the paper's spaces (appendix "Hyperparameter
 // Search"): a seeded random or grid subset of the product space within a budget,
 // each trial trained on the training split and scored by ROC-AUC of the episode
-// score Q on the eval-seen split; every trial is logged as one JSON line.
+// score Q on the selection split; every trial is logged as one JSON line.
 #pragma once
 
 #include <cstddef>
@@ -67,7 +67,7 @@ struct SearchConfig {
 // Result of one trial.
 struct TrialResult {
   SearchTrial trial;         // what was trained
-  double eval_auc = 0.0;     // ROC-AUC of Q on the eval-seen split (NaN on error)
+  double eval_auc = 0.0;     // ROC-AUC of Q on the selection split (NaN on error)
   double best_val_loss = 0;  // validation loss at the kept epoch (NaN without validation)
   int epochs = 0;            // epochs run
   double seconds = 0.0;      // training + scoring time
