@@ -53,9 +53,11 @@ std::vector<std::string> Episode::problems() const {
   return out;
 }
 
-std::size_t post_calibration_start(const Episode& ep) {
-  for (std::size_t t = ep.calib.size(); t-- > 0;)
-    if (ep.calib[t]) return t + 1;
+std::size_t post_calibration_start(const Episode& ep) { return post_calibration_start(ep.calib); }
+
+std::size_t post_calibration_start(const std::vector<uint8_t>& calib) {
+  for (std::size_t t = calib.size(); t-- > 0;)
+    if (calib[t]) return t + 1;
   return 0;
 }
 

@@ -3,6 +3,7 @@
 #include <torch/torch.h>
 
 #include <algorithm>
+#include <atomic>
 #include <chrono>
 #include <cmath>
 #include <cstdio>
@@ -10,15 +11,14 @@
 #include <limits>
 #include <map>
 #include <memory>
-#include <set>
-#include <atomic>
 #include <mutex>
+#include <set>
 #include <thread>
-#include <sstream>
 
 #include "guard/baselines/failure_scorer.h"
 #include "guard/baselines/grids.h"
 #include "guard/baselines/guard_scorer.h"
+#include "guard/detect/episode.h"
 #include "guard/detect/metrics.h"
 #include "guard/eval/statistics.h"
 #include "guard/probe/guard_probe.h"
@@ -39,12 +39,13 @@ void say(const EvalConfig& cfg, const std::string& s) {
   if (cfg.log) cfg.log(s);
 }
 
-// GUARD's first post-calibration step t0 of a rollout: 1 + the last flagged step (0 without flags).
-std::size_t first_alarm_step(const RolloutFeatures& r) {
-  std::size_t t0 = 0;
-  for (std::size_t t = 0; t < r.calib.size(); ++t)
-    if (r.calib[t]) t0 = t + 1;
-  return t0;
+// GUARD's first post-calibration step t0 of a rollout (every method's earliest alarm step).
+std::size_t first_alarm_step(const RolloutFeatures& r) { return post_calibration_start(r.calib); }
+
+// A task's name, or its id where the file names none.
+std::string task_name_of(const RolloutDataset& data, int id) {
+  return id >= 0 && id < static_cast<int>(data.task_names.size()) && !data.task_names[id].empty() ? data.task_names[id]
+                                                                                                  : std::to_string(id);
 }
 
 // One candidate configuration of a method.
@@ -141,16 +142,14 @@ json part_json(const PartResult& p) {
           {"n", p.scored.scores.size()}};
 }
 
-double auc_or_nan(const FailureScorer& s, const RolloutSet& set, const std::vector<std::size_t>& idx) {
-  try {
-    return baselines::evaluate_scorer(s, set, idx).roc_auc;
-  } catch (const std::exception&) {
-    return kNaN;
-  }
-}
+// Both ROC-AUCs of a scorer's episode scores on some episodes, from one scoring pass.
+struct Aucs {
+  double pooled = kNaN, within = kNaN;  // NaN where a class is missing or scoring fails
+  json to_json() const { return {{"roc_auc", num(pooled)}, {"within_task_auc", num(within)}}; }
+};
 
-// Within-task ROC-AUC of a scorer's episode scores (NaN on error).
-double within_or_nan(const FailureScorer& s, const RolloutSet& set, const std::vector<std::size_t>& idx) {
+Aucs aucs_of(const FailureScorer& s, const RolloutSet& set, const std::vector<std::size_t>& idx) {
+  Aucs a;
   try {
     std::vector<double> q;
     std::vector<int> y, task;
@@ -159,15 +158,12 @@ double within_or_nan(const FailureScorer& s, const RolloutSet& set, const std::v
       y.push_back(set.rollouts[i].failed ? 1 : 0);
       task.push_back(set.rollouts[i].task_id);
     }
-    return within_task_auc(q, y, task);
+    const bool both = std::count(y.begin(), y.end(), 1) > 0 && std::count(y.begin(), y.end(), 0) > 0;
+    if (both) a.pooled = roc_auc(q, y);
+    a.within = within_task_auc(q, y, task);
   } catch (const std::exception&) {
-    return kNaN;
   }
-}
-
-// Both ROC-AUCs of a scorer on some episodes.
-json aucs_json(const FailureScorer& s, const RolloutSet& set, const std::vector<std::size_t>& idx) {
-  return {{"roc_auc", num(auc_or_nan(s, set, idx))}, {"within_task_auc", num(within_or_nan(s, set, idx))}};
+  return a;
 }
 
 // GUARD's thresholded metrics at one alpha, from its fitted detector.
@@ -315,9 +311,7 @@ json premise_statistics(const RolloutDataset& data, int n_resamples, std::uint64
       vl.push_back(sl);
       vo.push_back(st > sr && sr > sl ? 1.0 : 0.0);
     }
-    const std::string task = r.task_id < static_cast<int>(data.task_names.size()) && !data.task_names[r.task_id].empty()
-                                 ? data.task_names[r.task_id]
-                                 : std::to_string(r.task_id);
+    const std::string task = task_name_of(data, r.task_id);
     for (const std::string& key : {std::string("all"), std::string(r.failed ? "all/failure" : "all/success"),
                                    task + (r.failed ? "/failure" : "/success")}) {
       auto& g = groups[key];
@@ -345,23 +339,17 @@ json premise_statistics(const RolloutDataset& data, int n_resamples, std::uint64
 json run_protocol(const RolloutDataset& data, const EvalConfig& cfg, std::vector<ScoreRow>* score_rows) {
   const auto problems = cfg.problems();
   if (!problems.empty()) throw std::invalid_argument(problems.front());
-  // intra-op threads for the fits (restored on return); the numbers depend on the count, so it is recorded
-  struct ThreadScope {
-    int before;
-    explicit ThreadScope(int n) : before(at::get_num_threads()) {
-      if (n > 0) at::set_num_threads(n);
-    }
-    ~ThreadScope() { at::set_num_threads(before); }
-  } thread_scope(0);
+  // the fits below set libtorch's intra-op threads (cfg.threads); the caller's count is restored on return
+  struct RestoreThreads {
+    int before = at::get_num_threads();
+    ~RestoreThreads() { at::set_num_threads(before); }
+  } restore_threads;
   std::vector<std::string> methods = cfg.methods;
   if (methods.empty()) {
     methods = baselines::reference_methods();
     for (const auto& m : baselines::scorer_methods()) methods.push_back(m);
   }
-  auto task_name = [&](int id) {
-    return id >= 0 && id < static_cast<int>(data.task_names.size()) && !data.task_names[id].empty() ? data.task_names[id]
-                                                                                                    : std::to_string(id);
-  };
+  auto task_name = [&](int id) { return task_name_of(data, id); };
 
   json out;
   // dataset summary: per-task success
@@ -389,7 +377,10 @@ json run_protocol(const RolloutDataset& data, const EvalConfig& cfg, std::vector
   {
     std::set<int> excluded;
     json hz = json::object();
-    for (const auto& h : task_horizons(data.set)) {
+    const auto horizons = task_horizons(data.set);
+    std::map<int, std::size_t> cut;
+    for (const auto& h : horizons) {
+      cut[h.task_id] = h.cut;
       const bool keep = static_cast<int>(h.monitored) >= cfg.min_monitored;
       if (!keep) excluded.insert(h.task_id);
       hz[task_name(h.task_id)] = {{"task_id", h.task_id},
@@ -398,8 +389,6 @@ json run_protocol(const RolloutDataset& data, const EvalConfig& cfg, std::vector
                                   {"monitored", h.monitored},
                                   {"included", keep}};
     }
-    std::map<int, std::size_t> cut;
-    for (const auto& h : task_horizons(data.set)) cut[h.task_id] = h.cut;
     for (std::size_t i = 0; i < data.set.rollouts.size(); ++i) {
       const auto& r = data.set.rollouts[i];
       if (excluded.count(r.task_id)) continue;
@@ -477,7 +466,8 @@ json run_protocol(const RolloutDataset& data, const EvalConfig& cfg, std::vector
       try {
         s = c.make();
         s->fit(full, sp.train);
-        auc = cfg.within_task ? within_or_nan(*s, view, sp.selection) : auc_or_nan(*s, view, sp.selection);
+        const Aucs sel = aucs_of(*s, view, sp.selection);
+        auc = cfg.within_task ? sel.within : sel.pooled;
       } catch (const std::exception& e) {
         error = e.what();
       }
@@ -508,19 +498,32 @@ json run_protocol(const RolloutDataset& data, const EvalConfig& cfg, std::vector
     o.unseen = unseen.scored;
     o.seen = seen.scored;
     if (cfg.whole_episode_table && cfg.horizon == Horizon::kTaskMin)
-      run["whole_episode"] = {{"seen", aucs_json(*best, full, sp.seen_test)}, {"unseen", aucs_json(*best, full, sp.unseen)}};
+      run["whole_episode"] = {{"seen", aucs_of(*best, full, sp.seen_test).to_json()},
+                              {"unseen", aucs_of(*best, full, sp.unseen).to_json()}};
     if (score_rows) {
-      const std::pair<const char*, const std::vector<std::size_t>*> roles[] = {
-          {"train", &sp.train}, {"selection", &sp.selection}, {"seen-test", &sp.seen_test}, {"unseen", &sp.unseen}};
-      for (const auto& [role, idx] : roles)
-        for (auto i : *idx) {
+      // train and selection are scored here; seen-test and unseen reuse the scores reported above
+      const struct {
+        const char* role;
+        const std::vector<std::size_t>* idx;
+        const std::vector<double>* scores;
+      } roles[] = {{"train", &sp.train, nullptr},
+                   {"selection", &sp.selection, nullptr},
+                   {"seen-test", &sp.seen_test, &seen.scored.scores},
+                   {"unseen", &sp.unseen, &unseen.scored.scores}};
+      for (const auto& part : roles)
+        for (std::size_t k = 0; k < part.idx->size(); ++k) {
+          const std::size_t i = (*part.idx)[k];
           const auto& r = view.rollouts[i];
           double q = kNaN;
-          try {
-            q = best->episode_score(r);
-          } catch (const std::exception&) {
+          if (part.scores) {
+            q = (*part.scores)[k];
+          } else {
+            try {
+              q = best->episode_score(r);
+            } catch (const std::exception&) {
+            }
           }
-          o.rows.push_back({method, sp.index, v.file_index[i], r.id, r.task_id, r.failed, role, q});
+          o.rows.push_back({method, sp.index, v.file_index[i], r.id, r.task_id, r.failed, part.role, q});
         }
     }
     if (method == "guard") {
@@ -664,8 +667,9 @@ json run_protocol(const RolloutDataset& data, const EvalConfig& cfg, std::vector
         try {
           baselines::GuardScorer s(gc);
           s.fit(full, sp.train);
-          seen_aucs.push_back(cfg.within_task ? within_or_nan(s, view, sp.seen_test) : auc_or_nan(s, view, sp.seen_test));
-          unseen_aucs.push_back(cfg.within_task ? within_or_nan(s, view, sp.unseen) : auc_or_nan(s, view, sp.unseen));
+          const Aucs a = aucs_of(s, view, sp.seen_test), b = aucs_of(s, view, sp.unseen);
+          seen_aucs.push_back(cfg.within_task ? a.within : a.pooled);
+          unseen_aucs.push_back(cfg.within_task ? b.within : b.pooled);
         } catch (const std::exception& e) {
           run["error"] = e.what();
         }

@@ -119,23 +119,11 @@ Interval paired_auc_difference(const std::vector<ScoredEpisodes>& a, const std::
 }
 
 Interval mean_interval(const std::vector<double>& values, int n_resamples, std::uint64_t seed, double level) {
-  std::vector<double> v;
+  // the pooled mean of one-value units is their mean: the same bootstrap serves both
+  std::vector<std::vector<double>> units;
   for (double x : values)
-    if (std::isfinite(x)) v.push_back(x);
-  if (v.empty()) return percentile_interval(kNaN, {}, level);
-  auto mean = [](const std::vector<double>& xs) {
-    double s = 0;
-    for (double x : xs) s += x;
-    return s / static_cast<double>(xs.size());
-  };
-  std::mt19937_64 rng(seed);
-  std::vector<double> draws;
-  for (int k = 0; k < n_resamples; ++k) {
-    std::vector<double> d(v.size());
-    for (auto& x : d) x = v[rng() % v.size()];
-    draws.push_back(mean(d));
-  }
-  return percentile_interval(mean(v), std::move(draws), level);
+    if (std::isfinite(x)) units.push_back({x});
+  return pooled_mean_interval(units, n_resamples, seed, level);
 }
 
 Interval pooled_mean_interval(const std::vector<std::vector<double>>& per_episode, int n_resamples, std::uint64_t seed,

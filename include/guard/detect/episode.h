@@ -44,6 +44,8 @@ struct Episode {
 // First post-calibration step t^0 = 1 + max{t : c_t = 1}, 0 when no step is flagged
 // (appendix eq. for t_i^0). May equal length() when calibration lasts to the end.
 std::size_t post_calibration_start(const Episode& ep);
+// The same from the flags alone (a rollout's calib before it becomes an Episode).
+std::size_t post_calibration_start(const std::vector<uint8_t>& calib);
 
 // Sets calib from feature column `index` (c_t = 1 where the value > 0.5).
 void calibration_from_feature(Episode& ep, int index);
