@@ -17,7 +17,7 @@ struct ProtocolFlags {
   int bootstrap = 2000;
   std::string horizon = "task_min";
   int min_monitored = 3;
-  int jobs = 2;     // splits fitted side by side (methods whose fits allow it: all but GUARD)
+  int jobs = 2;     // splits fitted side by side (same numbers as 1)
   int threads = 1;  // libtorch threads per job
 
   void add_to(CLI::App* cmd) {

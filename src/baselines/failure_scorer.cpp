@@ -11,6 +11,7 @@
 #include "guard/baselines/guard_scorer.h"
 #include "guard/baselines/logpzo.h"
 #include "guard/baselines/reference_scorers.h"
+#include "guard/detect/classifier.h"
 #include "guard/baselines/safe.h"
 #include "guard/baselines/stac.h"
 #include "guard/detect/metrics.h"
@@ -180,12 +181,7 @@ std::vector<std::string> scorer_methods() {
 
 std::vector<std::string> reference_methods() { return {"chance", "length"}; }
 
-std::mutex& global_generator_mutex() {
-  static std::mutex m;
-  return m;
-}
-
-bool parallel_fit_safe(const std::string& method) { return method != "guard"; }
+std::mutex& global_generator_mutex() { return guard::global_generator_mutex(); }
 
 std::unique_ptr<FailureScorer> make_scorer(const std::string& method, const nlohmann::json& config) {
   if (method == "safe_mlp" || method == "safe_lstm") {

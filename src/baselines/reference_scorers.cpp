@@ -7,10 +7,8 @@
 
 namespace guard::baselines {
 
-namespace {
-
 // splitmix64 of the rollout id and the seed -> U(0, 1).
-double uniform_of(const std::string& id, std::uint64_t seed) {
+double chance_uniform(const std::string& id, std::uint64_t seed) {
   std::uint64_t h = 1469598103934665603ull ^ seed;
   for (unsigned char ch : id) h = (h ^ ch) * 1099511628211ull;
   std::uint64_t z = h + 0x9E3779B97F4A7C15ull;
@@ -19,8 +17,6 @@ double uniform_of(const std::string& id, std::uint64_t seed) {
   z ^= z >> 31;
   return static_cast<double>(z >> 11) * (1.0 / 9007199254740992.0);
 }
-
-}  // namespace
 
 std::vector<std::string> ReferenceConfig::problems() const {
   std::vector<std::string> p;
@@ -62,7 +58,7 @@ std::vector<double> ReferenceScorer::step_scores(const RolloutFeatures& r) const
   if (!fitted_) throw std::logic_error(method() + ": step_scores() before fit()");
   const std::size_t T = r.length();
   std::vector<double> s(T);
-  const double u = cfg_.kind == ReferenceKind::kChance ? uniform_of(r.id, cfg_.seed) : 0.0;
+  const double u = cfg_.kind == ReferenceKind::kChance ? chance_uniform(r.id, cfg_.seed) : 0.0;
   for (std::size_t t = 0; t < T; ++t) s[t] = cfg_.kind == ReferenceKind::kLength ? static_cast<double>(t + 1) : u;
   return s;
 }

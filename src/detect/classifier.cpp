@@ -3,6 +3,8 @@
 #include "guard/detect/classifier.h"
 
 #include <cmath>
+#include <limits>
+#include <mutex>
 #include <sstream>
 #include <stdexcept>
 
@@ -63,27 +65,59 @@ std::string to_string(PositionalEncoding pe) {
 
 namespace detail {
 
+torch::Tensor dropout(const torch::Tensor& x, double p, bool training, at::Generator* gen) {
+  if (!training || p <= 0.0) return x;
+  TORCH_CHECK(gen != nullptr, "classifier: dropout in training mode needs the net's generator (seed_dropout)");
+  auto keep = torch::empty_like(x).bernoulli_(1.0 - p, *gen);
+  return x * keep * (1.0 / (1.0 - p));
+}
+
+EncoderLayerImpl::EncoderLayerImpl(int d_model, int h, int ff_dim, double dropout_p) : heads(h), p(dropout_p) {
+  in_proj = register_module("in_proj", torch::nn::Linear(d_model, 3 * d_model));
+  out_proj = register_module("out_proj", torch::nn::Linear(d_model, d_model));
+  linear1 = register_module("linear1", torch::nn::Linear(d_model, ff_dim));
+  linear2 = register_module("linear2", torch::nn::Linear(ff_dim, d_model));
+  norm1 = register_module("norm1", torch::nn::LayerNorm(torch::nn::LayerNormOptions({d_model})));
+  norm2 = register_module("norm2", torch::nn::LayerNorm(torch::nn::LayerNormOptions({d_model})));
+  // PyTorch's MultiheadAttention: Xavier-uniform input projection, zero biases
+  torch::NoGradGuard no_grad;
+  torch::nn::init::xavier_uniform_(in_proj->weight);
+  in_proj->bias.zero_();
+  out_proj->bias.zero_();
+}
+
+torch::Tensor EncoderLayerImpl::forward(const torch::Tensor& x, const torch::Tensor& pad, at::Generator* gen) {
+  const int64_t B = x.size(0), L = x.size(1), d = x.size(2), dh = d / heads;
+  const bool tr = is_training();
+  auto qkv = in_proj->forward(x).view({B, L, 3, heads, dh}).permute({2, 0, 3, 1, 4});  // (3, B, heads, L, dh)
+  auto scores = torch::matmul(qkv[0], qkv[1].transpose(-2, -1)) * (1.0 / std::sqrt(static_cast<double>(dh)));
+  if (pad.defined()) scores = scores.masked_fill(pad.view({B, 1, 1, L}), std::numeric_limits<float>::lowest());
+  auto att = dropout(torch::softmax(scores, -1), p, tr, gen);
+  auto o = torch::matmul(att, qkv[2]).transpose(1, 2).reshape({B, L, d});
+  auto y = norm1->forward(x + dropout(out_proj->forward(o), p, tr, gen));
+  auto f = linear2->forward(dropout(torch::relu(linear1->forward(y)), p, tr, gen));
+  return norm2->forward(y + dropout(f, p, tr, gen));
+}
+
 ClassifierNetImpl::ClassifierNetImpl(const ClassifierConfig& c) : cfg(c) {
-  const double inner_dropout = cfg.layers > 1 ? cfg.dropout : 0.0;
   switch (cfg.type) {
     case ClassifierType::kGRU:
-      gru = register_module("gru", torch::nn::GRU(torch::nn::GRUOptions(cfg.n_features, cfg.hidden)
-                                                      .num_layers(cfg.layers)
-                                                      .batch_first(true)
-                                                      .dropout(inner_dropout)));
+      for (int l = 0; l < cfg.layers; ++l)
+        gru.push_back(register_module("gru" + std::to_string(l),
+                                      torch::nn::GRU(torch::nn::GRUOptions(l == 0 ? cfg.n_features : cfg.hidden, cfg.hidden)
+                                                         .batch_first(true))));
       break;
     case ClassifierType::kLSTM:
-      lstm = register_module("lstm", torch::nn::LSTM(torch::nn::LSTMOptions(cfg.n_features, cfg.hidden)
-                                                         .num_layers(cfg.layers)
-                                                         .batch_first(true)
-                                                         .dropout(inner_dropout)));
+      for (int l = 0; l < cfg.layers; ++l)
+        lstm.push_back(register_module("lstm" + std::to_string(l),
+                                       torch::nn::LSTM(torch::nn::LSTMOptions(l == 0 ? cfg.n_features : cfg.hidden, cfg.hidden)
+                                                           .batch_first(true))));
       break;
     case ClassifierType::kTransformer: {
       input_proj = register_module("input_proj", torch::nn::Linear(cfg.n_features, cfg.hidden));
-      torch::nn::TransformerEncoderLayerOptions lo(cfg.hidden, cfg.heads);
-      lo.dim_feedforward(cfg.ff_dim).dropout(cfg.dropout);
-      encoder = register_module(
-          "encoder", torch::nn::TransformerEncoder(torch::nn::TransformerEncoderOptions(lo, cfg.layers)));
+      for (int l = 0; l < cfg.layers; ++l)
+        encoder.push_back(register_module("encoder" + std::to_string(l),
+                                          EncoderLayer(cfg.hidden, cfg.heads, cfg.ff_dim, cfg.dropout)));
       if (cfg.positional == PositionalEncoding::kSinusoidal) {
         // PE(pos, 2i) = sin(pos / 10000^(2i/d)), PE(pos, 2i+1) = cos(...)
         auto pe = torch::zeros({cfg.max_len, cfg.hidden});
@@ -100,34 +134,42 @@ ClassifierNetImpl::ClassifierNetImpl(const ClassifierConfig& c) : cfg(c) {
       break;
     }
   }
-  drop = register_module("drop", torch::nn::Dropout(cfg.dropout));
   head = register_module("head", torch::nn::Linear(cfg.hidden, 1));
 }
+
+void ClassifierNetImpl::seed_dropout(std::uint64_t seed) { gen = at::detail::createCPUGenerator(seed); }
 
 torch::Tensor ClassifierNetImpl::forward(const torch::Tensor& x, const torch::Tensor& valid) {
   TORCH_CHECK(x.dim() == 3 && x.size(2) == cfg.n_features, "classifier: input must be (B, L, ", cfg.n_features,
               "), got ", x.sizes());
-  torch::Tensor h;  // (B, L, hidden)
+  at::Generator* g = gen ? &*gen : nullptr;
+  const bool tr = is_training();
+  torch::Tensor h = x;  // (B, L, hidden) after the backbone
   switch (cfg.type) {
     case ClassifierType::kGRU:
-      h = std::get<0>(gru->forward(x));
+      for (std::size_t l = 0; l < gru.size(); ++l) {
+        if (l > 0) h = dropout(h, cfg.dropout, tr, g);  // between layers, as a multi-layer GRU
+        h = std::get<0>(gru[l]->forward(h));
+      }
       break;
     case ClassifierType::kLSTM:
-      h = std::get<0>(lstm->forward(x));
+      for (std::size_t l = 0; l < lstm.size(); ++l) {
+        if (l > 0) h = dropout(h, cfg.dropout, tr, g);
+        h = std::get<0>(lstm[l]->forward(h));
+      }
       break;
     case ClassifierType::kTransformer: {
       const int64_t L = x.size(1);
       TORCH_CHECK(L <= cfg.max_len, "classifier: window of ", L, " steps exceeds max_len ", cfg.max_len);
       h = input_proj->forward(x);
       if (pos_table.defined()) h = h + pos_table.slice(0, 0, L).unsqueeze(0);
-      h = h.transpose(0, 1);  // (L, B, hidden): 1.13's encoder is sequence-first
-      torch::Tensor pad;      // (B, L) true on padding
+      torch::Tensor pad;  // (B, L) true on padding
       if (valid.defined() && !valid.all().item<bool>()) pad = valid.logical_not();
-      h = encoder->forward(h, torch::Tensor(), pad).transpose(0, 1);
+      for (auto& layer : encoder) h = layer->forward(h, pad, g);
       break;
     }
   }
-  return head->forward(drop->forward(h)).squeeze(-1);
+  return head->forward(dropout(h, cfg.dropout, tr, g)).squeeze(-1);
 }
 
 }  // namespace detail
@@ -135,7 +177,9 @@ torch::Tensor ClassifierNetImpl::forward(const torch::Tensor& x, const torch::Te
 Classifier::Classifier(const ClassifierConfig& cfg, uint64_t seed) : cfg_(cfg) {
   cfg.validate();
   // libtorch initialisers draw from the default generator: seed it for this construction
-  // and restore its previous state afterwards.
+  // (under the process-wide lock, so constructions in other threads cannot interleave) and
+  // restore its previous state afterwards.
+  std::lock_guard<std::mutex> lock(global_generator_mutex());
   auto gen = at::detail::getDefaultCPUGenerator();
   const auto saved = gen.get_state();
   torch::manual_seed(seed);
@@ -161,7 +205,14 @@ void Classifier::window_probabilities(const float* x, std::size_t len, float* p_
   std::copy(src, src + len, p_out);
 }
 
+std::mutex& global_generator_mutex() {
+  static std::mutex m;
+  return m;
+}
+
 void Classifier::set_training(bool on) { net_->net->train(on); }
+
+void Classifier::seed_dropout(std::uint64_t seed) { net_->net->seed_dropout(seed); }
 
 bool Classifier::training() const { return net_->net->is_training(); }
 

@@ -61,7 +61,7 @@ AlarmResult Detector::alarm(const Episode& ep, double alpha) const {
 namespace {
 
 constexpr const char* kFormat = "guard.detector";
-constexpr int kVersion = 1;
+constexpr int kVersion = 2;  // 2: classifier layers as single-layer modules (gru0, encoder0, ...)
 
 std::string short_rule(ShortEpisodeRule r) { return to_string(r); }
 

@@ -137,11 +137,9 @@ TrainedClassifier train_classifier(const EpisodeSet& set, const std::vector<std:
   hist.n_val_windows = wva.n;
   if (wtr.n == 0) throw std::invalid_argument("train_classifier: no training windows (every episode short or excluded)");
 
-  // model and optimiser; dropout draws from the default generator, seeded here and restored after
-  auto gen = at::detail::getDefaultCPUGenerator();
-  const auto saved_state = gen.get_state();
+  // model and optimiser; dropout draws from the model's own generator (thread-safe, seeded)
   Classifier model(model_cfg, cfg.seed);
-  torch::manual_seed(cfg.seed + 1);
+  model.seed_dropout(cfg.seed + 1);
   torch::optim::AdamW opt(model.parameters(),
                           torch::optim::AdamWOptions(cfg.lr).weight_decay(cfg.weight_decay));
   std::mt19937_64 rng(cfg.seed ^ 0x9e3779b97f4a7c15ULL);
@@ -182,7 +180,6 @@ TrainedClassifier train_classifier(const EpisodeSet& set, const std::vector<std:
       break;
     }
   }
-  gen.set_state(saved_state);
   best_model.set_training(false);
   hist.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t_start).count();
   return TrainedClassifier{best_model, norm, hist};

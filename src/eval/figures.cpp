@@ -40,22 +40,22 @@ std::vector<std::string> render_figures(const json& r, const RolloutDataset& dat
   const fs::path dd = detail::figure_data_dir(dir);  // scripts and data: the figures folder holds PNGs only
   std::vector<std::string> out;
 
-  // 1. online detection on unseen tasks: mean balanced accuracy with its sd over splits
+  // 1. online detection on unseen tasks: mean balanced accuracy within tasks with its sd over splits
   if (r.contains("methods")) {
     std::ofstream d(dd / "online_detection.dat");
-    d << "# method balanced_accuracy_unseen sd detection_time_unseen sd (percent, over splits)\n";
+    d << "# method balanced_accuracy_within_task_unseen sd detection_time_unseen sd (percent, over splits)\n";
     for (auto it = r["methods"].begin(); it != r["methods"].end(); ++it) {
       const auto& m = it.value();
       if (it.key() == "guard" && m.contains("mean") && m["mean"].contains("alphas")) {
         for (auto a = m["mean"]["alphas"].begin(); a != m["mean"]["alphas"].end(); ++a) {
           const std::string p = "/std/alphas/" + a.key() + "/unseen/";
-          d << "\"GUARD α=" << a.key() << "\" " << fmt(100 * at(*a, "/unseen/balanced_accuracy")) << " "
-            << fmt(100 * at(m, p + "balanced_accuracy")) << " " << fmt(100 * at(*a, "/unseen/detection_time")) << " "
+          d << "\"GUARD α=" << a.key() << "\" " << fmt(100 * at(*a, "/unseen/balanced_accuracy_within_task")) << " "
+            << fmt(100 * at(m, p + "balanced_accuracy_within_task")) << " " << fmt(100 * at(*a, "/unseen/detection_time")) << " "
             << fmt(100 * at(m, p + "detection_time")) << "\n";
         }
-      } else if (std::isfinite(at(m, "/mean/unseen/balanced_accuracy"))) {
-        d << "\"" << method_display_name(it.key()) << "\" " << fmt(100 * at(m, "/mean/unseen/balanced_accuracy")) << " "
-          << fmt(100 * at(m, "/std/unseen/balanced_accuracy")) << " " << fmt(100 * at(m, "/mean/unseen/detection_time"))
+      } else if (std::isfinite(at(m, "/mean/unseen/balanced_accuracy_within_task"))) {
+        d << "\"" << method_display_name(it.key()) << "\" " << fmt(100 * at(m, "/mean/unseen/balanced_accuracy_within_task"))
+          << " " << fmt(100 * at(m, "/std/unseen/balanced_accuracy_within_task")) << " " << fmt(100 * at(m, "/mean/unseen/detection_time"))
           << " " << fmt(100 * at(m, "/std/unseen/detection_time")) << "\n";
       }
     }
@@ -63,10 +63,10 @@ std::vector<std::string> render_figures(const json& r, const RolloutDataset& dat
     out.push_back(run_gnuplot(dir, "online_detection",
                               "set title 'Online failure detection, unseen tasks (mean ± sd over splits)'\n"
                               "set style fill solid 0.7\nset boxwidth 0.6\nset yrange [0:105]\nset y2range [0:105]\n"
-                              "set ytics nomirror\nset y2tics\nset ylabel 'balanced accuracy (%)'\n"
+                              "set ytics nomirror\nset y2tics\nset ylabel 'balanced accuracy within tasks (%)'\n"
                               "set y2label 'detection time (% of the scored horizon)'\nset xtics rotate by -50 font 'Sans,9'\n"
                               "set bmargin 9\nset key outside top center horizontal\nset offsets 0.6, 0.6, 0, 0\n"
-                              "plot 'online_detection.dat' using 0:2:3:xtic(1) with boxerrorbars lc rgb '#4a7ebb' title 'balanced accuracy', \\\n"
+                              "plot 'online_detection.dat' using 0:2:3:xtic(1) with boxerrorbars lc rgb '#4a7ebb' title 'balanced accuracy within tasks', \\\n"
                               "     '' using ($0+0.25):4:5 axes x1y2 with yerrorbars pt 7 ps 1.2 lc rgb '#d9534f' title 'detection time'\n",
                               1200, 660));
   }
@@ -74,17 +74,17 @@ std::vector<std::string> render_figures(const json& r, const RolloutDataset& dat
   // 2. alpha sensitivity
   if (r.contains("/methods/guard/mean/alpha_sweep"_json_pointer)) {
     std::ofstream d(dd / "alpha_sensitivity.dat");
-    d << "# alpha tpr tnr balanced_accuracy (unseen, percent)\n";
+    d << "# alpha tpr tnr balanced_accuracy_within_task (unseen, percent)\n";
     const auto& sw = r["methods"]["guard"]["mean"]["alpha_sweep"];
     for (auto it = sw.begin(); it != sw.end(); ++it)
       d << it.key() << " " << fmt(100 * at(*it, "/unseen/tpr")) << " " << fmt(100 * at(*it, "/unseen/tnr")) << " "
-        << fmt(100 * at(*it, "/unseen/balanced_accuracy")) << "\n";
+        << fmt(100 * at(*it, "/unseen/balanced_accuracy_within_task")) << "\n";
     d.close();
     out.push_back(run_gnuplot(dir, "alpha_sensitivity",
                               "set title 'GUARD: conformal level α, unseen tasks (mean over splits)'\nset xlabel 'α'\nset ylabel '%'\n"
                               "set yrange [0:105]\nset xrange [0:*]\nset key bottom right\nset grid\n"
                               "plot 'alpha_sensitivity.dat' u 1:2 w lp pt 7 title 'TPR', '' u 1:3 w lp pt 5 title 'TNR', "
-                              "'' u 1:4 w lp pt 9 lw 2 title 'balanced accuracy'\n"));
+                              "'' u 1:4 w lp pt 9 lw 2 title 'balanced accuracy within tasks'\n"));
   }
 
   // 3. entropy-sensitivity phase plot, 4. failed episodes aligned at the first LSE

@@ -18,6 +18,7 @@
 #include "guard/baselines/failure_scorer.h"
 #include "guard/baselines/grids.h"
 #include "guard/baselines/guard_scorer.h"
+#include "guard/baselines/reference_scorers.h"
 #include "guard/detect/episode.h"
 #include "guard/detect/metrics.h"
 #include "guard/eval/statistics.h"
@@ -46,6 +47,31 @@ std::size_t first_alarm_step(const RolloutFeatures& r) { return post_calibration
 std::string task_name_of(const RolloutDataset& data, int id) {
   return id >= 0 && id < static_cast<int>(data.task_names.size()) && !data.task_names[id].empty() ? data.task_names[id]
                                                                                                   : std::to_string(id);
+}
+
+// Runs fn(0..n-1) on `jobs` threads (in order on the calling thread when jobs == 1), each
+// with `threads` libtorch intra-op threads (0: as set); rethrows the first error.
+void parallel_splits(std::size_t n, int jobs, int threads, const std::function<void(std::size_t)>& fn) {
+  if (threads > 0) at::set_num_threads(threads);
+  if (jobs <= 1) {
+    for (std::size_t i = 0; i < n; ++i) fn(i);
+    return;
+  }
+  std::atomic<std::size_t> next{0};
+  std::vector<std::exception_ptr> errors(static_cast<std::size_t>(jobs));
+  std::vector<std::thread> pool;
+  for (int w = 0; w < jobs; ++w)
+    pool.emplace_back([&, w] {
+      try {
+        if (threads > 0) at::set_num_threads(threads);  // per thread (OpenMP keeps it per thread)
+        for (std::size_t i = next++; i < n; i = next++) fn(i);
+      } catch (...) {
+        errors[static_cast<std::size_t>(w)] = std::current_exception();
+      }
+    });
+  for (auto& t : pool) t.join();
+  for (auto& e : errors)
+    if (e) std::rethrow_exception(e);
 }
 
 // One candidate configuration of a method.
@@ -106,10 +132,24 @@ json budget_of(const std::string& method, const std::vector<Candidate>& cands) {
   return b;
 }
 
-json detection_json(const DetectionMetrics& m) {
+// Balanced accuracy within tasks of some alarms (statistics.h), NaN without alarms.
+double within_task_ba(const std::vector<AlarmResult>& alarms, const RolloutSet& set, const std::vector<std::size_t>& idx) {
+  if (alarms.empty() || alarms.size() != idx.size()) return kNaN;
+  std::vector<bool> a;
+  std::vector<int> y, task;
+  for (std::size_t k = 0; k < idx.size(); ++k) {
+    a.push_back(alarms[k].alarm);
+    y.push_back(set.rollouts[idx[k]].failed ? 1 : 0);
+    task.push_back(set.rollouts[idx[k]].task_id);
+  }
+  return within_task_balanced_accuracy(a, y, task);
+}
+
+json detection_json(const DetectionMetrics& m, double ba_within) {
   return {{"tpr", num(m.tpr)},
           {"tnr", num(m.tnr)},
           {"balanced_accuracy", num(m.balanced_accuracy)},
+          {"balanced_accuracy_within_task", num(ba_within)},
           {"detection_time", num(m.mean_detection_time)}};
 }
 
@@ -118,6 +158,7 @@ struct PartResult {
   baselines::ScorerEvaluation ev;
   ScoredEpisodes scored;
   double within_auc = kNaN;
+  double within_ba = kNaN;  // balanced accuracy within tasks (NaN when uncalibrated)
 };
 
 PartResult evaluate_part(const FailureScorer& s, const RolloutSet& set, const std::vector<std::size_t>& idx) {
@@ -129,6 +170,7 @@ PartResult evaluate_part(const FailureScorer& s, const RolloutSet& set, const st
     p.scored.tasks.push_back(set.rollouts[i].task_id);
   }
   p.within_auc = within_task_auc(p.scored.scores, p.scored.labels, p.scored.tasks);
+  p.within_ba = within_task_ba(p.ev.alarms, set, idx);
   return p;
 }
 
@@ -138,6 +180,7 @@ json part_json(const PartResult& p) {
           {"tpr", num(p.ev.tpr)},
           {"tnr", num(p.ev.tnr)},
           {"balanced_accuracy", num(p.ev.balanced_accuracy)},
+          {"balanced_accuracy_within_task", num(p.within_ba)},
           {"detection_time", num(p.ev.mean_detection_time)},
           {"n", p.scored.scores.size()}};
 }
@@ -166,16 +209,16 @@ Aucs aucs_of(const FailureScorer& s, const RolloutSet& set, const std::vector<st
   return a;
 }
 
-// GUARD's thresholded metrics at one alpha, from its fitted detector.
-DetectionMetrics guard_at_alpha(const baselines::GuardScorer& g, const RolloutSet& set,
-                                const std::vector<std::size_t>& idx, double alpha) {
+// GUARD's thresholded metrics at one alpha, from its fitted detector (detection_json's object).
+json guard_at_alpha(const baselines::GuardScorer& g, const RolloutSet& set, const std::vector<std::size_t>& idx,
+                    double alpha) {
   std::vector<AlarmResult> alarms;
   std::vector<int> labels;
   for (auto i : idx) {
     alarms.push_back(g.detector()->alarm(g.to_episode(set.rollouts[i]), alpha));
     labels.push_back(set.rollouts[i].failed ? 1 : 0);
   }
-  return detection_metrics(alarms, labels);
+  return detection_json(detection_metrics(alarms, labels), within_task_ba(alarms, set, idx));
 }
 
 // Mean and sample std over splits of the numeric leaves of the first run
@@ -336,6 +379,35 @@ json premise_statistics(const RolloutDataset& data, int n_resamples, std::uint64
   return out;
 }
 
+std::vector<double> chance_split_means(const RolloutSet& set, const std::vector<std::vector<std::size_t>>& parts,
+                                       int n_draws, bool within) {
+  std::vector<double> out;
+  out.reserve(static_cast<std::size_t>(std::max(n_draws, 0)));
+  for (int d = 0; d < n_draws; ++d) {
+    double sum = 0;
+    int n = 0;
+    for (const auto& idx : parts) {
+      std::vector<double> q;
+      std::vector<int> y, task;
+      for (auto i : idx) {
+        const auto& r = set.rollouts.at(i);
+        q.push_back(baselines::chance_uniform(r.id, static_cast<std::uint64_t>(d)));
+        y.push_back(r.failed ? 1 : 0);
+        task.push_back(r.task_id);
+      }
+      double a = kNaN;
+      if (within) a = within_task_auc(q, y, task);
+      else if (std::count(y.begin(), y.end(), 1) > 0 && std::count(y.begin(), y.end(), 0) > 0) a = roc_auc(q, y);
+      if (std::isfinite(a)) {
+        sum += a;
+        ++n;
+      }
+    }
+    out.push_back(n > 0 ? sum / n : kNaN);
+  }
+  return out;
+}
+
 json run_protocol(const RolloutDataset& data, const EvalConfig& cfg, std::vector<ScoreRow>* score_rows) {
   const auto problems = cfg.problems();
   if (!problems.empty()) throw std::invalid_argument(problems.front());
@@ -424,6 +496,7 @@ json run_protocol(const RolloutDataset& data, const EvalConfig& cfg, std::vector
                      {"overrides", cfg.overrides},
                      {"variant_seeds", cfg.variant_seeds},
                      {"bootstrap", cfg.bootstrap},
+                     {"chance_draws", cfg.chance_draws},
                      {"horizon", cfg.horizon == Horizon::kTaskMin ? "task_min" : "episode"},
                      {"metric", cfg.within_task ? "within_task_auc" : "roc_auc"},
                      {"threads_per_job", cfg.threads},
@@ -534,14 +607,14 @@ json run_protocol(const RolloutDataset& data, const EvalConfig& cfg, std::vector
         for (double a : cfg.alphas)
           // The band's order statistic: with n calibration curves every alpha below
           // 1/(n+1) picks the largest score, so neighbouring alphas can alarm alike.
-          run["alphas"][alpha_key(a)] = {{"seen", detection_json(guard_at_alpha(*g, view, sp.seen_test, a))},
-                                         {"unseen", detection_json(guard_at_alpha(*g, view, sp.unseen, a))},
+          run["alphas"][alpha_key(a)] = {{"seen", guard_at_alpha(*g, view, sp.seen_test, a)},
+                                         {"unseen", guard_at_alpha(*g, view, sp.unseen, a)},
                                          {"band", {{"n_calibration", band.n()},
                                                    {"k_alpha", band.k_alpha(a)},
                                                    {"lambda", num(band.lambda(a))}}}};
         for (double a : cfg.alpha_sweep)
-          run["alpha_sweep"][alpha_key(a)] = {{"seen", detection_json(guard_at_alpha(*g, view, sp.seen_test, a))},
-                                              {"unseen", detection_json(guard_at_alpha(*g, view, sp.unseen, a))}};
+          run["alpha_sweep"][alpha_key(a)] = {{"seen", guard_at_alpha(*g, view, sp.seen_test, a)},
+                                              {"unseen", guard_at_alpha(*g, view, sp.unseen, a)}};
       }
     }
     run["seconds"] = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
@@ -561,28 +634,9 @@ json run_protocol(const RolloutDataset& data, const EvalConfig& cfg, std::vector
   for (const auto& method : methods) {
     const auto t_method = std::chrono::steady_clock::now();
     std::vector<SplitOutcome> outcomes(splits.size());
-    const int jobs = baselines::parallel_fit_safe(method) ? std::max(1, std::min<int>(cfg.jobs, static_cast<int>(splits.size()))) : 1;
+    const int jobs = std::max(1, std::min<int>(cfg.jobs, static_cast<int>(splits.size())));
     const int threads = cfg.threads;  // per fit, whatever the jobs: the numbers never depend on --eval-jobs
-    if (threads > 0) at::set_num_threads(threads);
-    if (jobs == 1) {
-      for (std::size_t i = 0; i < splits.size(); ++i) run_split(method, splits[i], outcomes[i]);
-    } else {
-      std::atomic<std::size_t> next{0};
-      std::vector<std::exception_ptr> errors(static_cast<std::size_t>(jobs));
-      std::vector<std::thread> pool;
-      for (int w = 0; w < jobs; ++w)
-        pool.emplace_back([&, w] {
-          try {
-            if (threads > 0) at::set_num_threads(threads);  // per thread (OpenMP keeps it per thread)
-            for (std::size_t i = next++; i < splits.size(); i = next++) run_split(method, splits[i], outcomes[i]);
-          } catch (...) {
-            errors[static_cast<std::size_t>(w)] = std::current_exception();
-          }
-        });
-      for (auto& t : pool) t.join();
-      for (auto& e : errors)
-        if (e) std::rethrow_exception(e);
-    }
+    parallel_splits(splits.size(), jobs, threads, [&](std::size_t i) { run_split(method, splits[i], outcomes[i]); });
     std::vector<json> runs;
     for (std::size_t i = 0; i < splits.size(); ++i) {
       auto& o = outcomes[i];
@@ -599,6 +653,41 @@ json run_protocol(const RolloutDataset& data, const EvalConfig& cfg, std::vector
                               {"parallel_splits", jobs},
                               {"threads", threads > 0 ? threads : at::get_num_threads()}};
     out["methods"][method].update(aggregate(runs));
+  }
+
+  // The chance row as a null distribution: cfg.chance_draws know-nothing scorers on the same
+  // reported episodes, and for every method the share of them that reach its mean.
+  if (cfg.chance_draws > 0) {
+    json cn = {{"draws", cfg.chance_draws},
+               {"note", "split-mean ROC-AUC of chance_uniform(id, d), d = 0.." + std::to_string(cfg.chance_draws - 1) +
+                            " (d = 0 is the chance row); p = (1 + draws >= the method's mean) / (1 + draws), one-sided"}};
+    for (const auto& [part, member] : {std::pair<const char*, std::vector<std::size_t> TaskSplit::*>{"seen", &TaskSplit::seen_test},
+                                       {"unseen", &TaskSplit::unseen}}) {
+      std::vector<std::vector<std::size_t>> parts;
+      for (const auto& sp : splits) parts.push_back(sp.*member);
+      for (const bool within : {true, false}) {
+        const char* metric = within ? "within_task_auc" : "roc_auc";
+        const auto means = chance_split_means(view, parts, cfg.chance_draws, within);
+        double m = 0, m2 = 0;
+        int n = 0;
+        for (double x : means)
+          if (std::isfinite(x)) { m += x; m2 += x * x; ++n; }
+        const double mean = n ? m / n : kNaN;
+        const double sd = n > 1 ? std::sqrt(std::max(0.0, (m2 - n * mean * mean) / (n - 1))) : kNaN;
+        const Interval range = percentile_interval(mean, means, 0.95);
+        cn[part][metric] = {{"mean", num(mean)}, {"sd", num(sd)}, {"lo", num(range.lo)}, {"hi", num(range.hi)},
+                            {"draw_0", num(means.empty() ? kNaN : means[0])}};
+        for (const auto& method : methods) {
+          const json& mj = out["methods"][method];
+          const json* x = mj.contains("mean") && mj["mean"].contains(part) ? &mj["mean"][part] : nullptr;
+          if (method == "chance" || !x || !x->contains(metric) || !(*x)[metric].is_number()) continue;
+          const double value = (*x)[metric].get<double>();
+          const auto reach = std::count_if(means.begin(), means.end(), [&](double d) { return std::isfinite(d) && d >= value - 1e-12; });
+          out["methods"][method]["vs_chance"][part][metric] = static_cast<double>(1 + reach) / static_cast<double>(1 + n);
+        }
+      }
+    }
+    out["chance_null"] = cn;
   }
 
   // Paired differences: GUARD minus each other method, over the same reported episodes.
@@ -650,12 +739,13 @@ json run_protocol(const RolloutDataset& data, const EvalConfig& cfg, std::vector
   // GUARD's variants: each split's chosen configuration (its full settings, so on the default
   // stream the seed-0 refit reproduces Table 1's fit), trained again on another stream with
   // variant_seeds training seeds; per split the mean over seeds.
-  if (cfg.threads > 0) at::set_num_threads(cfg.threads);  // GUARD refits, one at a time
   std::map<std::string, std::vector<double>> variant_unseen;  // stream key -> per-split seed-mean unseen AUC
+  const int variant_jobs = std::max(1, std::min<int>(cfg.jobs, static_cast<int>(splits.size())));
   auto variant_runs = [&](const std::string& key, const std::string& stream, const FeatureLayout& layout) {
-    std::vector<json> runs;
-    std::vector<double> unseen_means;
-    for (const auto& sp : splits) {
+    std::vector<json> runs(splits.size());
+    std::vector<double> unseen_means(splits.size(), kNaN);
+    parallel_splits(splits.size(), variant_jobs, cfg.threads, [&](std::size_t si) {
+      const auto& sp = splits[si];
       json run;
       std::vector<double> seen_aucs, unseen_aucs;
       for (int seed = 0; seed < cfg.variant_seeds; ++seed) {
@@ -687,9 +777,9 @@ json run_protocol(const RolloutDataset& data, const EvalConfig& cfg, std::vector
       json per_seed = json::array();
       for (std::size_t i = 0; i < unseen_aucs.size(); ++i) per_seed.push_back({{"seen", num(seen_aucs[i])}, {"unseen", num(unseen_aucs[i])}});
       run["per_seed"] = per_seed;
-      unseen_means.push_back(mean(unseen_aucs));
-      runs.push_back(run);
-    }
+      unseen_means[si] = mean(unseen_aucs);
+      runs[si] = run;
+    });
     variant_unseen[key] = unseen_means;
     json j = {{"per_split", runs}};
     j.update(aggregate(runs));

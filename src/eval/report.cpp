@@ -115,8 +115,16 @@ std::string render_table1(const json& r) {
     seen.push_back(ref ? std::nan("") : s);
     unseen.push_back(ref ? std::nan("") : u);
     avg.push_back(!ref && std::isfinite(s) && std::isfinite(u) ? (s + u) / 2 : std::nan(""));
-    ts.push_back(pct_sd(s, at(j, "/std/seen/" + key)));
-    tu.push_back(pct_sd(u, at(j, "/std/unseen/" + key)));
+    // the chance row: the mean and 95 % range of its null distribution, where computed
+    const bool null_row = m == "chance" && r.contains("chance_null");
+    auto null_text = [&](const char* part) {
+      const auto p = "/chance_null/" + std::string(part) + "/" + key;
+      char b[96];
+      std::snprintf(b, sizeof b, "%.1f [%.1f, %.1f]", 100 * at(r, p + "/mean"), 100 * at(r, p + "/lo"), 100 * at(r, p + "/hi"));
+      return std::string(b);
+    };
+    ts.push_back(null_row ? null_text("seen") : pct_sd(s, at(j, "/std/seen/" + key)));
+    tu.push_back(null_row ? null_text("unseen") : pct_sd(u, at(j, "/std/unseen/" + key)));
     ta.push_back(pct(std::isfinite(s) && std::isfinite(u) ? (s + u) / 2 : std::nan("")));
   }
   ts = mark(seen, ts);
@@ -127,7 +135,8 @@ std::string render_table1(const json& r) {
   const std::string other_label = within ? "pooled ROC-AUC" : "within-task ROC-AUC";
   std::ostringstream os;
   os << "| Method | Seen-test " << label << " (%) | Unseen " << label << " (%) | Average | Unseen " << other_label
-     << " (%) | GUARD − method, unseen (points, 95 % CI) | Splits GUARD wins (unseen) |\n|---|---|---|---|---|---|---|\n";
+     << " (%) | p vs chance, unseen | GUARD − method, unseen (points, 95 % CI) | Splits GUARD wins (unseen) |\n"
+        "|---|---|---|---|---|---|---|---|\n";
   const json pd = r.value("paired_differences", json::object());
   for (std::size_t i = 0; i < methods.size(); ++i) {
     const auto& m = methods[i];
@@ -141,8 +150,12 @@ std::string render_table1(const json& r) {
       w = std::to_string(pd[m]["unseen"].value("guard_wins_splits" + suffix, 0)) + " / " +
           std::to_string(pd[m]["unseen"].value("splits_compared" + suffix, 0));
     }
+    const double pv = at(j, "/vs_chance/unseen/" + key);
+    char pbuf[32] = "—";
+    if (std::isfinite(pv)) std::snprintf(pbuf, sizeof pbuf, pv < 0.001 ? "%.4f" : "%.3f", pv);
     os << "| " << name << " | " << ts[i] << " | " << tu[i] << " | " << ta[i] << " | "
-       << pct_sd(at(j, "/mean/unseen/" + other), at(j, "/std/unseen/" + other)) << " | " << d << " | " << w << " |\n";
+       << pct_sd(at(j, "/mean/unseen/" + other), at(j, "/std/unseen/" + other)) << " | " << pbuf << " | " << d << " | " << w
+       << " |\n";
   }
   os << "\nMean ± standard deviation over " << r.value("splits", json::array()).size()
      << " task-held-out splits; **best**, <u>second best</u> per column among the detectors (the reference rows are "
@@ -153,15 +166,21 @@ std::string render_table1(const json& r) {
           "horizon, and the tasks differ in horizon and success rate, so a pooled ROC-AUC lets the horizon alone rank "
           "episodes (see the length row in the pooled column); within a task every episode is scored on the same steps "
           "and the length row is exactly 50. ";
+  if (r.contains("chance_null"))
+    os << "The chance row is the null distribution of a score that knows nothing (one uniform draw per episode, the "
+          "same in every split): the mean and 95 % range of Table 1's split mean over "
+       << r["chance_null"].value("draws", 0)
+       << " draws on the same episodes. p vs chance is the share of those draws that reach the method's unseen mean "
+          "(one-sided, (1 + k) / (1 + draws)). ";
   os << "The difference column is GUARD minus the method on the same unseen episodes, with a paired bootstrap "
-        "interval over episodes (stratified by split and outcome).\n";
+        "interval over episodes (stratified by split and outcome); against the chance row it is its first draw.\n";
   return os.str();
 }
 
 std::string render_online_summary(const json& r) {
   std::ostringstream os;
-  os << "| Method | Threshold | Split | TPR (%) | TNR (%) | Balanced acc. (%) | Detection time (%) |\n"
-        "|---|---|---|---|---|---|---|\n";
+  os << "| Method | Threshold | Split | TPR (%) | TNR (%) | Balanced acc. within tasks (%) | Balanced acc. pooled (%) | "
+        "Detection time (%) |\n|---|---|---|---|---|---|---|---|\n";
   for (const auto& m : method_order(r)) {
     const auto& j = r["methods"][m];
     if (!j.contains("mean") || !j["mean"].contains("seen") || !j["mean"]["seen"].contains("tpr")) continue;
@@ -169,7 +188,8 @@ std::string render_online_summary(const json& r) {
       for (const char* part : {"seen", "unseen"}) {
         const std::string p = base + "/" + part;
         os << "| " << method_display_name(m) << " | " << thr << " | " << (std::string(part) == "seen" ? "seen-test" : part) << " | " << pct(at(j, p + "/tpr"))
-           << " | " << pct(at(j, p + "/tnr")) << " | " << pct(at(j, p + "/balanced_accuracy")) << " | "
+           << " | " << pct(at(j, p + "/tnr")) << " | " << pct(at(j, p + "/balanced_accuracy_within_task")) << " | "
+           << pct(at(j, p + "/balanced_accuracy")) << " | "
            << pct(at(j, p + "/detection_time")) << " |\n";
       }
     };
@@ -181,7 +201,11 @@ std::string render_online_summary(const json& r) {
     }
   }
   os << "\nEvery method may alarm only from the first chunk step after GUARD's calibration window, on the scored "
-        "horizon of the task. Detection time: first alarm as a share of that horizon, missed failures count 100 %.\n";
+        "horizon of the task. Balanced accuracy within tasks is (TPR + TNR) / 2 per task, weighted by the task's "
+        "(failure, success) pairs (tasks with one outcome left out): an alarm rule that knows only the task and the time "
+        "gives exactly 50 there, while the pooled TPR and TNR mix tasks of different horizons and success rates (the "
+        "length row shows how far that moves them). Detection time: first alarm as a share of that horizon, missed "
+        "failures count 100 %.\n";
   // GUARD's band per alpha: which calibration score it sits on.
   const json* g = r["methods"].contains("guard") ? &r["methods"]["guard"] : nullptr;
   if (g && g->contains("per_split") && (*g)["per_split"].is_array()) {
@@ -363,11 +387,13 @@ std::string render_report(const json& r) {
   }
   if (r.contains("methods") && r["methods"].contains("guard") && r["methods"]["guard"].contains("mean") &&
       r["methods"]["guard"]["mean"].contains("alpha_sweep")) {
-    os << "## Sensitivity to the conformal level α (GUARD, unseen tasks)\n\n| α | TPR (%) | TNR (%) | Balanced acc. (%) |\n|---|---|---|---|\n";
+    os << "## Sensitivity to the conformal level α (GUARD, unseen tasks)\n\n| α | TPR (%) | TNR (%) | Balanced acc. within "
+          "tasks (%) | Balanced acc. pooled (%) |\n|---|---|---|---|---|\n";
     const auto& sw = r["methods"]["guard"]["mean"]["alpha_sweep"];
     for (auto it = sw.begin(); it != sw.end(); ++it)
       os << "| α = " << it.key() << " | " << pct(at(*it, "/unseen/tpr")) << " | " << pct(at(*it, "/unseen/tnr")) << " | "
-         << pct(at(*it, "/unseen/balanced_accuracy")) << " |\n";
+         << pct(at(*it, "/unseen/balanced_accuracy_within_task")) << " | " << pct(at(*it, "/unseen/balanced_accuracy"))
+         << " |\n";
     os << "\n";
   }
   if (r.contains("overhead")) os << "## Computational overhead\n\n" << render_overhead(r["overhead"]) << "\n";

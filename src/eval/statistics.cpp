@@ -27,6 +27,28 @@ double auc_of(const std::vector<double>& s, const std::vector<int>& y, const std
   return both_classes(y) ? roc_auc(s, y) : kNaN;
 }
 
+}  // namespace
+
+double within_task_auc(const std::vector<double>& scores, const std::vector<int>& labels, const std::vector<int>& tasks) {
+  if (scores.size() != labels.size() || tasks.size() != labels.size())
+    throw std::invalid_argument("within_task_auc: scores, labels and tasks differ in length");
+  std::map<int, std::pair<std::vector<double>, std::vector<double>>> by_task;  // task -> (failures, successes)
+  for (std::size_t i = 0; i < scores.size(); ++i)
+    (labels[i] ? by_task[tasks[i]].first : by_task[tasks[i]].second).push_back(scores[i]);
+  double wins = 0, pairs = 0;
+  for (auto& [t, fs] : by_task) {
+    auto& [f, s] = fs;
+    if (f.empty() || s.empty()) continue;
+    std::sort(s.begin(), s.end());
+    for (double x : f) {
+      const auto lo = std::lower_bound(s.begin(), s.end(), x), hi = std::upper_bound(s.begin(), s.end(), x);
+      wins += static_cast<double>(lo - s.begin()) + 0.5 * static_cast<double>(hi - lo);
+    }
+    pairs += static_cast<double>(f.size()) * static_cast<double>(s.size());
+  }
+  return pairs > 0 ? wins / pairs : kNaN;
+}
+
 Interval percentile_interval(double estimate, std::vector<double> draws, double level) {
   Interval out;
   out.estimate = estimate;
@@ -49,26 +71,13 @@ Interval percentile_interval(double estimate, std::vector<double> draws, double 
   return out;
 }
 
-}  // namespace
-
-double within_task_auc(const std::vector<double>& scores, const std::vector<int>& labels, const std::vector<int>& tasks) {
-  if (scores.size() != labels.size() || tasks.size() != labels.size())
-    throw std::invalid_argument("within_task_auc: scores, labels and tasks differ in length");
-  std::map<int, std::pair<std::vector<double>, std::vector<double>>> by_task;  // task -> (failures, successes)
-  for (std::size_t i = 0; i < scores.size(); ++i)
-    (labels[i] ? by_task[tasks[i]].first : by_task[tasks[i]].second).push_back(scores[i]);
-  double wins = 0, pairs = 0;
-  for (auto& [t, fs] : by_task) {
-    auto& [f, s] = fs;
-    if (f.empty() || s.empty()) continue;
-    std::sort(s.begin(), s.end());
-    for (double x : f) {
-      const auto lo = std::lower_bound(s.begin(), s.end(), x), hi = std::upper_bound(s.begin(), s.end(), x);
-      wins += static_cast<double>(lo - s.begin()) + 0.5 * static_cast<double>(hi - lo);
-    }
-    pairs += static_cast<double>(f.size()) * static_cast<double>(s.size());
-  }
-  return pairs > 0 ? wins / pairs : kNaN;
+double within_task_balanced_accuracy(const std::vector<bool>& alarms, const std::vector<int>& labels,
+                                     const std::vector<int>& tasks) {
+  if (alarms.size() != labels.size())
+    throw std::invalid_argument("within_task_balanced_accuracy: alarms and labels differ in length");
+  std::vector<double> indicator(alarms.size());
+  for (std::size_t i = 0; i < alarms.size(); ++i) indicator[i] = alarms[i] ? 1.0 : 0.0;
+  return within_task_auc(indicator, labels, tasks);
 }
 
 Interval paired_auc_difference(const std::vector<ScoredEpisodes>& a, const std::vector<ScoredEpisodes>& b,

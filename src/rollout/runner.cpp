@@ -201,10 +201,9 @@ EpisodeRecord run_episode(LoopPolicy& policy, const RolloutConfig& config, int g
       const std::int64_t Bp = cfg.n_samples + 1;
       auto x = gaussian_noise({Bp, H, A}, mix_seed(step_seed, 2));
       x[0].copy_(noise[0]);
-      const KVCache cacheB = enc.cache.repeat_batch(Bp);
       for (int k = 0; k < K; ++k) {
         auto tt = torch::full({Bp}, flow_step_time(k, K));
-        HeadFeatures hf = policy.head_features(x, tt, cacheB);
+        HeadFeatures hf = policy.head_features(x, tt, enc.cache);  // one cache for the Bp chunks
         auto pv = hf.pre_velocity[0].mean(0).to(torch::kFloat).contiguous();  // (W)
         if (t == 0 && k == 0) r.expert_width = static_cast<int>(pv.numel());
         r.pre_velocity.insert(r.pre_velocity.end(), pv.data_ptr<float>(), pv.data_ptr<float>() + pv.numel());

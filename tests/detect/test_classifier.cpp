@@ -9,6 +9,9 @@
 #include <nlohmann/json.hpp>
 #include <numeric>
 #include <random>
+#include <map>
+#include <optional>
+#include <thread>
 
 #include "guard/detect/metrics.h"
 #include "guard/detect/scoring.h"
@@ -136,6 +139,115 @@ TEST(Training, SameSeedSameWeightsDifferentSeedDifferent) {
   }
   EXPECT_TRUE(any_diff);
   EXPECT_EQ(a.history.train_loss, b.history.train_loss);
+}
+
+// The backbones are built from single-layer pieces (so dropout can use the net's own
+// generator); in evaluation mode they compute what libtorch's multi-layer GRU / LSTM and
+// TransformerEncoderLayer compute with the same weights (an independent code path).
+TEST(Classifier, BackbonesMatchLibtorchModulesWithTheSameWeights) {
+  torch::manual_seed(5);
+  auto x = torch::randn({3, 9, 7});
+  auto valid = torch::ones({3, 9}, torch::kBool);
+  valid.index_put_({2, torch::indexing::Slice(6, 9)}, false);
+  auto named = [](const Classifier& c) {
+    std::map<std::string, at::Tensor> m;
+    for (auto& [k, v] : c.named_tensors()) m[k] = v;
+    return m;
+  };
+  for (auto type : {ClassifierType::kGRU, ClassifierType::kLSTM}) {
+    auto cfg = small_model(type);
+    cfg.layers = 3;
+    cfg.dropout = 0.3;
+    Classifier c(cfg, 11);
+    auto mine = named(c);
+    const std::string stem = type == ClassifierType::kGRU ? "gru" : "lstm";
+    torch::nn::GRU gru{nullptr};
+    torch::nn::LSTM lstm{nullptr};
+    torch::nn::Module* ref = nullptr;
+    if (type == ClassifierType::kGRU) {
+      gru = torch::nn::GRU(torch::nn::GRUOptions(7, 16).num_layers(3).batch_first(true).dropout(0.3));
+      ref = gru.get();
+    } else {
+      lstm = torch::nn::LSTM(torch::nn::LSTMOptions(7, 16).num_layers(3).batch_first(true).dropout(0.3));
+      ref = lstm.get();
+    }
+    ref->eval();
+    {
+      torch::NoGradGuard ng;
+      for (auto& p : ref->named_parameters()) {  // weight_ih_l2 <- gru2.weight_ih_l0
+        const std::string k = p.key();
+        const auto cut = k.rfind("_l");
+        const std::string ours = stem + k.substr(cut + 2) + "." + k.substr(0, cut) + "_l0";
+        ASSERT_TRUE(mine.count(ours)) << ours;
+        p.value().copy_(mine[ours]);
+      }
+    }
+    torch::NoGradGuard ng;
+    auto h = type == ClassifierType::kGRU ? std::get<0>(gru->forward(x)) : std::get<0>(lstm->forward(x));
+    auto expected = torch::sigmoid(torch::nn::functional::linear(h, mine["head.weight"], mine["head.bias"]).squeeze(-1));
+    EXPECT_TRUE(torch::allclose(c.probabilities(x, torch::Tensor()), expected, 1e-5, 1e-6)) << stem;
+  }
+  {
+    auto cfg = small_model(ClassifierType::kTransformer);
+    cfg.layers = 2;
+    cfg.dropout = 0.2;
+    Classifier c(cfg, 12);
+    auto mine = named(c);
+    torch::NoGradGuard ng;
+    auto h = torch::nn::functional::linear(x, mine["input_proj.weight"], mine["input_proj.bias"]) +
+             mine["pos_table"].slice(0, 0, 9).unsqueeze(0);
+    for (int l = 0; l < 2; ++l) {
+      torch::nn::TransformerEncoderLayer ref(torch::nn::TransformerEncoderLayerOptions(16, 2).dim_feedforward(32).dropout(0.2));
+      ref->eval();
+      const std::string p = "encoder" + std::to_string(l) + ".";
+      const std::map<std::string, std::string> names = {
+          {"self_attn.in_proj_weight", "in_proj.weight"}, {"self_attn.in_proj_bias", "in_proj.bias"},
+          {"self_attn.out_proj.weight", "out_proj.weight"}, {"self_attn.out_proj.bias", "out_proj.bias"},
+          {"linear1.weight", "linear1.weight"}, {"linear1.bias", "linear1.bias"},
+          {"linear2.weight", "linear2.weight"}, {"linear2.bias", "linear2.bias"},
+          {"norm1.weight", "norm1.weight"}, {"norm1.bias", "norm1.bias"},
+          {"norm2.weight", "norm2.weight"}, {"norm2.bias", "norm2.bias"}};
+      for (auto& q : ref->named_parameters()) {
+        ASSERT_TRUE(names.count(q.key())) << q.key();
+        q.value().copy_(mine[p + names.at(q.key())]);
+      }
+      h = ref->forward(h.transpose(0, 1), torch::Tensor(), valid.logical_not()).transpose(0, 1);
+    }
+    auto expected = torch::sigmoid(torch::nn::functional::linear(h, mine["head.weight"], mine["head.bias"]).squeeze(-1));
+    auto got = c.probabilities(x, valid);
+    EXPECT_TRUE(torch::allclose(got.slice(0, 0, 2), expected.slice(0, 0, 2), 1e-5, 1e-6));
+    EXPECT_TRUE(torch::allclose(got.slice(0, 2, 3).slice(1, 0, 6), expected.slice(0, 2, 3).slice(1, 0, 6), 1e-5, 1e-6));
+  }
+}
+
+// Training draws nothing from libtorch's global generator: two fits side by side in threads
+// (dropout on, every backbone) give the weights of the same fits one after another, and
+// draws from the global generator in between change nothing.
+TEST(Training, FitsInParallelThreadsGiveTheSameWeights) {
+  const auto train = testing::synthetic_set(20, 6);
+  auto cfg = small_train();
+  cfg.max_epochs = 3;
+  for (auto type : {ClassifierType::kGRU, ClassifierType::kTransformer}) {
+    auto m = small_model(type);
+    m.layers = 2;
+    m.dropout = 0.3;
+    const auto a = train_classifier(train, iota(20), m, cfg);
+    torch::manual_seed(123);
+    (void)torch::rand({1000});
+    std::vector<std::optional<TrainedClassifier>> out(2);
+    std::thread t1([&] { out[0] = train_classifier(train, iota(20), m, cfg); });
+    std::thread t2([&] { out[1] = train_classifier(train, iota(20), m, cfg); });
+    t1.join();
+    t2.join();
+    const auto ta = a.model.named_tensors();
+    for (auto& o : out) {
+      ASSERT_TRUE(o.has_value());
+      const auto tb = o->model.named_tensors();
+      ASSERT_EQ(ta.size(), tb.size());
+      for (std::size_t k = 0; k < ta.size(); ++k) EXPECT_TRUE(torch::equal(ta[k].second, tb[k].second)) << ta[k].first;
+      EXPECT_EQ(a.history.train_loss, o->history.train_loss);
+    }
+  }
 }
 
 TEST(Training, BadInputGivesClearErrors) {

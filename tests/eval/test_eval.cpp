@@ -247,9 +247,35 @@ TEST(Protocol, LengthAloneGivesChanceUnderTheTaskHorizon) {
     // 4 splits x ~48 unseen episodes: sd of a mean AUC under the null ~0.05; 0.15 is 3 sd
     EXPECT_NEAR(mean["unseen"]["roc_auc"].get<double>(), 0.5, 0.15) << m;
     EXPECT_NEAR(mean["seen"]["roc_auc"].get<double>(), 0.5, 0.15) << m;
-    // within a task the cut makes every episode equally long: length ties exactly
-    if (m == "length") EXPECT_DOUBLE_EQ(mean["unseen"]["within_task_auc"].get<double>(), 0.5);
+    // within a task the cut makes every episode equally long: length ties exactly, and its
+    // band (a rule of the task and the time only) alarms alike on both outcomes of a task
+    if (m == "length") {
+      EXPECT_DOUBLE_EQ(mean["unseen"]["within_task_auc"].get<double>(), 0.5);
+      EXPECT_DOUBLE_EQ(mean["unseen"]["balanced_accuracy_within_task"].get<double>(), 0.5);
+      EXPECT_DOUBLE_EQ(mean["seen"]["balanced_accuracy_within_task"].get<double>(), 0.5);
+    }
   }
+  // The chance row's null distribution: its draw 0 is the chance row itself; over 1000
+  // independent draws the mean split-mean AUC is 1/2 (sd of one draw ~0.05: 0.01 is > 6 se).
+  const auto& cn = results["chance_null"];
+  ASSERT_EQ(cn["draws"].get<int>(), 1000);
+  for (const char* part : {"seen", "unseen"})
+    for (const char* metric : {"within_task_auc", "roc_auc"}) {
+      const auto& d = cn[part][metric];
+      EXPECT_NEAR(d["draw_0"].get<double>(), results["methods"]["chance"]["mean"][part][metric].get<double>(), 1e-12)
+          << part << " " << metric;
+      EXPECT_NEAR(d["mean"].get<double>(), 0.5, 0.01) << part << " " << metric;
+      EXPECT_LT(d["lo"].get<double>(), 0.5);
+      EXPECT_GT(d["hi"].get<double>(), 0.5);
+      // p vs chance: (1 + draws at or above the method's mean) / 1001, in (0, 1]
+      for (const char* m : {"length", "guard"}) {
+        const double pv = results["methods"][m]["vs_chance"][part][metric].get<double>();
+        EXPECT_GE(pv, 1.0 / 1001);
+        EXPECT_LE(pv, 1.0);
+      }
+    }
+  // length within tasks is exactly 1/2: about half the null draws reach it
+  EXPECT_NEAR(results["methods"]["length"]["vs_chance"]["unseen"]["within_task_auc"].get<double>(), 0.5, 0.1);
   // on whole episodes the same length row separates perfectly: the leak this protocol removes
   EXPECT_GT(results["methods"]["length"]["mean"]["whole_episode"]["unseen"]["roc_auc"].get<double>(), 0.99);
   fs::remove(p);
@@ -318,6 +344,19 @@ TEST(Statistics, WithinTaskAucUsesOnlyPairsOfOneTask) {
   EXPECT_TRUE(std::isnan(guard::eval::within_task_auc({1, 2}, {1, 1}, {0, 0})));
 }
 
+TEST(Statistics, WithinTaskBalancedAccuracyWeighsTasksByTheirPairs) {
+  // task 0: failures alarm 1, 1, 0 (TPR 2/3), successes 0, 1 (TNR 1/2): (2/3 + 1/2) / 2 = 7/12 over 6 pairs;
+  // task 1: failure 1, successes 0, 0, 0: 1 over 3 pairs; task 2 has failures only (no pair).
+  const std::vector<bool> a{true, true, false, false, true, true, false, false, false, true};
+  const std::vector<int> y{1, 1, 1, 0, 0, 1, 0, 0, 0, 1}, task{0, 0, 0, 0, 0, 1, 1, 1, 1, 2};
+  EXPECT_DOUBLE_EQ(guard::eval::within_task_balanced_accuracy(a, y, task), (6 * 7.0 / 12 + 3 * 1.0) / 9);
+  // alarms that depend only on the task: exactly 1/2 whatever the tasks' outcome mix
+  const std::vector<bool> by_task{true, true, true, true, true, false, false, false, false, true};
+  EXPECT_DOUBLE_EQ(guard::eval::within_task_balanced_accuracy(by_task, y, task), 0.5);
+  EXPECT_TRUE(std::isnan(guard::eval::within_task_balanced_accuracy({true}, {1}, {0})));
+  EXPECT_THROW(guard::eval::within_task_balanced_accuracy({true}, {1, 0}, {0, 0}), std::invalid_argument);
+}
+
 // Leaving b out of the classifier's inputs must not change its training targets: the
 // targets of the "-b" stream read b_t from the default stream's flags.
 TEST(Protocol, LeaveOneOutWithoutBKeepsTheTargets) {
@@ -346,13 +385,19 @@ TEST(Protocol, LeaveOneOutWithoutBKeepsTheTargets) {
 // Splits fitted side by side (--eval-jobs 2) give exactly the numbers of one after another:
 // the seeded initialisations take the global-generator lock, training draws from own generators.
 TEST(Protocol, ParallelSplitsGiveTheSameNumbers) {
+  // Every method's splits, GUARD's and its variant refits included, fit side by side: the
+  // initial weights are drawn under one lock and GUARD's dropout has its own generator.
   auto ds = guard::eval::read_rollout_dataset(synthetic_file());
   auto cfg = short_config(4, 4);
-  cfg.methods = {"safe_lstm", "safe_mlp", "logpzo", "fiper", "pca_kmeans", "stac"};
+  cfg.methods = {"safe_lstm", "safe_mlp", "logpzo", "fiper", "pca_kmeans", "stac", "guard"};
   cfg.budget = 2;
+  cfg.guard_budget = 2;
+  cfg.guard_train.max_epochs = 4;
   cfg.overrides = {{"safe_lstm", {{"epochs", 15}}}, {"safe_mlp", {{"epochs", 15}}}, {"logpzo", {{"epochs", 8}}},
                    {"fiper", {{"max_epochs", 4}, {"target_hidden", {32, 32}}, {"predictor_hidden", {32, 32, 32}}, {"rnd_out", 16}}}};
-  cfg.table2 = cfg.embedding_target = cfg.leave_one_out = false;
+  cfg.embedding_target = cfg.leave_one_out = false;
+  cfg.table2 = true;
+  cfg.variant_seeds = 1;
   cfg.bootstrap = 50;
   cfg.threads = 1;
   cfg.jobs = 1;
@@ -367,4 +412,6 @@ TEST(Protocol, ParallelSplitsGiveTheSameNumbers) {
     EXPECT_EQ(a.dump(), b.dump()) << m;
   }
   EXPECT_EQ(one["paired_differences"].dump(), two["paired_differences"].dump());
+  ASSERT_TRUE(one.contains("table2"));
+  EXPECT_EQ(one["table2"].dump(), two["table2"].dump());
 }

@@ -113,12 +113,10 @@ class FailureScorer {
 };
 
 // The lock every scorer holds while it seeds libtorch's global generator and draws its initial
-// weights from it (SAFE, LogpZO, FIPER): with it, fits of these methods may run in parallel
-// threads and still give the same weights as one after another. GUARD's classifier also draws
-// dropout masks from that generator while it trains, so its fits must not run beside others.
+// weights from it (SAFE, LogpZO, FIPER, GUARD's classifier: guard::global_generator_mutex()):
+// with it, fits may run in parallel threads and still give the same weights as one after
+// another. Nothing draws from that generator after initialisation (GUARD's dropout has its own).
 std::mutex& global_generator_mutex();
-// True when fits of `method` may run in parallel threads (see global_generator_mutex).
-bool parallel_fit_safe(const std::string& method);
 
 // Names of every detector make_scorer knows, in the order of the paper's tables.
 std::vector<std::string> scorer_methods();

@@ -11,12 +11,18 @@
 #pragma once
 
 #include <cstdint>
+#include <string>
 
 #include "guard/baselines/failure_scorer.h"
 
 namespace guard::baselines {
 
 enum class ReferenceKind { kLength, kChance };
+
+// The chance row's u for one rollout id and seed: U(0, 1), a hash of both (the
+// same u in every split, so a draw is one know-nothing scorer; other seeds give
+// its null distribution).
+double chance_uniform(const std::string& id, std::uint64_t seed);
 
 struct ReferenceConfig {
   ReferenceKind kind = ReferenceKind::kLength;

@@ -6,6 +6,7 @@
 
 #include <cstdint>
 #include <memory>
+#include <mutex>
 #include <string>
 #include <utility>
 #include <vector>
@@ -45,6 +46,11 @@ PositionalEncoding parse_positional_encoding(const std::string& name);
 // The name accepted by parse_positional_encoding.
 std::string to_string(PositionalEncoding pe);
 
+// The lock held while libtorch's global generator is seeded and drawn from for initial
+// weights (every classifier construction here, and SAFE / LogpZO / FIPER's): with it,
+// fits may run in parallel threads and still give the same weights as one by one.
+std::mutex& global_generator_mutex();
+
 namespace detail {
 struct ClassifierNetBox;  // holds the libtorch module (src/detect/classifier_net.h)
 }
@@ -69,6 +75,9 @@ class Classifier {
 
   // Switches dropout on (training) or off (evaluation; the default after construction).
   void set_training(bool on);
+  // Seeds the network's own dropout generator (needed before training with dropout > 0);
+  // libtorch's global generator is never drawn from after construction.
+  void seed_dropout(std::uint64_t seed);
   // True in training mode.
   bool training() const;
   // Parameters and persistent buffers by dotted name (what save/load store).

@@ -53,9 +53,10 @@ struct TrainedClassifier {
   TrainHistory history;          // losses and counts
 };
 
-// Trains on the episodes set.episodes[train_indices]. The global libtorch generator is
-// seeded with cfg.seed (dropout); everything else uses generators seeded from it, so the
-// same inputs, seed and thread count give bit-identical weights. Throws on an empty split,
+// Trains on the episodes set.episodes[train_indices]. Initial weights come from cfg.seed,
+// dropout masks from the model's own generator seeded with cfg.seed + 1, split and shuffling
+// from generators seeded from cfg.seed (never libtorch's global generator while training),
+// so the same inputs, seed and thread count give bit-identical weights, in any thread. Throws on an empty split,
 // invalid settings, non-finite features, or a window longer than every training episode.
 TrainedClassifier train_classifier(const EpisodeSet& set, const std::vector<std::size_t>& train_indices,
                                    const ClassifierConfig& model_cfg, const TrainConfig& cfg);

@@ -56,10 +56,11 @@ struct EvalConfig {
   bool leave_one_out = true;               // retrain without each of the 7 features
   int variant_seeds = 3;                   // refits per variant and split (training seeds)
   int bootstrap = 2000;                    // bootstrap resamples of every interval
+  int chance_draws = 1000;                 // draws of the chance row's null distribution (0: none)
   std::uint64_t bootstrap_seed = 0;
   int threads = 0;                         // libtorch intra-op threads while it runs (0: leave as set); recorded
-  int jobs = 1;                            // splits fitted side by side for methods whose fits allow it
-                                           // (every method but GUARD; same numbers as jobs = 1)
+  int jobs = 1;                            // splits fitted side by side (every method and GUARD's
+                                           // variant refits; the same numbers as jobs = 1)
   std::function<void(const std::string&)> log;  // progress lines (may be empty)
 
   // Every problem (unknown method, empty lists, alphas outside (0, 1), ...).
@@ -95,6 +96,14 @@ void write_scores_jsonl(const std::string& path, const std::vector<ScoreRow>& ro
 // at rho 10 % and the share of chunk steps where S_top > S_random > S_least,
 // each with a bootstrap interval over episodes. Empty when the file lacks a variant.
 nlohmann::json premise_statistics(const RolloutDataset& data, int n_resamples, std::uint64_t seed);
+
+// The chance row's null distribution: for draws d = 0..n_draws-1, the mean over
+// `parts` (one list of reported episodes per split) of the ROC-AUC of the score
+// chance_uniform(id, d) (within tasks or pooled; splits where it is undefined are
+// left out). Draw 0 is the chance row itself (its seed 0), so the spread of these
+// means is how far a score that knows nothing moves Table 1 on these episodes.
+std::vector<double> chance_split_means(const baselines::RolloutSet& set,
+                                       const std::vector<std::vector<std::size_t>>& parts, int n_draws, bool within);
 
 // Per task: the scoring cut (task_min_step, chunk steps), GUARD's first
 // post-calibration step, and the monitored horizon between them.

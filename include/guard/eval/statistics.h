@@ -20,11 +20,23 @@ struct ScoredEpisodes {
 // A score that is constant within each task gives exactly 0.5.
 double within_task_auc(const std::vector<double>& scores, const std::vector<int>& labels, const std::vector<int>& tasks);
 
+// Balanced accuracy within tasks: the mean over tasks of (TPR_k + TNR_k) / 2,
+// each task weighted by its (failure, success) pairs; tasks with one class only
+// are left out (NaN when none has both). It is within_task_auc of the alarm
+// indicator, so an alarm rule that depends only on the task and the time (the
+// length row's band) gives exactly 0.5, whatever the tasks' horizons and mix.
+double within_task_balanced_accuracy(const std::vector<bool>& alarms, const std::vector<int>& labels,
+                                     const std::vector<int>& tasks);
+
 // A point estimate with a percentile interval.
 struct Interval {
   double estimate = 0, lo = 0, hi = 0;  // NaN when undefined
   int n_resamples = 0;                  // resamples with a defined value
 };
+
+// `estimate` with the central `level` percentile range of `draws` (linear
+// interpolation; non-finite draws dropped; lo = hi = NaN when none is left).
+Interval percentile_interval(double estimate, std::vector<double> draws, double level = 0.95);
 
 // GUARD-minus-baseline style difference of the mean ROC-AUC over splits,
 // mean_s AUC(a_s) - mean_s AUC(b_s), with a paired bootstrap interval: each

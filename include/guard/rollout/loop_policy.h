@@ -44,7 +44,8 @@ class LoopPolicy {
 
   // The flow action head reading the cache (frozen).
   virtual FlowActionHead& head() = 0;
-  // velocity and pre-velocity features at (x_t, t) under cache (no autograd).
+  // velocity and pre-velocity features at (x_t, t) under cache (no autograd); a cache of
+  // batch 1 is shared by every row of x_t.
   virtual HeadFeatures head_features(const at::Tensor& x_t, const at::Tensor& t, const KVCache& cache) = 0;
 
   // Simulator actions of the first n of a chunk (1, H, A) in the policy's

@@ -212,16 +212,19 @@ ExpertOutput ActionExpert::forward(const at::Tensor& x_t, const at::Tensor& t, c
   if (cache.n_layers() != c.n_layers)
     throw std::invalid_argument("smolvla expert: cache has " + std::to_string(cache.n_layers()) + " layers, expected " +
                                 std::to_string(c.n_layers));
+  // A batch-1 cache is shared by every chunk of the batch (projected once, broadcast).
+  const std::int64_t Bc = cache.n_layers() > 0 && cache.keys[0].defined() && cache.keys[0].dim() == 4 &&
+                                  cache.keys[0].size(0) == 1 ? 1 : B;
   for (std::int64_t l = 0; l < c.n_layers; ++l) {
     const auto& k = cache.keys[l];
     const auto& v = cache.values[l];
-    const bool ok = k.defined() && v.defined() && k.dim() == 4 && k.sizes() == v.sizes() && k.size(0) == B &&
+    const bool ok = k.defined() && v.defined() && k.dim() == 4 && k.sizes() == v.sizes() && k.size(0) == Bc &&
                     k.size(1) == c.n_kv_heads && k.size(2) == cache.n_positions() && k.size(3) == D;
     if (!ok)
       throw std::invalid_argument("smolvla expert: cache keys/values[" + std::to_string(l) + "] have shape " +
                                   (k.defined() ? shape_str(k) : std::string("undefined")) + " / " +
                                   (v.defined() ? shape_str(v) : std::string("undefined")) + ", expected [" +
-                                  std::to_string(B) + ", " + std::to_string(c.n_kv_heads) + ", " +
+                                  std::to_string(B) + " or 1, " + std::to_string(c.n_kv_heads) + ", " +
                                   std::to_string(cache.n_positions()) + ", " + std::to_string(D) + "]");
   }
   const std::int64_t N = cache.n_positions();
@@ -267,17 +270,17 @@ ExpertOutput ActionExpert::forward(const at::Tensor& x_t, const at::Tensor& t, c
       auto k = detail::rope_apply(detail::split_heads(attn->k_proj(xn), c.n_kv_heads, D), self_tables.first,
                                   self_tables.second);                                  // (B, Hkv, H, D)
       auto v = detail::split_heads(attn->v_proj(xn), c.n_kv_heads, D);                  // (B, Hkv, H, D)
-      auto kk = torch::cat({cache.keys[l], k}, 2);                                      // (B, Hkv, N+H, D)
-      auto vv = torch::cat({cache.values[l], v}, 2);
+      auto kk = torch::cat({cache.keys[l].expand({B, -1, -1, -1}), k}, 2);             // (B, Hkv, N+H, D)
+      auto vv = torch::cat({cache.values[l].expand({B, -1, -1, -1}), v}, 2);
       att = detail::gqa_attention(q, kk, vv, self_mask, probs_out);
       if (probs_out) probs = probs.narrow(3, 0, N);
     } else {
       q = detail::rope_apply(q, impl_->cross_cos, impl_->cross_sin);
       // The cache's heads are concatenated (head-major) before the expert's k/v_proj.
-      auto ck = cache.keys[l].transpose(1, 2).reshape({B, N, kv_width});              // (B, N, Hkv*D)
-      auto cv = cache.values[l].transpose(1, 2).reshape({B, N, kv_width});
-      auto k = detail::split_heads(attn->k_proj(ck), c.n_kv_heads, D);                 // (B, Hkv, N, D)
-      auto v = detail::split_heads(attn->v_proj(cv), c.n_kv_heads, D);
+      auto ck = cache.keys[l].transpose(1, 2).reshape({Bc, N, kv_width});             // (Bc, N, Hkv*D)
+      auto cv = cache.values[l].transpose(1, 2).reshape({Bc, N, kv_width});
+      auto k = detail::split_heads(attn->k_proj(ck), c.n_kv_heads, D).expand({B, -1, -1, -1});  // (B, Hkv, N, D)
+      auto v = detail::split_heads(attn->v_proj(cv), c.n_kv_heads, D).expand({B, -1, -1, -1});
       att = detail::gqa_attention(q, k, v, prefix_mask, probs_out);
     }
     if (probs_out) tap->probs = probs;
