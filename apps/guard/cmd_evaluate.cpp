@@ -1,5 +1,6 @@
 // guard evaluate: the comparison on a monitored-rollout file: results.json,
-// report.md and the figures.
+// report.md and the figures. guard report: report.md again from a results.json
+// (after a change of the report's layout; nothing is recomputed).
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
@@ -63,7 +64,30 @@ void run(const Options& o) {
   std::fprintf(stderr, "guard evaluate: wrote %s/results.json and %s/report.md\n", o.out.c_str(), o.out.c_str());
 }
 
+void report(const std::string& results_path, std::string out) {
+  std::ifstream f(results_path);
+  if (!f) throw std::runtime_error(results_path + ": cannot read (expected results.json of guard evaluate or guard demo)");
+  nlohmann::json results;
+  try {
+    results = nlohmann::json::parse(f);
+  } catch (const nlohmann::json::exception& e) {
+    throw std::runtime_error(results_path + ": not valid JSON (" + e.what() + ")");
+  }
+  if (!results.is_object() || !results.contains("methods"))
+    throw std::runtime_error(results_path + ": field methods: missing (expected results.json of guard evaluate or guard demo)");
+  if (out.empty()) out = (std::filesystem::path(results_path).parent_path() / "report.md").string();
+  guard_cli::write_text(out, guard::eval::render_report(results));
+  std::printf("%s\n%s", guard::eval::render_table1(results).c_str(), guard::eval::render_online_summary(results).c_str());
+  std::fprintf(stderr, "guard report: wrote %s\n", out.c_str());
+}
+
 void setup(CLI::App& root) {
+  auto rp = std::make_shared<std::pair<std::string, std::string>>();
+  auto* rc = root.add_subcommand("report", "Render report.md (and print Table 1) again from a results.json; nothing is recomputed");
+  rc->add_option("--results", rp->first, "results.json of guard evaluate or guard demo")->required()->check(CLI::ExistingFile);
+  rc->add_option("--out", rp->second, "Report file (default: report.md beside results.json)");
+  rc->callback([rp] { report(rp->first, rp->second); });
+
   auto o = std::make_shared<Options>();
   auto* cmd = root.add_subcommand("evaluate", "Compare GUARD with the baselines on a rollout file (task-held-out splits)");
   cmd->add_option("--rollouts", o->rollouts, "Monitored rollouts (guard rollout --out)")->required()->check(CLI::ExistingFile);

@@ -137,6 +137,7 @@ void FiperScorer::fit(const RolloutSet& set, const std::vector<std::size_t>& tra
   reset_calibration();
   target_.reset();
   predictor_.reset();
+  steps_ = 0;
   const auto succ = set.with_label(train, false);
   if (succ.size() < 2) throw std::invalid_argument("fiper: needs >= 2 successful training rollouts, got " + std::to_string(succ.size()));
   const auto& es = set.rollouts[succ.front()].stream(cfg_.embedding_stream).step_shape;
@@ -203,6 +204,7 @@ void FiperScorer::fit(const RolloutSet& set, const std::vector<std::size_t>& tra
       opt.zero_grad();
       loss.backward();
       opt.step();
+      ++steps_;
     }
     if (n_va == 0) continue;
     double v;

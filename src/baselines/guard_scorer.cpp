@@ -115,6 +115,10 @@ GuardScorer::GuardScorer(const Detector& detector, const GuardScorerConfig& cfg)
   cfg_.train.window = detector.window();
 }
 
+std::int64_t GuardScorer::optimizer_steps() const {
+  return trained_ ? static_cast<std::int64_t>(trained_->history.optimizer_steps) : 0;
+}
+
 Episode GuardScorer::to_episode(const RolloutFeatures& r) const {
   const auto& s = r.stream(cfg_.stream);
   if (s.step_shape.size() != 1)

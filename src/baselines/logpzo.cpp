@@ -71,6 +71,7 @@ void LogpZOScorer::fit(const RolloutSet& set, const std::vector<std::size_t>& tr
   reset_calibration();
   net_[0].reset();
   net_[1].reset();
+  steps_ = 0;
   const auto& shape = set.rollouts[train.front()].stream(cfg_.stream).step_shape;
   if (shape.size() != 1) throw std::invalid_argument("logpzo: stream \"" + cfg_.stream + "\" must be (T, D)");
   dim_ = static_cast<int>(shape[0]);
@@ -121,6 +122,7 @@ void LogpZOScorer::fit(const RolloutSet& set, const std::vector<std::size_t>& tr
         opt.zero_grad();
         loss.backward();
         opt.step();
+        ++steps_;
         acc += loss.item<double>();
         ++nb;
       }

@@ -202,6 +202,7 @@ void SafeScorer::fit(const RolloutSet& set, const std::vector<std::size_t>& trai
   auto Lens = torch::tensor(len64, torch::kLong);  // (N,) steps per rollout
 
   make_net();
+  steps_ = 0;
   auto& net = net_->net;
   net->train();
   std::vector<torch::Tensor> weights;  // non-bias weights for the L2 term
@@ -247,6 +248,7 @@ void SafeScorer::fit(const RolloutSet& set, const std::vector<std::size_t>& trai
       opt.zero_grad();
       loss.backward();
       opt.step();
+      ++steps_;
       acc += loss.item<double>();
       ++nb;
     }

@@ -164,6 +164,7 @@ TrainedClassifier train_classifier(const EpisodeSet& set, const std::vector<std:
       loss.backward();
       if (cfg.grad_clip > 0.0) torch::nn::utils::clip_grad_norm_(model.parameters(), cfg.grad_clip);
       opt.step();
+      ++hist.optimizer_steps;
       sum += loss.item<double>();
       ++batches;
     }

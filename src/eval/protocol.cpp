@@ -544,7 +544,10 @@ json run_protocol(const RolloutDataset& data, const EvalConfig& cfg, std::vector
       } catch (const std::exception& e) {
         error = e.what();
       }
-      search.push_back({{"config", c.description}, {"selection_auc", num(auc)}, {"error", error}});
+      search.push_back({{"config", c.description},
+                        {"selection_auc", num(auc)},
+                        {"optimizer_steps", s ? s->optimizer_steps() : 0},
+                        {"error", error}});
       // a method that cannot rank (constant scores: auc 0.5) is still reported
       if (s && (std::isfinite(auc) ? auc : 0.0) > best_auc) {
         best_auc = std::isfinite(auc) ? auc : 0.0;
@@ -647,8 +650,23 @@ json run_protocol(const RolloutDataset& data, const EvalConfig& cfg, std::vector
       if (method == "guard") guard_chosen[i] = o.chosen;
     }
     const double seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t_method).count();
+    // the search's training budget as spent: optimiser steps over its configurations, per split
+    double steps_sum = 0;
+    std::int64_t steps_min = -1, steps_max = 0;
+    for (const auto& run : runs) {
+      std::int64_t split_steps = 0;
+      if (run.contains("search"))
+        for (const auto& e : run["search"]) split_steps += e.value("optimizer_steps", std::int64_t{0});
+      steps_sum += static_cast<double>(split_steps);
+      steps_min = steps_min < 0 ? split_steps : std::min(steps_min, split_steps);
+      steps_max = std::max(steps_max, split_steps);
+    }
+    json budget = budget_of(method, candidates_for(method, cfg, data.n_action_steps));
+    budget["optimizer_steps_per_split"] = {{"mean", runs.empty() ? 0.0 : steps_sum / static_cast<double>(runs.size())},
+                                           {"min", std::max<std::int64_t>(steps_min, 0)},
+                                           {"max", steps_max}};
     out["methods"][method] = {{"per_split", runs},
-                              {"budget", budget_of(method, candidates_for(method, cfg, data.n_action_steps))},
+                              {"budget", budget},
                               {"seconds", seconds},
                               {"parallel_splits", jobs},
                               {"threads", threads > 0 ? threads : at::get_num_threads()}};

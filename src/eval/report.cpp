@@ -125,7 +125,9 @@ std::string render_table1(const json& r) {
     };
     ts.push_back(null_row ? null_text("seen") : pct_sd(s, at(j, "/std/seen/" + key)));
     tu.push_back(null_row ? null_text("unseen") : pct_sd(u, at(j, "/std/unseen/" + key)));
-    ta.push_back(pct(std::isfinite(s) && std::isfinite(u) ? (s + u) / 2 : std::nan("")));
+    const double ns = null_row ? at(r, "/chance_null/seen/" + key + "/mean") : s,
+                 nu = null_row ? at(r, "/chance_null/unseen/" + key + "/mean") : u;
+    ta.push_back(pct(std::isfinite(ns) && std::isfinite(nu) ? (ns + nu) / 2 : std::nan("")));
   }
   ts = mark(seen, ts);
   tu = mark(unseen, tu);
@@ -151,11 +153,21 @@ std::string render_table1(const json& r) {
           std::to_string(pd[m]["unseen"].value("splits_compared" + suffix, 0));
     }
     const double pv = at(j, "/vs_chance/unseen/" + key);
-    char pbuf[32] = "—";
-    if (std::isfinite(pv)) std::snprintf(pbuf, sizeof pbuf, pv < 0.001 ? "%.4f" : "%.3f", pv);
-    os << "| " << name << " | " << ts[i] << " | " << tu[i] << " | " << ta[i] << " | "
-       << pct_sd(at(j, "/mean/unseen/" + other), at(j, "/std/unseen/" + other)) << " | " << pbuf << " | " << d << " | " << w
-       << " |\n";
+    const double draws = r.contains("chance_null") ? r["chance_null"].value("draws", 0) : 0;
+    char pbuf[48] = "—";
+    if (std::isfinite(pv) && draws > 0 && pv <= 1.0 / (draws + 1) + 1e-12)
+      std::snprintf(pbuf, sizeof pbuf, "≤ %.2g (no draw reached it)", 1.0 / (draws + 1));
+    else if (std::isfinite(pv))
+      std::snprintf(pbuf, sizeof pbuf, "%.3f", pv);
+    std::string pooled = pct_sd(at(j, "/mean/unseen/" + other), at(j, "/std/unseen/" + other));
+    if (m == "chance" && r.contains("chance_null")) {
+      const auto p = "/chance_null/unseen/" + other;
+      char b[96];
+      std::snprintf(b, sizeof b, "%.1f [%.1f, %.1f]", 100 * at(r, p + "/mean"), 100 * at(r, p + "/lo"), 100 * at(r, p + "/hi"));
+      pooled = b;
+    }
+    os << "| " << name << " | " << ts[i] << " | " << tu[i] << " | " << ta[i] << " | " << pooled << " | " << pbuf << " | " << d
+       << " | " << w << " |\n";
   }
   os << "\nMean ± standard deviation over " << r.value("splits", json::array()).size()
      << " task-held-out splits; **best**, <u>second best</u> per column among the detectors (the reference rows are "
@@ -303,6 +315,19 @@ std::string render_settings(const json& r) {
   os << "- Search budget: " << p.value("budget", 0) << " configurations per baseline, " << p.value("guard_budget", 0)
      << " for GUARD (GUARD's epochs capped at " << p.value("guard_max_epochs", 0) << "); caps: " << p.value("overrides", json::object()).dump()
      << "; per method in results.json (methods.*.budget).\n";
+  if (r.contains("methods")) {
+    std::ostringstream steps;
+    for (auto it = r["methods"].begin(); it != r["methods"].end(); ++it) {
+      const double s = at(*it, "/budget/optimizer_steps_per_split/mean");
+      if (std::isfinite(s) && s > 0)
+        steps << (steps.str().empty() ? "" : ", ") << method_display_name(it.key()) << " " << static_cast<long long>(std::llround(s));
+    }
+    if (!steps.str().empty())
+      os << "- Optimiser steps spent per split (all configurations, mean over splits; early stopping ends some "
+            "fits sooner): "
+         << steps.str() << ". The methods differ in what a step costs (batch and network size) and in how many "
+            "they get: the caps are per method, not one common number.\n";
+  }
   os << "- Horizon: " << (r.contains("horizons") ? r["horizons"].value("rule", std::string()) : std::string("whole episodes")) << ".\n";
   os << "- Variants (Table 2, saliency target, leave-one-out): each split's chosen GUARD configuration refit with "
      << p.value("variant_seeds", 1) << " training seed(s); intervals: bootstrap over splits (" << p.value("bootstrap", 0)

@@ -95,6 +95,14 @@ TEST_P(ScorerTest, AllProperties) {
   EXPECT_EQ(m->method(), cs.method);
   m->fit(data(), range(0, 60));
   ASSERT_TRUE(m->fitted());
+  // the training budget spent: SAFE takes one full batch (60 rollouts < 512) per epoch
+  const auto steps = m->optimizer_steps();
+  if (cs.method == "safe_mlp" || cs.method == "safe_lstm")
+    EXPECT_EQ(steps, cs.config["epochs"].get<std::int64_t>()) << cs.method;
+  else if (cs.method == "logpzo" || cs.method == "fiper" || cs.method == "guard")
+    EXPECT_GT(steps, 0) << cs.method;
+  else
+    EXPECT_EQ(steps, 0) << cs.method;
 
   // causality: perturbing steps > t0 leaves s_0..s_t0 unchanged; a prefix scores like the full rollout
   for (std::size_t i : {100u, 101u}) {

@@ -158,6 +158,12 @@ TEST(Protocol, ResultsHaveEveryMethodAndMetricAndTheReportRenders) {
           EXPECT_TRUE(run[part].contains(k)) << m << " " << part << " " << k;
     }
     EXPECT_TRUE(j["mean"]["seen"]["roc_auc"].is_number()) << m;
+    // the training budget as spent: gradient-trained methods count their optimiser steps,
+    // the others spend none
+    const bool learned = m == "safe_lstm" || m == "safe_mlp" || m == "logpzo" || m == "fiper" || m == "guard";
+    const double steps = j["budget"]["optimizer_steps_per_split"]["mean"].get<double>();
+    if (learned) EXPECT_GT(steps, 0.0) << m;
+    else EXPECT_EQ(steps, 0.0) << m;
   }
   // The synthetic failures are visible in GUARD's stream (seen-test is ~14 episodes per split
   // cut at the task horizon, so the bound is loose).
@@ -197,7 +203,8 @@ TEST(Protocol, ResultsHaveEveryMethodAndMetricAndTheReportRenders) {
   EXPECT_EQ(results["saliency_target"]["kv_top_10"].dump(), results["table2"]["kv_top_10"].dump());
   const auto report = guard::eval::render_report(results);
   for (const char* needle : {"Table 1", "GUARD", "SAFE-LSTM", "STAC-single", "Table 2", "Leave-one-feature-out",
-                             "conformal α = 0.05", "Policy success per task"})
+                             "conformal α = 0.05", "Policy success per task", "p vs chance, unseen",
+                             "Balanced acc. within tasks", "null distribution"})
     EXPECT_NE(report.find(needle), std::string::npos) << needle;
   // The figures are drawn and non-empty PNGs.
   const auto dir = (fs::temp_directory_path() / ("guard_eval_fig_" + std::to_string(::getpid()))).string();

@@ -71,6 +71,9 @@ class FailureScorer {
   virtual void fit(const RolloutSet& set, const std::vector<std::size_t>& train) = 0;
   // True after fit (or load).
   virtual bool fitted() const = 0;
+  // Parameter updates (optimiser steps) the last fit took: the training budget a search
+  // spends on this configuration (0 for methods that fit without gradient steps, or after load).
+  virtual std::int64_t optimizer_steps() const { return 0; }
   // Causal per-step scores (T,): s_t depends only on steps 0..t. Throws when not fitted.
   virtual std::vector<double> step_scores(const RolloutFeatures& r) const = 0;
   // Threshold-free episode score for ROC-AUC: max_t s_t unless the method says otherwise.

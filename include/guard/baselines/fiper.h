@@ -100,6 +100,7 @@ class FiperScorer : public FailureScorer {
   std::vector<std::string> required_streams() const override { return {cfg_.embedding_stream, cfg_.ee_stream}; }
   void fit(const RolloutSet& set, const std::vector<std::size_t>& train) override;
   bool fitted() const override { return target_ != nullptr; }
+  std::int64_t optimizer_steps() const override { return steps_; }
   std::vector<double> step_scores(const RolloutFeatures& r) const override;
   void calibrate(const RolloutSet& set, const std::vector<std::size_t>& calib) override;
   // NaN: the AND of two thresholds has no single value on step_scores' scale (see thresholds()).
@@ -113,6 +114,7 @@ class FiperScorer : public FailureScorer {
   void load_state(const nlohmann::json& state, const io::Safetensors& arrays, const std::string& where) override;
 
  private:
+  std::int64_t steps_ = 0;  // of the last fit
   void set_thresholds(const RolloutSet& set, const std::vector<std::size_t>& idx);
   FiperConfig cfg_;
   ThresholdConfig thr_;

@@ -55,6 +55,7 @@ class GuardScorer : public FailureScorer {
   std::vector<std::string> required_streams() const override { return {cfg_.stream}; }
   void fit(const RolloutSet& set, const std::vector<std::size_t>& train) override;
   bool fitted() const override { return trained_ != nullptr || det_ != nullptr; }
+  std::int64_t optimizer_steps() const override;
   std::vector<double> step_scores(const RolloutFeatures& r) const override;
   double episode_score(const RolloutFeatures& r) const override;
   void calibrate(const RolloutSet& set, const std::vector<std::size_t>& calib) override;

@@ -60,6 +60,7 @@ class LogpZOScorer : public FailureScorer {
   std::vector<std::string> required_streams() const override { return {cfg_.stream}; }
   void fit(const RolloutSet& set, const std::vector<std::size_t>& train) override;
   bool fitted() const override { return net_[0] != nullptr; }
+  std::int64_t optimizer_steps() const override { return steps_; }
   std::vector<double> step_scores(const RolloutFeatures& r) const override;
 
  protected:
@@ -68,6 +69,7 @@ class LogpZOScorer : public FailureScorer {
   void load_state(const nlohmann::json& state, const io::Safetensors& arrays, const std::string& where) override;
 
  private:
+  std::int64_t steps_ = 0;  // of the last fit
   LogpZOConfig cfg_;
   int dim_ = 0;
   std::vector<float> mean_, scale_;               // (D,) standardisation

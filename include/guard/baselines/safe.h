@@ -71,6 +71,7 @@ class SafeScorer : public FailureScorer {
   std::vector<std::string> required_streams() const override { return {cfg_.stream}; }
   void fit(const RolloutSet& set, const std::vector<std::size_t>& train) override;
   bool fitted() const override { return net_ != nullptr; }
+  std::int64_t optimizer_steps() const override { return steps_; }
   std::vector<double> step_scores(const RolloutFeatures& r) const override;
 
  protected:
@@ -79,6 +80,7 @@ class SafeScorer : public FailureScorer {
   void load_state(const nlohmann::json& state, const io::Safetensors& arrays, const std::string& where) override;
 
  private:
+  std::int64_t steps_ = 0;  // of the last fit
   // Pooled features (T, D_in) of a rollout.
   std::vector<float> pooled(const RolloutFeatures& r, std::size_t* T) const;
   void make_net();

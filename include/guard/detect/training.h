@@ -38,6 +38,7 @@ struct TrainHistory {
   std::vector<double> train_loss;   // mean masked BCE per epoch
   std::vector<double> val_loss;     // validation BCE per epoch (empty without validation)
   int best_epoch = -1;              // epoch whose weights were kept (0-based)
+  std::size_t optimizer_steps = 0;  // parameter updates over every epoch run
   std::size_t n_train_episodes = 0, n_val_episodes = 0;  // after the split
   std::size_t n_train_windows = 0, n_val_windows = 0;    // sampled windows
   std::size_t n_short_episodes = 0;    // episodes with T < w (handled by window.short_episodes)
