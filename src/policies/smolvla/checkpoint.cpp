@@ -3,6 +3,7 @@
 #include <nlohmann/json.hpp>
 #include <torch/torch.h>
 
+#include <algorithm>
 #include <cmath>
 #include <filesystem>
 #include <fstream>
@@ -72,13 +73,50 @@ const io::StEntry& need(const std::map<std::string, io::StEntry>& h, const std::
   return it->second;
 }
 
-std::int64_t meta_int(const std::map<std::string, std::string>& m, const std::string& key, std::int64_t fallback) {
+// A positive integer from the safetensors metadata (checked before anything divides by it).
+std::int64_t meta_int(const std::map<std::string, std::string>& m, const std::string& key, std::int64_t fallback,
+                      const std::string& file) {
   auto it = m.find(key);
-  return it == m.end() ? fallback : std::stoll(it->second);
+  if (it == m.end()) return fallback;
+  std::size_t used = 0;
+  long long v = 0;
+  try {
+    v = std::stoll(it->second, &used);
+  } catch (const std::exception&) {
+    used = 0;
+  }
+  if (used == 0 || used != it->second.size() || v <= 0 || v > (1LL << 20))
+    fail(file, "metadata '" + key + "' = \"" + it->second + "\", expected a positive integer (at most 2^20)");
+  return v;
 }
-double meta_double(const std::map<std::string, std::string>& m, const std::string& key, double fallback) {
+// A positive finite number from the safetensors metadata.
+double meta_double(const std::map<std::string, std::string>& m, const std::string& key, double fallback,
+                   const std::string& file) {
   auto it = m.find(key);
-  return it == m.end() ? fallback : std::stod(it->second);
+  if (it == m.end()) return fallback;
+  std::size_t used = 0;
+  double v = 0;
+  try {
+    v = std::stod(it->second, &used);
+  } catch (const std::exception&) {
+    used = 0;
+  }
+  if (used == 0 || used != it->second.size() || !std::isfinite(v) || v <= 0)
+    fail(file, "metadata '" + key + "' = \"" + it->second + "\", expected a positive finite number");
+  return v;
+}
+// A tensor dimension that later code divides by or sizes layers with: must be >= 1.
+std::int64_t positive_dim(std::int64_t d, const std::string& key, std::size_t axis, const std::string& file) {
+  if (d < 1) fail(file, "tensor '" + key + "' has " + std::to_string(d) + " along axis " + std::to_string(axis) + ", expected >= 1");
+  return d;
+}
+// rows / per, where rows must be a positive multiple of per.
+std::int64_t heads_of(std::int64_t rows, std::int64_t per, const std::string& key, const std::string& what,
+                      const std::string& file) {
+  if (rows < 1 || rows % per != 0)
+    fail(file, "tensor '" + key + "' has " + std::to_string(rows) + " rows, expected a positive multiple of " + what +
+                   " = " + std::to_string(per));
+  return rows / per;
 }
 
 // The normaliser step of a processor file ("normalizer_processor" or "unnormalizer_processor").
@@ -137,9 +175,10 @@ SmolVLAConfig read_smolvla_config(const std::string& dir) {
 
   SmolVLAConfig c;
   auto& v = c.prefix.vision;
-  const auto& pe = need(h, kVlm + "vision_model.embeddings.patch_embedding.weight", 4, sf);
-  v.width = pe.shape[0];
-  v.patch_size = pe.shape[2];
+  const std::string pe_key = kVlm + "vision_model.embeddings.patch_embedding.weight";
+  const auto& pe = need(h, pe_key, 4, sf);
+  v.width = positive_dim(pe.shape[0], pe_key, 0, sf);
+  v.patch_size = positive_dim(pe.shape[2], pe_key, 2, sf);
   const auto& pos = need(h, kVlm + "vision_model.embeddings.position_embedding.weight", 2, sf);
   const auto side = static_cast<std::int64_t>(std::llround(std::sqrt(static_cast<double>(pos.shape[0]))));
   if (side * side != pos.shape[0]) fail(sf, "position_embedding rows (" + std::to_string(pos.shape[0]) + ") are not a square number of patches");
@@ -147,8 +186,11 @@ SmolVLAConfig read_smolvla_config(const std::string& dir) {
   v.n_layers = count_layers(h, kVlm + "vision_model.encoder.layers.", "layer_norm1.weight");
   if (v.n_layers == 0) fail(sf, "no vision encoder layers (" + kVlm + "vision_model.encoder.layers.0.*)");
   v.mlp_dim = need(h, kVlm + "vision_model.encoder.layers.0.mlp.fc1.weight", 2, sf).shape[0];
-  v.n_heads = meta_int(meta, "guard.vision.n_heads", v.width / 64);
-  v.layer_norm_eps = meta_double(meta, "guard.vision.layer_norm_eps", v.layer_norm_eps);
+  v.n_heads = meta_int(meta, "guard.vision.n_heads", std::max<std::int64_t>(1, v.width / 64), sf);
+  if (v.width % v.n_heads != 0)
+    fail(sf, "metadata 'guard.vision.n_heads' = " + std::to_string(v.n_heads) + " does not divide the vision width " +
+                 std::to_string(v.width));
+  v.layer_norm_eps = meta_double(meta, "guard.vision.layer_norm_eps", v.layer_norm_eps, sf);
   const auto& proj = need(h, kVlm + "connector.modality_projection.proj.weight", 2, sf);
   const auto s2 = proj.shape[1] / v.width;
   v.scale_factor = static_cast<std::int64_t>(std::llround(std::sqrt(static_cast<double>(s2))));
@@ -157,15 +199,21 @@ SmolVLAConfig read_smolvla_config(const std::string& dir) {
 
   auto& t = c.prefix.text;
   const auto& emb = need(h, kVlm + "text_model.embed_tokens.weight", 2, sf);
-  t.vocab_size = emb.shape[0];
-  t.width = emb.shape[1];
-  t.head_dim = meta_int(meta, "guard.text.head_dim", 64);
+  t.vocab_size = positive_dim(emb.shape[0], kVlm + "text_model.embed_tokens.weight", 0, sf);
+  t.width = positive_dim(emb.shape[1], kVlm + "text_model.embed_tokens.weight", 1, sf);
+  t.head_dim = meta_int(meta, "guard.text.head_dim", 64, sf);
   t.n_layers = count_layers(h, kVlm + "text_model.layers.", "input_layernorm.weight");
   if (t.n_layers == 0) fail(sf, "no text layers (" + kVlm + "text_model.layers.0.*)");
-  t.n_heads = need(h, kVlm + "text_model.layers.0.self_attn.q_proj.weight", 2, sf).shape[0] / t.head_dim;
-  t.n_kv_heads = need(h, kVlm + "text_model.layers.0.self_attn.k_proj.weight", 2, sf).shape[0] / t.head_dim;
+  {
+    const std::string q = kVlm + "text_model.layers.0.self_attn.q_proj.weight", k = kVlm + "text_model.layers.0.self_attn.k_proj.weight";
+    t.n_heads = heads_of(need(h, q, 2, sf).shape[0], t.head_dim, q, "guard.text.head_dim", sf);
+    t.n_kv_heads = heads_of(need(h, k, 2, sf).shape[0], t.head_dim, k, "guard.text.head_dim", sf);
+    if (t.n_heads % t.n_kv_heads != 0)
+      fail(sf, "text attention: " + std::to_string(t.n_heads) + " query heads are not a multiple of " +
+                   std::to_string(t.n_kv_heads) + " key/value heads (" + q + ", " + k + ")");
+  }
   t.mlp_dim = need(h, kVlm + "text_model.layers.0.mlp.gate_proj.weight", 2, sf).shape[0];
-  t.rms_norm_eps = meta_double(meta, "guard.text.rms_norm_eps", t.rms_norm_eps);
+  t.rms_norm_eps = meta_double(meta, "guard.text.rms_norm_eps", t.rms_norm_eps, sf);
   const std::int64_t num_vlm_layers = field_or<std::int64_t>(j, "num_vlm_layers", t.n_layers, cf);
   if (num_vlm_layers <= 0 || num_vlm_layers > t.n_layers)
     fail(cf, "num_vlm_layers = " + std::to_string(num_vlm_layers) + " but model.safetensors has " +
@@ -175,11 +223,15 @@ SmolVLAConfig read_smolvla_config(const std::string& dir) {
 
   auto& e = c.expert;
   const auto& ain = need(h, "model.action_in_proj.weight", 2, sf);
-  e.width = ain.shape[0];
-  e.max_action_dim = ain.shape[1];
+  e.width = positive_dim(ain.shape[0], "model.action_in_proj.weight", 0, sf);
+  e.max_action_dim = positive_dim(ain.shape[1], "model.action_in_proj.weight", 1, sf);
   e.n_layers = count_layers(h, kExpert + "layers.", "input_layernorm.weight");
+  if (e.n_layers == 0) fail(sf, "no action-expert layers (" + kExpert + "layers.0.*)");
   e.head_dim = t.head_dim;
-  e.n_heads = need(h, kExpert + "layers.0.self_attn.q_proj.weight", 2, sf).shape[0] / e.head_dim;
+  {
+    const std::string q = kExpert + "layers.0.self_attn.q_proj.weight";
+    e.n_heads = heads_of(need(h, q, 2, sf).shape[0], e.head_dim, q, "guard.text.head_dim", sf);
+  }
   e.n_kv_heads = t.n_kv_heads;
   e.mlp_dim = need(h, kExpert + "layers.0.mlp.gate_proj.weight", 2, sf).shape[0];
   e.rms_norm_eps = t.rms_norm_eps;

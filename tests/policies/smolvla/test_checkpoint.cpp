@@ -155,6 +155,48 @@ TEST(SmolvlaCheckpoint, BadCheckpointsGiveOneLineErrors) {
   EXPECT_NE(e.find("config.json: cannot open"), std::string::npos) << e;
 }
 
+// Sizes read from a checkpoint are checked before anything divides by them or sizes a
+// layer with them (a head_dim of 0 used to end the process with SIGFPE).
+TEST(SmolvlaCheckpoint, BadSizesAreOneLineErrorsNotCrashes) {
+  auto p = tiny_policy(4);
+  const auto dir = tmp_dir("ckpt_sizes");
+  save_smolvla(*p, dir);
+  const auto st = guard::io::read_safetensors(dir + "/model.safetensors");
+  auto with_meta = [&](const std::string& key, const std::string& value) {
+    auto meta = st.metadata;
+    meta[key] = value;
+    guard::io::write_safetensors(dir + "/model.safetensors", st.tensors, meta);
+    return error_of(dir);
+  };
+  for (const std::string bad : {"0", "-3", "abc", "4x", "", "99999999999999999999"}) {
+    const auto e = with_meta("guard.text.head_dim", bad);
+    EXPECT_NE(e.find("model.safetensors: metadata 'guard.text.head_dim' = \"" + bad + "\", expected a positive integer"),
+              std::string::npos) << e;
+    EXPECT_EQ(e.find('\n'), std::string::npos);
+  }
+  // a head_dim that does not divide the query projection's rows
+  auto e = with_meta("guard.text.head_dim", "7");
+  EXPECT_NE(e.find("q_proj.weight' has"), std::string::npos) << e;
+  EXPECT_NE(e.find("expected a positive multiple of guard.text.head_dim = 7"), std::string::npos) << e;
+  e = with_meta("guard.vision.n_heads", "0");
+  EXPECT_NE(e.find("metadata 'guard.vision.n_heads' = \"0\""), std::string::npos) << e;
+  e = with_meta("guard.text.rms_norm_eps", "nan");
+  EXPECT_NE(e.find("metadata 'guard.text.rms_norm_eps' = \"nan\", expected a positive finite number"), std::string::npos) << e;
+  // a patch embedding of width 0
+  auto tensors = st.tensors;
+  const std::string pe = "model.vlm_with_expert.vlm.model.vision_model.embeddings.patch_embedding.weight";
+  ASSERT_TRUE(tensors.count(pe)) << "fixture key changed";
+  auto shape = tensors[pe].shape;
+  shape[0] = 0;
+  tensors[pe] = {"F32", shape, {}};
+  guard::io::write_safetensors(dir + "/model.safetensors", tensors, st.metadata);
+  e = error_of(dir);
+  EXPECT_NE(e.find("patch_embedding.weight' has 0 along axis 0, expected >= 1"), std::string::npos) << e;
+  // the original loads
+  guard::io::write_safetensors(dir + "/model.safetensors", st.tensors, st.metadata);
+  EXPECT_NO_THROW(load_smolvla(dir));
+}
+
 TEST(SmolvlaCheckpoint, NormalizerInvertsLikeLerobot) {
   auto p = tiny_policy(4);
   auto s = torch::tensor({{1.0f, 2.0f, 3.0f, 4.0f, 5.0f}});
