@@ -172,16 +172,16 @@ void setup(CLI::App& root) {
   cmd->add_option("--episodes", opts->episodes, "Synthetic rollouts (60/20/20 train/calibration/test)")->check(CLI::Range(10, 100000));
   cmd->add_option("--min-steps", opts->min_steps, "Shortest rollout (chunk steps)")->check(CLI::Range(2, 100000));
   cmd->add_option("--max-steps", opts->max_steps, "Longest rollout (chunk steps)")->check(CLI::Range(2, 100000));
-  cmd->add_option("--embed-dim", opts->embed_dim, "Prefix embedding width D")->check(CLI::PositiveNumber);
-  cmd->add_option("--width", opts->width, "Expert width W of the pre-velocity features")->check(CLI::PositiveNumber);
-  cmd->add_option("--flow-steps", opts->flow_steps, "Flow steps K")->check(CLI::PositiveNumber);
+  cmd->add_option("--embed-dim", opts->embed_dim, "Prefix embedding width D")->check(guard_cli::Positive);
+  cmd->add_option("--width", opts->width, "Expert width W of the pre-velocity features")->check(guard_cli::Positive);
+  cmd->add_option("--flow-steps", opts->flow_steps, "Flow steps K")->check(guard_cli::Positive);
   cmd->add_option("--horizon", opts->horizon, "Chunk horizon H")->check(CLI::Range(2, 10000));
-  cmd->add_option("--samples", opts->samples, "Sampled chunks B per step")->check(CLI::PositiveNumber);
-  cmd->add_option("--execution-horizon", opts->execution_horizon, "Actions executed per call k (< H)")->check(CLI::PositiveNumber);
-  cmd->add_option("--epochs-cap", opts->epochs_cap, "Cap on SAFE/LogpZO/FIPER/GUARD epochs (published: 1000/200/100/60)")->check(CLI::PositiveNumber);
-  cmd->add_option("--rnd-width-div", opts->rnd_width_div, "Divide FIPER's RND widths (1024/2048/4096) by this")->check(CLI::PositiveNumber);
+  cmd->add_option("--samples", opts->samples, "Sampled chunks B per step")->check(guard_cli::Positive);
+  cmd->add_option("--execution-horizon", opts->execution_horizon, "Actions executed per call k (< H)")->check(guard_cli::Positive);
+  cmd->add_option("--epochs-cap", opts->epochs_cap, "Cap on SAFE/LogpZO/FIPER/GUARD epochs (published: 1000/200/100/60)")->check(guard_cli::Positive);
+  cmd->add_option("--rnd-width-div", opts->rnd_width_div, "Divide FIPER's RND widths (1024/2048/4096) by this")->check(guard_cli::Positive);
   cmd->add_option("--methods", opts->methods, "Comma list of methods (default: all)");
-  cmd->add_option("--threads", opts->threads, "libtorch intra-op threads (0: library default)")->check(CLI::NonNegativeNumber);
+  cmd->add_option("--threads", opts->threads, "libtorch intra-op threads (0: library default)")->check(guard_cli::NonNegative);
   cmd->add_option("--seed", opts->seed, "Seed of the synthetic set");
   cmd->add_flag("--json", opts->json, "Print indented JSON only (no per-method lines on stderr)");
   cmd->callback([opts] {

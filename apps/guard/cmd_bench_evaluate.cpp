@@ -67,7 +67,7 @@ void run(const Options& o) {
 void setup(CLI::App& root) {
   auto o = std::make_shared<Options>();
   auto* cmd = guard_cli::bench_group(root).add_subcommand("evaluate", "Wall time of the full evaluation protocol on a synthetic rollout file");
-  cmd->add_option("--episodes-per-task", o->episodes_per_task, "Synthetic episodes per task (10 tasks)")->check(CLI::PositiveNumber);
+  cmd->add_option("--episodes-per-task", o->episodes_per_task, "Synthetic episodes per task (10 tasks)")->check(guard_cli::Positive);
   cmd->add_option("--budget", o->budget, "Configurations per baseline");
   cmd->add_option("--guard-budget", o->guard_budget, "GUARD configurations");
   cmd->add_flag("--quick", o->quick, "Capped training epochs");

@@ -163,14 +163,14 @@ void setup(CLI::App& root) {
   auto* cmd = guard_cli::bench_group(root).add_subcommand(
       "monitor", "Per-step decision latency of the online failure monitor (MonitorState::step)");
   cmd->add_option("--model", opts->model, "gru | lstm | transformer | all (the paper's configurations)");
-  cmd->add_option("--hidden", opts->hidden, "Hidden width (single model)")->check(CLI::PositiveNumber);
-  cmd->add_option("--layers", opts->layers, "Layers (single model)")->check(CLI::PositiveNumber);
-  cmd->add_option("--window", opts->window, "Window length L (single model)")->check(CLI::PositiveNumber);
-  cmd->add_option("--heads", opts->heads, "Transformer heads")->check(CLI::PositiveNumber);
-  cmd->add_option("--ff-dim", opts->ff_dim, "Transformer feed-forward width")->check(CLI::PositiveNumber);
+  cmd->add_option("--hidden", opts->hidden, "Hidden width (single model)")->check(guard_cli::Positive);
+  cmd->add_option("--layers", opts->layers, "Layers (single model)")->check(guard_cli::Positive);
+  cmd->add_option("--window", opts->window, "Window length L (single model)")->check(guard_cli::Positive);
+  cmd->add_option("--heads", opts->heads, "Transformer heads")->check(guard_cli::Positive);
+  cmd->add_option("--ff-dim", opts->ff_dim, "Transformer feed-forward width")->check(guard_cli::Positive);
   cmd->add_option("--steps", opts->steps, "Steps per monitored episode")->check(CLI::Range(30, 1000000));
-  cmd->add_option("--episodes", opts->episodes, "Monitored episodes")->check(CLI::PositiveNumber);
-  cmd->add_option("--threads", opts->threads, "libtorch intra-op threads")->check(CLI::PositiveNumber);
+  cmd->add_option("--episodes", opts->episodes, "Monitored episodes")->check(guard_cli::Positive);
+  cmd->add_option("--threads", opts->threads, "libtorch intra-op threads")->check(guard_cli::Positive);
   cmd->add_option("--seed", opts->seed, "Seed of the random weights and synthetic streams");
   cmd->add_flag("--json", opts->json, "Print JSON instead of a table");
   cmd->callback([opts] { run(*opts); });

@@ -175,11 +175,11 @@ void setup(CLI::App& root) {
   auto opts = std::make_shared<Options>();
   auto* cmd = guard_cli::bench_group(root).add_subcommand(
       "overhead", "Time plain action generation vs generation with GUARD, side by side");
-  cmd->add_option("--reps", opts->reps, "Timed repetitions per measurement (median reported)")->check(CLI::PositiveNumber);
-  cmd->add_option("--threads", opts->threads, "libtorch intra-op threads (0: library default)")->check(CLI::NonNegativeNumber);
-  cmd->add_option("--steps", opts->steps, "Flow-matching Euler steps K")->check(CLI::PositiveNumber);
-  cmd->add_option("--cameras", opts->n_cameras, "Cameras (64 visual tokens each)")->check(CLI::PositiveNumber);
-  cmd->add_option("--language-tokens", opts->n_language, "Language tokens in the cache")->check(CLI::PositiveNumber);
+  cmd->add_option("--reps", opts->reps, "Timed repetitions per measurement (median reported)")->check(guard_cli::Positive);
+  cmd->add_option("--threads", opts->threads, "libtorch intra-op threads (0: library default)")->check(guard_cli::NonNegative);
+  cmd->add_option("--steps", opts->steps, "Flow-matching Euler steps K")->check(guard_cli::Positive);
+  cmd->add_option("--cameras", opts->n_cameras, "Cameras (64 visual tokens each)")->check(guard_cli::Positive);
+  cmd->add_option("--language-tokens", opts->n_language, "Language tokens in the cache")->check(guard_cli::Positive);
   cmd->add_option("--seed", opts->seed, "Seed of the random weights, cache and noise");
   cmd->add_flag("--json", opts->json, "Print JSON instead of a table");
   cmd->add_option("--policy", opts->policy,

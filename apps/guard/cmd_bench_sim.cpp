@@ -127,7 +127,7 @@ void setup(CLI::App& root) {
   auto* cmd = guard_cli::bench_group(root).add_subcommand("sim", "Physics steps/s and rendered observations/s of the tabletop simulator");
   cmd->add_option("--task", opts->task, "Task whose scene is timed");
   cmd->add_option("--sizes", opts->sizes, "Image sizes to time (64, 96, 128), comma-separated")->delimiter(',');
-  cmd->add_option("--seconds", opts->seconds, "Seconds per measurement")->check(CLI::PositiveNumber);
+  cmd->add_option("--seconds", opts->seconds, "Seconds per measurement")->check(guard_cli::Positive);
   cmd->add_option("--llvmpipe-threads", opts->llvmpipe_threads, "Set LP_NUM_THREADS (0 = render on the calling thread only)");
   cmd->add_flag("--json", opts->json, "Print JSON instead of a table");
   cmd->callback([opts] { run(*opts); });

@@ -128,7 +128,7 @@ void setup(CLI::App& root) {
   cmd->add_option("--out", opts->out, "Output HDF5 file")->required();
   cmd->add_flag("--resume", opts->resume, "Continue an existing file (drops an episode cut off by a crash)");
   cmd->add_option("--video", opts->video, "Directory for PNG frames and a contact sheet of the first episode(s) of each task");
-  cmd->add_option("--video-episodes", opts->video_episodes, "Episodes per task written to --video")->check(CLI::NonNegativeNumber);
+  cmd->add_option("--video-episodes", opts->video_episodes, "Episodes per task written to --video")->check(guard_cli::NonNegative);
   cmd->add_option("--image-size", opts->image_size, "Square image size: 64, 96 or 128");
   cmd->add_option("--seed", opts->seed, "Base seed (attempt k of task t uses seed + 100000 t + k)");
   cmd->add_flag("--harder", opts->harder, "Use the harder-evaluation variation instead of the nominal one");

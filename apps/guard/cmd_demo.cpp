@@ -212,14 +212,14 @@ void setup(CLI::App& root) {
   cmd->add_option("--out", o->out, "Output folder (rollouts.h5, results.json, report.md, figures/); re-running resumes");
   cmd->add_flag("--full", o->full, "Paper-scale run: 50 episodes per task, 6 configurations per method (epochs capped; reduced: 20 and 3)");
   cmd->add_option("--policy", o->policy, "Policy checkpoint folder (default: the shipped policy)");
-  cmd->add_option("--episodes", o->episodes, "Episodes per task (default 20, or 50 with --full)")->check(CLI::NonNegativeNumber);
-  cmd->add_option("--jobs", o->jobs, "Episodes run in parallel")->check(CLI::PositiveNumber);
+  cmd->add_option("--episodes", o->episodes, "Episodes per task (default 20, or 50 with --full)")->check(guard_cli::NonNegative);
+  cmd->add_option("--jobs", o->jobs, "Episodes run in parallel")->check(guard_cli::Positive);
   cmd->add_option("--threads", o->threads, "libtorch threads per job");
   cmd->add_option("--seed", o->seed, "Seed of the resets, sampling, probes and splits");
-  cmd->add_option("--calib-start", o->calib_start, "GUARD calibration window start (chunk step)")->check(CLI::NonNegativeNumber);
-  cmd->add_option("--calib-end", o->calib_end, "GUARD calibration window end (chunk step, inclusive)")->check(CLI::NonNegativeNumber);
-  cmd->add_option("--overhead-reps", o->overhead_reps, "Timed repetitions of the overhead measurement")->check(CLI::PositiveNumber);
-  cmd->add_option("--n-action-steps", o->n_action_steps, "Actions executed per chunk (0: the policy's)")->check(CLI::NonNegativeNumber)->capture_default_str();
+  cmd->add_option("--calib-start", o->calib_start, "GUARD calibration window start (chunk step)")->check(guard_cli::NonNegative);
+  cmd->add_option("--calib-end", o->calib_end, "GUARD calibration window end (chunk step, inclusive)")->check(guard_cli::NonNegative);
+  cmd->add_option("--overhead-reps", o->overhead_reps, "Timed repetitions of the overhead measurement")->check(guard_cli::Positive);
+  cmd->add_option("--n-action-steps", o->n_action_steps, "Actions executed per chunk (0: the policy's)")->check(guard_cli::NonNegative)->capture_default_str();
   o->protocol.add_to(cmd);
   cmd->callback([o] { run(*o); });
 }

@@ -22,6 +22,21 @@
 
 namespace {
 
+// "i/n" with integers 0 <= i < n; anything else is a one-line error naming the flag.
+std::pair<int, int> parse_shard(const std::string& s) {
+  auto fail = [&] { throw std::invalid_argument("--shard '" + s + "': expected i/n with integers 0 <= i < n, e.g. 0/4"); };
+  const auto slash = s.find('/');
+  if (slash == std::string::npos) fail();
+  auto parse = [&](const std::string& part) {
+    if (part.empty() || part.size() > 9 || part.find_first_not_of("0123456789") != std::string::npos) fail();
+    return std::stoi(part);
+  };
+  const int i = parse(s.substr(0, slash)), n = parse(s.substr(slash + 1));
+  if (n < 1 || i >= n) fail();
+  return {i, n};
+}
+
+
 struct Options {
   std::string policy_dir;
   std::string random_policy;  // "tiny": random weights, for smoke runs
@@ -110,10 +125,9 @@ guard::rollout::RolloutConfig make_config(const Options& o) {
       throw std::invalid_argument("--variants " + o.variants + ": must start with kv_top_10 (GUARD's default)");
     c.variants = keep;
   }
-  const auto slash = o.shard.find('/');
-  if (slash == std::string::npos) throw std::invalid_argument("--shard " + o.shard + ": expected i/n");
-  c.shard_index = std::stoi(o.shard.substr(0, slash));
-  c.shard_count = std::stoi(o.shard.substr(slash + 1));
+  const auto [index, count] = parse_shard(o.shard);
+  c.shard_index = index;
+  c.shard_count = count;
   c.validate();
   return c;
 }
@@ -249,8 +263,8 @@ void add_common(CLI::App* cmd, const std::shared_ptr<Options>& o) {
   cmd->add_option("--random-policy", o->random_policy, "tiny: a random-weight tiny SmolVLA (smoke runs)")->check(CLI::IsMember({"tiny"}));
   cmd->add_option("--suite", o->suite, "Benchmark suite");
   cmd->add_option("--tasks", o->tasks, "'all' or comma-separated task ids");
-  cmd->add_option("--seed", o->seed, "Seed of resets, sampling and probe noise");
-  cmd->add_option("--samples", o->samples, "Extra chunks per step for FIPER/STAC")->check(CLI::NonNegativeNumber);
+  cmd->add_option("--seed", o->seed, "Seed of resets, sampling and probe noise")->check(guard_cli::NonNegative);
+  cmd->add_option("--samples", o->samples, "Extra chunks per step for FIPER/STAC")->check(guard_cli::NonNegative);
   auto* nominal = cmd->add_flag("--nominal", o->nominal, "Demonstration-like resets instead of the evaluation setting");
   cmd->add_flag("--harder", o->harder,
                 "The wide setting (1.5x ranges, 2 distractors, colour and light jitter) instead of the evaluation setting")
@@ -260,18 +274,19 @@ void add_common(CLI::App* cmd, const std::shared_ptr<Options>& o) {
                   "'{\"n_distractors\": 1, \"position_range_scale\": 1.25}' (fields: docs/sim.md)");
   cmd->add_option("--calib-start", o->calib_start, "GUARD calibration window start (chunk step)");
   cmd->add_option("--calib-end", o->calib_end, "GUARD calibration window end (chunk step, inclusive)");
-  cmd->add_option("--n-action-steps", o->n_action_steps, "Actions executed per chunk (0: the policy's)");
+  cmd->add_option("--n-action-steps", o->n_action_steps, "Actions executed per chunk (0: the policy's)")
+      ->check(guard_cli::NonNegative);
   cmd->add_option("--saliency-steps", o->saliency_steps, "Flow steps back-propagated for saliency (0: all)");
-  cmd->add_option("--threads", o->threads, "libtorch threads per job");
+  cmd->add_option("--threads", o->threads, "libtorch threads per job")->check(guard_cli::Positive);
   cmd->add_option("--variants", o->variants, "'all' or comma-separated probe variants, kv_top_10 first");
-  cmd->add_option("--jobs", o->jobs, "Episodes run in parallel (threads sharing the policy)")->check(CLI::PositiveNumber);
+  cmd->add_option("--jobs", o->jobs, "Episodes run in parallel (threads sharing the policy)")->check(guard_cli::Positive);
 }
 
 void setup(CLI::App& root) {
   auto o = std::make_shared<Options>();
   auto* cmd = root.add_subcommand("rollout", "Run the policy closed loop with GUARD and record monitored rollouts");
   add_common(cmd, o);
-  cmd->add_option("--episodes", o->episodes, "Episodes per task")->check(CLI::PositiveNumber);
+  cmd->add_option("--episodes", o->episodes, "Episodes per task")->check(guard_cli::Positive);
   cmd->add_option("--out", o->out, "Output HDF5 file");
   cmd->add_flag("--resume", o->resume, "Continue an interrupted file");
   cmd->add_option("--shard", o->shard, "i/n: run the episodes with index % n == i");
@@ -282,7 +297,7 @@ void setup(CLI::App& root) {
   auto eval_out = std::make_shared<std::string>();
   auto* ev = root.add_subcommand("eval-policy", "Closed-loop success per task, without monitoring (same episodes as guard rollout)");
   add_common(ev, eo);
-  ev->add_option("--episodes", eo->episodes, "Episodes per task")->check(CLI::PositiveNumber);
+  ev->add_option("--episodes", eo->episodes, "Episodes per task")->check(guard_cli::Positive);
   ev->add_option("--shard", eo->shard, "i/n: run the episodes with index % n == i");
   ev->add_option("--out", *eval_out, "Folder for success.json, success.md and episodes.jsonl (each episode's outcome and final world state)");
   ev->add_flag("--json", eo->json, "Print JSON instead of the table");
@@ -294,8 +309,8 @@ void setup(CLI::App& root) {
   ev->add_option("--demos", ol->demos,
                  "Open-loop check instead: the policy's chunks against the expert's actions on these demonstrations")
       ->check(CLI::ExistingFile);
-  ev->add_option("--stride", ol->stride, "Open loop: every n-th frame of a demo")->check(CLI::PositiveNumber);
-  ev->add_option("--max-demos", ol->max_demos, "Open loop: demos per task (0: all)")->check(CLI::NonNegativeNumber);
+  ev->add_option("--stride", ol->stride, "Open loop: every n-th frame of a demo")->check(guard_cli::Positive);
+  ev->add_option("--max-demos", ol->max_demos, "Open loop: demos per task (0: all)")->check(guard_cli::NonNegative);
   ev->callback([eo, eval_out, ol] {
     if (!ol->demos.empty()) run_open_loop(*eo, *ol);
     else run_eval_policy(*eo, *eval_out);

@@ -47,22 +47,22 @@ void setup(CLI::App& root) {
   cmd->add_option("--out", o->job.out_dir, "Output folder (checkpoints/, loss.jsonl, loss.png)")->required();
   cmd->add_option("--config", o->job.config_name, "Policy size: small | tiny")->check(CLI::IsMember({"small", "tiny"}));
   cmd->add_option("--vision-width", o->job.vision.width, "Vision tower width (0: the config's; MLP 2x, a head per 32)")
-      ->check(CLI::NonNegativeNumber);
-  cmd->add_option("--vision-layers", o->job.vision.n_layers, "Vision tower layers (0: the config's)")->check(CLI::NonNegativeNumber);
+      ->check(guard_cli::NonNegative);
+  cmd->add_option("--vision-layers", o->job.vision.n_layers, "Vision tower layers (0: the config's)")->check(guard_cli::NonNegative);
   cmd->add_option("--pixel-shuffle", o->job.vision.scale_factor,
                   "Pixel-shuffle factor (0: the config's; 1: one image token per patch)")
-      ->check(CLI::NonNegativeNumber);
+      ->check(guard_cli::NonNegative);
   cmd->add_option("--text-width", o->job.text.width,
                   "VLM text width, a multiple of 64 (0: the config's); the expert follows at 0.75x with the same heads")
-      ->check(CLI::NonNegativeNumber);
+      ->check(guard_cli::NonNegative);
   cmd->add_option("--text-layers", o->job.text.n_layers, "VLM text layers = expert layers (0: the config's)")
-      ->check(CLI::NonNegativeNumber);
+      ->check(guard_cli::NonNegative);
   cmd->add_option("--state-dims", o->job.state_dims,
                   "First components of obs/robot_state the policy sees (0: all; 4 = tcp position + gripper opening, "
                   "without the velocities)")
-      ->check(CLI::NonNegativeNumber);
-  cmd->add_option("--steps", o->job.train.steps, "Optimisation steps")->check(CLI::PositiveNumber);
-  cmd->add_option("--batch", o->job.train.batch_size, "Batch size")->check(CLI::PositiveNumber);
+      ->check(guard_cli::NonNegative);
+  cmd->add_option("--steps", o->job.train.steps, "Optimisation steps")->check(guard_cli::Positive);
+  cmd->add_option("--batch", o->job.train.batch_size, "Batch size")->check(guard_cli::Positive);
   cmd->add_option("--lr", o->job.train.lr, "Peak learning rate");
   cmd->add_option("--warmup", o->job.train.warmup_steps, "Linear warm-up steps");
   cmd->add_option("--decay-lr", o->job.train.decay_lr, "Final learning rate of the cosine decay");
@@ -72,7 +72,7 @@ void setup(CLI::App& root) {
                   "Std of Gaussian noise on the normalised training state (0: off; inference sees the clean state)");
   cmd->add_option("--tasks-per-batch", o->job.train.tasks_per_batch,
                   "Tasks mixed in each batch (one forward per task; 1: every batch from one task)")
-      ->check(CLI::PositiveNumber);
+      ->check(guard_cli::Positive);
   cmd->add_option("--sampling", o->job.train.sampling,
                   "demos: every task equally often (a demo, then a frame of it, uniformly); frames: every frame "
                   "of the dataset equally likely (LeRobot's shuffling), so long tasks are trained on more")
@@ -83,9 +83,9 @@ void setup(CLI::App& root) {
       ->check(CLI::IsMember({"balanced", "all", "none"}))->capture_default_str();
   cmd->add_option("--flow-samples", o->job.train.flow_samples,
                   "Flow-matching (time, noise) draws per sample, sharing the sample's prefix cache (1: one)")
-      ->check(CLI::PositiveNumber);
+      ->check(guard_cli::Positive);
   cmd->add_option("--seed", o->job.train.seed, "Seed of the weights, batches, noise and augmentation");
-  cmd->add_option("--log-every", o->job.train.log_every, "Steps between loss.jsonl lines")->check(CLI::PositiveNumber);
+  cmd->add_option("--log-every", o->job.train.log_every, "Steps between loss.jsonl lines")->check(guard_cli::Positive);
   cmd->add_option("--save-every", o->job.train.save_every, "Steps between checkpoints (0: only at the end)");
   cmd->add_option("--threads", o->threads, "libtorch threads (0: library default)");
   cmd->add_flag("--resume", o->job.resume, "Continue from OUT/checkpoints/last");

@@ -6,6 +6,7 @@
 
 #include <CLI/CLI.hpp>
 
+#include <cstdlib>
 #include <filesystem>
 #include <string>
 #include <vector>
@@ -22,6 +23,17 @@ int register_command(CommandSetup fn);
 
 // The "bench" subcommand group, created by main() before any setup runs.
 CLI::App& bench_group(CLI::App& root);
+
+// Flag checks with a one-line message (CLI11's NonNegativeNumber / PositiveNumber print the
+// whole double range): "--seed: expected a number >= 0, got '-1'".
+inline std::string number_problem(const std::string& s, bool positive) {
+  char* end = nullptr;
+  const double v = std::strtod(s.c_str(), &end);
+  const bool ok = !s.empty() && end == s.c_str() + s.size() && (positive ? v > 0 : v >= 0);
+  return ok ? std::string() : std::string("expected a number ") + (positive ? "> 0" : ">= 0") + ", got '" + s + "'";
+}
+inline const CLI::Validator NonNegative([](std::string& s) { return number_problem(s, false); }, "NUMBER>=0");
+inline const CLI::Validator Positive([](std::string& s) { return number_problem(s, true); }, "NUMBER>0");
 
 // Writes text to path (replacing it); a file that cannot be opened, fully written or closed
 // throws an error naming it, so a command never reports results it did not write.

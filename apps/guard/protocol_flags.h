@@ -6,6 +6,7 @@
 
 #include <string>
 
+#include "command.h"
 #include "guard/eval/protocol.h"
 
 namespace guard_cli {
@@ -21,21 +22,21 @@ struct ProtocolFlags {
   int threads = 1;  // libtorch threads per job
 
   void add_to(CLI::App* cmd) {
-    cmd->add_option("--splits", splits, "Task-held-out splits (distinct held-out task sets)")->check(CLI::PositiveNumber)->capture_default_str();
-    cmd->add_option("--unseen-per-split", unseen_per_split, "Tasks held out per split")->check(CLI::PositiveNumber)->capture_default_str();
+    cmd->add_option("--splits", splits, "Task-held-out splits (distinct held-out task sets)")->check(guard_cli::Positive)->capture_default_str();
+    cmd->add_option("--unseen-per-split", unseen_per_split, "Tasks held out per split")->check(guard_cli::Positive)->capture_default_str();
     cmd->add_option("--variant-seeds", variant_seeds,
                     "Training seeds of every Table 2 / leave-one-out / saliency-target refit (default 3; the reduced guard demo 1)")
-        ->check(CLI::PositiveNumber);
-    cmd->add_option("--bootstrap", bootstrap, "Bootstrap resamples of every interval")->check(CLI::NonNegativeNumber)->capture_default_str();
+        ->check(guard_cli::Positive);
+    cmd->add_option("--bootstrap", bootstrap, "Bootstrap resamples of every interval")->check(guard_cli::NonNegative)->capture_default_str();
     cmd->add_option("--horizon", horizon,
                     "Scored steps: task_min (t < the task's shortest episode, no length leak) or episode (whole episodes, leaks length)")
         ->check(CLI::IsMember({"task_min", "episode"}))->capture_default_str();
     cmd->add_option("--eval-jobs", jobs, "Splits fitted side by side in the comparison (same numbers as 1)")
-        ->check(CLI::PositiveNumber)->capture_default_str();
+        ->check(guard_cli::Positive)->capture_default_str();
     cmd->add_option("--eval-threads", threads, "libtorch threads of every fit in the comparison (results depend on it; recorded)")
-        ->check(CLI::PositiveNumber)->capture_default_str();
+        ->check(guard_cli::Positive)->capture_default_str();
     cmd->add_option("--min-monitored", min_monitored, "Tasks monitored for fewer chunk steps after the calibration window are left out")
-        ->check(CLI::PositiveNumber)->capture_default_str();
+        ->check(guard_cli::Positive)->capture_default_str();
   }
   void apply(guard::eval::EvalConfig& c, int default_variant_seeds = 3) const {
     c.splits.n_splits = splits;

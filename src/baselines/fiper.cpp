@@ -1,5 +1,6 @@
 // FIPER: RND observation novelty and action-chunk entropy, windowed, AND-thresholded.
 #include "guard/baselines/fiper.h"
+#include "guard/detect/classifier.h"
 
 #include <algorithm>
 #include <cmath>
@@ -172,8 +173,7 @@ void FiperScorer::fit(const RolloutSet& set, const std::vector<std::size_t>& tra
   auto Xva = n_va > 0 ? standardized(va_rows.data(), n_va, dim_, mean_, scale_) : torch::Tensor();
 
   {
-    std::lock_guard<std::mutex> lock(global_generator_mutex());  // seeded init, safe beside other fits
-    torch::manual_seed(cfg_.seed);
+    ScopedGlobalSeed seeded(cfg_.seed);  // seeded init under the global lock, safe beside other fits
     target_ = detail::make_mlp(dim_, cfg_.target_hidden, cfg_.rnd_out, detail::Act::kReLU);
     predictor_ = detail::make_mlp(dim_, cfg_.predictor_hidden, cfg_.rnd_out, detail::Act::kReLU);
     orthogonal_init(target_->net);

@@ -1,5 +1,6 @@
 // LogpZO: rectified-flow velocity nets on the observation embedding, one-step score.
 #include "guard/baselines/logpzo.h"
+#include "guard/detect/classifier.h"
 
 #include <cmath>
 #include <stdexcept>
@@ -99,8 +100,7 @@ void LogpZOScorer::fit(const RolloutSet& set, const std::vector<std::size_t>& tr
   for (int c = 0; c < (cfg_.two_sided ? 2 : 1); ++c) {
     std::shared_ptr<detail::MlpBox> net;
     {
-      std::lock_guard<std::mutex> lock(global_generator_mutex());  // seeded init, safe beside other fits
-      torch::manual_seed(cfg_.seed + static_cast<std::uint64_t>(c));
+      ScopedGlobalSeed seeded(cfg_.seed + static_cast<std::uint64_t>(c));  // seeded init under the global lock
       net = detail::make_mlp(dim_ + 1, {cfg_.hidden, cfg_.hidden}, dim_, detail::Act::kSiLU);
     }
     auto gen = at::detail::createCPUGenerator(cfg_.seed * 2 + 17 + static_cast<std::uint64_t>(c));

@@ -1,5 +1,6 @@
 // SAFE-MLP and SAFE-LSTM on pooled pre-velocity features.
 #include "guard/baselines/safe.h"
+#include "guard/detect/classifier.h"
 
 #include <algorithm>
 #include <cmath>
@@ -156,8 +157,7 @@ std::vector<float> SafeScorer::pooled(const RolloutFeatures& r, std::size_t* T) 
 }
 
 void SafeScorer::make_net() {
-  std::lock_guard<std::mutex> lock(global_generator_mutex());  // seeded init, safe beside other fits
-  torch::manual_seed(cfg_.seed);
+  ScopedGlobalSeed seeded(cfg_.seed);  // seeded init under the global lock, safe beside other fits
   net_ = std::make_shared<detail::SafeNetBox>();
   net_->net = detail::SafeNet(cfg_.model == SafeModel::kLstm, in_dim_, cfg_.hidden);
 }
@@ -167,6 +167,7 @@ void SafeScorer::fit(const RolloutSet& set, const std::vector<std::size_t>& trai
   reset_calibration();
   net_.reset();
   losses_.clear();
+  steps_ = 0;
   step_shape_ = set.rollouts[train.front()].stream(cfg_.stream).step_shape;
   if (step_shape_.size() != 2 && step_shape_.size() != 3)
     throw std::invalid_argument(method() + ": stream \"" + cfg_.stream + "\" must be (T, K, H, W) or (T, K, W)");
@@ -202,7 +203,6 @@ void SafeScorer::fit(const RolloutSet& set, const std::vector<std::size_t>& trai
   auto Lens = torch::tensor(len64, torch::kLong);  // (N,) steps per rollout
 
   make_net();
-  steps_ = 0;
   auto& net = net_->net;
   net->train();
   std::vector<torch::Tensor> weights;  // non-bias weights for the L2 term

@@ -176,15 +176,10 @@ torch::Tensor ClassifierNetImpl::forward(const torch::Tensor& x, const torch::Te
 
 Classifier::Classifier(const ClassifierConfig& cfg, uint64_t seed) : cfg_(cfg) {
   cfg.validate();
-  // libtorch initialisers draw from the default generator: seed it for this construction
-  // (under the process-wide lock, so constructions in other threads cannot interleave) and
-  // restore its previous state afterwards.
-  std::lock_guard<std::mutex> lock(global_generator_mutex());
-  auto gen = at::detail::getDefaultCPUGenerator();
-  const auto saved = gen.get_state();
-  torch::manual_seed(seed);
+  // libtorch initialisers draw from the default generator: seeded for this construction under
+  // the process-wide lock (constructions in other threads cannot interleave), then restored.
+  ScopedGlobalSeed seeded(seed);
   net_ = std::make_shared<detail::ClassifierNetBox>(detail::ClassifierNetBox{detail::ClassifierNet(cfg)});
-  gen.set_state(saved);
   net_->net->eval();
 }
 
@@ -208,6 +203,16 @@ void Classifier::window_probabilities(const float* x, std::size_t len, float* p_
 std::mutex& global_generator_mutex() {
   static std::mutex m;
   return m;
+}
+
+ScopedGlobalSeed::ScopedGlobalSeed(std::uint64_t seed) : lock_(global_generator_mutex()) {
+  saved_ = at::detail::getDefaultCPUGenerator().get_state();
+  torch::manual_seed(seed);
+}
+
+ScopedGlobalSeed::~ScopedGlobalSeed() {
+  auto gen = at::detail::getDefaultCPUGenerator();
+  gen.set_state(saved_);
 }
 
 void Classifier::set_training(bool on) { net_->net->train(on); }

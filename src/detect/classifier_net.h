@@ -21,6 +21,8 @@ torch::Tensor dropout(const torch::Tensor& x, double p, bool training, at::Gener
 // semantics (ReLU feed-forward; dropout on the attention weights, after the
 // attention and inside and after the feed-forward):
 //   x = norm1(x + drop(MHA(x))),  x = norm2(x + drop(W2 drop(relu(W1 x)))).
+// Padded keys get the lowest float instead of -inf: a row whose keys are all padding
+// attends uniformly where PyTorch gives NaN (never the case for the prefix-valid windows here).
 struct EncoderLayerImpl : torch::nn::Module {
   EncoderLayerImpl(int d_model, int heads, int ff_dim, double dropout);
   // x: (B, L, d), pad: (B, L) true on padding (or undefined).

@@ -124,8 +124,9 @@ Detector Detector::load(const std::string& prefix) {
   }
   if (get_field<std::string>(j, "format", config, "") != kFormat)
     throw std::runtime_error(config + ": field format: expected '" + std::string(kFormat) + "'");
-  if (get_field<int>(j, "version", config, "") != kVersion)
-    throw std::runtime_error(config + ": field version: expected " + std::to_string(kVersion));
+  if (const int v = get_field<int>(j, "version", config, ""); v != kVersion)
+    throw std::runtime_error(config + ": field version: expected " + std::to_string(kVersion) + ", got " + std::to_string(v) +
+                             (v == 1 ? " (version 1 stored multi-layer libtorch modules; fit the detector again)" : ""));
   for (const char* s : {"classifier", "window", "layout", "normalizer", "band"})
     if (!j.contains(s) || !j[s].is_object()) throw std::runtime_error(config + ": field " + s + ": missing object");
   const auto& jc = j["classifier"];

@@ -52,7 +52,9 @@ std::string task_name_of(const RolloutDataset& data, int id) {
 // Runs fn(0..n-1) on `jobs` threads (in order on the calling thread when jobs == 1), each
 // with `threads` libtorch intra-op threads (0: as set); rethrows the first error.
 void parallel_splits(std::size_t n, int jobs, int threads, const std::function<void(std::size_t)>& fn) {
-  if (threads > 0) at::set_num_threads(threads);
+  // 0 = the caller's count, which a new thread would not inherit (OpenMP keeps it per thread)
+  if (threads <= 0) threads = at::get_num_threads();
+  at::set_num_threads(threads);
   if (jobs <= 1) {
     for (std::size_t i = 0; i < n; ++i) fn(i);
     return;
@@ -63,7 +65,7 @@ void parallel_splits(std::size_t n, int jobs, int threads, const std::function<v
   for (int w = 0; w < jobs; ++w)
     pool.emplace_back([&, w] {
       try {
-        if (threads > 0) at::set_num_threads(threads);  // per thread (OpenMP keeps it per thread)
+        at::set_num_threads(threads);  // per thread (OpenMP keeps it per thread)
         for (std::size_t i = next++; i < n; i = next++) fn(i);
       } catch (...) {
         errors[static_cast<std::size_t>(w)] = std::current_exception();
@@ -134,7 +136,9 @@ json budget_of(const std::string& method, const std::vector<Candidate>& cands) {
 
 // Balanced accuracy within tasks of some alarms (statistics.h), NaN without alarms.
 double within_task_ba(const std::vector<AlarmResult>& alarms, const RolloutSet& set, const std::vector<std::size_t>& idx) {
-  if (alarms.empty() || alarms.size() != idx.size()) return kNaN;
+  if (alarms.empty()) return kNaN;  // not calibrated
+  if (alarms.size() != idx.size())
+    throw std::logic_error("within_task_ba: " + std::to_string(alarms.size()) + " alarms for " + std::to_string(idx.size()) + " episodes");
   std::vector<bool> a;
   std::vector<int> y, task;
   for (std::size_t k = 0; k < idx.size(); ++k) {
@@ -518,7 +522,8 @@ json run_protocol(const RolloutDataset& data, const EvalConfig& cfg, std::vector
   }
 
   // One split of one method: search, calibrate, evaluate. Fills its own slot only, so the splits
-  // of a method whose fits are thread-safe (baselines::parallel_fit_safe) can run side by side.
+  // of a method can run side by side (every fit draws its initial weights under one lock and
+  // nothing else from libtorch's global generator).
   struct SplitOutcome {
     json run;
     ScoredEpisodes seen, unseen;
@@ -700,8 +705,20 @@ json run_protocol(const RolloutDataset& data, const EvalConfig& cfg, std::vector
           const json* x = mj.contains("mean") && mj["mean"].contains(part) ? &mj["mean"][part] : nullptr;
           if (method == "chance" || !x || !x->contains(metric) || !(*x)[metric].is_number()) continue;
           const double value = (*x)[metric].get<double>();
-          const auto reach = std::count_if(means.begin(), means.end(), [&](double d) { return std::isfinite(d) && d >= value - 1e-12; });
-          out["methods"][method]["vs_chance"][part][metric] = static_cast<double>(1 + reach) / static_cast<double>(1 + n);
+          // the null over the splits the method's mean is over (where it has a finite value)
+          std::vector<std::vector<std::size_t>> own;
+          for (std::size_t si = 0; si < splits.size() && mj.contains("per_split"); ++si) {
+            const json& run = mj["per_split"][si];
+            if (run.contains(part) && run[part].contains(metric) && run[part][metric].is_number()) own.push_back(parts[si]);
+          }
+          const auto null = own.size() == parts.size() ? means : chance_split_means(view, own, cfg.chance_draws, within);
+          std::size_t finite = 0, reach = 0;
+          for (double d : null)
+            if (std::isfinite(d)) {
+              ++finite;
+              if (d >= value - 1e-12) ++reach;
+            }
+          out["methods"][method]["vs_chance"][part][metric] = static_cast<double>(1 + reach) / static_cast<double>(1 + finite);
         }
       }
     }

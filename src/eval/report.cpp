@@ -119,6 +119,7 @@ std::string render_table1(const json& r) {
     const bool null_row = m == "chance" && r.contains("chance_null");
     auto null_text = [&](const char* part) {
       const auto p = "/chance_null/" + std::string(part) + "/" + key;
+      if (!std::isfinite(at(r, p + "/mean"))) return std::string("—");
       char b[96];
       std::snprintf(b, sizeof b, "%.1f [%.1f, %.1f]", 100 * at(r, p + "/mean"), 100 * at(r, p + "/lo"), 100 * at(r, p + "/hi"));
       return std::string(b);

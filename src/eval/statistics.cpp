@@ -73,8 +73,8 @@ Interval percentile_interval(double estimate, std::vector<double> draws, double 
 
 double within_task_balanced_accuracy(const std::vector<bool>& alarms, const std::vector<int>& labels,
                                      const std::vector<int>& tasks) {
-  if (alarms.size() != labels.size())
-    throw std::invalid_argument("within_task_balanced_accuracy: alarms and labels differ in length");
+  if (alarms.size() != labels.size() || tasks.size() != labels.size())
+    throw std::invalid_argument("within_task_balanced_accuracy: alarms, labels and tasks differ in length");
   std::vector<double> indicator(alarms.size());
   for (std::size_t i = 0; i < alarms.size(); ++i) indicator[i] = alarms[i] ? 1.0 : 0.0;
   return within_task_auc(indicator, labels, tasks);

@@ -367,12 +367,18 @@ std::vector<std::string> resolve_task_list(const std::string& list) {
   if (list == "all") return task_ids();
   std::vector<std::string> out;
   std::set<std::string> seen;
+  const auto last = list.find_last_not_of(' ');
+  if (last != std::string::npos && list[last] == ',')  // getline drops a trailing empty field
+    throw SimError("task list '" + list + "': an empty task id (a doubled or trailing comma?), expected 'all' or "
+                   "comma-separated task ids");
   std::stringstream ss(list);
   std::string id;
   while (std::getline(ss, id, ',')) {
     while (!id.empty() && id.front() == ' ') id.erase(id.begin());
     while (!id.empty() && id.back() == ' ') id.pop_back();
-    if (id.empty()) continue;
+    if (id.empty())
+      throw SimError("task list '" + list + "': an empty task id (a doubled or trailing comma?), expected 'all' or "
+                     "comma-separated task ids");
     task_index(id);  // throws for unknown ids
     if (!seen.insert(id).second) throw SimError("task list: task id '" + id + "' given twice");
     out.push_back(id);

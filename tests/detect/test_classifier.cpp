@@ -227,7 +227,7 @@ TEST(Training, FitsInParallelThreadsGiveTheSameWeights) {
   const auto train = testing::synthetic_set(20, 6);
   auto cfg = small_train();
   cfg.max_epochs = 3;
-  for (auto type : {ClassifierType::kGRU, ClassifierType::kTransformer}) {
+  for (auto type : {ClassifierType::kGRU, ClassifierType::kLSTM, ClassifierType::kTransformer}) {
     auto m = small_model(type);
     m.layers = 2;
     m.dropout = 0.3;

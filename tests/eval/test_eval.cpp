@@ -281,6 +281,18 @@ TEST(Protocol, LengthAloneGivesChanceUnderTheTaskHorizon) {
         EXPECT_LE(pv, 1.0);
       }
     }
+  // p recomputed by a second path: the splits again, the null draws, the count
+  {
+    const auto splits = guard::eval::make_splits(ds.set, cfg.splits);
+    std::vector<std::vector<std::size_t>> unseen;
+    for (const auto& sp : splits) unseen.push_back(sp.unseen);
+    const auto null = guard::eval::chance_split_means(ds.set, unseen, 1000, true);
+    const double g = results["methods"]["guard"]["mean"]["unseen"]["within_task_auc"].get<double>();
+    const auto reach = std::count_if(null.begin(), null.end(), [&](double d) { return d >= g - 1e-12; });
+    EXPECT_DOUBLE_EQ(results["methods"]["guard"]["vs_chance"]["unseen"]["within_task_auc"].get<double>(),
+                     (1.0 + reach) / 1001.0);
+    EXPECT_NEAR(null[0], results["methods"]["chance"]["mean"]["unseen"]["within_task_auc"].get<double>(), 1e-12);
+  }
   // length within tasks is exactly 1/2: about half the null draws reach it
   EXPECT_NEAR(results["methods"]["length"]["vs_chance"]["unseen"]["within_task_auc"].get<double>(), 0.5, 0.1);
   // on whole episodes the same length row separates perfectly: the leak this protocol removes
@@ -400,6 +412,7 @@ TEST(Protocol, ParallelSplitsGiveTheSameNumbers) {
   cfg.budget = 2;
   cfg.guard_budget = 2;
   cfg.guard_train.max_epochs = 4;
+  cfg.guard_space.dropout = {0.3};  // dropout on: its masks must not depend on the threads
   cfg.overrides = {{"safe_lstm", {{"epochs", 15}}}, {"safe_mlp", {{"epochs", 15}}}, {"logpzo", {{"epochs", 8}}},
                    {"fiper", {{"max_epochs", 4}, {"target_hidden", {32, 32}}, {"predictor_hidden", {32, 32, 32}}, {"rnd_out", 16}}}};
   cfg.embedding_target = cfg.leave_one_out = false;

@@ -43,6 +43,9 @@ TEST(Tasks, UnknownTaskIdNamesTheKnownOnes) {
   EXPECT_THROW(resolve_task_list("open_drawer,nope"), SimError);
   EXPECT_THROW(resolve_task_list("open_drawer,open_drawer"), SimError);
   EXPECT_THROW(resolve_task_list(" , "), SimError);
+  // an empty id anywhere (doubled or trailing comma) is an error, not skipped
+  for (const char* bad : {"press_button,", "press_button,,open_drawer", ",press_button", "press_button, "})
+    EXPECT_THROW(resolve_task_list(bad), SimError) << bad;
   EXPECT_EQ(resolve_task_list("all").size(), 10u);
   EXPECT_EQ(resolve_task_list("press_button, open_drawer"), (std::vector<std::string>{"press_button", "open_drawer"}));
   EnvConfig c;

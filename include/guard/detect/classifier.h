@@ -51,6 +51,21 @@ std::string to_string(PositionalEncoding pe);
 // fits may run in parallel threads and still give the same weights as one by one.
 std::mutex& global_generator_mutex();
 
+// For one initialisation: holds global_generator_mutex(), seeds libtorch's global
+// generator with `seed`, and restores the generator's previous state when it ends, so
+// what the caller's thread draws afterwards does not depend on which fits ran.
+class ScopedGlobalSeed {
+ public:
+  explicit ScopedGlobalSeed(std::uint64_t seed);
+  ~ScopedGlobalSeed();
+  ScopedGlobalSeed(const ScopedGlobalSeed&) = delete;
+  ScopedGlobalSeed& operator=(const ScopedGlobalSeed&) = delete;
+
+ private:
+  std::lock_guard<std::mutex> lock_;
+  at::Tensor saved_;
+};
+
 namespace detail {
 struct ClassifierNetBox;  // holds the libtorch module (src/detect/classifier_net.h)
 }

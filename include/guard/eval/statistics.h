@@ -35,7 +35,8 @@ struct Interval {
 };
 
 // `estimate` with the central `level` percentile range of `draws` (linear
-// interpolation; non-finite draws dropped; lo = hi = NaN when none is left).
+// interpolation; non-finite draws dropped; lo = hi = NaN when none is left or
+// when `estimate` is not finite).
 Interval percentile_interval(double estimate, std::vector<double> draws, double level = 0.95);
 
 // GUARD-minus-baseline style difference of the mean ROC-AUC over splits,

@@ -285,6 +285,35 @@ TEST(SmolvlaExpert, MatchesNaiveReferenceAndTap) {
   EXPECT_TRUE(torch::equal(e.velocity(x, t, cache, nullptr), out.velocity));
 }
 
+// A batch-1 cache is shared by a batch of chunks: the same velocities, pre-velocities and
+// tap as the cache repeated over the batch, and the same cache gradient (the repeated
+// cache's gradients summed over the batch).
+TEST(SmolvlaExpert, SharedBatchOneCacheEqualsTheRepeatedCache) {
+  const ExpertConfig c = tiny_config();
+  ActionExpert e(c, 13);
+  const std::int64_t B = 5;
+  const auto base = random_cache(c, 1, tiny_kinds(), 500);
+  auto x = guard::gaussian_noise({B, c.chunk_size, c.max_action_dim}, 14);
+  auto t = torch::tensor({0.9f, 0.7f, 0.5f, 0.3f, 0.1f});
+  auto one = base.detached_leaves();
+  auto rep = base.repeat_batch(B).detached_leaves();
+  guard::AttentionTap tap1, tapB;
+  auto o1 = e.forward(x, t, one, &tap1);
+  auto oB = e.forward(x, t, rep, &tapB);
+  EXPECT_LT(max_abs_diff(o1.velocity, oB.velocity), 1e-6);
+  EXPECT_LT(max_abs_diff(o1.pre_velocity, oB.pre_velocity), 1e-6);
+  EXPECT_LT(max_abs_diff(tap1.probs, tapB.probs), 1e-6);
+  (o1.velocity.pow(2).sum()).backward();
+  (oB.velocity.pow(2).sum()).backward();
+  for (std::size_t l = 0; l < one.keys.size(); ++l) {
+    ASSERT_TRUE(one.keys[l].grad().defined());
+    EXPECT_LT(max_abs_diff(one.keys[l].grad()[0], rep.keys[l].grad().sum(0)), 1e-5) << "keys " << l;
+    EXPECT_LT(max_abs_diff(one.values[l].grad()[0], rep.values[l].grad().sum(0)), 1e-5) << "values " << l;
+  }
+  // a cache of another batch is refused
+  EXPECT_THROW(e.forward(x, t, base.repeat_batch(2), nullptr), std::invalid_argument);
+}
+
 TEST(SmolvlaExpert, AllSelfAttentionTapsPrefixColumnsOfLastLayer) {
   ExpertConfig c = tiny_config();
   c.self_attn_every_n_layers = 1;  // every layer self-attention

@@ -1,0 +1,31 @@
+#!/usr/bin/env bash
+# Each bad value must fail (non-zero exit) with one line on stderr that contains the expected
+# text, before any episode runs (issue 29, finding 5). Usage: bad_flags.sh path/to/guard
+set -u
+guard="$1"
+fails=0
+expect_error() {  # expect_error "text" args...
+  local want="$1"; shift
+  local err rc
+  err=$("$guard" "$@" 2>&1 >/dev/null); rc=$?
+  if [ "$rc" -eq 0 ]; then echo "FAIL: guard $* exited 0"; fails=$((fails + 1)); return; fi
+  if ! grep -qF -- "$want" <<<"$err"; then
+    echo "FAIL: guard $*: expected '$want' in: $err"; fails=$((fails + 1)); return
+  fi
+  if [ "$(printf '%s\n' "$err" | grep -c .)" -ne 1 ]; then
+    echo "FAIL: guard $*: expected one line, got: $err"; fails=$((fails + 1)); return
+  fi
+  echo "ok: guard $* -> $err"
+}
+out="$(mktemp -u /tmp/guard_cli_XXXXXX).h5"
+common=(--random-policy tiny --episodes 1 --out "$out")
+expect_error "--shard 'a/b': expected i/n with integers 0 <= i < n" rollout "${common[@]}" --shard a/b
+expect_error "--shard '3/3': expected i/n" rollout "${common[@]}" --shard 3/3
+expect_error "--shard '1': expected i/n" eval-policy --random-policy tiny --episodes 1 --shard 1
+expect_error "--seed: expected a number >= 0, got '-1'" rollout "${common[@]}" --seed -1
+expect_error "--n-action-steps: expected a number >= 0" rollout "${common[@]}" --n-action-steps -1
+expect_error "an empty task id" rollout "${common[@]}" --tasks press_button,
+expect_error "an empty task id" eval-policy --random-policy tiny --episodes 1 --tasks press_button,,open_drawer
+expect_error "--threads: expected a number > 0" rollout "${common[@]}" --threads 0
+rm -f "$out"
+[ "$fails" -eq 0 ] || { echo "$fails failure(s)"; exit 1; }
