@@ -130,7 +130,7 @@ std::vector<guard::eval::OverlayEpisode> overlay_episodes(const std::string& rol
 void run(const Options& o) {
   const auto t_start = Clock::now();
   at::set_num_threads(o.threads);
-  fs::create_directories(o.out);
+  guard_cli::require_output_dir(o.out, "--out");
   const int episodes = o.episodes > 0 ? o.episodes : (o.full ? 50 : 20);
   std::fprintf(stderr, "guard demo: %s run, policy %s, %d episodes per task, %d job(s), output %s\n",
                o.full ? "full" : "reduced", o.policy.c_str(), episodes, o.jobs, o.out.c_str());

@@ -28,9 +28,21 @@ struct Options {
   guard_cli::ProtocolFlags protocol;
 };
 
+nlohmann::json read_overhead(const std::string& path) {
+  std::ifstream f(path);
+  if (!f) throw std::runtime_error("--overhead " + path + ": cannot read (expected the JSON of guard bench overhead --json)");
+  try {
+    return nlohmann::json::parse(f);
+  } catch (const nlohmann::json::exception& e) {
+    throw std::runtime_error("--overhead " + path + ": not valid JSON (" + e.what() + ")");
+  }
+}
+
 void run(const Options& o) {
   namespace fs = std::filesystem;
-  fs::create_directories(o.out);
+  // everything that can fail without computing anything, first
+  guard_cli::require_output_dir(o.out, "--out");
+  const nlohmann::json overhead = o.overhead.empty() ? nlohmann::json() : read_overhead(o.overhead);
   auto data = guard::eval::read_rollout_dataset(o.rollouts);
   guard::eval::EvalConfig cfg;
   cfg.splits.seed = o.seed;
@@ -45,11 +57,7 @@ void run(const Options& o) {
   std::vector<guard::eval::ScoreRow> scores;
   auto results = guard::eval::run_protocol(data, cfg, &scores);
   guard::eval::write_scores_jsonl((fs::path(o.out) / "scores.jsonl").string(), scores);
-  if (!o.overhead.empty()) {
-    std::ifstream f(o.overhead);
-    if (!f) throw std::runtime_error(o.overhead + ": cannot read the overhead JSON");
-    results["overhead"] = nlohmann::json::parse(f);
-  }
+  if (!overhead.is_null()) results["overhead"] = overhead;
   guard_cli::write_text(fs::path(o.out) / "results.json", results.dump(2) + "\n");
   guard_cli::write_text(fs::path(o.out) / "report.md", guard::eval::render_report(results));
   if (!o.no_figures) {

@@ -224,6 +224,7 @@ void run_open_loop(const Options& o, const OpenLoopOptions& ol) {
 }
 
 void run_eval_policy(const Options& o, const std::string& out_dir) {
+  if (!out_dir.empty()) guard_cli::require_output_dir(out_dir, "--out");  // before any episode
   at::set_num_threads(o.threads);
   auto policy = make_policy(o);
   auto cfg = make_config(o);

@@ -39,6 +39,10 @@ inline const CLI::Validator Positive([](std::string& s) { return number_problem(
 // throws an error naming it, so a command never reports results it did not write.
 void write_text(const std::filesystem::path& path, const std::string& text);
 
+// Creates `dir` if needed and checks that files can be written into it, before a command does
+// its work; a file in the way or a read-only place is a one-line error naming `flag`.
+void require_output_dir(const std::filesystem::path& dir, const std::string& flag);
+
 }  // namespace guard_cli
 
 #define GUARD_CONCAT_INNER(a, b) a##b

@@ -29,6 +29,20 @@ void write_text(const std::filesystem::path& path, const std::string& text) {
   if (std::fclose(f) != 0 || !ok) throw std::runtime_error(path.string() + ": cannot write");
 }
 
+void require_output_dir(const std::filesystem::path& dir, const std::string& flag) {
+  namespace fs = std::filesystem;
+  std::error_code ec;
+  if (fs::exists(dir, ec) && !fs::is_directory(dir, ec))
+    throw std::runtime_error(flag + " " + dir.string() + ": exists and is not a folder, expected an output folder");
+  fs::create_directories(dir, ec);
+  if (ec) throw std::runtime_error(flag + " " + dir.string() + ": cannot create the folder (" + ec.message() + ")");
+  const fs::path probe = dir / ".guard_write_probe";
+  std::FILE* f = std::fopen(probe.c_str(), "w");
+  if (!f) throw std::runtime_error(flag + " " + dir.string() + ": cannot write into the folder");
+  std::fclose(f);
+  fs::remove(probe, ec);
+}
+
 }  // namespace guard_cli
 
 // libtorch allocates and frees its activations (hundreds of KiB each) on every

@@ -27,5 +27,13 @@ expect_error "--n-action-steps: expected a number >= 0" rollout "${common[@]}" -
 expect_error "an empty task id" rollout "${common[@]}" --tasks press_button,
 expect_error "an empty task id" eval-policy --random-policy tiny --episodes 1 --tasks press_button,,open_drawer
 expect_error "--threads: expected a number > 0" rollout "${common[@]}" --threads 0
+# outputs and inputs checked before any work
+file="$(mktemp /tmp/guard_cli_file_XXXXXX)"
+expect_error "--out $file: exists and is not a folder" eval-policy --random-policy tiny --episodes 1 --out "$file"
+echo "not json" > "$file"
+expect_error "--out $file: exists and is not a folder" evaluate --rollouts "$file" --out "$file"
+dir="$(mktemp -d /tmp/guard_cli_dir_XXXXXX)"
+expect_error "--overhead $file: not valid JSON" evaluate --rollouts "$file" --out "$dir" --overhead "$file"
+rm -rf "$file" "$dir"
 rm -f "$out"
 [ "$fails" -eq 0 ] || { echo "$fails failure(s)"; exit 1; }
