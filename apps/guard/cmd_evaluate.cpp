@@ -28,13 +28,14 @@ struct Options {
   guard_cli::ProtocolFlags protocol;
 };
 
-nlohmann::json read_overhead(const std::string& path) {
+// A JSON file; `where` prefixes both errors ("--overhead FILE" or the file), `expected` says what it should be.
+nlohmann::json read_json_file(const std::string& path, const std::string& where, const std::string& expected) {
   std::ifstream f(path);
-  if (!f) throw std::runtime_error("--overhead " + path + ": cannot read (expected the JSON of guard bench overhead --json)");
+  if (!f) throw std::runtime_error(where + ": cannot read (expected " + expected + ")");
   try {
     return nlohmann::json::parse(f);
   } catch (const nlohmann::json::exception& e) {
-    throw std::runtime_error("--overhead " + path + ": not valid JSON (" + e.what() + ")");
+    throw std::runtime_error(where + ": not valid JSON (" + e.what() + ")");
   }
 }
 
@@ -42,7 +43,9 @@ void run(const Options& o) {
   namespace fs = std::filesystem;
   // everything that can fail without computing anything, first
   guard_cli::require_output_dir(o.out, "--out");
-  const nlohmann::json overhead = o.overhead.empty() ? nlohmann::json() : read_overhead(o.overhead);
+  const nlohmann::json overhead =
+      o.overhead.empty() ? nlohmann::json()
+                         : read_json_file(o.overhead, "--overhead " + o.overhead, "the JSON of guard bench overhead --json");
   auto data = guard::eval::read_rollout_dataset(o.rollouts);
   guard::eval::EvalConfig cfg;
   cfg.splits.seed = o.seed;
@@ -73,14 +76,8 @@ void run(const Options& o) {
 }
 
 void report(const std::string& results_path, std::string out) {
-  std::ifstream f(results_path);
-  if (!f) throw std::runtime_error(results_path + ": cannot read (expected results.json of guard evaluate or guard demo)");
-  nlohmann::json results;
-  try {
-    results = nlohmann::json::parse(f);
-  } catch (const nlohmann::json::exception& e) {
-    throw std::runtime_error(results_path + ": not valid JSON (" + e.what() + ")");
-  }
+  const nlohmann::json results =
+      read_json_file(results_path, results_path, "results.json of guard evaluate or guard demo");
   if (!results.is_object() || !results.contains("methods"))
     throw std::runtime_error(results_path + ": field methods: missing (expected results.json of guard evaluate or guard demo)");
   if (out.empty()) out = (std::filesystem::path(results_path).parent_path() / "report.md").string();

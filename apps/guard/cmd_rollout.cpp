@@ -36,7 +36,6 @@ std::pair<int, int> parse_shard(const std::string& s) {
   return {i, n};
 }
 
-
 struct Options {
   std::string policy_dir;
   std::string random_policy;  // "tiny": random weights, for smoke runs

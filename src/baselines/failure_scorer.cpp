@@ -11,7 +11,6 @@
 #include "guard/baselines/guard_scorer.h"
 #include "guard/baselines/logpzo.h"
 #include "guard/baselines/reference_scorers.h"
-#include "guard/detect/classifier.h"
 #include "guard/baselines/safe.h"
 #include "guard/baselines/stac.h"
 #include "guard/detect/metrics.h"
@@ -181,7 +180,6 @@ std::vector<std::string> scorer_methods() {
 
 std::vector<std::string> reference_methods() { return {"chance", "length"}; }
 
-std::mutex& global_generator_mutex() { return guard::global_generator_mutex(); }
 
 std::unique_ptr<FailureScorer> make_scorer(const std::string& method, const nlohmann::json& config) {
   if (method == "safe_mlp" || method == "safe_lstm") {

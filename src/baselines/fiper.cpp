@@ -1,6 +1,5 @@
 // FIPER: RND observation novelty and action-chunk entropy, windowed, AND-thresholded.
 #include "guard/baselines/fiper.h"
-#include "guard/detect/classifier.h"
 
 #include <algorithm>
 #include <cmath>
@@ -9,6 +8,7 @@
 #include <random>
 #include <stdexcept>
 
+#include "guard/detect/classifier.h"
 #include "json_util.h"
 #include "torch_util.h"
 

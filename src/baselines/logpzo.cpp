@@ -1,10 +1,10 @@
 // LogpZO: rectified-flow velocity nets on the observation embedding, one-step score.
 #include "guard/baselines/logpzo.h"
-#include "guard/detect/classifier.h"
 
 #include <cmath>
 #include <stdexcept>
 
+#include "guard/detect/classifier.h"
 #include "json_util.h"
 #include "threshold_json.h"
 #include "torch_util.h"

@@ -1,12 +1,12 @@
 // SAFE-MLP and SAFE-LSTM on pooled pre-velocity features.
 #include "guard/baselines/safe.h"
-#include "guard/detect/classifier.h"
 
 #include <algorithm>
 #include <cmath>
 #include <random>
 #include <stdexcept>
 
+#include "guard/detect/classifier.h"
 #include "json_util.h"
 #include "threshold_json.h"
 #include "torch_util.h"

@@ -12,6 +12,7 @@
 #include <map>
 #include <memory>
 #include <mutex>
+#include <numeric>
 #include <set>
 #include <thread>
 
@@ -385,23 +386,22 @@ json premise_statistics(const RolloutDataset& data, int n_resamples, std::uint64
 
 std::vector<double> chance_split_means(const RolloutSet& set, const std::vector<std::vector<std::size_t>>& parts,
                                        int n_draws, bool within) {
+  // labels and tasks do not change between draws: gather them once per split
+  std::vector<std::vector<int>> y(parts.size()), task(parts.size());
+  for (std::size_t s = 0; s < parts.size(); ++s)
+    for (auto i : parts[s]) {
+      y[s].push_back(set.rollouts.at(i).failed ? 1 : 0);
+      task[s].push_back(set.rollouts[i].task_id);
+    }
   std::vector<double> out;
   out.reserve(static_cast<std::size_t>(std::max(n_draws, 0)));
   for (int d = 0; d < n_draws; ++d) {
     double sum = 0;
     int n = 0;
-    for (const auto& idx : parts) {
+    for (std::size_t s = 0; s < parts.size(); ++s) {
       std::vector<double> q;
-      std::vector<int> y, task;
-      for (auto i : idx) {
-        const auto& r = set.rollouts.at(i);
-        q.push_back(baselines::chance_uniform(r.id, static_cast<std::uint64_t>(d)));
-        y.push_back(r.failed ? 1 : 0);
-        task.push_back(r.task_id);
-      }
-      double a = kNaN;
-      if (within) a = within_task_auc(q, y, task);
-      else if (std::count(y.begin(), y.end(), 1) > 0 && std::count(y.begin(), y.end(), 0) > 0) a = roc_auc(q, y);
+      for (auto i : parts[s]) q.push_back(baselines::chance_uniform(set.rollouts[i].id, static_cast<std::uint64_t>(d)));
+      const double a = auc_or_nan(q, y[s], task[s], within);
       if (std::isfinite(a)) {
         sum += a;
         ++n;
@@ -639,10 +639,10 @@ json run_protocol(const RolloutDataset& data, const EvalConfig& cfg, std::vector
   // per method and split: the reported episodes' scores (for the paired differences)
   std::map<std::string, std::vector<ScoredEpisodes>> unseen_scores, seen_scores;
   std::vector<baselines::GuardScorerConfig> guard_chosen(splits.size());
+  const int jobs = std::max(1, std::min<int>(cfg.jobs, static_cast<int>(splits.size())));  // splits side by side
   for (const auto& method : methods) {
     const auto t_method = std::chrono::steady_clock::now();
     std::vector<SplitOutcome> outcomes(splits.size());
-    const int jobs = std::max(1, std::min<int>(cfg.jobs, static_cast<int>(splits.size())));
     const int threads = cfg.threads;  // per fit, whatever the jobs: the numbers never depend on --eval-jobs
     parallel_splits(splits.size(), jobs, threads, [&](std::size_t i) { run_split(method, splits[i], outcomes[i]); });
     std::vector<json> runs;
@@ -656,20 +656,18 @@ json run_protocol(const RolloutDataset& data, const EvalConfig& cfg, std::vector
     }
     const double seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t_method).count();
     // the search's training budget as spent: optimiser steps over its configurations, per split
-    double steps_sum = 0;
-    std::int64_t steps_min = -1, steps_max = 0;
+    std::vector<std::int64_t> steps;  // per split
     for (const auto& run : runs) {
-      std::int64_t split_steps = 0;
+      steps.push_back(0);
       if (run.contains("search"))
-        for (const auto& e : run["search"]) split_steps += e.value("optimizer_steps", std::int64_t{0});
-      steps_sum += static_cast<double>(split_steps);
-      steps_min = steps_min < 0 ? split_steps : std::min(steps_min, split_steps);
-      steps_max = std::max(steps_max, split_steps);
+        for (const auto& e : run["search"]) steps.back() += e.value("optimizer_steps", std::int64_t{0});
     }
     json budget = budget_of(method, candidates_for(method, cfg, data.n_action_steps));
-    budget["optimizer_steps_per_split"] = {{"mean", runs.empty() ? 0.0 : steps_sum / static_cast<double>(runs.size())},
-                                           {"min", std::max<std::int64_t>(steps_min, 0)},
-                                           {"max", steps_max}};
+    const auto [lo, hi] = std::minmax_element(steps.begin(), steps.end());
+    budget["optimizer_steps_per_split"] = {
+        {"mean", steps.empty() ? 0.0 : std::accumulate(steps.begin(), steps.end(), 0.0) / static_cast<double>(steps.size())},
+        {"min", steps.empty() ? 0 : *lo},
+        {"max", steps.empty() ? 0 : *hi}};
     out["methods"][method] = {{"per_split", runs},
                               {"budget", budget},
                               {"seconds", seconds},
@@ -775,11 +773,10 @@ json run_protocol(const RolloutDataset& data, const EvalConfig& cfg, std::vector
   // stream the seed-0 refit reproduces Table 1's fit), trained again on another stream with
   // variant_seeds training seeds; per split the mean over seeds.
   std::map<std::string, std::vector<double>> variant_unseen;  // stream key -> per-split seed-mean unseen AUC
-  const int variant_jobs = std::max(1, std::min<int>(cfg.jobs, static_cast<int>(splits.size())));
   auto variant_runs = [&](const std::string& key, const std::string& stream, const FeatureLayout& layout) {
     std::vector<json> runs(splits.size());
     std::vector<double> unseen_means(splits.size(), kNaN);
-    parallel_splits(splits.size(), variant_jobs, cfg.threads, [&](std::size_t si) {
+    parallel_splits(splits.size(), jobs, cfg.threads, [&](std::size_t si) {
       const auto& sp = splits[si];
       json run;
       std::vector<double> seen_aucs, unseen_aucs;

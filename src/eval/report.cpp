@@ -90,6 +90,15 @@ std::string interval_text(const json& d) {
   return b;
 }
 
+// "49.9 [37.9, 61.6]": the chance null's mean and 95 % range of one part and metric (in percent).
+std::string null_range_text(const json& r, const std::string& part, const std::string& metric) {
+  const auto p = "/chance_null/" + part + "/" + metric;
+  if (!std::isfinite(at(r, p + "/mean"))) return "—";
+  char b[96];
+  std::snprintf(b, sizeof b, "%.1f [%.1f, %.1f]", 100 * at(r, p + "/mean"), 100 * at(r, p + "/lo"), 100 * at(r, p + "/hi"));
+  return b;
+}
+
 }  // namespace
 
 std::string method_display_name(const std::string& m) {
@@ -117,15 +126,8 @@ std::string render_table1(const json& r) {
     avg.push_back(!ref && std::isfinite(s) && std::isfinite(u) ? (s + u) / 2 : std::nan(""));
     // the chance row: the mean and 95 % range of its null distribution, where computed
     const bool null_row = m == "chance" && r.contains("chance_null");
-    auto null_text = [&](const char* part) {
-      const auto p = "/chance_null/" + std::string(part) + "/" + key;
-      if (!std::isfinite(at(r, p + "/mean"))) return std::string("—");
-      char b[96];
-      std::snprintf(b, sizeof b, "%.1f [%.1f, %.1f]", 100 * at(r, p + "/mean"), 100 * at(r, p + "/lo"), 100 * at(r, p + "/hi"));
-      return std::string(b);
-    };
-    ts.push_back(null_row ? null_text("seen") : pct_sd(s, at(j, "/std/seen/" + key)));
-    tu.push_back(null_row ? null_text("unseen") : pct_sd(u, at(j, "/std/unseen/" + key)));
+    ts.push_back(null_row ? null_range_text(r, "seen", key) : pct_sd(s, at(j, "/std/seen/" + key)));
+    tu.push_back(null_row ? null_range_text(r, "unseen", key) : pct_sd(u, at(j, "/std/unseen/" + key)));
     const double ns = null_row ? at(r, "/chance_null/seen/" + key + "/mean") : s,
                  nu = null_row ? at(r, "/chance_null/unseen/" + key + "/mean") : u;
     ta.push_back(pct(std::isfinite(ns) && std::isfinite(nu) ? (ns + nu) / 2 : std::nan("")));
@@ -160,13 +162,9 @@ std::string render_table1(const json& r) {
       std::snprintf(pbuf, sizeof pbuf, "≤ %.2g (no draw reached it)", 1.0 / (draws + 1));
     else if (std::isfinite(pv))
       std::snprintf(pbuf, sizeof pbuf, "%.3f", pv);
-    std::string pooled = pct_sd(at(j, "/mean/unseen/" + other), at(j, "/std/unseen/" + other));
-    if (m == "chance" && r.contains("chance_null")) {
-      const auto p = "/chance_null/unseen/" + other;
-      char b[96];
-      std::snprintf(b, sizeof b, "%.1f [%.1f, %.1f]", 100 * at(r, p + "/mean"), 100 * at(r, p + "/lo"), 100 * at(r, p + "/hi"));
-      pooled = b;
-    }
+    const std::string pooled = m == "chance" && r.contains("chance_null")
+                                   ? null_range_text(r, "unseen", other)
+                                   : pct_sd(at(j, "/mean/unseen/" + other), at(j, "/std/unseen/" + other));
     os << "| " << name << " | " << ts[i] << " | " << tu[i] << " | " << ta[i] << " | " << pooled << " | " << pbuf << " | " << d
        << " | " << w << " |\n";
   }

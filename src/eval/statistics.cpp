@@ -22,12 +22,12 @@ bool both_classes(const std::vector<int>& y) {
   return p && n;
 }
 
-double auc_of(const std::vector<double>& s, const std::vector<int>& y, const std::vector<int>& tasks, bool within) {
+}  // namespace
+
+double auc_or_nan(const std::vector<double>& s, const std::vector<int>& y, const std::vector<int>& tasks, bool within) {
   if (within) return within_task_auc(s, y, tasks);
   return both_classes(y) ? roc_auc(s, y) : kNaN;
 }
-
-}  // namespace
 
 double within_task_auc(const std::vector<double>& scores, const std::vector<int>& labels, const std::vector<int>& tasks) {
   if (scores.size() != labels.size() || tasks.size() != labels.size())
@@ -98,7 +98,7 @@ Interval paired_auc_difference(const std::vector<ScoredEpisodes>& a, const std::
         y.push_back(a[s].labels[i]);
         tk.push_back(a[s].tasks.empty() ? 0 : a[s].tasks[i]);
       }
-      const double da = auc_of(sa, y, tk, within_task), db = auc_of(sb, y, tk, within_task);
+      const double da = auc_or_nan(sa, y, tk, within_task), db = auc_or_nan(sb, y, tk, within_task);
       if (!std::isfinite(da) || !std::isfinite(db)) continue;
       sum += da - db;
       ++n;

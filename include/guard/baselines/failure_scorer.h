@@ -17,7 +17,6 @@
 #include <functional>
 #include <map>
 #include <memory>
-#include <mutex>
 #include <nlohmann/json.hpp>
 #include <string>
 #include <vector>
@@ -115,11 +114,6 @@ class FailureScorer {
   friend std::unique_ptr<FailureScorer> load_scorer(const std::string& prefix);
 };
 
-// The lock every scorer holds while it seeds libtorch's global generator and draws its initial
-// weights from it (SAFE, LogpZO, FIPER, GUARD's classifier: guard::global_generator_mutex()):
-// with it, fits may run in parallel threads and still give the same weights as one after
-// another. Nothing draws from that generator after initialisation (GUARD's dropout has its own).
-std::mutex& global_generator_mutex();
 
 // Names of every detector make_scorer knows, in the order of the paper's tables.
 std::vector<std::string> scorer_methods();

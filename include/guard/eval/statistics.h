@@ -20,6 +20,11 @@ struct ScoredEpisodes {
 // A score that is constant within each task gives exactly 0.5.
 double within_task_auc(const std::vector<double>& scores, const std::vector<int>& labels, const std::vector<int>& tasks);
 
+// within_task_auc (within) or the pooled ROC-AUC, NaN where it is undefined (no pair of one
+// task, or a class missing).
+double auc_or_nan(const std::vector<double>& scores, const std::vector<int>& labels, const std::vector<int>& tasks,
+                  bool within);
+
 // Balanced accuracy within tasks: the mean over tasks of (TPR_k + TNR_k) / 2,
 // each task weighted by its (failure, success) pairs; tasks with one class only
 // are left out (NaN when none has both). It is within_task_auc of the alarm
