@@ -27,6 +27,7 @@
 #include "guard/eval/rollout_dataset.h"
 #include "guard/eval/saliency_overlay.h"
 #include "guard/io/hdf5.h"
+#include "guard/io/record_store.h"
 #include "guard/policies/smolvla/overhead.h"
 #include "guard/rollout/runner.h"
 #include "guard/rollout/smolvla_loop_policy.h"
@@ -91,9 +92,9 @@ std::vector<guard::eval::OverlayEpisode> overlay_episodes(const std::string& rol
     bool success;
   };
   std::vector<Brief> all;
-  for (const auto& name : data.list_groups()) {
+  for (const auto& name : guard::io::list_records(data, "ep_")) {
     auto g = data.open_group(name);
-    if (g.is_complete()) all.push_back({name, g.attr_string("task_name"), g.attr_int64("success") != 0});
+    all.push_back({name, g.attr_string("task_name"), g.attr_int64("success") != 0});
   }
   const Brief* pick[2] = {nullptr, nullptr};  // failure, success
   for (const auto& a : all) {

@@ -239,6 +239,8 @@ void run_eval_policy(const Options& o, const std::string& out_dir) {
   j["n_action_steps"] = policy->n_action_steps();
   j["horizon_scale"] = o.horizon_scale;
   j["shard"] = o.shard;
+  j["policy_identity"] = policy->identity();
+  j["threads"] = at::get_num_threads();  // libtorch threads change floating-point sums, hence episodes
   if (o.json) {
     std::printf("%s\n", j.dump(2).c_str());
   } else {

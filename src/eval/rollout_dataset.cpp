@@ -4,6 +4,7 @@
 #include <stdexcept>
 
 #include "guard/io/hdf5.h"
+#include "guard/io/record_store.h"
 #include "guard/probe/guard_probe.h"
 #include "guard/rollout/episode_record.h"
 
@@ -40,9 +41,8 @@ RolloutDataset read_rollout_dataset(const std::string& path, const DatasetOption
   RolloutDataset ds;
   ds.default_variant = options.default_variant;
   auto data = f.open_group("data");
-  for (const auto& name : data.list_groups()) {
+  for (const auto& name : io::list_records(data, "ep_")) {  // complete episodes only
     auto g = data.open_group(name);
-    if (!g.is_complete()) continue;
     const rollout::EpisodeRecord r = rollout::read_episode(g);
     if (ds.n_action_steps == 0) ds.n_action_steps = r.n_action_steps;
     if (ds.variants.empty())

@@ -1,7 +1,9 @@
 // RAII HDF5 wrapper (see include/guard/io/hdf5.h).
 #include "guard/io/hdf5.h"
+#include "io/hdf5_journal.h"
 
 #include <hdf5.h>
+#include <unistd.h>
 
 #include <algorithm>
 #include <cstring>
@@ -476,11 +478,43 @@ std::vector<std::string> Hdf5Group::list_children(bool groups) const {
 }
 
 std::vector<std::string> Hdf5Group::list_groups() const { return list_children(true); }
+
+std::vector<std::string> Hdf5Group::list_links() const {
+  quiet_hdf5();
+  std::vector<std::string> names;
+  auto cb = [](hid_t, const char* name, const H5L_info_t*, void* data) -> herr_t {
+    static_cast<std::vector<std::string>*>(data)->emplace_back(name);
+    return 0;
+  };
+  hsize_t idx = 0;
+  if (H5Literate(id(), H5_INDEX_NAME, H5_ITER_INC, &idx, cb, &names) < 0)
+    fail(where() + "cannot list links" + hdf5_reason());
+  std::sort(names.begin(), names.end());
+  return names;
+}
+
+void Hdf5Group::move(const std::string& from, const std::string& to) {
+  quiet_hdf5();
+  if (H5Lexists(id(), from.c_str(), H5P_DEFAULT) <= 0) {
+    H5Eclear2(H5E_DEFAULT);
+    fail(where(from) + "cannot rename: the path does not exist");
+  }
+  if (exists(to)) fail(where(to) + "cannot rename " + from + " to it: the path already exists");
+  if (H5Lmove(id(), from.c_str(), id(), to.c_str(), H5P_DEFAULT, H5P_DEFAULT) < 0)
+    fail(where(from) + "cannot rename to " + to + hdf5_reason());
+}
 std::vector<std::string> Hdf5Group::list_datasets() const { return list_children(false); }
 
 void Hdf5Group::remove(const std::string& path) {
   quiet_hdf5();
-  if (!exists(path)) fail(where(path) + "cannot remove: the path does not exist");
+  if (!exists(path)) {
+    // a link whose object no longer opens (a torn write) still names something to delete
+    const auto slash = path.rfind('/');
+    const bool parent_ok = slash == std::string::npos || exists(path.substr(0, slash));
+    const bool link = parent_ok && H5Lexists(id(), path.c_str(), H5P_DEFAULT) > 0;
+    H5Eclear2(H5E_DEFAULT);
+    if (!link) fail(where(path) + "cannot remove: the path does not exist");
+  }
   if (H5Ldelete(id(), path.c_str(), H5P_DEFAULT) < 0) fail(where(path) + "cannot remove" + hdf5_reason());
 }
 
@@ -581,18 +615,30 @@ Hdf5File Hdf5File::open(const std::string& filename, FileMode mode) {
     FILE* f = std::fopen(filename.c_str(), "rb");
     if (!f) fail(filename + ": cannot open: the file does not exist or is not readable");
     std::fclose(f);
-    id = H5Fopen(filename.c_str(), flags, H5P_DEFAULT);
+    detail::recover_journal(filename);  // a killed writer's session is rolled back first
+    Handle fapl(detail::journaled_fapl());
+    if (!fapl.valid()) fail(filename + ": cannot set up the journaled file driver" + hdf5_reason());
+    id = H5Fopen(filename.c_str(), flags, fapl.id());
     if (id < 0) {
       const std::string reason = hdf5_reason();
       if (file_exists() <= 0) fail(filename + ": expected an HDF5 file (bad signature or damaged metadata)" + reason);
+      if (reason.find("unable to lock file") != std::string::npos)
+        throw Hdf5BusyError(filename + ": cannot open" + with_lock_hint(reason));
       fail(filename + ": cannot open" + with_lock_hint(reason));
     }
   };
   auto create = [&] {
-    Handle fapl(H5Pcreate(H5P_FILE_ACCESS));
+    ::unlink(detail::journal_path(filename).c_str());  // the file is truncated: an old journal has nothing to restore
+    Handle fapl(detail::journaled_fapl());
+    if (!fapl.valid()) fail(filename + ": cannot set up the journaled file driver" + hdf5_reason());
     // track attribute/link creation order is not needed; the 1.8 format keeps h5py compatibility
     id = H5Fcreate(filename.c_str(), H5F_ACC_TRUNC, H5P_DEFAULT, fapl.id());
-    if (id < 0) fail(filename + ": cannot create" + with_lock_hint(hdf5_reason()));
+    if (id < 0) {
+      const std::string reason = hdf5_reason();
+      if (reason.find("unable to lock file") != std::string::npos)
+        throw Hdf5BusyError(filename + ": cannot create" + with_lock_hint(reason));
+      fail(filename + ": cannot create" + with_lock_hint(reason));
+    }
   };
   switch (mode) {
     case FileMode::kReadOnly: open_existing(H5F_ACC_RDONLY); break;

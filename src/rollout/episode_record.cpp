@@ -3,6 +3,8 @@
 #include <cstdio>
 #include <sstream>
 
+#include "guard/io/record_store.h"
+
 namespace guard::rollout {
 
 const char* const kTimingNames[kNumTimings] = {"sim", "encode", "sample_saliency", "probe", "baselines"};
@@ -69,11 +71,11 @@ std::string episode_group_name(int global_index) {
   return buf;
 }
 
-void write_episode(io::Hdf5Group& data, const EpisodeRecord& r) {
-  const auto p = r.problems();
-  if (!p.empty()) throw std::invalid_argument(p.front());
+namespace {
+
+// The episode's content in its (new, still temporary) group.
+void fill_episode(io::Hdf5Group& g, const EpisodeRecord& r) {
   const I T = r.n_chunks;
-  auto g = data.create_group(episode_group_name(r.global_index));
   g.set_attr("global_index", r.global_index);
   g.set_attr("task_name", r.task_name);
   g.set_attr("task_id", r.task_id);
@@ -120,7 +122,14 @@ void write_episode(io::Hdf5Group& data, const EpisodeRecord& r) {
     o.write("agentview_rgb", r.agentview_rgb, {T, S, S, 3}, compressed({T, S, S, 3}));
     o.write("eye_in_hand_rgb", r.eye_in_hand_rgb, {T, S, S, 3}, compressed({T, S, S, 3}));
   }
-  g.mark_complete();
+}
+
+}  // namespace
+
+void write_episode(io::Hdf5Group& data, const EpisodeRecord& r) {
+  const auto p = r.problems();
+  if (!p.empty()) throw std::invalid_argument(p.front());
+  io::append_record(data, episode_group_name(r.global_index), [&](io::Hdf5Group& g) { fill_episode(g, r); });
 }
 
 EpisodeRecord read_episode(const io::Hdf5Group& g) {

@@ -3,6 +3,7 @@
 #include <set>
 #include <stdexcept>
 
+#include "guard/io/record_store.h"
 #include "guard/rollout/runner.h"
 
 namespace guard::rollout {
@@ -28,10 +29,21 @@ int merge_rollouts(const std::vector<std::string>& shards, const std::string& ou
         if (in.attr_int64(k) != out.attr_int64(k))
           throw io::Hdf5Error(shards[s] + ": /" + k + " differs from " + shards[0] + " (not a shard of the same collection)");
     }
+    const std::string fp = in.has_attr("fingerprint") ? in.attr_string("fingerprint") : std::string();
+    if (s == 0) {
+      if (!fp.empty()) out.set_attr("fingerprint", fp);
+      out.set_attr("shard_index", 0);
+      out.set_attr("shard_count", 1);
+    } else {
+      const std::string first = out.has_attr("fingerprint") ? out.attr_string("fingerprint") : std::string();
+      const auto diffs = fingerprint_differences(first.empty() ? "{}" : first, fp.empty() ? "{}" : fp);
+      if (!diffs.empty())
+        throw io::Hdf5Error(shards[s] + ": /fingerprint differs from " + shards[0] + ": " + diffs.front() +
+                            " (not a shard of the same run)");
+    }
     auto data = in.open_group("data");
-    for (const auto& name : data.list_groups()) {
+    for (const auto& name : io::list_records(data, "ep_")) {  // complete episodes only
       auto g = data.open_group(name);
-      if (!g.is_complete()) continue;  // an episode a killed shard left unfinished
       const auto gi = g.attr_int64("global_index");
       if (!seen.insert(gi).second)
         throw io::Hdf5Error(shards[s] + ": /data/" + name + ": episode " + std::to_string(gi) + " is in two shards");

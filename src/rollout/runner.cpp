@@ -12,8 +12,14 @@
 #include <set>
 #include <sstream>
 #include <stdexcept>
+#include <thread>
+
+#include <unistd.h>
+
+#include <nlohmann/json.hpp>
 
 #include "guard/core/flow_sampler.h"
+#include "guard/io/record_store.h"
 #include "guard/probe/guard_probe.h"
 #include "guard/rollout/embedding_target.h"
 #include "rollout/episode_pool.h"
@@ -54,37 +60,54 @@ void chunk_ee(const std::vector<sim::Action>& actions, const sim::Vec3& tcp, std
   }
 }
 
-void check_header(const io::Hdf5File& f, const RolloutConfig& cfg, const std::string& path) {
-  auto expect = [&](const char* key, std::int64_t want) {
-    const auto got = f.attr_int64(key);
-    if (got != want) {
-      std::ostringstream os;
-      os << path << ": /" << key << " = " << got << ", expected " << want << " (the file belongs to another collection)";
-      throw io::Hdf5Error(os.str());
-    }
-  };
-  expect("seed", static_cast<std::int64_t>(cfg.seed));
-  expect("episodes_per_task", cfg.episodes_per_task);
-  expect("n_tasks", static_cast<std::int64_t>(cfg.tasks.size()));
+// "a,b,c" from a list.
+std::string joined(const std::vector<std::string>& v) {
+  std::string out;
+  for (const auto& x : v) out += (out.empty() ? "" : ",") + x;
+  return out;
 }
 
-void write_header(io::Hdf5File& f, const RolloutConfig& cfg) {
+// A resumed file must come from the same run: every fingerprint setting, the shard, and
+// (for files without a fingerprint) nothing can be trusted.
+void check_header(const io::Hdf5File& f, const std::string& fingerprint, const RolloutConfig& cfg,
+                  const std::string& path) {
+  if (!f.has_attr("fingerprint"))
+    throw io::Hdf5Error(path + ": /fingerprint: missing (a file of format version " +
+                        (f.has_attr("version") ? std::to_string(f.attr_int64("version")) : std::string("?")) +
+                        ", written before run fingerprints): --resume cannot check that it is the same run; "
+                        "collect into a new --out");
+  const auto diffs = fingerprint_differences(f.attr_string("fingerprint"), fingerprint);
+  if (!diffs.empty()) {
+    std::string msg;
+    for (const auto& d : diffs) msg += (msg.empty() ? "" : "; ") + d;
+    throw io::Hdf5Error(path + ": --resume refused, the file was collected with other settings: " + msg +
+                        "; resume with the file's settings or collect into a new --out");
+  }
+  const auto shard = [&](const char* key) { return f.has_attr(key) ? f.attr_int64(key) : -1; };
+  if (shard("shard_index") != cfg.shard_index || shard("shard_count") != cfg.shard_count)
+    throw io::Hdf5Error(path + ": --resume refused: the file is shard " + std::to_string(shard("shard_index")) + "/" +
+                        std::to_string(shard("shard_count")) + ", this run is shard " + std::to_string(cfg.shard_index) +
+                        "/" + std::to_string(cfg.shard_count));
+}
+
+void write_header(io::Hdf5File& f, const std::string& fingerprint, const RolloutConfig& cfg) {
   f.set_attr("format", "guard-rollouts");
-  f.set_attr("version", 1);
+  f.set_attr("version", kRolloutFormatVersion);
   f.set_attr("suite", "tabletop");
   f.set_attr("seed", static_cast<std::int64_t>(cfg.seed));
   f.set_attr("episodes_per_task", cfg.episodes_per_task);
   f.set_attr("n_tasks", static_cast<std::int64_t>(cfg.tasks.size()));
-  std::string tasks;
-  for (const auto& t : cfg.tasks) tasks += (tasks.empty() ? "" : ",") + t;
-  f.set_attr("tasks", tasks);
+  f.set_attr("tasks", joined(cfg.tasks));
   f.set_attr("variation", cfg.variation.to_json());
-  std::string variants;
-  for (const auto& v : cfg.variants) variants += (variants.empty() ? "" : ",") + v.name;
-  f.set_attr("variants", variants);
+  std::vector<std::string> names;
+  for (const auto& v : cfg.variants) names.push_back(v.name);
+  f.set_attr("variants", joined(names));
   f.set_attr("n_samples", cfg.n_samples);
   f.set_attr("calib_start", cfg.probe.calib_start);
   f.set_attr("calib_end", cfg.probe.calib_end);
+  f.set_attr("fingerprint", fingerprint);
+  f.set_attr("shard_index", cfg.shard_index);
+  f.set_attr("shard_count", cfg.shard_count);
 }
 
 }  // namespace
@@ -243,6 +266,56 @@ EpisodeRecord run_episode(LoopPolicy& policy, const RolloutConfig& config, int g
   return r;
 }
 
+std::string rollout_fingerprint(LoopPolicy& policy, const RolloutConfig& cfg) {
+  const ProbeConfig& p = cfg.probe;
+  nlohmann::json variants = nlohmann::json::array();
+  for (const auto& v : cfg.variants)
+    variants.push_back({{"name", v.name}, {"rho", v.rho}, {"selection", selection_mode_name(v.selection)},
+                        {"embedding_target", v.embedding_target}});
+  const std::string identity = policy.identity();
+  nlohmann::json j = {
+      {"format_version", kRolloutFormatVersion},
+      {"suite", "tabletop"},
+      {"tasks", joined(cfg.tasks)},
+      {"episodes_per_task", cfg.episodes_per_task},
+      {"seed", cfg.seed},
+      {"variation", nlohmann::json::parse(cfg.variation.to_json())},
+      {"image_size", cfg.image_size},
+      {"record_frames", cfg.record_frames},
+      {"n_samples", cfg.n_samples},
+      {"variants", variants},
+      {"probe",
+       {{"lambda_p", p.lambda_p}, {"gamma", p.gamma}, {"mu", p.mu}, {"calib_start", p.calib_start},
+        {"calib_end", p.calib_end}, {"eps", p.eps}, {"saliency_steps", p.saliency_steps}, {"seed", p.seed}}},
+      {"policy", identity.empty() ? "unidentified" : identity},
+      {"n_action_steps", policy.n_action_steps()},
+      {"n_flow_steps", policy.n_flow_steps()},
+      {"threads", at::get_num_threads()},
+  };
+  return j.dump();
+}
+
+std::vector<std::string> fingerprint_differences(const std::string& stored, const std::string& wanted) {
+  nlohmann::json a, b;
+  try {
+    a = nlohmann::json::parse(stored);
+    b = nlohmann::json::parse(wanted);
+  } catch (const nlohmann::json::exception&) {
+    return {"fingerprint (the stored one is not JSON)"};
+  }
+  if (!a.is_object() || !b.is_object()) return {"fingerprint (expected a JSON object)"};
+  std::vector<std::string> out;
+  std::set<std::string> keys;
+  for (auto it = a.begin(); it != a.end(); ++it) keys.insert(it.key());
+  for (auto it = b.begin(); it != b.end(); ++it) keys.insert(it.key());
+  for (const auto& k : keys) {
+    const nlohmann::json x = a.contains(k) ? a[k] : nlohmann::json("(none)");
+    const nlohmann::json y = b.contains(k) ? b[k] : nlohmann::json("(none)");
+    if (x != y) out.push_back(k + " (file " + x.dump() + ", this run " + y.dump() + ")");
+  }
+  return out;
+}
+
 std::string progress_line(const Progress& p) {
   const int width = 30;
   const int filled = p.total ? width * p.done / p.total : width;
@@ -253,6 +326,9 @@ std::string progress_line(const Progress& p) {
                 std::string(static_cast<std::size_t>(filled), '#').c_str(),
                 std::string(static_cast<std::size_t>(width - filled), '.').c_str(), p.done, p.total,
                 p.done ? 100.0 * p.successes / p.done : 0.0, p.elapsed_s, eta);
+  if (p.unwritten > 0)
+    return std::string(buf) + ", " + std::to_string(p.unwritten) +
+           " waiting: another process holds the file open (close it to let them in)";
   return buf;
 }
 
@@ -291,6 +367,7 @@ CollectionSummary collect_rollouts(LoopPolicy& policy, const RolloutConfig& cfg,
     throw std::invalid_argument("rollout config: horizon_scale = " + std::to_string(cfg.horizon_scale) +
                                 ", expected 1 for a rollout file (only eval-policy runs other step limits)");
   const auto t_start = Clock::now();
+  const std::string fingerprint = rollout_fingerprint(policy, cfg);
   CollectionSummary sum;
   std::set<int> have;
   {
@@ -299,20 +376,19 @@ CollectionSummary collect_rollouts(LoopPolicy& policy, const RolloutConfig& cfg,
       throw std::invalid_argument(out_path + ": exists; pass --resume to continue it or choose another --out");
     auto f = io::Hdf5File::open(out_path, exists ? io::FileMode::kReadWrite : io::FileMode::kCreate);
     if (exists) {
-      check_header(f, cfg, out_path);
+      check_header(f, fingerprint, cfg, out_path);
     } else {
-      write_header(f, cfg);
+      write_header(f, fingerprint, cfg);
     }
-    auto data = f.require_group("data");
-    for (const auto& name : data.list_groups()) {
-      auto g = data.open_group(name);
-      if (!g.is_complete()) {
-        data.remove(name);
-        ++sum.dropped_incomplete;
-        continue;
+    {
+      auto data = f.require_group("data");
+      // what a killed writer left (the file's journal already restored its last committed state)
+      sum.dropped_incomplete = static_cast<int>(io::sweep_incomplete(data).removed.size());
+      for (const auto& name : io::list_records(data, "ep_")) {
+        auto g = data.open_group(name);
+        have.insert(static_cast<int>(g.attr_int64("global_index")));
+        sum.successes += g.attr_int64("success") != 0;
       }
-      have.insert(static_cast<int>(g.attr_int64("global_index")));
-      sum.successes += g.attr_int64("success") != 0;
     }
     f.close();
   }
@@ -322,6 +398,22 @@ CollectionSummary collect_rollouts(LoopPolicy& policy, const RolloutConfig& cfg,
   std::vector<int> todo;
   for (int i : mine)
     if (!have.count(i)) todo.push_back(i);
+  // Finished episodes wait here while another process (a reader such as h5py) holds the
+  // file; each is written as soon as the file opens again, so none is lost to the reader.
+  std::vector<EpisodeRecord> pending;
+  auto try_write = [&](const EpisodeRecord& rec) {
+    try {
+      auto f = io::Hdf5File::open(out_path, io::FileMode::kReadWrite);
+      {
+        auto data = f.require_group("data");
+        write_episode(data, rec);
+      }
+      f.close();
+      return true;
+    } catch (const io::Hdf5BusyError&) {
+      return false;
+    }
+  };
   Progress prog;
   prog.total = static_cast<int>(mine.size());
   prog.done = static_cast<int>(mine.size() - todo.size());
@@ -334,12 +426,9 @@ CollectionSummary collect_rollouts(LoopPolicy& policy, const RolloutConfig& cfg,
         return run_episode(policy, cfg, i);
       },
       [&](int, const EpisodeRecord& rec) {
-        {
-          auto f = io::Hdf5File::open(out_path, io::FileMode::kReadWrite);
-          auto data = f.require_group("data");
-          write_episode(data, rec);
-          f.close();
-        }
+        pending.push_back(rec);
+        while (!pending.empty() && try_write(pending.front())) pending.erase(pending.begin());
+        prog.unwritten = static_cast<int>(pending.size());
         ++sum.episodes;
         sum.successes += rec.success;
         sum.chunk_steps += rec.n_chunks;
@@ -353,6 +442,24 @@ CollectionSummary collect_rollouts(LoopPolicy& policy, const RolloutConfig& cfg,
         if (on_progress) on_progress(prog);
         prog.last = nullptr;
       });
+  // a reader still holding the file: wait for it, then keep what is left in a file of its own
+  const auto wait_start = Clock::now();
+  while (!pending.empty() && std::chrono::duration<double>(Clock::now() - wait_start).count() < cfg.busy_wait_s) {
+    std::this_thread::sleep_for(std::chrono::milliseconds(500));
+    while (!pending.empty() && try_write(pending.front())) pending.erase(pending.begin());
+  }
+  if (!pending.empty()) {
+    const std::string spill = out_path + ".unwritten-" + std::to_string(::getpid()) + ".h5";
+    {
+      auto f = io::Hdf5File::open(spill, io::FileMode::kCreate);
+      write_header(f, fingerprint, cfg);
+      auto data = f.require_group("data");
+      for (const auto& rec : pending) write_episode(data, rec);
+    }
+    throw io::Hdf5Error(out_path + ": held by another process for " + std::to_string(static_cast<int>(cfg.busy_wait_s)) +
+                        " s after the last episode; its " + std::to_string(pending.size()) +
+                        " unwritten episodes are in " + spill + " (guard merge joins them)");
+  }
   sum.wall_s = std::chrono::duration<double>(Clock::now() - t_start).count();
   return sum;
 }

@@ -10,6 +10,7 @@
 #include <map>
 
 #include "guard/io/hdf5.h"
+#include "guard/io/record_store.h"
 #include "guard/sim/expert.h"
 #include "guard/sim/image_io.h"
 
@@ -22,7 +23,7 @@ using io::Hdf5Group;
 
 namespace {
 
-constexpr std::int64_t kFormatVersion = 1;
+constexpr std::int64_t kFormatVersion = 2;  // 2: /data records the collection seed
 
 // demo_<n> -> n, or -1 when the name has another form
 long demo_number(const std::string& name) {
@@ -54,11 +55,9 @@ std::string tasks_json() {
   return arr.dump();
 }
 
-// Writes one episode as data/<name> (commit marker last).
-void write_episode(Hdf5File& f, const std::string& name, const std::string& task_id, const std::string& instruction,
-                   std::uint64_t seed, int attempt, const std::string& env_config, const ExpertEpisode& ep, int size,
-                   int gzip) {
-  Hdf5Group g = f.create_group("data/" + name);
+// The content of one demo's group.
+void fill_episode(Hdf5Group& g, const std::string& task_id, const std::string& instruction, std::uint64_t seed,
+                  int attempt, const std::string& env_config, const ExpertEpisode& ep, int size, int gzip) {
   const std::int64_t T = static_cast<std::int64_t>(ep.actions.size());
   const std::size_t frame = static_cast<std::size_t>(size) * size * 3;
   std::vector<std::uint8_t> agent(static_cast<std::size_t>(T) * frame), wrist(static_cast<std::size_t>(T) * frame);
@@ -92,9 +91,19 @@ void write_episode(Hdf5File& f, const std::string& name, const std::string& task
   g.set_attr("num_samples", T);
   g.set_attr("env_config", env_config);
   g.set_attr("success", std::int64_t{1});
+}
+
+// Writes one episode as data/<name>, crash-consistently (io::append_record), and
+// adds its samples to data's "total" in the same session.
+void write_episode(Hdf5File& f, const std::string& name, const std::string& task_id, const std::string& instruction,
+                   std::uint64_t seed, int attempt, const std::string& env_config, const ExpertEpisode& ep, int size,
+                   int gzip) {
   Hdf5Group data = f.open_group("data");
-  data.set_attr("total", (data.has_attr("total") ? data.attr_int64("total") : 0) + T);
-  g.mark_complete();
+  const std::int64_t n_samples = static_cast<std::int64_t>(ep.actions.size());
+  io::append_record(data, name, [&](Hdf5Group& g) {
+    fill_episode(g, task_id, instruction, seed, attempt, env_config, ep, size, gzip);
+  });
+  data.set_attr("total", (data.has_attr("total") ? data.attr_int64("total") : 0) + n_samples);
 }
 
 void write_video(const std::string& dir, const std::string& stem, const ExpertEpisode& ep, int size) {
@@ -176,25 +185,31 @@ DemoCollectResult collect_demos(const DemoCollectConfig& cfg, const std::functio
         if (got.value(key, nlohmann::json()) != want.value(key, nlohmann::json()))
           throw SimError(path + ": /data: env_args field '" + key + "' is " + got.value(key, nlohmann::json()).dump() +
                          " in the file but " + want.value(key, nlohmann::json()).dump() + " was requested; resume with the same settings");
+      // attempt seeds derive from the collection seed: another seed would append duplicates
+      if (!data.has_attr("seed"))
+        throw SimError(path + ": /data/seed: missing (a file written before demo files recorded their seed): --resume cannot "
+                       "check that it continues the same collection; collect into a new --out");
+      const auto stored = static_cast<std::uint64_t>(data.attr_int64("seed"));
+      if (stored != cfg.seed)
+        throw SimError(path + ": --resume refused: the file was collected with --seed " + std::to_string(stored) +
+                       ", this run has " + std::to_string(cfg.seed) + "; resume with the file's seed or collect into a new --out");
     } else {
       data.set_attr("suite", cfg.suite);
       data.set_attr("env_args", args);
       data.set_attr("tasks", tasks_json());
       data.set_attr("format_version", kFormatVersion);
+      data.set_attr("seed", static_cast<std::int64_t>(cfg.seed));
       data.set_attr("total", std::int64_t{0});
     }
+    // what a killed writer left (the file's journal already restored its last committed state)
+    result.removed_incomplete = static_cast<int>(io::sweep_incomplete(data).removed.size());
+    for (const std::string& name : data.list_links()) next_index = std::max(next_index, demo_number(name) + 1);
     std::int64_t total = 0;
-    for (const std::string& name : data.list_groups()) {
+    for (const std::string& name : io::list_records(data, "demo_")) {
       Hdf5Group g = data.open_group(name);
-      if (!g.is_complete()) {
-        data.remove(name);  // the episode in flight when a previous run was killed
-        ++result.removed_incomplete;
-        continue;
-      }
       const std::string task = g.attr_string("task_id");
       ++have[task];
       next_attempt[task] = std::max(next_attempt[task], static_cast<int>(g.attr_int64("attempt")) + 1);
-      next_index = std::max(next_index, demo_number(name) + 1);
       total += g.attr_int64("num_samples");
     }
     data.set_attr("total", total);

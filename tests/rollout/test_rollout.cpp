@@ -3,11 +3,16 @@
 #include <gtest/gtest.h>
 #include <torch/torch.h>
 
+#include <chrono>
 #include <cmath>
+#include <cstdlib>
 #include <filesystem>
 #include <fstream>
 #include <nlohmann/json.hpp>
+#include <functional>
+#include <memory>
 #include <sstream>
+#include <thread>
 
 #include "guard/core/flow_sampler.h"
 #include "guard/io/hdf5.h"
@@ -305,6 +310,179 @@ TEST_F(RolloutTest, ResumeAfterAKillGivesTheSameFile) {
   auto other = tiny_config();
   other.seed = 18;
   EXPECT_THROW(guard::rollout::collect_rollouts(*policy_, other, path, true), guard::io::Hdf5Error);
+}
+
+// --resume continues only the same run: each setting that changes an episode, changed
+// alone, is refused with one line naming it (the old check compared only the seed and the
+// counts, so another task list of the same length or another policy mixed two runs in one
+// file); the file keeps its episodes.
+TEST_F(RolloutTest, ResumeRefusesAnotherRunNamingTheSetting) {
+  using guard::rollout::RolloutConfig;
+  const auto path = tmp_path("refused.h5");
+  struct Case {
+    std::string key;
+    std::function<void(RolloutConfig&)> change;
+  };
+  const std::vector<Case> cases = {
+      {"tasks", [](RolloutConfig& c) { c.tasks = {"pick_place_bowl", "open_drawer"}; }},
+      {"variation", [](RolloutConfig& c) { c.variation = guard::sim::VariationConfig::harder(); }},
+      {"variants", [](RolloutConfig& c) { c.variants.pop_back(); }},
+      {"n_samples", [](RolloutConfig& c) { c.n_samples = 4; }},
+      {"probe", [](RolloutConfig& c) { c.probe.lambda_p = 0.1; }},
+      {"record_frames", [](RolloutConfig& c) { c.record_frames = false; }},
+      {"image_size", [](RolloutConfig& c) { c.image_size = 48; }},
+      {"episodes_per_task", [](RolloutConfig& c) { c.episodes_per_task = 3; }},
+      {"shard", [](RolloutConfig& c) { c.shard_index = 1; c.shard_count = 2; }},
+  };
+  auto expect_refused = [&](guard::rollout::LoopPolicy& policy, const RolloutConfig& cfg, const std::string& key) {
+    fs::copy_file(full_, path, fs::copy_options::overwrite_existing);
+    try {
+      guard::rollout::collect_rollouts(policy, cfg, path, /*resume=*/true);
+      ADD_FAILURE() << key << ": expected the resume to be refused";
+    } catch (const guard::io::Hdf5Error& e) {
+      const std::string msg = e.what();
+      EXPECT_NE(msg.find("--resume refused"), std::string::npos) << msg;
+      EXPECT_NE(msg.find(key), std::string::npos) << key << ": " << msg;
+      EXPECT_EQ(msg.find('\n'), std::string::npos) << msg;
+    }
+    EXPECT_EQ(read_all(path).size(), 4u) << key;
+  };
+  for (const auto& c : cases) {
+    auto cfg = tiny_config();
+    c.change(cfg);
+    expect_refused(*policy_, cfg, c.key);
+  }
+  guard::testing::TinyLoopPolicy other(4);  // other weights
+  expect_refused(other, tiny_config(), "policy");
+  at::set_num_threads(2);  // libtorch threads change the floating-point sums
+  expect_refused(*policy_, tiny_config(), "threads");
+  at::set_num_threads(1);
+  // the same run resumes (nothing left to do)
+  fs::copy_file(full_, path, fs::copy_options::overwrite_existing);
+  const auto sum = guard::rollout::collect_rollouts(*policy_, tiny_config(), path, true);
+  EXPECT_EQ(sum.resumed, 4);
+  EXPECT_EQ(sum.episodes, 0);
+  // a file written before fingerprints cannot be checked: refused, saying why
+  {
+    auto f = guard::io::Hdf5File::open(path, guard::io::FileMode::kReadWrite);
+    f.remove_attr("fingerprint");
+  }
+  try {
+    guard::rollout::collect_rollouts(*policy_, tiny_config(), path, true);
+    ADD_FAILURE() << "expected the resume of a file without fingerprint to be refused";
+  } catch (const guard::io::Hdf5Error& e) {
+    EXPECT_NE(std::string(e.what()).find("/fingerprint: missing"), std::string::npos) << e.what();
+  }
+}
+
+// The fingerprint lists every setting and compares key by key.
+TEST(RolloutFingerprint, DifferencesNameTheKeyAndBothValues) {
+  guard::testing::TinyLoopPolicy policy(3);
+  auto a = tiny_config();
+  auto b = a;
+  b.seed = 99;
+  const auto fa = guard::rollout::rollout_fingerprint(policy, a), fb = guard::rollout::rollout_fingerprint(policy, b);
+  EXPECT_TRUE(guard::rollout::fingerprint_differences(fa, fa).empty());
+  const auto d = guard::rollout::fingerprint_differences(fa, fb);
+  ASSERT_EQ(d.size(), 1u);
+  EXPECT_EQ(d[0], "seed (file 17, this run 99)");
+  const auto j = nlohmann::json::parse(fa);
+  for (const char* key : {"format_version", "suite", "tasks", "episodes_per_task", "seed", "variation", "image_size",
+                          "record_frames", "n_samples", "variants", "probe", "policy", "n_action_steps", "n_flow_steps",
+                          "threads"})
+    EXPECT_TRUE(j.contains(key)) << key;
+  EXPECT_EQ(j["policy"], "tiny-loop-3");
+  EXPECT_EQ(j["threads"], at::get_num_threads());
+}
+
+namespace {
+
+// An h5py process holding a file open for reading, as a notebook would, until released.
+class H5pyHolder {
+ public:
+  explicit H5pyHolder(const std::string& file) : held_(file + ".held"), release_(file + ".release") {
+    const std::string script = file + ".hold.py";
+    std::ofstream(script) << "import sys, os, time, h5py\n"
+                             "f = h5py.File(sys.argv[1], 'r')\n"
+                             "open(sys.argv[2], 'w').close()\n"
+                             "for _ in range(1200):\n"
+                             "    if os.path.exists(sys.argv[3]): break\n"
+                             "    time.sleep(0.05)\n"
+                             "f.close()\n"
+                             "os.remove(sys.argv[2])\n";
+    fs::remove(release_);
+    const std::string cmd = std::string(GUARD_SYSTEM_PYTHON) + " " + script + " " + file + " " + held_ + " " + release_ + " &";
+    EXPECT_EQ(std::system(cmd.c_str()), 0);
+    for (int i = 0; i < 600 && !fs::exists(held_); ++i) std::this_thread::sleep_for(std::chrono::milliseconds(50));
+    EXPECT_TRUE(fs::exists(held_)) << "the h5py holder did not start";
+  }
+  void release() {
+    if (released_) return;
+    released_ = true;
+    std::ofstream(release_) << "";
+    for (int i = 0; i < 600 && fs::exists(held_); ++i) std::this_thread::sleep_for(std::chrono::milliseconds(50));
+    EXPECT_FALSE(fs::exists(held_)) << "the h5py holder did not let go";
+  }
+  ~H5pyHolder() { release(); }
+
+ private:
+  std::string held_, release_;
+  bool released_ = false;
+};
+
+bool have_h5py() { return std::system(GUARD_SYSTEM_PYTHON " -c 'import h5py' 2>/dev/null") == 0; }
+
+}  // namespace
+
+// A reader holding the file while the collection runs costs no episode: the finished ones
+// wait (Progress::unwritten) and are written once it lets go; the file equals a run alone.
+TEST_F(RolloutTest, AReaderHoldingTheFileCostsNoEpisode) {
+  if (!have_h5py()) GTEST_SKIP() << "h5py is not installed for " GUARD_SYSTEM_PYTHON;
+  const auto path = tmp_path("held.h5");
+  fs::remove(path);
+  std::unique_ptr<H5pyHolder> holder;
+  std::vector<int> unwritten;
+  auto sum = guard::rollout::collect_rollouts(*policy_, tiny_config(), path, false, [&](const guard::rollout::Progress& p) {
+    unwritten.push_back(p.unwritten);
+    if (p.done == 1) holder = std::make_unique<H5pyHolder>(path);  // held from episode 1 on
+    if (p.done == 3) holder->release();
+  });
+  EXPECT_EQ(sum.episodes, 4);
+  EXPECT_EQ(unwritten, (std::vector<int>{0, 1, 2, 0}));
+  EXPECT_NE(guard::rollout::progress_line({2, 4, 1, 0, 1.0, 1, nullptr}).find("1 waiting"), std::string::npos);
+  auto a = read_all(full_), b = read_all(path);
+  ASSERT_EQ(a.size(), b.size());
+  for (std::size_t i = 0; i < a.size(); ++i) expect_same(a[i], b[i]);
+}
+
+// Still held when the last episode is done (past busy_wait_s): the unwritten episodes go to a
+// file of their own, the error names it, and merging it with the main file gives the whole run.
+TEST_F(RolloutTest, StillHeldAtTheEndTheEpisodesGoToASideFile) {
+  if (!have_h5py()) GTEST_SKIP() << "h5py is not installed for " GUARD_SYSTEM_PYTHON;
+  const auto path = tmp_path("held_end.h5");
+  fs::remove(path);
+  auto cfg = tiny_config();
+  cfg.busy_wait_s = 1;
+  std::unique_ptr<H5pyHolder> holder;
+  std::string spill;
+  try {
+    guard::rollout::collect_rollouts(*policy_, cfg, path, false, [&](const guard::rollout::Progress& p) {
+      if (p.done == 2) holder = std::make_unique<H5pyHolder>(path);
+    });
+    ADD_FAILURE() << "expected an error naming the side file";
+  } catch (const guard::io::Hdf5Error& e) {
+    const std::string msg = e.what();
+    EXPECT_NE(msg.find("2 unwritten episodes are in"), std::string::npos) << msg;
+    spill = msg.substr(msg.find(" are in ") + 8);
+    spill = spill.substr(0, spill.find(" (guard merge"));
+  }
+  holder.reset();
+  ASSERT_TRUE(fs::exists(spill)) << spill;
+  const auto merged = tmp_path("held_merged.h5");
+  EXPECT_EQ(guard::rollout::merge_rollouts({path, spill}, merged), 4);
+  auto a = read_all(full_), b = read_all(merged);
+  ASSERT_EQ(a.size(), b.size());
+  for (std::size_t i = 0; i < a.size(); ++i) expect_same(a[i], b[i]);
 }
 
 // Two worker threads sharing the policy write the same episodes as one.

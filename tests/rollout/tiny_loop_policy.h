@@ -19,7 +19,7 @@ class TinyLoopPolicy : public rollout::LoopPolicy {
  public:
   static constexpr int kE = 24, kLang = 8, kPatch = 16;
 
-  explicit TinyLoopPolicy(std::uint64_t seed) {
+  explicit TinyLoopPolicy(std::uint64_t seed) : seed_(seed) {
     smolvla::ExpertConfig c;
     c.n_layers = 2;
     c.width = 32;
@@ -94,9 +94,12 @@ class TinyLoopPolicy : public rollout::LoopPolicy {
   }
   int n_action_steps() const override { return 10; }
   int n_flow_steps() const override { return 4; }
+  // Its weights follow from the seed.
+  std::string identity() override { return "tiny-loop-" + std::to_string(seed_); }
 
  private:
   std::unique_ptr<smolvla::ActionExpert> expert_;
+  std::uint64_t seed_ = 0;
   at::Tensor patch_proj_, words_, state_proj_;
   std::vector<at::Tensor> wk_, wv_;
 };

@@ -293,6 +293,21 @@ TEST(Demos, BadInputGivesClearErrors) {
   } catch (const SimError& e) {
     EXPECT_NE(std::string(e.what()).find("image_size"), std::string::npos) << e.what();
   }
+  // another --seed would append demos of other attempt seeds under the same task (duplicates
+  // of nothing the file says): refused, naming both seeds, with the file unchanged
+  a.env.image_size = small_config(out).env.image_size;
+  a.seed = small_config(out).seed + 1;
+  a.episodes_per_task = 2;
+  try {
+    collect_demos(a);
+    FAIL() << "expected SimError";
+  } catch (const SimError& e) {
+    const std::string msg = e.what();
+    EXPECT_NE(msg.find("--seed " + std::to_string(small_config(out).seed)), std::string::npos) << msg;
+    EXPECT_NE(msg.find("this run has " + std::to_string(a.seed)), std::string::npos) << msg;
+    EXPECT_EQ(msg.find('\n'), std::string::npos) << msg;
+  }
+  EXPECT_EQ(list_demos(out), std::vector<std::string>{"demo_0"});
   // a dataset with the wrong dtype names the file, the dataset and the dtypes
   {
     auto f = guard::io::Hdf5File::open(out, guard::io::FileMode::kReadWrite);

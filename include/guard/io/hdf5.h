@@ -7,19 +7,10 @@
 //   "demos.h5: /data/demo_3/actions: expected dtype int64, found float32".
 // HDF5's own error printing is switched off the first time this wrapper is used.
 //
-// Crash safety (how a writer should use this so that a killed process loses at
-// most the record in flight):
-//   1. Build one record (an episode) in memory while the file is closed or at
-//      least not being written.
-//   2. Open the file in kCreateOrAppend, write the record's group, set the
-//      commit marker on it last (mark_complete()), then close() (or flush()).
-//      The vulnerable window is the few milliseconds of step 2, not the episode.
-//   3. Readers skip groups for which is_complete() is false; a resuming writer
-//      deletes them with remove() before continuing.
-// HDF5 1.10 without SWMR cannot promise more than that: a SIGKILL inside step 2
-// may leave the file's last group incomplete (caught by the marker) and, in the
-// worst case, damage the metadata of the file (Hdf5File::open then fails with a
-// clear error). Not thread-safe: Debian's libhdf5 is the serial build.
+// Crash safety: records (episodes, demos) are appended through
+// guard/io/record_store.h, which writes each under a temporary name, marks it
+// complete and renames it last, and sweeps what a killed writer left.
+// Not thread-safe: Debian's libhdf5 is the serial build.
 #pragma once
 
 #include <cstddef>
@@ -35,6 +26,13 @@ namespace guard::io {
 class Hdf5Error : public std::runtime_error {
  public:
   using std::runtime_error::runtime_error;
+};
+
+// Thrown by Hdf5File::open when another process holds the file's lock (a writer
+// excludes every other process): the caller may wait and retry.
+class Hdf5BusyError : public Hdf5Error {
+ public:
+  using Hdf5Error::Hdf5Error;
 };
 
 // Element types a dataset may hold (stored little-endian, native layout).
@@ -227,6 +225,11 @@ class Hdf5Group : public Hdf5Object {
   std::vector<std::string> list_groups() const;
   // Names of the direct child datasets, sorted by name.
   std::vector<std::string> list_datasets() const;
+  // Names of every direct child link, sorted, including links whose object no
+  // longer opens (what a killed writer can leave); list_groups skips those.
+  std::vector<std::string> list_links() const;
+  // Renames a link (H5Lmove, one metadata change); throws when from is missing or to exists.
+  void move(const std::string& from, const std::string& to);
   // Deletes the link of a child (group or dataset); throws when missing. Space is not reclaimed.
   void remove(const std::string& path);
 

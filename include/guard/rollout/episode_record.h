@@ -68,7 +68,8 @@ struct EpisodeRecord {
 // Group name of an episode: "ep_<global index, 5 digits>".
 std::string episode_group_name(int global_index);
 
-// Writes the record as a new group under data (then marks it complete).
+// Writes the record as a new group under data, crash-consistently
+// (io::append_record: visible only once complete).
 void write_episode(io::Hdf5Group& data, const EpisodeRecord& record);
 // Reads a complete episode group back; throws io::Hdf5Error naming the field.
 EpisodeRecord read_episode(const io::Hdf5Group& group);

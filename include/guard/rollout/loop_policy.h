@@ -8,6 +8,7 @@
 #include <ATen/core/Tensor.h>
 
 #include <cstdint>
+#include <string>
 #include <vector>
 
 #include "guard/core/action_head.h"
@@ -56,6 +57,11 @@ class LoopPolicy {
   virtual int n_action_steps() const = 0;
   // Euler steps K of action generation.
   virtual int n_flow_steps() const = 0;
+
+  // A digest of everything that decides how the policy acts (weights,
+  // normalisation, the tokens of the suite's instructions), for the run
+  // fingerprint a rollout file records; "" when the policy cannot say.
+  virtual std::string identity() { return ""; }
 };
 
 }  // namespace guard::rollout

@@ -53,6 +53,8 @@ struct RolloutConfig {
   std::vector<ProbeVariant> variants = default_variants();
   int n_samples = 16;                     // B extra chunks per step for FIPER/STAC (0 = none)
   bool record_frames = false;             // store both camera frames of every chunk step
+  // Seconds to wait after the last episode for a file another process holds (not part of the run).
+  double busy_wait_s = 600;
   int shard_index = 0;                    // this process runs episodes with global index % n == i
   int shard_count = 1;
 

@@ -2,8 +2,9 @@
 // and samples a chunk with GUARD's saliency pass, every probe variant
 // observes the same policy call, the baselines' extra samples are drawn, and
 // n_action_steps actions are executed. Episodes are written to HDF5 one group
-// each, flushed per episode; --resume skips complete episodes and drops an
-// incomplete one; shards split the episodes by global index.
+// each, crash-consistently (guard/io/record_store.h), committed per episode;
+// --resume checks the run fingerprint, skips complete episodes and removes
+// what a killed run left; shards split the episodes by global index.
 #pragma once
 
 #include <cstdint>
@@ -29,6 +30,18 @@ std::uint64_t chunk_step_seed(std::uint64_t episode_seed, int t);
 // the monitored loop and the unmonitored evaluation, so both execute the same chunks.
 at::Tensor chunk_noise(std::uint64_t episode_seed, int t, std::int64_t H, std::int64_t A);
 
+// Format version of a rollout file: 2 adds the run fingerprint and the shard.
+inline constexpr int kRolloutFormatVersion = 2;
+
+// The run fingerprint (JSON text) a rollout file records: every setting that
+// changes an episode (suite, tasks, episodes per task, seed, variation, image
+// size, frames, extra samples, probe variants and settings, the policy's
+// identity, n_action_steps, K, libtorch threads). --resume refuses a file whose
+// fingerprint differs. Worker jobs are left out: episodes do not depend on them.
+std::string rollout_fingerprint(LoopPolicy& policy, const RolloutConfig& config);
+// "key (file <value>, this run <value>)" for every top-level key whose values differ.
+std::vector<std::string> fingerprint_differences(const std::string& stored, const std::string& wanted);
+
 // Progress of a collection, passed to the callback after every episode.
 struct Progress {
   int done = 0;          // episodes finished by this process (including resumed ones)
@@ -36,6 +49,7 @@ struct Progress {
   int successes = 0;     // among done
   int resumed = 0;       // of done, found complete in the file at the start
   double elapsed_s = 0;  // wall time of this process
+  int unwritten = 0;     // finished episodes waiting for the file (another process holds it open)
   const EpisodeRecord* last = nullptr;  // null for resumed episodes
 };
 
@@ -55,7 +69,10 @@ struct CollectionSummary {
 // resume). `jobs` worker threads share the policy (its calls must be
 // thread-safe, as SmolVlaLoopPolicy's are); each episode is the same for any
 // jobs, only the order of the groups in the file differs, and a kill loses at
-// most the `jobs` episodes in flight. Throws std::invalid_argument on a bad
+// most the `jobs` episodes in flight. While another process holds the file
+// (a reader), finished episodes wait in memory (Progress::unwritten) and are
+// written when it lets go; still held config.busy_wait_s after the last
+// episode, they go to "<out>.unwritten-<pid>.h5" and the call throws. Throws std::invalid_argument on a bad
 // config and io::Hdf5Error on a file whose header does not match the config.
 CollectionSummary collect_rollouts(LoopPolicy& policy, const RolloutConfig& config, const std::string& out_path,
                                    bool resume, const std::function<void(const Progress&)>& on_progress = {},

@@ -6,6 +6,7 @@
 #pragma once
 
 #include <memory>
+#include <mutex>
 #include <string>
 
 #include "guard/policies/smolvla/policy.h"
@@ -30,6 +31,10 @@ class SmolVlaLoopPolicy : public LoopPolicy {
   std::vector<sim::Action> to_env_actions(const at::Tensor& chunk, int n) override;
   int n_action_steps() const override { return n_action_steps_; }
   int n_flow_steps() const override { return static_cast<int>(model_->config().num_steps); }
+  // "smolvla-<16 hex>": FNV-1a over every parameter (name, shape, float32 bytes),
+  // the normaliser's statistics, n_action_steps and the token ids of the ten
+  // tabletop instructions; computed once (thread-safe).
+  std::string identity() override;
 
   // The model and its tokenizer.
   smolvla::SmolVLA& model() { return *model_; }
@@ -39,6 +44,8 @@ class SmolVlaLoopPolicy : public LoopPolicy {
   std::unique_ptr<smolvla::SmolVLA> model_;
   smolvla::Tokenizer tokenizer_;
   int n_action_steps_;
+  std::once_flag identity_once_;
+  std::string identity_;
 };
 
 // A tiny random-weight SmolVLA for the tabletop suite (smoke runs and tests):

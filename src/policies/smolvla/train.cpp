@@ -37,13 +37,21 @@ std::vector<Demo> load_demos(const std::string& path) {
   if (!file.has_group("data")) throw std::runtime_error(path + ": no group 'data' (expected data/demo_<i>)");
   auto data = file.open_group("data");
   std::vector<std::pair<long, std::string>> names;
-  for (const auto& g : data.list_groups())
-    if (g.rfind("demo_", 0) == 0) names.emplace_back(std::stol(g.substr(5)), g);
+  for (const auto& g : data.list_groups()) {
+    if (g.rfind("demo_", 0) != 0) continue;
+    const std::string digits = g.substr(5);
+    if (digits.empty() || digits.size() > 9 || digits.find_first_not_of("0123456789") != std::string::npos)
+      throw std::runtime_error(path + ": data/" + g + ": expected a group name demo_<index>");
+    names.emplace_back(std::stol(digits), g);
+  }
   std::sort(names.begin(), names.end());
   std::vector<Demo> out;
   for (const auto& n : names) {
     auto g = data.open_group(n.second);
-    if (g.has_attr("complete") && !g.is_complete()) continue;
+    // a demo without its commit marker is a killed writer's leftover: say so instead of training without it
+    if (g.has_attr("complete") && !g.is_complete())
+      throw std::runtime_error(path + ": data/" + n.second +
+                               ": incomplete (commit marker 'complete' != 1); run collect-demos --resume on the file to remove it");
     const std::string where = path + ": data/" + n.second;
     Demo d;
     d.instruction = g.has_attr("instruction") ? g.attr_string("instruction") : std::string();
@@ -115,8 +123,13 @@ Normalizer fit_normalizer(const std::vector<Demo>& demos, const SmolVLAConfig& c
     for (std::size_t k = 0; k < s.size(); ++k) {
       const double mean = s[k] / count;
       const double var = std::max(0.0, s2[k] / count - mean * mean);
+      // A component constant over the demos gets std 1, not 0 (or rounding
+      // noise): dividing by eps alone would blow up any deviation at run time,
+      // and load_smolvla refuses a std <= 0.
+      double sd = std::sqrt(var);
+      if (!(sd > 1e-6 * std::max(1.0, std::abs(mean)))) sd = 1.0;
       f.stats["mean"].push_back(static_cast<float>(mean));
-      f.stats["std"].push_back(static_cast<float>(std::sqrt(var)));
+      f.stats["std"].push_back(static_cast<float>(sd));
     }
     return f;
   };

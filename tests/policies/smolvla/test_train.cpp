@@ -169,6 +169,30 @@ TEST(SmolvlaTrain, LoadsDemosFromHdf5) {
   EXPECT_EQ(demos[1].state[3], 0.5f);
   EXPECT_EQ(demos[0].action_dim, 4);
   EXPECT_THROW(load_demos(dir + "/missing.h5"), std::exception);
+  // a demo a killed writer left (marker present and 0) is an error naming it, not a demo
+  // silently left out of training
+  {
+    auto f = guard::io::Hdf5File::open(path, guard::io::FileMode::kReadWrite);
+    f.open_group("data/demo_1").set_attr("complete", std::int64_t{0});
+  }
+  try {
+    load_demos(path);
+    ADD_FAILURE() << "expected an error for the incomplete demo";
+  } catch (const std::runtime_error& e) {
+    EXPECT_NE(std::string(e.what()).find("data/demo_1: incomplete"), std::string::npos) << e.what();
+  }
+  // a group name that is not demo_<index> says so instead of std::stol's "stol"
+  {
+    auto f = guard::io::Hdf5File::open(path, guard::io::FileMode::kReadWrite);
+    f.open_group("data/demo_1").set_attr("complete", std::int64_t{1});
+    f.create_group("data/demo_x");
+  }
+  try {
+    load_demos(path);
+    ADD_FAILURE() << "expected an error for data/demo_x";
+  } catch (const std::runtime_error& e) {
+    EXPECT_NE(std::string(e.what()).find("data/demo_x: expected a group name demo_<index>"), std::string::npos) << e.what();
+  }
 }
 
 TEST(SmolvlaTrain, LossGoesDownAndRunsAreDeterministic) {
