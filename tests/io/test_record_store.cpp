@@ -4,11 +4,7 @@
 // parent sweeps and appends again as a resuming writer would. Every complete
 // record must survive with its content, none may be duplicated, and the file
 // must stay appendable.
-#include <dlfcn.h>
 #include <gtest/gtest.h>
-#include <sys/types.h>
-#include <sys/wait.h>
-#include <unistd.h>
 
 #include <atomic>
 #include <filesystem>
@@ -17,35 +13,11 @@
 #include <numeric>
 #include <string>
 
+#include "fault_injection.h"
 #include "guard/io/record_store.h"
 
 namespace fs = std::filesystem;
 using namespace guard::io;
-
-namespace {
-
-// Fault injection: after g_budget more pwrite calls the process ends at once
-// (_exit: no destructor, no HDF5 flush, as a SIGKILL would).
-std::atomic<long> g_budget{-1};  // < 0: off
-std::atomic<long> g_calls{0};
-std::atomic<bool> g_torn{false};
-
-using PwriteFn = ssize_t (*)(int, const void*, size_t, off_t);
-PwriteFn real_pwrite() {
-  static PwriteFn fn = reinterpret_cast<PwriteFn>(dlsym(RTLD_NEXT, "pwrite"));
-  return fn;
-}
-
-}  // namespace
-
-extern "C" ssize_t pwrite(int fd, const void* buf, size_t n, off_t off) {
-  ++g_calls;
-  if (g_budget.load() >= 0 && g_budget-- == 0) {
-    if (g_torn.load() && n > 1) real_pwrite()(fd, buf, n / 2, off);
-    _exit(77);
-  }
-  return real_pwrite()(fd, buf, n, off);
-}
 
 namespace {
 
@@ -113,23 +85,9 @@ void expect_records(const std::string& fn, int n, const std::string& context) {
   }
 }
 
-// Runs fn in a child with the fault armed after `budget` pwrites; returns the child's exit code.
 template <class Fn>
 int run_killed(long budget, bool torn, Fn fn) {
-  const pid_t pid = fork();
-  if (pid == 0) {
-    g_torn = torn;
-    g_budget = budget;
-    try {
-      fn();
-    } catch (...) {
-      _exit(3);
-    }
-    _exit(0);
-  }
-  int status = 0;
-  waitpid(pid, &status, 0);
-  return WIFEXITED(status) ? WEXITSTATUS(status) : -1;
+  return guard::testing::run_killed_at_pwrite(budget, torn, fn);
 }
 
 }  // namespace
@@ -168,9 +126,9 @@ TEST(RecordStore, KilledAtEveryWriteOfAnAppendResumesWithNothingLost) {
   {
     const std::string probe = dir + "/probe.h5";
     fs::copy_file(base, probe, fs::copy_options::overwrite_existing);
-    const long before = g_calls.load();
+    const long before = guard::testing::pwrite_calls();
     append_session(probe, 3);
-    writes = g_calls.load() - before;
+    writes = guard::testing::pwrite_calls() - before;
   }
   ASSERT_GT(writes, 3) << "the interposed pwrite did not see HDF5's writes";
   int killed = 0, stranded = 0;
@@ -221,9 +179,9 @@ TEST(RecordStore, KilledWhileSweepingResumes) {
   {
     const std::string probe = dir + "/sweep_probe.h5";
     fs::copy_file(base, probe, fs::copy_options::overwrite_existing);
-    const long before = g_calls.load();
+    const long before = guard::testing::pwrite_calls();
     EXPECT_EQ(sweep_session(probe).removed, std::vector<std::string>{"ep_00002"});
-    writes = g_calls.load() - before;
+    writes = guard::testing::pwrite_calls() - before;
   }
   ASSERT_GT(writes, 0);
   for (long k = 0; k < writes; ++k) {
@@ -252,9 +210,9 @@ TEST(RecordStore, HotJournalIsPlayedBackOnReadOnlyOpen) {
   {
     const std::string probe = dir + "/hot_probe.h5";
     fs::copy_file(fn, probe, fs::copy_options::overwrite_existing);
-    const long before = g_calls.load();
+    const long before = guard::testing::pwrite_calls();
     append_session(probe, 1);
-    writes = g_calls.load() - before;
+    writes = guard::testing::pwrite_calls() - before;
   }
   ASSERT_EQ(run_killed(writes - 2, false, [&] { append_session(fn, 1); }), 77);
   ASSERT_TRUE(fs::exists(fn + ".journal")) << "the killed session should have left its journal";

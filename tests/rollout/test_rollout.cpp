@@ -22,6 +22,7 @@
 #include "guard/rollout/runner.h"
 #include "guard/sim/demos.h"
 #include "guard_test_config.h"
+#include "fault_injection.h"
 #include "tiny_loop_policy.h"
 
 namespace fs = std::filesystem;
@@ -310,6 +311,63 @@ TEST_F(RolloutTest, ResumeAfterAKillGivesTheSameFile) {
   auto other = tiny_config();
   other.seed = 18;
   EXPECT_THROW(guard::rollout::collect_rollouts(*policy_, other, path, true), guard::io::Hdf5Error);
+}
+
+// The real episode writer killed at every pwrite of an append (fault injection below HDF5,
+// tests/fault_injection.h; half the buffer written first on odd points): the file reads as
+// it was before the append, with no journal left; resumed at the first, a middle and the
+// last point, the collection gives the file of an uninterrupted run, no episode twice.
+TEST_F(RolloutTest, KilledAtEveryWriteOfAnEpisodeResumesToTheSameFile) {
+  const auto base = tmp_path("kill_base.h5");
+  fs::copy_file(full_, base, fs::copy_options::overwrite_existing);
+  {
+    auto f = guard::io::Hdf5File::open(base, guard::io::FileMode::kReadWrite);
+    f.open_group("data").remove("ep_00003");
+  }
+  EpisodeRecord last;
+  {
+    auto f = guard::io::Hdf5File::open(full_, guard::io::FileMode::kReadOnly);
+    last = guard::rollout::read_episode(f.open_group("data/ep_00003"));
+  }
+  auto append = [&](const std::string& path) {
+    auto f = guard::io::Hdf5File::open(path, guard::io::FileMode::kReadWrite);
+    {
+      auto data = f.open_group("data");
+      guard::rollout::write_episode(data, last);
+    }
+    f.close();
+  };
+  long writes = 0;
+  {
+    const auto probe = tmp_path("kill_probe.h5");
+    fs::copy_file(base, probe, fs::copy_options::overwrite_existing);
+    const long before = guard::testing::pwrite_calls();
+    append(probe);
+    writes = guard::testing::pwrite_calls() - before;
+  }
+  ASSERT_GT(writes, 5);
+  const auto full = read_all(full_);
+  const auto path = tmp_path("killed.h5");
+  for (long k = 0; k < writes; ++k) {
+    const std::string ctx = "killed at pwrite " + std::to_string(k) + " of " + std::to_string(writes);
+    fs::copy_file(base, path, fs::copy_options::overwrite_existing);
+    ASSERT_EQ(guard::testing::run_killed_at_pwrite(k, k % 2 == 1, [&] { append(path); }), guard::testing::kKilledExit) << ctx;
+    const auto b = read_all(path);  // plays the journal back
+    EXPECT_FALSE(fs::exists(path + ".journal")) << ctx;
+    ASSERT_EQ(b.size(), 3u) << ctx;
+    for (std::size_t i = 0; i < b.size(); ++i) expect_same(full[i], b[i]);
+    if (k == 0 || k == writes / 2 || k == writes - 1) {
+      fs::copy_file(base, path, fs::copy_options::overwrite_existing);
+      ASSERT_EQ(guard::testing::run_killed_at_pwrite(k, k % 2 == 1, [&] { append(path); }), guard::testing::kKilledExit);
+      const auto sum = guard::rollout::collect_rollouts(*policy_, tiny_config(), path, /*resume=*/true);
+      EXPECT_EQ(sum.resumed, 3) << ctx;
+      EXPECT_EQ(sum.episodes, 1) << ctx;
+      const auto c = read_all(path);
+      ASSERT_EQ(c.size(), full.size()) << ctx;
+      for (std::size_t i = 0; i < c.size(); ++i) expect_same(full[i], c[i]);
+    }
+    if (HasFatalFailure()) return;
+  }
 }
 
 // --resume continues only the same run: each setting that changes an episode, changed
