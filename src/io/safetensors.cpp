@@ -6,6 +6,7 @@
 #include <cmath>
 #include <cstdio>
 #include <cstring>
+#include <filesystem>
 #include <fstream>
 #include <functional>
 #include <limits>
@@ -127,8 +128,31 @@ std::map<std::string, StEntry> parse_header(const std::string& text, std::uint64
   return entries;
 }
 
-// Converts `n` stored elements at `src` to float32.
+// product(shape), checked: every dimension >= 0 and the product within int64
+// (a zero dimension makes the product 0 whatever the others are). Empty string
+// when it is fine, else what is wrong.
+std::string numel_problem(const std::vector<std::int64_t>& shape, std::int64_t* out) {
+  std::int64_t n = 1;
+  for (auto d : shape)
+    if (d < 0) return "shape " + shape_string(shape) + " has a negative dimension";
+  for (auto d : shape)
+    if (d == 0) {
+      *out = 0;
+      return "";
+    }
+  for (auto d : shape) {
+    if (n > std::numeric_limits<std::int64_t>::max() / d)
+      return "shape " + shape_string(shape) + " has more than 2^63 - 1 elements";
+    n *= d;
+  }
+  *out = n;
+  return "";
+}
+
+// Converts `n` stored elements at `src` to float32 (nothing for n = 0: an empty
+// tensor's buffers may be null, which memcpy must not see).
 void convert_to_float(const std::string& dtype, const std::uint8_t* src, std::size_t n, float* dst) {
+  if (n == 0) return;
   auto load = [&](auto tag) {
     using T = decltype(tag);
     for (std::size_t i = 0; i < n; ++i) {
@@ -212,7 +236,24 @@ std::uint64_t file_size_of(std::ifstream& f, const std::string& path) {
   return static_cast<std::uint64_t>(end);
 }
 
+// A FIFO, a device or a directory is refused before open() (opening a FIFO for
+// reading blocks until some writer appears). A missing path falls through to
+// open(), which reports it.
+void require_regular_file(const std::string& path) {
+  namespace fs = std::filesystem;
+  std::error_code ec;
+  const auto st = fs::status(path, ec);
+  if (ec || !fs::exists(st) || fs::is_regular_file(st)) return;
+  const char* kind = fs::is_directory(st)  ? "a directory"
+                     : fs::is_fifo(st)     ? "a FIFO"
+                     : fs::is_socket(st)   ? "a socket"
+                     : fs::is_character_file(st) || fs::is_block_file(st) ? "a device"
+                                                                         : "not a regular file";
+  fail(path, std::string("expected a regular file, found ") + kind);
+}
+
 Safetensors read_file(const std::string& path, bool read_data, std::map<std::string, StEntry>* entries) {
+  require_regular_file(path);
   std::ifstream f(path, std::ios::binary);
   if (!f) fail(path, "cannot open the file for reading");
   const std::uint64_t size = file_size_of(f, path);
@@ -232,8 +273,9 @@ void append_le(std::vector<std::uint8_t>& out, const void* p, std::size_t n) {
 }  // namespace
 
 std::int64_t StTensor::numel() const {
-  std::int64_t n = 1;
-  for (auto d : shape) n *= d;
+  std::int64_t n = 0;
+  const std::string p = numel_problem(shape, &n);
+  if (!p.empty()) throw SafetensorsError("safetensors: tensor " + p);
   return n;
 }
 
@@ -279,17 +321,18 @@ std::vector<std::uint8_t> serialize_safetensors(const std::map<std::string, StTe
   for (const auto& kv : tensors) {
     const StTensor& t = kv.second;
     if (kv.first == "__metadata__") throw SafetensorsError("safetensors: '__metadata__' cannot name a tensor");
-    for (auto d : t.shape)
-      if (d < 0) throw SafetensorsError("safetensors: tensor '" + kv.first + "' has a negative dimension");
-    if (static_cast<std::int64_t>(t.data.size()) != t.numel()) {
+    std::int64_t numel = 0;
+    const std::string bad_shape = numel_problem(t.shape, &numel);
+    if (!bad_shape.empty()) throw SafetensorsError("safetensors: tensor '" + kv.first + "': " + bad_shape);
+    if (t.data.size() != static_cast<std::uint64_t>(numel)) {
       std::ostringstream os;
-      os << "safetensors: tensor '" << kv.first << "' has shape " << shape_string(t.shape) << " (" << t.numel()
+      os << "safetensors: tensor '" << kv.first << "' has shape " << shape_string(t.shape) << " (" << numel
          << " elements) but " << t.data.size() << " values";
       throw SafetensorsError(os.str());
     }
     const std::uint64_t begin = data.size();
     if (t.dtype == "F32") {
-      append_le(data, t.data.data(), t.data.size() * 4);
+      if (!t.data.empty()) append_le(data, t.data.data(), t.data.size() * 4);
     } else if (t.dtype == "BF16" || t.dtype == "F16") {
       for (float x : t.data) {
         const std::uint16_t b = t.dtype == "BF16" ? float_to_bf16(x) : float_to_f16(x);

@@ -1,15 +1,18 @@
 // Tests of the torch-free safetensors reader/writer: a hand-assembled file,
 // round trips, exhaustive 16-bit float conversions, and malformed files.
 #include <gtest/gtest.h>
+#include <sys/stat.h>
 
 #include <cmath>
 #include <cstdio>
 #include <cstring>
+#include <filesystem>
 #include <fstream>
 #include <limits>
 
 #include "guard/io/safetensors.h"
 #include "guard_test_config.h"
+#include "io/nonregular_files.h"
 
 using namespace guard::io;
 
@@ -197,4 +200,90 @@ TEST(Safetensors, RandomByteFlipsNeverCrash) {
     }
   }
   EXPECT_GT(errors, 100);
+}
+
+// Empty tensors (no data, so null buffers) round trip through memory and a file
+// without passing null to memcpy (UBSan's nonnull-attribute check flagged
+// memcpy(nullptr, nullptr, 0) here; this test is what the sanitizer leg runs).
+TEST(Safetensors, EmptyTensorsRoundTrip) {
+  std::map<std::string, StTensor> t;
+  t["a"] = {"F32", {0}, {}};
+  t["b"] = {"BF16", {3, 0}, {}};
+  t["c"] = {"I64", {0, 2}, {}};
+  t["d"] = {"F16", {0}, {}};
+  t["x"] = {"F32", {1}, {5.0f}};
+  const auto bytes = serialize_safetensors(t);
+  const auto back = parse_safetensors(bytes, "mem");
+  const std::string path = tmp_path("empty_tensors.safetensors");
+  write_safetensors(path, t);
+  const auto from_file = read_safetensors(path);
+  std::remove(path.c_str());
+  for (const auto* st : {&back, &from_file}) {
+    ASSERT_EQ(st->tensors.size(), 5u);
+    for (const char* name : {"a", "b", "c", "d"}) {
+      EXPECT_EQ(st->at(name).shape, t[name].shape) << name;
+      EXPECT_EQ(st->at(name).dtype, t[name].dtype) << name;
+      EXPECT_TRUE(st->at(name).data.empty()) << name;
+      EXPECT_EQ(st->at(name).numel(), 0) << name;
+    }
+    EXPECT_EQ(st->at("x").data, (std::vector<float>{5.0f}));
+  }
+}
+
+// Shapes whose element count overflows int64 are errors naming the tensor, in
+// the writer (numel() used to overflow silently: [2^40, 2^40] wrapped to 0
+// elements and was accepted with no data) and in the reader.
+TEST(Safetensors, ExtremeShapesAreCheckedNotOverflowed) {
+  const std::int64_t big = std::int64_t{1} << 40;
+  StTensor huge{"F32", {big, big}, {}};
+  EXPECT_THROW(huge.numel(), SafetensorsError);
+  std::map<std::string, StTensor> t{{"huge", huge}};
+  try {
+    serialize_safetensors(t);
+    FAIL() << "a [2^40, 2^40] tensor with no data was serialised";
+  } catch (const SafetensorsError& e) {
+    const std::string m = e.what();
+    EXPECT_NE(m.find("tensor 'huge'"), std::string::npos) << m;
+    EXPECT_NE(m.find("[1099511627776, 1099511627776] has more than 2^63 - 1 elements"), std::string::npos) << m;
+    EXPECT_EQ(m.find('\n'), std::string::npos) << m;
+  }
+  // A zero dimension makes any other dimension harmless: 0 elements.
+  EXPECT_EQ((StTensor{"F32", {0, big, big}, {}}.numel()), 0);
+  EXPECT_EQ((StTensor{"F32", {big, big, 0}, {}}.numel()), 0);
+  EXPECT_EQ((StTensor{"F32", {}, {1.0f}}.numel()), 1);
+  EXPECT_THROW((StTensor{"F32", {-1, 2}, {}}.numel()), SafetensorsError);
+  // The reader: a header declaring [2^40, 2^40] (or [2^62, 2] of bytes) over 16 bytes of data.
+  const auto data = float_bytes({1, 2, 3, 4});
+  auto e = error_of(make_file(R"({"w":{"dtype":"F32","shape":[1099511627776,1099511627776],"data_offsets":[0,16]}})", data));
+  EXPECT_EQ(e.rfind("bad.safetensors: tensor 'w': shape [1099511627776,1099511627776] overflows", 0), 0u) << e;
+  e = error_of(make_file(R"({"w":{"dtype":"U8","shape":[4611686018427387904,2],"data_offsets":[0,16]}})", data));
+  EXPECT_EQ(e.rfind("bad.safetensors: tensor 'w': shape [4611686018427387904, 2] x U8 needs", 0), 0u) << e;
+  e = error_of(make_file(R"({"w":{"dtype":"F32","shape":[18446744073709551615],"data_offsets":[0,16]}})", data));
+  EXPECT_EQ(e.rfind("bad.safetensors: tensor 'w': shape", 0), 0u) << e;
+}
+
+
+// A FIFO or a directory given as a safetensors file is refused before open():
+// one line, no hang.
+TEST(Safetensors, NonRegularFilesAreRefusedBeforeOpen) {
+  namespace fs = std::filesystem;
+  const fs::path dir = tmp_path("st_nonregular");
+  fs::remove_all(dir);
+  fs::create_directories(dir / "model.safetensors");
+  const std::string fifo = (dir / "fifo.safetensors").string();
+  ASSERT_EQ(::mkfifo(fifo.c_str(), 0600), 0) << fifo;
+  for (bool header_only : {false, true}) {
+    auto read = [&](const std::string& p) {
+      return [p, header_only] {
+        if (header_only) read_safetensors_header(p);
+        else read_safetensors(p);
+      };
+    };
+    auto e = guard_test::error_without_hanging(fifo, read(fifo));
+    EXPECT_EQ(e, fifo + ": expected a regular file, found a FIFO");
+    const std::string d = (dir / "model.safetensors").string();
+    e = guard_test::error_without_hanging(fifo, read(d));
+    EXPECT_EQ(e, d + ": expected a regular file, found a directory");
+  }
+  fs::remove_all(dir);
 }

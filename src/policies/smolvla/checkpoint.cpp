@@ -13,12 +13,14 @@
 
 #include "guard/io/safetensors.h"
 #include "guard/policies/tensor_io.h"
+#include "policies/smolvla/json_fields.h"
 
 namespace guard {
 namespace smolvla {
 
 namespace fs = std::filesystem;
 using json = nlohmann::json;
+using json_fields::Field;
 
 namespace {
 
@@ -38,25 +40,13 @@ std::string shape_str(const std::vector<std::int64_t>& s) {
 // Keys as LeRobot writes them: always with the leading "model.".
 std::string canonical(const std::string& key) { return key.rfind("model.", 0) == 0 ? key : "model." + key; }
 
+// A regular file's JSON (a FIFO or a directory is refused before open()).
 json read_json(const fs::path& path) {
-  std::ifstream f(path);
-  if (!f) fail(path.string(), "cannot open the file");
-  try {
-    return json::parse(f);
-  } catch (const std::exception& e) {
-    fail(path.string(), std::string("not valid JSON (") + e.what() + ")");
-  }
+  return json_fields::parse_json(json_fields::read_text_file(path.string()), path.string());
 }
 
-template <class T>
-T field_or(const json& j, const char* name, T fallback, const std::string& file) {
-  if (!j.contains(name) || j[name].is_null()) return fallback;
-  try {
-    return j[name].get<T>();
-  } catch (const std::exception&) {
-    fail(file, std::string("field '") + name + "' has the wrong type (" + j[name].dump() + ")");
-  }
-}
+// Sizes in config.json: positive and bounded (they size tensors and loops).
+constexpr std::int64_t kMaxConfigSize = 1 << 20;
 
 std::int64_t count_layers(const std::map<std::string, io::StEntry>& h, const std::string& prefix, const std::string& leaf) {
   std::int64_t n = 0;
@@ -119,31 +109,34 @@ std::int64_t heads_of(std::int64_t rows, std::int64_t per, const std::string& ke
   return rows / per;
 }
 
-// The normaliser step of a processor file ("normalizer_processor" or "unnormalizer_processor").
-void read_processor(const fs::path& dir, const std::string& name, const char* registry, Normalizer& norm) {
+// The normaliser step of a processor file ("normalizer_processor" or
+// "unnormalizer_processor"); false when the file does not exist (whether the
+// policy may go without it is check_declared_normalization's call).
+bool read_processor(const fs::path& dir, const std::string& name, const char* registry, Normalizer& norm) {
   const fs::path path = dir / name;
-  if (!fs::exists(path)) return;  // processors are optional (identity normalisation)
+  std::error_code ec;
+  if (!fs::exists(fs::symlink_status(path, ec))) return false;
   const json j = read_json(path);
-  if (!j.contains("steps") || !j["steps"].is_array()) fail(path.string(), "missing array field 'steps'");
-  for (const auto& step : j["steps"]) {
-    if (!step.contains("registry_name") || step["registry_name"] != registry) continue;
-    const json cfg = step.value("config", json::object());
-    norm.eps = field_or<double>(cfg, "eps", 1e-8, path.string());
+  const Field root(j, path.string());
+  const Field steps = root.at("steps", "an array of processor steps").require_array();
+  for (const auto& step : steps.elements()) {
+    step.require_object();
+    if (step.str_or("registry_name", "") != registry) continue;
+    const json empty = json::object();
+    const Field cfg = step.has("config") ? step.at("config").require_object() : Field(empty, path.string(), step.path() + ".config");
+    norm.eps = cfg.number_or("eps", 1e-8);
+    if (norm.eps < 0) cfg.at("eps").fail("a finite number >= 0");
     std::map<std::string, std::string> type_of;
-    if (cfg.contains("features"))
-      for (auto it = cfg["features"].begin(); it != cfg["features"].end(); ++it)
-        type_of[it.key()] = it.value().value("type", "");
-    std::map<std::string, std::string> norm_map;
-    if (cfg.contains("norm_map"))
-      for (auto it = cfg["norm_map"].begin(); it != cfg["norm_map"].end(); ++it)
-        norm_map[it.key()] = it.value().get<std::string>();
-    if (!step.contains("state_file")) fail(path.string(), std::string("step '") + registry + "' names no 'state_file'");
-    const fs::path state_path = dir / step["state_file"].get<std::string>();
-    const auto st = io::read_safetensors(state_path.string());
+    if (cfg.has("features"))
+      for (const auto& f : cfg.at("features").items()) type_of[f.first] = f.second.require_object().str_or("type", "");
+    std::map<std::string, std::pair<std::string, std::string>> norm_map;  // type -> (mode, where)
+    if (cfg.has("norm_map"))
+      for (const auto& m : cfg.at("norm_map").items()) norm_map[m.first] = {m.second.str(), m.second.where()};
+    const fs::path state_path = dir / step.at("state_file", "the name of the statistics file").str();
+    const io::Safetensors st = io::read_safetensors(state_path.string());
     for (const auto& kv : type_of) {
       auto m = norm_map.find(kv.second);
-      const NormMode mode =
-          m == norm_map.end() ? NormMode::kIdentity : parse_norm_mode(m->second, path.string() + ": norm_map." + kv.second);
+      const NormMode mode = m == norm_map.end() ? NormMode::kIdentity : parse_norm_mode(m->second.first, m->second.second);
       FeatureStats& fsx = norm.features[kv.first];
       fsx.mode = mode;
       for (const auto& t : st.tensors)
@@ -152,20 +145,74 @@ void read_processor(const fs::path& dir, const std::string& name, const char* re
     }
     auto p = norm.problems();
     if (!p.empty()) fail(state_path.string(), p[0]);
-    return;
+    return true;
+  }
+  return true;
+}
+
+// Every floating-point tensor of a weights file is finite (a NaN or Inf weight
+// would load and then make every action non-finite).
+void check_finite_weights(const io::Safetensors& st, const std::string& file) {
+  for (const auto& kv : st.tensors) {
+    const std::string& d = kv.second.dtype;
+    if (d != "F32" && d != "F16" && d != "BF16" && d != "F64") continue;
+    std::int64_t bad = 0;
+    for (float x : kv.second.data) bad += std::isfinite(x) ? 0 : 1;
+    if (bad > 0)
+      fail(file, "tensor '" + kv.first + "': " + std::to_string(bad) + " non-finite value" + (bad == 1 ? "" : "s") +
+                     " (NaN/Inf) of " + std::to_string(kv.second.data.size()) + "; expected finite weights");
   }
 }
 
-}  // namespace
+// A feature that config.json's normalization_mapping declares normalised
+// (MEAN_STD, MIN_MAX, QUANTILES) must have that mode and its statistics in the
+// processor files: a folder whose normaliser files are missing or incomplete
+// would otherwise run unnormalised without a word. A config without a
+// normalization_mapping, or one that says IDENTITY, needs no statistics.
+void check_declared_normalization(const std::string& dir, const SmolVLAConfig& c, const Normalizer& norm, bool has_pre,
+                                  bool has_post) {
+  const fs::path root(dir);
+  const std::string cf = (root / "config.json").string();
+  const json j = read_json(root / "config.json");
+  const bool mapped = j.contains("normalization_mapping") && j["normalization_mapping"].is_object();
+  auto check = [&](const char* type, const std::string& key, NormMode declared, std::int64_t dim) {
+    auto it = norm.features.find(key);
+    const bool normalised = it != norm.features.end() && it->second.mode != NormMode::kIdentity;
+    if (mapped && j["normalization_mapping"].contains(type) && declared != NormMode::kIdentity) {
+      const std::string what =
+          cf + ": normalization_mapping." + type + " = " + norm_mode_name(declared) + " for '" + key + "'";
+      if (!has_pre && !has_post)
+        throw std::runtime_error(what + ", but " + (root / "policy_preprocessor.json").string() + " and " +
+                                 "policy_postprocessor.json are missing (they name its statistics)");
+      if (!normalised)
+        throw std::runtime_error(what + ", but the processor files give it no " + norm_mode_name(declared) +
+                                 " statistics (expected a normalizer step listing it, with its state file)");
+      if (it->second.mode != declared)
+        throw std::runtime_error(what + ", but the processor files normalise it with " + norm_mode_name(it->second.mode));
+    }
+    if (!normalised) return;
+    for (const auto& s : it->second.stats)
+      if (static_cast<std::int64_t>(s.second.size()) != dim && (s.first == "mean" || s.first == "std" || s.first == "min" ||
+                                                               s.first == "max" || s.first == "q01" || s.first == "q99"))
+        throw std::runtime_error(dir + ": normaliser statistic '" + key + "." + s.first + "' has " +
+                                 std::to_string(s.second.size()) + " values, expected " + std::to_string(dim) +
+                                 " (the " + type + " dimension in config.json)");
+  };
+  check("STATE", c.state_key, c.state_norm, c.state_dim);
+  check("ACTION", c.action_key, c.action_norm, c.action_dim);
+}
 
+}  // namespace
 
 SmolVLAConfig read_smolvla_config(const std::string& dir) {
   const fs::path root(dir);
   const fs::path cfg_path = root / "config.json";
   const std::string cf = cfg_path.string();
   const json j = read_json(cfg_path);
-  if (j.value("type", std::string()) != "smolvla")
-    fail(cf, "field 'type' = " + (j.contains("type") ? j["type"].dump() : std::string("(missing)")) + ", expected \"smolvla\"");
+  const Field cfg(j, cf);
+  cfg.require_object();
+  if (!(j.contains("type") && j["type"].is_string() && j["type"].get<std::string>() == "smolvla"))
+    fail(cf, "field 'type' = " + (j.contains("type") ? json_fields::describe(j["type"]) : std::string("(missing)")) + ", expected \"smolvla\"");
   const fs::path st_path = root / "model.safetensors";
   const std::string sf = st_path.string();
   std::map<std::string, std::string> meta;
@@ -214,7 +261,7 @@ SmolVLAConfig read_smolvla_config(const std::string& dir) {
   }
   t.mlp_dim = need(h, kVlm + "text_model.layers.0.mlp.gate_proj.weight", 2, sf).shape[0];
   t.rms_norm_eps = meta_double(meta, "guard.text.rms_norm_eps", t.rms_norm_eps, sf);
-  const std::int64_t num_vlm_layers = field_or<std::int64_t>(j, "num_vlm_layers", t.n_layers, cf);
+  const std::int64_t num_vlm_layers = cfg.int64_or("num_vlm_layers", t.n_layers);
   if (num_vlm_layers <= 0 || num_vlm_layers > t.n_layers)
     fail(cf, "num_vlm_layers = " + std::to_string(num_vlm_layers) + " but model.safetensors has " +
                  std::to_string(t.n_layers) + " text layers");
@@ -235,44 +282,45 @@ SmolVLAConfig read_smolvla_config(const std::string& dir) {
   e.n_kv_heads = t.n_kv_heads;
   e.mlp_dim = need(h, kExpert + "layers.0.mlp.gate_proj.weight", 2, sf).shape[0];
   e.rms_norm_eps = t.rms_norm_eps;
-  e.self_attn_every_n_layers = field_or<std::int64_t>(j, "self_attn_every_n_layers", 2, cf);
-  e.chunk_size = field_or<std::int64_t>(j, "chunk_size", 50, cf);
-  e.min_period = field_or<double>(j, "min_period", 4e-3, cf);
-  e.max_period = field_or<double>(j, "max_period", 4.0, cf);
-  if (field_or<std::int64_t>(j, "max_action_dim", e.max_action_dim, cf) != e.max_action_dim)
+  e.self_attn_every_n_layers = cfg.int64_or("self_attn_every_n_layers", 2, 0, kMaxConfigSize);
+  e.chunk_size = cfg.int64_or("chunk_size", 50, 1, kMaxConfigSize);
+  e.min_period = cfg.number_or("min_period", 4e-3);
+  e.max_period = cfg.number_or("max_period", 4.0);
+  if (cfg.int64_or("max_action_dim", e.max_action_dim) != e.max_action_dim)
     fail(cf, "max_action_dim disagrees with model.action_in_proj.weight " + shape_str(ain.shape));
-  if (field_or<std::int64_t>(j, "max_state_dim", c.prefix.max_state_dim, cf) != c.prefix.max_state_dim)
+  if (cfg.int64_or("max_state_dim", c.prefix.max_state_dim) != c.prefix.max_state_dim)
     fail(cf, "max_state_dim disagrees with model.state_proj.weight");
-  c.num_steps = field_or<std::int64_t>(j, "num_steps", 10, cf);
-  c.n_action_steps = field_or<std::int64_t>(j, "n_action_steps", e.chunk_size, cf);
-  c.tokenizer_max_length = field_or<std::int64_t>(j, "tokenizer_max_length", 48, cf);
+  c.num_steps = cfg.int64_or("num_steps", 10, 1, kMaxConfigSize);
+  c.n_action_steps = cfg.int64_or("n_action_steps", e.chunk_size, 1, kMaxConfigSize);
+  c.tokenizer_max_length = cfg.int64_or("tokenizer_max_length", 48, 1, kMaxConfigSize);
 
-  // Features: cameras (VISUAL) in file order, the state and the action.
+  // Features: cameras (VISUAL) in key order, the state and the action.
   c.camera_keys.clear();
-  if (!j.contains("input_features") || !j["input_features"].is_object()) fail(cf, "missing object field 'input_features'");
-  for (auto it = j["input_features"].begin(); it != j["input_features"].end(); ++it) {
-    const std::string type = it.value().value("type", "");
-    const auto shape = it.value().value("shape", std::vector<std::int64_t>{});
-    if (type == "VISUAL") c.camera_keys.push_back(it.key());
+  for (const auto& f : cfg.at("input_features", "an object of features").items()) {
+    f.second.require_object();
+    const std::string type = f.second.str_or("type", "");
+    const auto shape = f.second.has("shape") ? f.second.at("shape").int_array(1, kMaxConfigSize) : std::vector<std::int64_t>{};
+    if (type == "VISUAL") c.camera_keys.push_back(f.first);
     if (type == "STATE") {
-      if (shape.size() != 1) fail(cf, "input_features." + it.key() + ".shape = " + shape_str(shape) + ", expected [state_dim]");
-      c.state_key = it.key();
+      if (shape.size() != 1) fail(cf, "input_features." + f.first + ".shape = " + shape_str(shape) + ", expected [state_dim]");
+      c.state_key = f.first;
       c.state_dim = shape[0];
     }
   }
   c.prefix.n_cameras = static_cast<std::int64_t>(c.camera_keys.size());
-  if (!j.contains("output_features") || !j["output_features"].is_object()) fail(cf, "missing object field 'output_features'");
-  for (auto it = j["output_features"].begin(); it != j["output_features"].end(); ++it) {
-    if (it.value().value("type", "") != "ACTION") continue;
-    const auto shape = it.value().value("shape", std::vector<std::int64_t>{});
-    if (shape.size() != 1) fail(cf, "output_features." + it.key() + ".shape = " + shape_str(shape) + ", expected [action_dim]");
-    c.action_key = it.key();
+  for (const auto& f : cfg.at("output_features", "an object of features").items()) {
+    f.second.require_object();
+    if (f.second.str_or("type", "") != "ACTION") continue;
+    const auto shape = f.second.has("shape") ? f.second.at("shape").int_array(1, kMaxConfigSize) : std::vector<std::int64_t>{};
+    if (shape.size() != 1) fail(cf, "output_features." + f.first + ".shape = " + shape_str(shape) + ", expected [action_dim]");
+    c.action_key = f.first;
     c.action_dim = shape[0];
   }
-  if (j.contains("normalization_mapping")) {
-    const auto& nm = j["normalization_mapping"];
-    if (nm.contains("STATE")) c.state_norm = parse_norm_mode(nm["STATE"].get<std::string>(), cf + ": normalization_mapping.STATE");
-    if (nm.contains("ACTION")) c.action_norm = parse_norm_mode(nm["ACTION"].get<std::string>(), cf + ": normalization_mapping.ACTION");
+  if (cfg.has("normalization_mapping")) {
+    const Field nm = cfg.at("normalization_mapping").require_object();
+    for (const auto& m : nm.items()) m.second.str();  // every entry a mode name
+    if (nm.has("STATE")) c.state_norm = parse_norm_mode(nm.at("STATE").str(), nm.at("STATE").where());
+    if (nm.has("ACTION")) c.action_norm = parse_norm_mode(nm.at("ACTION").str(), nm.at("ACTION").where());
   }
   auto problems = c.problems();
   if (!problems.empty()) fail(dir, "inconsistent checkpoint: " + problems[0]);
@@ -306,16 +354,18 @@ std::unique_ptr<SmolVLA> load_smolvla(const std::string& dir, LoadReport* report
   auto policy = std::make_unique<SmolVLA>(config, 0);
   const std::string sf = (fs::path(dir) / "model.safetensors").string();
   const auto st = io::read_safetensors(sf);
+  check_finite_weights(st, sf);
   std::vector<std::string> unused;
   try {
     unused = load_parameters(*policy, to_tensors(st));
   } catch (const std::runtime_error& e) {
     fail(sf, e.what());
   }
-  read_processor(dir, "policy_preprocessor.json", "normalizer_processor", policy->normalizer());
+  const bool has_pre = read_processor(dir, "policy_preprocessor.json", "normalizer_processor", policy->normalizer());
   Normalizer post;
-  read_processor(dir, "policy_postprocessor.json", "unnormalizer_processor", post);
+  const bool has_post = read_processor(dir, "policy_postprocessor.json", "unnormalizer_processor", post);
   for (auto& kv : post.features) policy->normalizer().features.emplace(kv.first, kv.second);  // pre wins on overlap
+  check_declared_normalization(dir, config, policy->normalizer(), has_pre, has_post);
   if (report) {
     report->unused_keys = unused;
     report->n_tensors = static_cast<std::int64_t>(st.tensors.size());
@@ -375,13 +425,15 @@ void save_smolvla(const SmolVLA& policy, const std::string& dir, const SaveOptio
   in[c.state_key] = feature("STATE", {c.state_dim});
   json out = {{c.action_key, feature("ACTION", {c.action_dim})}};
   // The normaliser's own modes win over the config's (they are what the state files hold).
-  auto mode_of = [&](const std::string& key, NormMode fallback) {
+  // A feature the normaliser does not hold is not normalised: IDENTITY (not the
+  // config's default), so that the folder loads back as it ran.
+  auto mode_of = [&](const std::string& key) {
     auto it = policy.normalizer().features.find(key);
-    return it == policy.normalizer().features.end() ? fallback : it->second.mode;
+    return it == policy.normalizer().features.end() ? NormMode::kIdentity : it->second.mode;
   };
   json nm = {{"VISUAL", "IDENTITY"},
-             {"STATE", norm_mode_name(mode_of(c.state_key, c.state_norm))},
-             {"ACTION", norm_mode_name(mode_of(c.action_key, c.action_norm))}};
+             {"STATE", norm_mode_name(mode_of(c.state_key))},
+             {"ACTION", norm_mode_name(mode_of(c.action_key))}};
   json cfg = {{"type", "smolvla"},
               {"n_obs_steps", 1},
               {"input_features", in},

@@ -3,6 +3,7 @@
 
 #include <torch/torch.h>
 
+#include <cmath>
 #include <sstream>
 #include <stdexcept>
 
@@ -84,25 +85,55 @@ at::Tensor Normalizer::unnormalize(const std::string& feature, const at::Tensor&
 
 std::vector<std::string> Normalizer::problems() const {
   std::vector<std::string> out;
+  if (!std::isfinite(eps) || eps < 0) out.push_back("normalizer: eps = " + std::to_string(eps) + ", expected a finite number >= 0");
+  auto num = [](float v) {
+    std::ostringstream os;
+    os << v;
+    return os.str();
+  };
   for (const auto& kv : features) {
     const auto names = stat_names(kv.second.mode);
     if (!names.first) continue;
+    bool complete = true;
     for (const char* n : {names.first, names.second}) {
       auto s = kv.second.stats.find(n);
       if (s == kv.second.stats.end()) {
         out.push_back("normalizer: feature '" + kv.first + "' (" + norm_mode_name(kv.second.mode) + ") lacks '" +
                       kv.first + "." + n + "'");
+        complete = false;
         continue;
       }
-      for (float v : s->second)
-        if (!std::isfinite(v)) {
-          out.push_back("normalizer: '" + kv.first + "." + n + "' holds a non-finite value");
+      for (std::size_t i = 0; i < s->second.size(); ++i)
+        if (!std::isfinite(s->second[i])) {
+          out.push_back("normalizer: " + kv.first + "." + n + "[" + std::to_string(i) + "] = " + num(s->second[i]) +
+                        ", expected a finite value");
+          complete = false;
           break;
         }
     }
-    auto a = kv.second.stats.find(names.first), b = kv.second.stats.find(names.second);
-    if (a != kv.second.stats.end() && b != kv.second.stats.end() && a->second.size() != b->second.size())
-      out.push_back("normalizer: '" + kv.first + "." + names.first + "' and '." + names.second + "' differ in size");
+    if (!complete) continue;
+    const auto& a = kv.second.stats.at(names.first);
+    const auto& b = kv.second.stats.at(names.second);
+    if (a.size() != b.size()) {
+      out.push_back("normalizer: '" + kv.first + "." + names.first + "' and '" + kv.first + "." + names.second +
+                    "' differ in size (" + std::to_string(a.size()) + " and " + std::to_string(b.size()) + ")");
+      continue;
+    }
+    // The divisor of each mode must be positive: std for MEAN_STD, max - min
+    // (q99 - q01) for MIN_MAX (QUANTILES); a zero would divide by eps alone.
+    for (std::size_t i = 0; i < a.size(); ++i) {
+      const std::string at = "[" + std::to_string(i) + "]";
+      if (kv.second.mode == NormMode::kMeanStd && !(b[i] > 0)) {
+        out.push_back("normalizer: " + kv.first + ".std" + at + " = " + num(b[i]) + ", expected > 0 (MEAN_STD divides by it)");
+        break;
+      }
+      if (kv.second.mode != NormMode::kMeanStd && !(b[i] > a[i])) {
+        out.push_back("normalizer: " + kv.first + "." + names.second + at + " = " + num(b[i]) + " is not above " + kv.first +
+                      "." + names.first + at + " = " + num(a[i]) + ", expected " + names.second + " > " + names.first +
+                      " (" + norm_mode_name(kv.second.mode) + " divides by " + names.second + " - " + names.first + ")");
+        break;
+      }
+    }
   }
   return out;
 }

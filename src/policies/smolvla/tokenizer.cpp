@@ -4,14 +4,17 @@
 
 #include <algorithm>
 #include <climits>
-#include <fstream>
+#include <optional>
 #include <sstream>
 #include <stdexcept>
+
+#include "policies/smolvla/json_fields.h"
 
 namespace guard {
 namespace smolvla {
 
 using json = nlohmann::json;
+using json_fields::Field;
 
 namespace {
 
@@ -63,79 +66,87 @@ bool is_word(unsigned char c) { return is_letter(c) || is_digit(c) || c == '_'; 
 }  // namespace
 
 Tokenizer Tokenizer::from_file(const std::string& path) {
-  std::ifstream f(path);
-  if (!f) fail(path, "cannot open the file");
-  std::stringstream ss;
-  ss << f.rdbuf();
-  return from_json(ss.str(), path);
+  return from_json(json_fields::read_text_file(path), path);  // a FIFO or directory is refused before open()
 }
 
+namespace {
+
+// Token ids: non-negative and small enough that vocab_size() = max id + 1 and
+// an embedding of that many rows stay far from overflow.
+constexpr std::int64_t kMaxTokenId = (std::int64_t{1} << 31) - 1;
+
+// The pre-tokenizer (or one inside a Sequence) of the given type, or null.
+std::optional<Field> find_pre_tokenizer(const Field& pt, const std::string& type) {
+  if (pt.is_null()) return std::nullopt;
+  pt.require_object();
+  if (pt.str_or("type", "") == type) return pt;
+  if (pt.has("pretokenizers"))
+    for (const auto& p : pt.at("pretokenizers").elements())
+      if (auto r = find_pre_tokenizer(p, type)) return r;
+  return std::nullopt;
+}
+
+}  // namespace
+
 Tokenizer Tokenizer::from_json(const std::string& text, const std::string& what) {
-  json j;
-  try {
-    j = json::parse(text);
-  } catch (const std::exception& e) {
-    fail(what, std::string("not valid JSON (") + e.what() + ")");
-  }
-  if (!j.contains("model") || !j["model"].is_object()) fail(what, "missing object field 'model'");
-  const json& m = j["model"];
+  const json j = json_fields::parse_json(text, what);
+  const Field root(j, what);
+  root.require_object();
+  const Field m = root.at("model", "an object").require_object();
   Tokenizer t;
-  t.type_ = m.value("type", "");
+  t.type_ = m.str_or("type", "");
   if (t.type_ != "BPE" && t.type_ != "WordLevel")
     fail(what, "model.type = '" + t.type_ + "', expected \"BPE\" or \"WordLevel\"");
-  if (!m.contains("vocab") || !m["vocab"].is_object()) fail(what, "missing object field 'model.vocab'");
-  for (auto it = m["vocab"].begin(); it != m["vocab"].end(); ++it) {
-    if (!it.value().is_number_integer()) fail(what, "model.vocab['" + it.key() + "'] is not an integer id");
-    const auto id = it.value().get<std::int64_t>();
-    t.vocab_[it.key()] = id;
+  for (const auto& v : m.at("vocab", "an object of token -> id").items()) {
+    if (!v.second.value().is_number_integer()) fail(what, "model.vocab['" + v.first + "'] is not an integer id");
+    const auto id = v.second.int64(0, kMaxTokenId);
+    t.vocab_[v.first] = id;
     t.max_id_ = std::max(t.max_id_, id);
   }
   if (t.type_ == "BPE") {
-    if (!m.contains("merges") || !m["merges"].is_array()) fail(what, "missing array field 'model.merges'");
     std::int64_t rank = 0;
-    for (const auto& mg : m["merges"]) {
+    for (const auto& mg : m.at("merges", "an array of merges").require_array().elements()) {
       std::string a, b;
-      if (mg.is_string()) {
-        const auto s = mg.get<std::string>();
+      if (mg.value().is_string()) {
+        const auto s = mg.str();
         const auto sp = s.find(' ');
         if (sp == std::string::npos) fail(what, "model.merges entry '" + s + "' is not \"a b\"");
         a = s.substr(0, sp);
         b = s.substr(sp + 1);
-      } else if (mg.is_array() && mg.size() == 2) {
-        a = mg[0].get<std::string>();
-        b = mg[1].get<std::string>();
+      } else if (mg.value().is_array() && mg.value().size() == 2) {
+        const auto pair = mg.elements();
+        a = pair[0].str();
+        b = pair[1].str();
       } else {
-        fail(what, "model.merges entry " + mg.dump() + " is neither \"a b\" nor [a, b]");
+        mg.fail("\"a b\" or [a, b]");
       }
       t.merge_rank_.emplace(std::make_pair(a, b), rank++);
     }
   }
-  auto find_type = [](const json& pt, const std::string& type, auto& self) -> const json* {
-    if (pt.is_null()) return nullptr;
-    if (pt.value("type", "") == type) return &pt;
-    if (pt.contains("pretokenizers"))
-      for (const auto& p : pt["pretokenizers"])
-        if (auto r = self(p, type, self)) return r;
-    return nullptr;
-  };
-  const json pre = j.value("pre_tokenizer", json());
-  t.byte_level_ = t.type_ == "BPE" && (find_type(pre, "ByteLevel", find_type) != nullptr ||
-                                       j.value("decoder", json()).value("type", "") == "ByteLevel");
-  if (auto d = find_type(pre, "Digits", find_type)) t.individual_digits_ = d->value("individual_digits", false);
-  if (j.contains("added_tokens") && j["added_tokens"].is_array())
-    for (const auto& a : j["added_tokens"]) {
-      const auto content = a.value("content", "");
-      const auto id = a.value("id", static_cast<std::int64_t>(-1));
-      if (content.empty() || id < 0) fail(what, "added_tokens entry " + a.dump() + " lacks content or id");
+  const json null_json;
+  const Field pre = root.has("pre_tokenizer") ? root.at("pre_tokenizer") : Field(null_json, what, "pre_tokenizer");
+  // The decoder is optional (absent or null in valid files); only its type is read.
+  std::string decoder_type;
+  if (root.has("decoder")) decoder_type = root.at("decoder").require_object().str_or("type", "");
+  t.byte_level_ = t.type_ == "BPE" && (find_pre_tokenizer(pre, "ByteLevel").has_value() || decoder_type == "ByteLevel");
+  if (auto d = find_pre_tokenizer(pre, "Digits")) t.individual_digits_ = d->bool_or("individual_digits", false);
+  if (root.has("added_tokens"))
+    for (const auto& a : root.at("added_tokens").require_array().elements()) {
+      a.require_object();
+      const auto content = a.str_or("content", "");
+      const auto id = a.int64_or("id", -1, 0, kMaxTokenId);
+      if (content.empty() || id < 0) fail(what, a.path() + " " + a.value().dump(-1, ' ', false, json::error_handler_t::replace) +
+                                                    " lacks content or id");
       t.added_.emplace_back(content, id);
       t.vocab_[content] = id;
       t.max_id_ = std::max(t.max_id_, id);
     }
   std::sort(t.added_.begin(), t.added_.end(), [](const auto& x, const auto& y) { return x.first.size() > y.first.size(); });
-  if (m.contains("unk_token") && m["unk_token"].is_string()) t.unk_id_ = t.token_to_id(m["unk_token"].get<std::string>());
+  const std::string unk = m.str_or("unk_token", "");
+  if (!unk.empty()) t.unk_id_ = t.token_to_id(unk);
   t.pad_id_ = 0;
-  if (j.contains("padding") && j["padding"].is_object() && j["padding"].contains("pad_id")) {
-    t.pad_id_ = j["padding"]["pad_id"].get<std::int64_t>();
+  if (root.has("padding") && root.at("padding").require_object().has("pad_id")) {
+    t.pad_id_ = root.at("padding").at("pad_id").int64(0, kMaxTokenId);
   } else {
     for (const char* name : {"<pad>", "[PAD]", "<|im_end|>"})
       if (t.token_to_id(name) >= 0) {
@@ -184,7 +195,7 @@ std::string Tokenizer::to_json() const {
   return j.dump(2);
 }
 
-std::int64_t Tokenizer::vocab_size() const { return max_id_ + 1; }
+std::int64_t Tokenizer::vocab_size() const { return max_id_ + 1; }  // ids are at most kMaxTokenId
 
 std::string Tokenizer::id_to_token(std::int64_t id) const {
   for (const auto& a : added_)

@@ -3,16 +3,23 @@
 // checkpoints give one-line errors, and the independent Python reference
 // (Debian's python3-torch) reproduces the prefix KV, velocity and chunk.
 #include <gtest/gtest.h>
+#include <nlohmann/json.hpp>
+#include <sys/stat.h>
 #include <torch/torch.h>
 
+#include <cmath>
 #include <cstdlib>
 #include <filesystem>
 #include <fstream>
+#include <functional>
+#include <limits>
 
 #include "guard/io/safetensors.h"
 #include "guard/policies/smolvla/checkpoint.h"
+#include "guard/policies/smolvla/tokenizer.h"
 #include "guard/policies/tensor_io.h"
 #include "guard_test_config.h"
+#include "io/nonregular_files.h"
 #include "policies/smolvla/fixtures.h"
 
 using namespace guard::smolvla;
@@ -45,6 +52,25 @@ std::string error_of(const std::string& dir) {
 }
 
 double max_abs_diff(const torch::Tensor& a, const torch::Tensor& b) { return (a - b).abs().max().item<double>(); }
+
+nlohmann::json read_json_file(const std::string& path) {
+  std::ifstream f(path);
+  return nlohmann::json::parse(f);
+}
+
+void write_json_file(const std::string& path, const nlohmann::json& j) { std::ofstream(path) << j.dump(2); }
+
+// The error of loading dir after edit(j) on a copy of one of its JSON files (restored afterwards).
+std::string error_with_edit(const std::string& dir, const std::string& file, const std::function<void(nlohmann::json&)>& edit) {
+  const std::string path = dir + "/" + file;
+  const auto original = read_json_file(path);
+  auto j = original;
+  edit(j);
+  write_json_file(path, j);
+  const auto e = error_of(dir);
+  write_json_file(path, original);
+  return e;
+}
 
 }  // namespace
 
@@ -251,4 +277,267 @@ TEST(SmolvlaCheckpoint, MatchesIndependentPythonReference) {
   auto chunk = q->sample(out.cache, noise);
   EXPECT_LT(max_abs_diff(chunk, expected.at("chunk")), tol);
   EXPECT_GT(chunk.abs().max().item<double>(), 0.1);
+}
+
+// NaN or Inf weights are one line naming the file and the tensor when the policy
+// loads (they used to load silently, then every episode failed on non-finite actions).
+TEST(SmolvlaCheckpoint, NonFiniteWeightsAreOneLineErrors) {
+  auto p = tiny_policy(6);
+  const auto dir = tmp_dir("ckpt_nonfinite");
+  save_smolvla(*p, dir, {true});
+  const auto st = guard::io::read_safetensors(dir + "/model.safetensors");
+  const std::string sf = dir + "/model.safetensors";
+  struct Case {
+    std::string key;
+    std::vector<float> values;
+    std::string count;
+  };
+  const float nan = std::numeric_limits<float>::quiet_NaN(), inf = std::numeric_limits<float>::infinity();
+  const std::vector<Case> cases = {
+      {"model.vlm_with_expert.lm_expert.layers.0.self_attn.q_proj.weight", {nan, inf, -inf}, "3 non-finite values"},  // BF16
+      {"model.action_in_proj.weight", {nan}, "1 non-finite value"},                                                   // F32
+      {"model.vlm_with_expert.vlm.model.text_model.embed_tokens.weight", {inf, inf}, "2 non-finite values"}};
+  for (const auto& c : cases) {
+    auto tensors = st.tensors;
+    ASSERT_TRUE(tensors.count(c.key)) << "fixture key changed: " << c.key;
+    auto& t = tensors[c.key];
+    for (std::size_t i = 0; i < c.values.size(); ++i) t.data[7 * i + 1] = c.values[i];
+    guard::io::write_safetensors(sf, tensors, st.metadata);
+    const auto e = error_of(dir);
+    EXPECT_EQ(e.rfind(sf + ": tensor '" + c.key + "': " + c.count + " (NaN/Inf) of " + std::to_string(t.data.size()) +
+                          "; expected finite weights", 0), 0u) << e;
+    EXPECT_EQ(e.find('\n'), std::string::npos) << e;
+  }
+  guard::io::write_safetensors(sf, st.tensors, st.metadata);
+  EXPECT_NO_THROW(load_smolvla(dir));
+}
+
+// Normaliser statistics that would divide by zero (std <= 0, max <= min) or are
+// not finite are one-line errors naming the state file and the statistic's entry.
+TEST(SmolvlaCheckpoint, DegenerateNormaliserStatisticsAreErrors) {
+  const auto dir = tmp_dir("ckpt_norm_stats");
+  const std::string state_file = dir + "/policy_preprocessor_step_0_normalizer_processor.safetensors";
+  auto error_with = [&](const std::string& feature, const std::string& stat, std::size_t i, float v) {
+    auto p = tiny_policy(7);
+    p->normalizer().features.at(feature).stats.at(stat).at(i) = v;
+    save_smolvla(*p, dir);
+    return error_of(dir);
+  };
+  const float nan = std::numeric_limits<float>::quiet_NaN(), inf = std::numeric_limits<float>::infinity();
+  EXPECT_EQ(error_with("observation.state", "std", 3, 0.0f),
+            state_file + ": normalizer: observation.state.std[3] = 0, expected > 0 (MEAN_STD divides by it)");
+  EXPECT_EQ(error_with("observation.state", "std", 0, -2.0f),
+            state_file + ": normalizer: observation.state.std[0] = -2, expected > 0 (MEAN_STD divides by it)");
+  EXPECT_EQ(error_with("observation.state", "std", 4, nan),
+            state_file + ": normalizer: observation.state.std[4] = nan, expected a finite value");
+  EXPECT_EQ(error_with("observation.state", "mean", 1, inf),
+            state_file + ": normalizer: observation.state.mean[1] = inf, expected a finite value");
+  // MIN_MAX (action: min -1 -2 -3 -4, max 1 2 3 4): max equal to or below min.
+  EXPECT_EQ(error_with("action", "max", 2, -3.0f),
+            state_file + ": normalizer: action.max[2] = -3 is not above action.min[2] = -3, expected max > min "
+                         "(MIN_MAX divides by max - min)");
+  EXPECT_EQ(error_with("action", "min", 0, 5.0f),
+            state_file + ": normalizer: action.max[0] = 1 is not above action.min[0] = 5, expected max > min "
+                         "(MIN_MAX divides by max - min)");
+  // Statistics of another size than the feature.
+  {
+    auto p = tiny_policy(7);
+    p->normalizer().features.at("observation.state").stats.at("mean").push_back(0.f);
+    p->normalizer().features.at("observation.state").stats.at("std").push_back(1.f);
+    save_smolvla(*p, dir);
+    EXPECT_EQ(error_of(dir), dir + ": normaliser statistic 'observation.state.mean' has 6 values, expected 5 (the STATE "
+                                   "dimension in config.json)");
+  }
+  auto p = tiny_policy(7);
+  save_smolvla(*p, dir);
+  EXPECT_NO_THROW(load_smolvla(dir));
+}
+
+// A normaliser that config.json declares (normalization_mapping MEAN_STD / MIN_MAX)
+// must be there: missing or incomplete processor files are one-line errors (the
+// folder used to load with no normalisation and no warning). A config that says
+// IDENTITY, or a policy saved without a normaliser, loads without them.
+TEST(SmolvlaCheckpoint, DeclaredNormaliserMustBePresent) {
+  auto p = tiny_policy(8);
+  const auto dir = tmp_dir("ckpt_norm_missing");
+  save_smolvla(*p, dir);
+  const std::string cf = dir + "/config.json";
+  const std::string pre = dir + "/policy_preprocessor.json", post = dir + "/policy_postprocessor.json";
+  // Both processor files gone.
+  fs::rename(pre, pre + ".off");
+  fs::rename(post, post + ".off");
+  EXPECT_EQ(error_of(dir), cf + ": normalization_mapping.STATE = MEAN_STD for 'observation.state', but " + pre +
+                               " and policy_postprocessor.json are missing (they name its statistics)");
+  // Declared IDENTITY: loads and passes the state through.
+  {
+    const auto original = read_json_file(cf);
+    auto j = original;
+    j["normalization_mapping"]["STATE"] = "IDENTITY";
+    j["normalization_mapping"]["ACTION"] = "IDENTITY";
+    write_json_file(cf, j);
+    auto q = load_smolvla(dir);
+    EXPECT_TRUE(q->normalizer().features.empty());
+    // No normalization_mapping at all: nothing is declared either.
+    j.erase("normalization_mapping");
+    write_json_file(cf, j);
+    EXPECT_NO_THROW(load_smolvla(dir));
+    write_json_file(cf, original);
+  }
+  fs::rename(pre + ".off", pre);
+  fs::rename(post + ".off", post);
+  EXPECT_NO_THROW(load_smolvla(dir));
+  // The processors list no action (and the state file lacks it): the declared MIN_MAX has no statistics.
+  auto drop_action = [](nlohmann::json& j) { j["steps"][0]["config"]["features"].erase("action"); };
+  {
+    const auto pre_j = read_json_file(pre), post_j = read_json_file(post);
+    auto a = pre_j, b = post_j;
+    drop_action(a);
+    drop_action(b);
+    write_json_file(pre, a);
+    write_json_file(post, b);
+    EXPECT_EQ(error_of(dir), cf + ": normalization_mapping.ACTION = MIN_MAX for 'action', but the processor files give it "
+                                  "no MIN_MAX statistics (expected a normalizer step listing it, with its state file)");
+    write_json_file(pre, pre_j);
+    write_json_file(post, post_j);
+  }
+  // The processor normalises the state with another mode than config.json declares.
+  auto e = error_with_edit(dir, "config.json", [](nlohmann::json& j) { j["normalization_mapping"]["STATE"] = "MIN_MAX"; });
+  EXPECT_EQ(e, cf + ": normalization_mapping.STATE = MIN_MAX for 'observation.state', but the processor files normalise "
+                    "it with MEAN_STD");
+  // A state file without the state's std.
+  {
+    const std::string sfile = dir + "/policy_preprocessor_step_0_normalizer_processor.safetensors";
+    auto st = guard::io::read_safetensors(sfile);
+    auto partial = st.tensors;
+    partial.erase("observation.state.std");
+    guard::io::write_safetensors(sfile, partial);
+    EXPECT_EQ(error_of(dir), sfile + ": normalizer: feature 'observation.state' (MEAN_STD) lacks 'observation.state.std'");
+    guard::io::write_safetensors(sfile, st.tensors);
+  }
+  // A policy saved with no normaliser declares IDENTITY and loads without statistics.
+  SmolVLA bare(SmolVLAConfig::tiny(), 9);
+  const auto dir2 = tmp_dir("ckpt_norm_none");
+  save_smolvla(bare, dir2);
+  EXPECT_EQ(read_json_file(dir2 + "/config.json")["normalization_mapping"]["STATE"], "IDENTITY");
+  const auto back = load_smolvla(dir2);
+  for (const auto& kv : back->normalizer().features) EXPECT_EQ(kv.second.mode, NormMode::kIdentity) << kv.first;
+  const auto x = torch::tensor({{1.0f, 2.0f, 3.0f, 4.0f, 5.0f}});
+  EXPECT_TRUE(torch::equal(back->normalizer().normalize("observation.state", x), x));
+}
+
+// JSON type errors inside config.json and the processor files are one line naming
+// the file, the JSON path and what was expected (they surfaced as nlohmann's raw
+// "[json.exception.type_error.302] type must be array, but is string").
+TEST(SmolvlaCheckpoint, JsonTypeErrorsNameFileAndField) {
+  auto p = tiny_policy(10);
+  const auto dir = tmp_dir("ckpt_json_types");
+  save_smolvla(*p, dir);
+  using J = nlohmann::json;
+  const std::string cf = dir + "/config.json", pre = dir + "/policy_preprocessor.json";
+  struct Case {
+    std::string file;
+    std::function<void(J&)> edit;
+    std::string expected;
+  };
+  const std::vector<Case> cases = {
+      {"config.json", [](J& j) { j["input_features"]["observation.state"]["shape"] = "5"; },
+       cf + ": input_features.observation.state.shape: expected an array of integers, found string \"5\""},
+      {"config.json", [](J& j) { j["input_features"]["observation.state"]["shape"] = J::array({"5"}); },
+       cf + ": input_features.observation.state.shape: expected an array of integers, found array [\"5\"]"},
+      {"config.json", [](J& j) { j["input_features"]["observation.state"]["shape"] = J::array({0}); },
+       cf + ": input_features.observation.state.shape[0]: expected an integer in [1, 1048576], found integer 0"},
+      {"config.json", [](J& j) { j["input_features"]["observation.state"]["type"] = 3; },
+       cf + ": input_features.observation.state.type: expected a string, found integer 3"},
+      {"config.json", [](J& j) { j["input_features"]["observation.state"] = 5; },
+       cf + ": input_features.observation.state: expected an object, found integer 5"},
+      {"config.json", [](J& j) { j["input_features"] = J::array(); },
+       cf + ": input_features: expected an object, found array []"},
+      {"config.json", [](J& j) { j.erase("output_features"); },
+       cf + ": output_features: missing, expected an object of features"},
+      {"config.json", [](J& j) { j["output_features"]["action"]["shape"] = J::array({4.5}); },
+       cf + ": output_features.action.shape: expected an array of integers, found array [4.5]"},
+      {"config.json", [](J& j) { j["normalization_mapping"]["STATE"] = 1; },
+       cf + ": normalization_mapping.STATE: expected a string, found integer 1"},
+      {"config.json", [](J& j) { j["normalization_mapping"]["VISUAL"] = J::array(); },
+       cf + ": normalization_mapping.VISUAL: expected a string, found array []"},
+      {"config.json", [](J& j) { j["normalization_mapping"] = "MEAN_STD"; },
+       cf + ": normalization_mapping: expected an object, found string \"MEAN_STD\""},
+      {"config.json", [](J& j) { j["chunk_size"] = "6"; },
+       cf + ": chunk_size: expected an integer in [1, 1048576], found string \"6\""},
+      {"config.json", [](J& j) { j["chunk_size"] = 6.5; },
+       cf + ": chunk_size: expected an integer in [1, 1048576], found number 6.5"},
+      {"config.json", [](J& j) { j["num_steps"] = 0; },
+       cf + ": num_steps: expected an integer in [1, 1048576], found integer 0"},
+      {"config.json", [](J& j) { j["min_period"] = "small"; },
+       cf + ": min_period: expected a number, found string \"small\""},
+      {"config.json", [](J& j) { j = J::array({1}); }, cf + ": expected an object, found array [1]"},
+      {"policy_preprocessor.json", [](J& j) { j["steps"] = J::object(); },
+       pre + ": steps: expected an array, found object {}"},
+      {"policy_preprocessor.json", [](J& j) { j["steps"][0] = "normalizer_processor"; },
+       pre + ": steps[0]: expected an object, found string \"normalizer_processor\""},
+      {"policy_preprocessor.json", [](J& j) { j["steps"][0]["registry_name"] = 2; },
+       pre + ": steps[0].registry_name: expected a string, found integer 2"},
+      {"policy_preprocessor.json", [](J& j) { j["steps"][0]["config"]["norm_map"]["STATE"] = 2; },
+       pre + ": steps[0].config.norm_map.STATE: expected a string, found integer 2"},
+      {"policy_preprocessor.json", [](J& j) { j["steps"][0]["config"]["norm_map"]["STATE"] = "Z_SCORE"; },
+       pre + ": steps[0].config.norm_map.STATE: normalization mode 'Z_SCORE', expected IDENTITY, MEAN_STD, MIN_MAX or "
+             "QUANTILES"},
+      {"policy_preprocessor.json", [](J& j) { j["steps"][0]["config"]["features"] = J::array({1}); },
+       pre + ": steps[0].config.features: expected an object, found array [1]"},
+      {"policy_preprocessor.json", [](J& j) { j["steps"][0]["config"]["features"]["action"]["type"] = J::object(); },
+       pre + ": steps[0].config.features.action.type: expected a string, found object {}"},
+      {"policy_preprocessor.json", [](J& j) { j["steps"][0]["config"]["eps"] = "1e-8"; },
+       pre + ": steps[0].config.eps: expected a number, found string \"1e-8\""},
+      {"policy_preprocessor.json", [](J& j) { j["steps"][0]["config"]["eps"] = -1; },
+       pre + ": steps[0].config.eps: expected a finite number >= 0, found integer -1"},
+      {"policy_preprocessor.json", [](J& j) { j["steps"][0]["state_file"] = 3; },
+       pre + ": steps[0].state_file: expected a string, found integer 3"},
+      {"policy_preprocessor.json", [](J& j) { j["steps"][0].erase("state_file"); },
+       pre + ": steps[0].state_file: missing, expected the name of the statistics file"},
+  };
+  for (const auto& c : cases) {
+    const auto e = error_with_edit(dir, c.file, c.edit);
+    EXPECT_EQ(e, c.expected);
+    EXPECT_EQ(e.find("json.exception"), std::string::npos) << e;
+    EXPECT_EQ(e.find('\n'), std::string::npos) << e;
+  }
+  EXPECT_NO_THROW(load_smolvla(dir));
+}
+
+// A FIFO or a directory in place of model.safetensors or config.json (or a
+// processor file) is refused before open(): a FIFO used to hang the load.
+TEST(SmolvlaCheckpoint, NonRegularFilesAreRefused) {
+  auto p = tiny_policy(11);
+  const auto dir = tmp_dir("ckpt_nonregular");
+  save_smolvla(*p, dir);
+  for (const std::string name : {"model.safetensors", "config.json", "policy_preprocessor.json",
+                                 "policy_postprocessor_step_0_unnormalizer_processor.safetensors"}) {
+    const std::string path = dir + "/" + name;
+    fs::rename(path, path + ".off");
+    ASSERT_EQ(::mkfifo(path.c_str(), 0600), 0) << path;
+    EXPECT_EQ(guard_test::error_without_hanging(path, [&] { load_smolvla(dir); }),
+              path + ": expected a regular file, found a FIFO");
+    fs::remove(path);
+    fs::create_directory(path);
+    EXPECT_EQ(error_of(dir), path + ": expected a regular file, found a directory");
+    fs::remove(path);
+    fs::rename(path + ".off", path);
+  }
+  EXPECT_NO_THROW(load_smolvla(dir));
+}
+
+// The shipped policy passes every load-time check (finite weights, positive
+// statistics, declared normaliser present) and keeps its MEAN_STD normaliser.
+TEST(SmolvlaCheckpoint, ShippedPolicyLoads) {
+  const std::string dir = std::string(GUARD_SOURCE_DIR) + "/assets/policy/smolvla_tabletop_small";
+  if (!fs::exists(dir + "/model.safetensors")) GTEST_SKIP() << "no shipped policy at " << dir;
+  std::unique_ptr<SmolVLA> q;
+  ASSERT_NO_THROW(q = load_smolvla(dir));
+  const auto& n = q->normalizer().features;
+  ASSERT_TRUE(n.count("observation.state") && n.count("action"));
+  EXPECT_EQ(n.at("observation.state").mode, NormMode::kMeanStd);
+  EXPECT_EQ(n.at("action").mode, NormMode::kMeanStd);
+  EXPECT_EQ(n.at("observation.state").stats.at("std").size(), static_cast<std::size_t>(q->config().state_dim));
+  const auto tok = Tokenizer::from_file(dir + "/tokenizer.json");
+  EXPECT_FALSE(tok.encode("pick up the cube").empty());
 }

@@ -1,10 +1,16 @@
 // Tests of the tokenizer (hand-built WordLevel and byte-level BPE files with
 // hand-derived encodings) and of the image preprocessing (closed forms).
 #include <gtest/gtest.h>
+#include <sys/stat.h>
 #include <torch/torch.h>
+
+#include <filesystem>
+#include <fstream>
 
 #include "guard/policies/smolvla/preprocess.h"
 #include "guard/policies/smolvla/tokenizer.h"
+#include "guard_test_config.h"
+#include "io/nonregular_files.h"
 
 using namespace guard::smolvla;
 
@@ -76,6 +82,113 @@ TEST(SmolvlaTokenizer, BadFilesNameTheField) {
   }
   EXPECT_THROW(Tokenizer::from_json(R"({"model":{"type":"BPE","vocab":{"a":0}}})", "t.json"), std::runtime_error);
   EXPECT_THROW(Tokenizer::from_file("/nonexistent/tokenizer.json"), std::runtime_error);
+}
+
+namespace {
+
+std::string tokenizer_error(const std::string& text) {
+  try {
+    Tokenizer::from_json(text, "t.json");
+  } catch (const std::exception& e) {
+    return e.what();
+  }
+  return "";
+}
+
+// A BPE tokenizer.json with the given pre_tokenizer and decoder members ("" leaves the key out).
+std::string bpe_json(const std::string& pre, const std::string& decoder) {
+  std::string j = R"({"model":{"type":"BPE","vocab":{"a":0,"b":1,"c":2,"ab":3,"abc":4,"Ġ":5,"Ġa":6,"[UNK]":7},
+    "merges":["a b","ab c","Ġ a"],"unk_token":"[UNK]"})";
+  if (!pre.empty()) j += R"(,"pre_tokenizer":)" + pre;
+  if (!decoder.empty()) j += R"(,"decoder":)" + decoder;
+  return j + "}";
+}
+
+}  // namespace
+
+// The decoder plays no part in encoding: a valid BPE file with "decoder": null or
+// no decoder key loads and encodes exactly as with one (both used to be refused
+// with nlohmann's "type_error.306" when the pre-tokenizer is not ByteLevel).
+TEST(SmolvlaTokenizer, BpeWithoutDecoderLoadsAndEncodesTheSame) {
+  const std::string text = "abc ab cab x";
+  // Not byte-level (Whitespace split): "abc" -> 4, "ab" -> 3, "cab" -> c ab -> 2 3, "x" -> unk 7.
+  const auto with = Tokenizer::from_json(bpe_json(R"({"type":"Whitespace"})", R"({"type":"BPEDecoder"})"), "t.json");
+  ASSERT_EQ(with.encode(text), (std::vector<std::int64_t>{4, 3, 2, 3, 7}));
+  for (const std::string decoder : {"null", ""}) {
+    const auto t = Tokenizer::from_json(bpe_json(R"({"type":"Whitespace"})", decoder), "t.json");
+    EXPECT_EQ(t.encode(text), with.encode(text)) << "decoder: " << (decoder.empty() ? "(absent)" : decoder);
+    const auto no_pre = Tokenizer::from_json(bpe_json("null", decoder), "t.json");
+    EXPECT_EQ(no_pre.encode(text), with.encode(text)) << "decoder: " << decoder;
+  }
+  // Byte-level: the same with a ByteLevel decoder, a null one or none (" a" -> "Ġa" = 6).
+  const std::string byte_level = R"({"type":"ByteLevel","add_prefix_space":false})";
+  const auto bl = Tokenizer::from_json(bpe_json(byte_level, R"({"type":"ByteLevel"})"), "t.json");
+  ASSERT_EQ(bl.encode("abc a"), (std::vector<std::int64_t>{4, 6}));
+  for (const std::string decoder : {"null", ""})
+    EXPECT_EQ(Tokenizer::from_json(bpe_json(byte_level, decoder), "t.json").encode("abc a"), bl.encode("abc a"));
+}
+
+// Wrong JSON types anywhere in tokenizer.json are one line naming the file, the
+// JSON path and what was expected (they surfaced as "[json.exception.type_error.302]").
+TEST(SmolvlaTokenizer, TypeErrorsNameTheFileAndField) {
+  const std::string ok_model = R"("model":{"type":"BPE","vocab":{"a":0,"b":1,"ab":2},"merges":["a b"]})";
+  ASSERT_EQ(tokenizer_error("{" + ok_model + "}"), "");
+  const std::vector<std::pair<std::string, std::string>> cases = {
+      {R"([1, 2])", "t.json: expected an object, found array [1,2]"},
+      {R"({"model":"BPE"})", "t.json: model: expected an object, found string \"BPE\""},
+      {R"({"model":{"type":7,"vocab":{}}})", "t.json: model.type: expected a string, found integer 7"},
+      {R"({"model":{"type":"BPE","vocab":[1]}})", "t.json: model.vocab: expected an object, found array [1]"},
+      {R"({"model":{"type":"BPE","vocab":{"a":0},"merges":"a b"}})", "t.json: model.merges: expected an array, found string \"a b\""},
+      {R"({"model":{"type":"BPE","vocab":{"a":0},"merges":[[1,2]]}})", "t.json: model.merges[0][0]: expected a string, found integer 1"},
+      {R"({"model":{"type":"BPE","vocab":{"a":0},"merges":[{"a":"b"}]}})", "t.json: model.merges[0]: expected \"a b\" or [a, b], found object {\"a\":\"b\"}"},
+      {R"({"model":{"type":"WordLevel","vocab":{"a":0},"unk_token":5}})", "t.json: model.unk_token: expected a string, found integer 5"},
+      {"{" + ok_model + R"(,"pre_tokenizer":"ByteLevel"})", "t.json: pre_tokenizer: expected an object, found string \"ByteLevel\""},
+      {"{" + ok_model + R"(,"pre_tokenizer":{"type":"Sequence","pretokenizers":[{"type":"Digits","individual_digits":"yes"}]}})",
+       "t.json: pre_tokenizer.pretokenizers[0].individual_digits: expected true or false, found string \"yes\""},
+      {"{" + ok_model + R"(,"pre_tokenizer":{"type":"Sequence","pretokenizers":[3]}})", "t.json: pre_tokenizer.pretokenizers[0]: expected an object, found integer 3"},
+      {"{" + ok_model + R"(,"decoder":"ByteLevel"})", "t.json: decoder: expected an object, found string \"ByteLevel\""},
+      {"{" + ok_model + R"(,"added_tokens":{"id":3}})", "t.json: added_tokens: expected an array, found object {\"id\":3}"},
+      {"{" + ok_model + R"(,"added_tokens":[{"id":"3","content":"<x>"}]})", "t.json: added_tokens[0].id: expected an integer in [0, 2147483647], found string \"3\""},
+      {"{" + ok_model + R"(,"added_tokens":[{"id":3,"content":["x"]}]})", "t.json: added_tokens[0].content: expected a string, found array [\"x\"]"},
+      {"{" + ok_model + R"(,"padding":{"pad_id":"0"}})", "t.json: padding.pad_id: expected an integer in [0, 2147483647], found string \"0\""},
+      {"{" + ok_model + R"(,"padding":[0]})", "t.json: padding: expected an object, found array [0]"},
+  };
+  for (const auto& c : cases) {
+    const auto e = tokenizer_error(c.first);
+    EXPECT_EQ(e, c.second) << c.first;
+    EXPECT_EQ(e.find("json.exception"), std::string::npos) << e;
+  }
+}
+
+// Token ids beyond 2^31 - 1 (or negative) are refused: vocab_size() = max id + 1
+// overflowed int64 for an id of 2^63 - 1.
+TEST(SmolvlaTokenizer, ExtremeIdsAreRefused) {
+  for (const std::string id : {"9223372036854775807", "18446744073709551615", "2147483648", "-1"}) {
+    const auto e = tokenizer_error(R"({"model":{"type":"WordLevel","vocab":{"a":0,"b":)" + id + "}}}");
+    EXPECT_EQ(e.rfind("t.json: model.vocab.b: expected an integer in [0, 2147483647], found integer " + id, 0), 0u) << e;
+    const auto e2 = tokenizer_error(R"({"model":{"type":"WordLevel","vocab":{"a":0}},"added_tokens":[{"id":)" + id +
+                                    R"(,"content":"<x>"}]})");
+    EXPECT_EQ(e2.rfind("t.json: added_tokens[0].id: expected an integer in [0, 2147483647]", 0), 0u) << e2;
+  }
+  const auto t = Tokenizer::from_json(R"({"model":{"type":"WordLevel","vocab":{"a":0,"b":2147483647}}})", "t.json");
+  EXPECT_EQ(t.vocab_size(), std::int64_t{2147483648});
+}
+
+// A FIFO or a directory given as tokenizer.json is refused before open() (a FIFO
+// used to block the load forever).
+TEST(SmolvlaTokenizer, NonRegularFilesAreRefused) {
+  namespace fs = std::filesystem;
+  const fs::path dir = fs::path(GUARD_BINARY_DIR) / "test_tmp" / "tokenizer_nonregular";
+  fs::remove_all(dir);
+  fs::create_directories(dir / "tokenizer.json");
+  const std::string fifo = (dir / "fifo.json").string();
+  ASSERT_EQ(::mkfifo(fifo.c_str(), 0600), 0) << fifo;
+  EXPECT_EQ(guard_test::error_without_hanging(fifo, [&] { Tokenizer::from_file(fifo); }),
+            fifo + ": expected a regular file, found a FIFO");
+  const std::string d = (dir / "tokenizer.json").string();
+  EXPECT_EQ(guard_test::error_without_hanging(fifo, [&] { Tokenizer::from_file(d); }),
+            d + ": expected a regular file, found a directory");
+  fs::remove_all(dir);
 }
 
 TEST(SmolvlaPreprocess, ResizeWithLeftTopPadding) {
