@@ -2,9 +2,11 @@
 #include <ATen/Parallel.h>
 #include <torch/torch.h>
 
+#include <algorithm>
 #include <chrono>
 #include <cstdio>
 #include <filesystem>
+#include <map>
 #include <memory>
 #include <nlohmann/json.hpp>
 #include <sstream>
@@ -13,6 +15,7 @@
 #include <unistd.h>
 
 #include "command.h"
+#include "guard/detect/detector_bundle.h"
 #include "guard/policies/smolvla/policy.h"
 #include "guard/policies/smolvla/tokenizer.h"
 #include "guard/rollout/policy_eval.h"
@@ -59,6 +62,8 @@ struct Options {
   int jobs = 1;
   std::string variants = "all";
   bool json = false;
+  std::string detector;  // guard fit-detector folder: online alarms (rollout only)
+  bool stop_on_alarm = false;
 };
 
 std::unique_ptr<guard::rollout::SmolVlaLoopPolicy> make_policy(const Options& o) {
@@ -144,14 +149,42 @@ void print_summary(const guard::rollout::CollectionSummary& s) {
 
 void run_rollout(const Options& o) {
   at::set_num_threads(o.threads);
+  std::shared_ptr<const guard::DetectorBundle> detector;
+  if (!o.detector.empty()) detector = std::make_shared<const guard::DetectorBundle>(guard::load_detector_bundle(o.detector));
   auto policy = make_policy(o);
   auto cfg = make_config(o);
+  cfg.detector = detector;
+  cfg.stop_on_alarm = o.stop_on_alarm;
+  cfg.validate();
+  // alarms per task of the episodes this run collects
+  struct TaskAlarms {
+    int episodes = 0, alarmed = 0, stopped = 0, failures = 0, alarmed_failures = 0;
+  };
+  std::map<std::string, TaskAlarms> alarms;
   auto sum = guard::rollout::collect_rollouts(*policy, cfg, o.out, o.resume, [&](const guard::rollout::Progress& p) {
+    if (p.last && detector) {
+      auto& a = alarms[p.last->task_name];
+      const bool alarmed = std::any_of(p.last->monitor_alarm.begin(), p.last->monitor_alarm.end(), [](auto x) { return x != 0; });
+      ++a.episodes;
+      a.alarmed += alarmed;
+      a.stopped += p.last->stopped_on_alarm;
+      a.failures += !p.last->success;
+      a.alarmed_failures += alarmed && !p.last->success;
+    }
     std::fprintf(stderr, "\r%s   ", guard::rollout::progress_line(p).c_str());
     std::fflush(stderr);
   }, o.jobs);
   std::fprintf(stderr, "\n");
   print_summary(sum);
+  if (detector) {
+    std::printf("| task | episodes | alarmed | failures | alarmed failures |%s\n|---|---|---|---|---|%s\n",
+                o.stop_on_alarm ? " stopped |" : "", o.stop_on_alarm ? "---|" : "");
+    for (const auto& [task, a] : alarms) {
+      std::printf("| %s | %d | %d | %d | %d |", task.c_str(), a.episodes, a.alarmed, a.failures, a.alarmed_failures);
+      if (o.stop_on_alarm) std::printf(" %d |", a.stopped);
+      std::printf("\n");
+    }
+  }
 }
 
 // One episode of each task (--tasks) through the real collection (threads,
@@ -293,6 +326,10 @@ void setup(CLI::App& root) {
   cmd->add_flag("--resume", o->resume, "Continue an interrupted file");
   cmd->add_option("--shard", o->shard, "i/n: run the episodes with index % n == i");
   cmd->add_flag("--frames", o->frames, "Store both camera frames of every chunk step");
+  cmd->add_option("--detector", o->detector,
+                  "Detector folder (guard fit-detector --out): online alarms, q_t / tau_t / alarm recorded per chunk step")
+      ->check(CLI::ExistingDirectory);
+  cmd->add_flag("--stop-on-alarm", o->stop_on_alarm, "End an episode at its first alarm (needs --detector; recorded)");
   cmd->callback([o] { run_rollout(*o); });
 
   auto eo = std::make_shared<Options>();

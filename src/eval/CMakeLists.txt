@@ -14,6 +14,7 @@ add_library(guard_eval STATIC
   figures.cpp
   gnuplot.cpp
   saliency_overlay.cpp
+  deploy.cpp
 )
 add_library(guard::eval ALIAS guard_eval)
 target_include_directories(guard_eval PUBLIC ${PROJECT_SOURCE_DIR}/include PRIVATE ${PROJECT_SOURCE_DIR}/src)

@@ -94,15 +94,8 @@ baselines::GuardScorerConfig guard_config_of(const SearchTrial& trial, const std
 std::vector<Candidate> candidates_for(const std::string& method, const EvalConfig& cfg, int data_k) {
   std::vector<Candidate> out;
   if (method == "guard") {
-    SearchConfig sc;
-    sc.budget = cfg.guard_budget;
-    sc.seed = cfg.splits.seed;
-    sc.base = cfg.guard_train;
-    for (auto i : search_indices(cfg.guard_space, sc)) {
-      const auto trial = search_trial(cfg.guard_space, i, sc);
-      const auto gc = guard_config_of(trial, baselines::streams::kGuard);
+    for (const auto& gc : guard_search_configs(cfg))
       out.push_back({baselines::to_json(gc), [gc] { return std::make_unique<baselines::GuardScorer>(gc); }});
-    }
     return out;
   }
   const auto refs = baselines::reference_methods();
@@ -279,6 +272,17 @@ struct Views {
 };
 
 }  // namespace
+
+std::vector<baselines::GuardScorerConfig> guard_search_configs(const EvalConfig& cfg) {
+  SearchConfig sc;
+  sc.budget = cfg.guard_budget;
+  sc.seed = cfg.splits.seed;
+  sc.base = cfg.guard_train;
+  std::vector<baselines::GuardScorerConfig> out;
+  for (auto i : search_indices(cfg.guard_space, sc))
+    out.push_back(guard_config_of(search_trial(cfg.guard_space, i, sc), baselines::streams::kGuard));
+  return out;
+}
 
 std::vector<TaskHorizon> task_horizons(const RolloutSet& set) {
   std::map<int, TaskHorizon> m;

@@ -40,6 +40,7 @@ RolloutDataset read_rollout_dataset(const std::string& path, const DatasetOption
     throw io::Hdf5Error(path + ": /: attribute format is not \"guard-rollouts\" (not a guard rollout file)");
   RolloutDataset ds;
   ds.default_variant = options.default_variant;
+  if (f.has_attr("fingerprint")) ds.fingerprint = f.attr_string("fingerprint");
   auto data = f.open_group("data");
   for (const auto& name : io::list_records(data, "ep_")) {  // complete episodes only
     auto g = data.open_group(name);

@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <nlohmann/json.hpp>
 #include <random>
 
 #include "guard/io/hdf5.h"
@@ -23,11 +24,28 @@ int write_synthetic_rollouts(const std::string& path, const SyntheticRolloutConf
   f.set_attr("seed", static_cast<std::int64_t>(c.seed));
   f.set_attr("episodes_per_task", c.episodes_per_task);
   f.set_attr("n_tasks", c.n_tasks);
-  auto data = f.create_group("data");
   ProbeConfig pc;
   pc.calib_start = c.calib_start;
   pc.calib_end = c.calib_end;
   const auto variants = rollout::default_variants();
+  {
+    // a run fingerprint as rollout_fingerprint writes it (the synthetic "policy" executes 2 actions per chunk)
+    nlohmann::json vs = nlohmann::json::array();
+    for (const auto& v : variants)
+      vs.push_back({{"name", v.name}, {"rho", v.rho}, {"selection", selection_mode_name(v.selection)},
+                    {"embedding_target", v.embedding_target}});
+    const nlohmann::json fp = {
+        {"format_version", 2}, {"suite", "synthetic"}, {"episodes_per_task", c.episodes_per_task}, {"seed", c.seed},
+        {"variants", vs},
+        {"probe",
+         {{"lambda_p", pc.lambda_p}, {"gamma", pc.gamma}, {"mu", pc.mu}, {"calib_start", pc.calib_start},
+          {"calib_end", pc.calib_end}, {"eps", pc.eps}, {"saliency_steps", pc.saliency_steps}, {"seed", pc.seed}}},
+        {"policy", "synthetic-" + std::to_string(c.seed)}, {"n_action_steps", 2}, {"n_flow_steps", pc.n_flow_steps},
+        {"threads", 1}};
+    f.set_attr("version", 2);
+    f.set_attr("fingerprint", fp.dump());
+  }
+  auto data = f.create_group("data");
   int n = 0;
   for (int task = 0; task < c.n_tasks; ++task) {
     const double task_offset = 0.3 * g(rng);  // per-task shift of the embedding

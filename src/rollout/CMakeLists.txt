@@ -15,6 +15,6 @@ add_library(guard_rollout STATIC
 )
 add_library(guard::rollout ALIAS guard_rollout)
 target_include_directories(guard_rollout PUBLIC ${PROJECT_SOURCE_DIR}/include PRIVATE ${PROJECT_SOURCE_DIR}/src)
-target_link_libraries(guard_rollout PUBLIC guard_core guard_sim guard_io guard_policies)
+target_link_libraries(guard_rollout PUBLIC guard_core guard_detect guard_sim guard_io guard_policies)
 guard_torch_pch(guard_rollout)
 guard_warnings(guard_rollout)

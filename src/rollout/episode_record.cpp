@@ -60,6 +60,11 @@ std::vector<std::string> EpisodeRecord::problems() const {
   size_check(out, "executed_chunk", executed_chunk.size(), T * horizon * 4);
   size_check(out, "tcp", tcp.size(), T * 3);
   size_check(out, "timing_ms", timing_ms.size(), T * kNumTimings);
+  if (!monitor_q.empty() || !monitor_tau.empty() || !monitor_alarm.empty()) {
+    size_check(out, "monitor_q", monitor_q.size(), T);
+    size_check(out, "monitor_tau", monitor_tau.size(), T);
+    size_check(out, "monitor_alarm", monitor_alarm.size(), T);
+  }
   if (!agentview_rgb.empty()) size_check(out, "agentview_rgb", agentview_rgb.size(), T * image_size * image_size * 3);
   if (!eye_in_hand_rgb.empty()) size_check(out, "eye_in_hand_rgb", eye_in_hand_rgb.size(), T * image_size * image_size * 3);
   return out;
@@ -112,6 +117,13 @@ void fill_episode(io::Hdf5Group& g, const EpisodeRecord& r) {
   b.write("sampled_ee", r.sampled_ee, {T, r.n_samples, r.horizon, 3}, compressed({T, r.n_samples, r.horizon, 3}));
   b.write("executed_chunk", r.executed_chunk, {T, r.horizon, 4});
   b.write("tcp", r.tcp, {T, 3});
+  if (!r.monitor_q.empty() || r.stopped_on_alarm) {
+    auto m = g.create_group("monitor");
+    m.write("q", r.monitor_q, {T});
+    m.write("tau", r.monitor_tau, {T});
+    m.write("alarm", r.monitor_alarm, {T});
+    m.set_attr("stopped_on_alarm", static_cast<std::int64_t>(r.stopped_on_alarm ? 1 : 0));
+  }
   auto tg = g.write("timing_ms", r.timing_ms, {T, static_cast<I>(kNumTimings)});
   std::string names;
   for (int i = 0; i < kNumTimings; ++i) names += (i ? "," : "") + std::string(kTimingNames[i]);
@@ -184,6 +196,13 @@ EpisodeRecord read_episode(const io::Hdf5Group& g) {
   r.horizon = static_cast<int>(shape[1]);
   r.tcp = read_as<float>(g, "baselines/tcp", 2);
   r.timing_ms = read_as<double>(g, "timing_ms", 2);
+  if (g.has_group("monitor")) {
+    auto m = g.open_group("monitor");
+    r.monitor_q = read_as<double>(g, "monitor/q", 1);
+    r.monitor_tau = read_as<double>(g, "monitor/tau", 1);
+    r.monitor_alarm = read_as<std::uint8_t>(g, "monitor/alarm", 1);
+    r.stopped_on_alarm = m.attr_int64("stopped_on_alarm") != 0;
+  }
   if (g.has_group("obs")) {
     r.agentview_rgb = read_as<std::uint8_t>(g, "obs/agentview_rgb", 4, &shape);
     r.image_size = static_cast<int>(shape[1]);

@@ -42,6 +42,7 @@ std::vector<std::string> RolloutConfig::problems() const {
     add(os.str());
   }
   if (variants.empty()) add("variants is empty, expected at least the default GUARD probe");
+  if (stop_on_alarm && !detector) add("stop_on_alarm needs a detector (--detector DIR)");
   std::set<std::string> names;
   for (const auto& v : variants) {
     if (!names.insert(v.name).second) add("variant name '" + v.name + "' repeated");

@@ -19,6 +19,7 @@
 #include <nlohmann/json.hpp>
 
 #include "guard/core/flow_sampler.h"
+#include "guard/detect/guard_monitor.h"
 #include "guard/io/record_store.h"
 #include "guard/probe/guard_probe.h"
 #include "guard/rollout/embedding_target.h"
@@ -110,6 +111,40 @@ void write_header(io::Hdf5File& f, const std::string& fingerprint, const Rollout
   f.set_attr("shard_count", cfg.shard_count);
 }
 
+// The probe settings run_episode gives variant v under a policy with K flow steps.
+ProbeConfig effective_probe(const RolloutConfig& cfg, const ProbeVariant& v, int K) {
+  ProbeConfig pc = variant_probe_config(cfg, v);
+  pc.n_flow_steps = K;
+  if (pc.saliency_steps > K) pc.saliency_steps = K;
+  return pc;
+}
+
+// The variant whose stream the detector reads (its probe settings equal the detector's),
+// after checking that the detector was fitted on this policy's streams; throws naming
+// every difference.
+std::size_t monitored_variant(LoopPolicy& policy, const RolloutConfig& cfg) {
+  const DetectorBundle& b = *cfg.detector;
+  const int K = policy.n_flow_steps();
+  ProbeConfig want = b.probe;
+  if (want.saliency_steps > K) want.saliency_steps = K;
+  if (!b.policy_identity.empty() && !policy.identity().empty() && b.policy_identity != policy.identity())
+    throw std::invalid_argument("--detector: fitted on the streams of policy " + b.policy_identity + ", this run's policy is " +
+                                policy.identity() + " (fit a detector on rollouts of this policy)");
+  if (b.n_action_steps > 0 && b.n_action_steps != policy.n_action_steps())
+    throw std::invalid_argument("--detector: fitted on streams with " + std::to_string(b.n_action_steps) +
+                                " actions per chunk, this run executes " + std::to_string(policy.n_action_steps()) +
+                                " (--n-action-steps)");
+  for (std::size_t v = 0; v < cfg.variants.size(); ++v) {
+    if (cfg.variants[v].embedding_target) continue;
+    if (probe_differences(want, effective_probe(cfg, cfg.variants[v], K)).empty()) return v;
+  }
+  const auto d = probe_differences(want, effective_probe(cfg, cfg.variants.front(), K));
+  std::string msg;
+  for (const auto& x : d) msg += (msg.empty() ? "" : "; ") + x;
+  throw std::invalid_argument("--detector: no recorded probe variant has the detector's probe settings (the default " +
+                              cfg.variants.front().name + " differs in " + msg + "); record with the settings it was fitted on");
+}
+
 }  // namespace
 
 sim::EnvConfig episode_env_config(const RolloutConfig& cfg, int global_index) {
@@ -162,6 +197,14 @@ EpisodeRecord run_episode(LoopPolicy& policy, const RolloutConfig& config, int g
   r.horizon = static_cast<int>(H);
   r.n_samples = cfg.n_samples;
   const int grad_steps = cfg.probe.grad_steps();
+  // the online monitor reads one variant's probe steps
+  std::unique_ptr<Monitor> monitor;
+  std::size_t monitored = 0;
+  if (cfg.detector) {
+    monitored = monitored_variant(policy, cfg);
+    monitor = std::make_unique<Monitor>(*cfg.detector);
+    monitor->reset(r.seed);
+  }
 
   auto t_sim = Clock::now();
   sim::Observation obs = env.reset(r.seed);
@@ -208,7 +251,17 @@ EpisodeRecord run_episode(LoopPolicy& policy, const RolloutConfig& config, int g
       }
     }
     const auto kv_steps = GuardProbe::observe_all(kv_probes, policy.head(), enc.cache, pass);
-    for (std::size_t j = 0; j < kv_slots.size(); ++j) append_step(r.variants[kv_slots[j]], kv_steps[j]);
+    bool alarm = false;
+    for (std::size_t j = 0; j < kv_slots.size(); ++j) {
+      append_step(r.variants[kv_slots[j]], kv_steps[j]);
+      if (monitor && kv_slots[j] == monitored) {
+        const MonitorStep ms = monitor->observe(kv_steps[j]);
+        r.monitor_q.push_back(ms.q);
+        r.monitor_tau.push_back(ms.tau);
+        r.monitor_alarm.push_back(ms.alarm ? 1 : 0);
+        alarm = ms.alarm;
+      }
+    }
     {
       auto g = pass.saliency.to(torch::kFloat).contiguous();
       r.saliency.insert(r.saliency.end(), g.data_ptr<float>(), g.data_ptr<float>() + g.numel());
@@ -248,6 +301,12 @@ EpisodeRecord run_episode(LoopPolicy& policy, const RolloutConfig& config, int g
     if (cfg.record_frames) {
       r.agentview_rgb.insert(r.agentview_rgb.end(), obs.agentview_rgb.begin(), obs.agentview_rgb.end());
       r.eye_in_hand_rgb.insert(r.eye_in_hand_rgb.end(), obs.eye_in_hand_rgb.begin(), obs.eye_in_hand_rgb.end());
+    }
+    if (alarm && cfg.stop_on_alarm) {  // the chunk is not executed: the episode ends here
+      r.timing_ms.insert(r.timing_ms.end(), timing, timing + kNumTimings);
+      r.stopped_on_alarm = true;
+      ++t;
+      break;
     }
     t_sim = Clock::now();
     for (int i = 0; i < std::min<int>(n_exec, static_cast<int>(full_chunk.size())) && !env.done(); ++i)
@@ -291,6 +350,8 @@ std::string rollout_fingerprint(LoopPolicy& policy, const RolloutConfig& cfg) {
       {"n_action_steps", policy.n_action_steps()},
       {"n_flow_steps", policy.n_flow_steps()},
       {"threads", at::get_num_threads()},
+      {"detector", cfg.detector ? (cfg.detector->digest.empty() ? std::string("in-memory") : cfg.detector->digest) : "none"},
+      {"stop_on_alarm", cfg.stop_on_alarm},
   };
   return j.dump();
 }
@@ -366,6 +427,7 @@ CollectionSummary collect_rollouts(LoopPolicy& policy, const RolloutConfig& cfg,
   if (cfg.horizon_scale != 1.0)  // the file does not record it; replay and the evaluation assume the task limits
     throw std::invalid_argument("rollout config: horizon_scale = " + std::to_string(cfg.horizon_scale) +
                                 ", expected 1 for a rollout file (only eval-policy runs other step limits)");
+  if (cfg.detector) monitored_variant(policy, cfg);  // a detector of other streams is refused before any episode
   const auto t_start = Clock::now();
   const std::string fingerprint = rollout_fingerprint(policy, cfg);
   CollectionSummary sum;

@@ -11,10 +11,14 @@
 #include <nlohmann/json.hpp>
 #include <functional>
 #include <memory>
+#include <numeric>
 #include <sstream>
 #include <thread>
 
 #include "guard/core/flow_sampler.h"
+#include "guard/detect/detector_bundle.h"
+#include "guard/detect/scoring.h"
+#include "guard/monitor.h"
 #include "guard/io/hdf5.h"
 #include "guard/probe/saliency.h"
 #include "guard/rollout/embedding_target.h"
@@ -367,6 +371,154 @@ TEST_F(RolloutTest, KilledAtEveryWriteOfAnEpisodeResumesToTheSameFile) {
       for (std::size_t i = 0; i < c.size(); ++i) expect_same(full[i], c[i]);
     }
     if (HasFatalFailure()) return;
+  }
+}
+
+namespace {
+
+// The recorded default-variant stream of a record as a detect-area Episode.
+guard::Episode episode_of(const EpisodeRecord& r) {
+  guard::Episode ep;
+  ep.id = guard::rollout::episode_group_name(r.global_index);
+  ep.task_id = r.task_id;
+  ep.failed = !r.success;
+  ep.n_features = 7;
+  const auto& f = r.variants.front().features;
+  ep.x.assign(f.begin(), f.end());
+  for (int t = 0; t < r.n_chunks; ++t) ep.calib.push_back(f[static_cast<std::size_t>(t) * 7 + 5] > 0.5 ? 1 : 0);
+  return ep;
+}
+
+// A detector over an untrained (seeded) classifier for the tiny policy's streams, with its
+// band fitted on `curves` (the recorded episodes' own curves, or zeros: an alarm at once).
+std::shared_ptr<guard::DetectorBundle> tiny_detector(const std::vector<EpisodeRecord>& recs, bool alarm_at_once) {
+  guard::EpisodeSet set;
+  for (const auto& r : recs) set.episodes.push_back(episode_of(r));
+  guard::ClassifierConfig mc;
+  mc.type = guard::ClassifierType::kGRU;
+  mc.n_features = 7;
+  mc.hidden = 8;
+  mc.layers = 1;
+  guard::Classifier c(mc, 5);
+  std::vector<std::size_t> all(set.episodes.size());
+  std::iota(all.begin(), all.end(), 0);
+  const auto norm = guard::FeatureNormalizer::fit(set, all);
+  guard::WindowConfig w;
+  w.length = 4;
+  w.per_episode = 2;
+  std::vector<guard::ScoreCurve> curves;
+  for (const auto& ep : set.episodes) {
+    auto q = guard::dense_scores(c, norm, w.length, ep).q;
+    if (alarm_at_once) std::fill(q.begin(), q.end(), 0.0);
+    curves.push_back({q, guard::post_calibration_start(ep)});
+  }
+  guard::Detector det(c, norm, w, guard::FeatureLayout{}, guard::FunctionalConformalBand::fit(curves, {}), 0.2, 30);
+  guard::ProbeConfig pc = tiny_config().probe;  // the default variant's settings as run_episode gives them
+  pc.n_flow_steps = 4;
+  return std::make_shared<guard::DetectorBundle>(guard::DetectorBundle{det, pc, "tiny-loop-3", 10, "{}", "test"});
+}
+
+}  // namespace
+
+// guard rollout --detector: every chunk step records the monitor's q_t, tau_t and alarm from
+// the default variant's probe step; q_t equals the offline dense score of the recorded
+// stream, the alarm is q_t > tau_t after calibration, and the episodes are those of a run
+// without a detector.
+TEST_F(RolloutTest, OnlineAlarmsAreRecordedAndEqualTheOfflineScores) {
+  const auto plain = read_all(full_);
+  auto cfg = tiny_config();
+  cfg.detector = tiny_detector(plain, false);
+  const auto path = tmp_path("monitored.h5");
+  fs::remove(path);
+  guard::rollout::collect_rollouts(*policy_, cfg, path, false);
+  const auto recs = read_all(path);
+  ASSERT_EQ(recs.size(), plain.size());
+  for (std::size_t i = 0; i < recs.size(); ++i) {
+    const auto& r = recs[i];
+    expect_same(plain[i], r);
+    ASSERT_EQ(r.monitor_q.size(), static_cast<std::size_t>(r.n_chunks));
+    const auto offline = cfg.detector->detector.dense_scores(episode_of(r)).q;
+    for (int t = 0; t < r.n_chunks; ++t) {
+      const auto k = static_cast<std::size_t>(t);
+      EXPECT_NEAR(r.monitor_q[k], offline[k], 1e-6) << r.global_index << " t " << t;
+      const bool calibrating = r.variants.front().features[k * 7 + 5] > 0.5;
+      EXPECT_EQ(std::isnan(r.monitor_tau[k]), calibrating || t < 2) << t;  // masked until the window has passed
+      EXPECT_EQ(r.monitor_alarm[k] != 0, std::isfinite(r.monitor_tau[k]) && r.monitor_q[k] > r.monitor_tau[k]);
+    }
+    EXPECT_FALSE(r.stopped_on_alarm);
+  }
+  // the public loop (guard/monitor.h) on episode 1: Monitor::step samples the chunk and
+  // scores it; its chunk, x_t and q_t are the runner's (which batches the variants' probes:
+  // float rounding)
+  {
+    const auto& r = recs[1];
+    guard::sim::Env env(guard::rollout::episode_env_config(cfg, r.global_index));
+    auto obs = env.reset(r.seed);
+    guard::Monitor monitor(*cfg.detector);
+    monitor.reset(r.seed);
+    const auto H = policy_->head().chunk_size(), A = policy_->head().action_dim();
+    for (int t = 0; t < r.n_chunks; ++t) {
+      const auto k = static_cast<std::size_t>(t);
+      const auto enc = policy_->encode(obs);
+      const guard::MonitorStep s = monitor.step(policy_->head(), enc.cache, guard::rollout::chunk_noise(r.seed, t, H, A));
+      for (int f = 0; f < 7; ++f)
+        EXPECT_NEAR(s.x[static_cast<std::size_t>(f)], r.variants.front().features[k * 7 + static_cast<std::size_t>(f)],
+                    1e-4 * (1 + std::abs(s.x[static_cast<std::size_t>(f)])))
+            << "t " << t << " feature " << f;
+      EXPECT_NEAR(s.q, r.monitor_q[k], 1e-4) << "t " << t;
+      EXPECT_EQ(s.alarm, r.monitor_alarm[k] != 0) << "t " << t;
+      const auto acts = policy_->to_env_actions(s.actions, static_cast<int>(H));
+      for (std::size_t h = 0; h < acts.size(); ++h)
+        for (int d = 0; d < 4; ++d)
+          EXPECT_EQ(acts[h][static_cast<std::size_t>(d)], r.executed_chunk[(k * static_cast<std::size_t>(H) + h) * 4 + static_cast<std::size_t>(d)]);
+      for (int i = 0; i < policy_->n_action_steps() && !env.done(); ++i) obs = env.step(acts[static_cast<std::size_t>(i)]);
+    }
+    EXPECT_TRUE(env.done());
+  }
+  // a detector of other streams is refused before any episode, naming what differs
+  auto other = std::make_shared<guard::DetectorBundle>(*cfg.detector);
+  other->probe.calib_end = 5;
+  cfg.detector = other;
+  fs::remove(path);
+  try {
+    guard::rollout::collect_rollouts(*policy_, cfg, path, false);
+    ADD_FAILURE() << "expected a refusal";
+  } catch (const std::invalid_argument& e) {
+    EXPECT_NE(std::string(e.what()).find("calib_end (detector 5, this run 4)"), std::string::npos) << e.what();
+  }
+  EXPECT_FALSE(fs::exists(path));
+  other = std::make_shared<guard::DetectorBundle>(*tiny_detector(plain, false));
+  other->policy_identity = "smolvla-0123";
+  cfg.detector = other;
+  try {
+    guard::rollout::collect_rollouts(*policy_, cfg, path, false);
+    ADD_FAILURE() << "expected a refusal";
+  } catch (const std::invalid_argument& e) {
+    EXPECT_NE(std::string(e.what()).find("policy smolvla-0123, this run's policy is tiny-loop-3"), std::string::npos) << e.what();
+  }
+}
+
+// --stop-on-alarm ends each episode at its first alarm, before executing that chunk: with a
+// band at zero the first step after calibration alarms.
+TEST_F(RolloutTest, StopOnAlarmEndsTheEpisodeAtTheFirstAlarm) {
+  const auto plain = read_all(full_);
+  auto cfg = tiny_config();
+  cfg.detector = tiny_detector(plain, true);
+  cfg.stop_on_alarm = true;
+  const auto path = tmp_path("stopped.h5");
+  fs::remove(path);
+  guard::rollout::collect_rollouts(*policy_, cfg, path, false);
+  for (const auto& r : read_all(path)) {
+    EXPECT_TRUE(r.stopped_on_alarm) << r.global_index;
+    EXPECT_FALSE(r.success);
+    ASSERT_FALSE(r.monitor_alarm.empty());
+    EXPECT_EQ(r.monitor_alarm.back(), 1);
+    EXPECT_EQ(std::count(r.monitor_alarm.begin(), r.monitor_alarm.end(), 1), 1);  // the first alarm is the last step
+    EXPECT_EQ(r.n_chunks, 6) << "calibration window 2-4: chunk steps 0-5, the first monitored one (5) alarms";
+    // the same steps as the unmonitored episode up to the stop
+    const auto& p = plain[static_cast<std::size_t>(r.global_index)];
+    for (std::size_t k = 0; k < r.variants.front().features.size(); ++k)
+      EXPECT_EQ(r.variants.front().features[k], p.variants.front().features[k]);
   }
 }
 

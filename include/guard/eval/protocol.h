@@ -20,6 +20,7 @@
 #include <string>
 #include <vector>
 
+#include "guard/baselines/guard_scorer.h"
 #include "guard/detect/search.h"
 #include "guard/eval/rollout_dataset.h"
 #include "guard/eval/splits.h"
@@ -69,6 +70,10 @@ struct EvalConfig {
   // networks of width 256/64); the caps land in results.json under protocol.overrides.
   void use_quick_budget();
 };
+
+// GUARD's candidate settings of one search (a seeded subset of guard_space within
+// guard_budget, trained with guard_train), in the order the protocol tries them.
+std::vector<baselines::GuardScorerConfig> guard_search_configs(const EvalConfig& config);
 
 // One line of scores.jsonl: a method's episode score of one episode on one split.
 struct ScoreRow {

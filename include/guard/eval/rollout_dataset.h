@@ -21,6 +21,7 @@ struct RolloutDataset {
   std::vector<std::string> task_names; // by task id (registry index), "" where unseen in the file
   std::string default_variant;         // the variant behind streams::kGuard
   int n_action_steps = 0;              // actions executed per chunk (0: not recorded)
+  std::string fingerprint;             // the run fingerprint (JSON, rollout_fingerprint); "" in version-1 files
 };
 
 struct DatasetOptions {

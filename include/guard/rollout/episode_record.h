@@ -59,6 +59,11 @@ struct EpisodeRecord {
   std::vector<std::uint8_t> agentview_rgb;      // (T, S, S, 3) optional
   std::vector<std::uint8_t> eye_in_hand_rgb;    // (T, S, S, 3) optional
   std::vector<double> timing_ms;                // (T, kNumTimings)
+  // online monitor (guard rollout --detector), empty without one
+  std::vector<double> monitor_q;                // (T) score q_t
+  std::vector<double> monitor_tau;              // (T) band tau_t (NaN while calibrating)
+  std::vector<std::uint8_t> monitor_alarm;      // (T) 1 where q_t > tau_t
+  bool stopped_on_alarm = false;                // the episode ended at its first alarm (--stop-on-alarm)
   std::int64_t sim_nonfinite_actions = 0, sim_physics_warnings = 0;
 
   // Every inconsistency between the sizes above (empty when consistent).

@@ -4,11 +4,16 @@
 #pragma once
 
 #include <cstdint>
+#include <memory>
 #include <string>
 #include <vector>
 
 #include "guard/probe/config.h"
 #include "guard/sim/tasks.h"
+
+namespace guard {
+struct DetectorBundle;  // guard/detect/detector_bundle.h
+}
 
 namespace guard::rollout {
 
@@ -53,6 +58,12 @@ struct RolloutConfig {
   std::vector<ProbeVariant> variants = default_variants();
   int n_samples = 16;                     // B extra chunks per step for FIPER/STAC (0 = none)
   bool record_frames = false;             // store both camera frames of every chunk step
+  // Online monitoring (guard rollout --detector): the detector reads the stream of the
+  // variant whose probe settings equal its own, and every chunk step records q_t, tau_t
+  // and the alarm. stop_on_alarm ends an episode at its first alarm (recorded as such;
+  // the episode counts as not successful).
+  std::shared_ptr<const DetectorBundle> detector;
+  bool stop_on_alarm = false;
   // Seconds to wait after the last episode for a file another process holds (not part of the run).
   double busy_wait_s = 600;
   int shard_index = 0;                    // this process runs episodes with global index % n == i
