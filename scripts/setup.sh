@@ -28,6 +28,8 @@ PACKAGES=(
   python3-torch python3-h5py python3-numpy
   # figures
   gnuplot-nox
+  # libFuzzer for clang 14 (scripts/fuzz.sh: -fsanitize=fuzzer targets in fuzz/, built into build-fuzz)
+  libfuzzer-14-dev
 )
 
 missing=()

@@ -5,6 +5,8 @@ add_executable(guard_cli main.cpp ${GUARD_CLI_COMMANDS})
 set_target_properties(guard_cli PROPERTIES OUTPUT_NAME guard)
 target_link_libraries(guard_cli PRIVATE guard::guard CLI11::CLI11)
 # guard demo's default policy: the checkpoint shipped in the source tree.
+target_link_libraries(guard_cli PRIVATE ${CMAKE_DL_LIBS})
 target_compile_definitions(guard_cli PRIVATE
+  GUARD_VERSION="${PROJECT_VERSION}"
   GUARD_DEFAULT_POLICY_DIR="${PROJECT_SOURCE_DIR}/assets/policy/smolvla_tabletop_small")
 guard_warnings(guard_cli)

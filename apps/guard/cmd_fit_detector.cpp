@@ -62,7 +62,7 @@ void setup(CLI::App& root) {
   cmd->add_option("--rollouts", o->rollouts, "Monitored rollouts (guard rollout --out)")->required()->check(CLI::ExistingFile);
   cmd->add_option("--out", o->out, "Detector folder to write (guard.json, detector.*, model_card.md)")->required();
   cmd->add_option("--alpha", o->alpha, "Miscoverage level of the alarm band, in (0, 1)")
-      ->check(CLI::Range(0.0, 1.0).description("in (0, 1)"))->capture_default_str();
+      ->check(guard_cli::OpenUnitInterval)->capture_default_str();
   cmd->add_option("--tasks", o->tasks, "Fit on these tasks only (default: every task in the file)")->delimiter(',');
   cmd->add_option("--seed", o->seed, "Seed of the split and the search")->check(guard_cli::NonNegative)->capture_default_str();
   cmd->add_option("--guard-budget", o->guard_budget, "GUARD configurations tried")->check(guard_cli::Positive)->capture_default_str();

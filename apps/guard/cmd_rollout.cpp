@@ -326,10 +326,11 @@ void setup(CLI::App& root) {
   cmd->add_flag("--resume", o->resume, "Continue an interrupted file");
   cmd->add_option("--shard", o->shard, "i/n: run the episodes with index % n == i");
   cmd->add_flag("--frames", o->frames, "Store both camera frames of every chunk step");
-  cmd->add_option("--detector", o->detector,
+  auto* detector = cmd->add_option("--detector", o->detector,
                   "Detector folder (guard fit-detector --out): online alarms, q_t / tau_t / alarm recorded per chunk step")
       ->check(CLI::ExistingDirectory);
-  cmd->add_flag("--stop-on-alarm", o->stop_on_alarm, "End an episode at its first alarm (needs --detector; recorded)");
+  cmd->add_flag("--stop-on-alarm", o->stop_on_alarm, "End an episode at its first alarm (needs --detector; recorded)")
+      ->needs(detector);
   cmd->callback([o] { run_rollout(*o); });
 
   auto eo = std::make_shared<Options>();

@@ -32,6 +32,13 @@ inline std::string number_problem(const std::string& s, bool positive) {
   const bool ok = !s.empty() && end == s.c_str() + s.size() && (positive ? v > 0 : v >= 0);
   return ok ? std::string() : std::string("expected a number ") + (positive ? "> 0" : ">= 0") + ", got '" + s + "'";
 }
+inline std::string unit_interval_problem(const std::string& s) {
+  char* end = nullptr;
+  const double v = std::strtod(s.c_str(), &end);
+  const bool ok = !s.empty() && end == s.c_str() + s.size() && v > 0 && v < 1;
+  return ok ? std::string() : "expected a number in (0, 1), got '" + s + "'";
+}
+inline const CLI::Validator OpenUnitInterval([](std::string& s) { return unit_interval_problem(s); }, "NUMBER in (0,1)");
 inline const CLI::Validator NonNegative([](std::string& s) { return number_problem(s, false); }, "NUMBER>=0");
 inline const CLI::Validator Positive([](std::string& s) { return number_problem(s, true); }, "NUMBER>0");
 

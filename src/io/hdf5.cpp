@@ -7,6 +7,7 @@
 
 #include <algorithm>
 #include <cstring>
+#include <limits>
 #include <mutex>
 #include <sstream>
 
@@ -314,8 +315,36 @@ bool Hdf5Object::is_complete() const {
 
 std::size_t Hdf5Dataset::element_count(const std::vector<std::int64_t>& shape) {
   std::size_t n = 1;
-  for (auto d : shape) n *= static_cast<std::size_t>(d);
+  for (auto d : shape)
+    if (d == 0) return 0;
+  for (auto d : shape) {
+    if (d < 0) throw Hdf5Error("shape " + shape_str(shape) + ": negative extent");
+    if (n > std::numeric_limits<std::size_t>::max() / static_cast<std::size_t>(d))
+      throw Hdf5Error("shape " + shape_str(shape) + ": more elements than a size_t holds");
+    n *= static_cast<std::size_t>(d);
+  }
   return n;
+}
+
+std::uint64_t Hdf5Dataset::storage_bytes() const { return static_cast<std::uint64_t>(H5Dget_storage_size(id())); }
+
+void Hdf5Dataset::check_stored(const std::vector<std::int64_t>& shape, std::size_t element_size) const {
+  std::size_t n = 0;
+  try {
+    n = element_count(shape);
+  } catch (const Hdf5Error& e) {
+    fail(where() + e.what());
+  }
+  if (n == 0) return;
+  if (n > std::numeric_limits<std::size_t>::max() / element_size)
+    fail(where() + "shape " + shape_str(shape) + ": more bytes than memory can address");
+  const double declared = static_cast<double>(n) * static_cast<double>(element_size);
+  const double stored = static_cast<double>(storage_bytes());
+  constexpr double kMaxRatio = 1100.0, kSlack = 1 << 20;  // deflate expands at most ~1032x
+  if (declared > kMaxRatio * stored + kSlack)
+    fail(where() + "declares shape " + shape_str(shape) + " (" + std::to_string(static_cast<long long>(declared / 1e6)) +
+         " MB) but stores " + std::to_string(static_cast<long long>(stored)) +
+         " bytes: unwritten or damaged data, not read");
 }
 
 std::vector<std::int64_t> Hdf5Dataset::shape() const {

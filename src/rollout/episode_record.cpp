@@ -29,12 +29,40 @@ io::DatasetOptions compressed(const std::vector<I>& shape) {
   return o;
 }
 
+// A dataset of rank `rank` whose first extent is `rows` (rows < 0: any), checked before
+// anything is allocated (the read itself refuses shapes its stored bytes cannot back).
 template <class T>
-std::vector<T> read_as(const io::Hdf5Group& g, const std::string& path, int rank, std::vector<I>* shape = nullptr) {
+std::vector<T> read_as(const io::Hdf5Group& g, const std::string& path, int rank, std::vector<I>* shape = nullptr,
+                       I rows = -1) {
   auto ds = g.open_dataset(path, io::dtype_of<T>(), rank);
+  if (rows >= 0) {
+    const auto s = ds.shape();
+    if (s.empty() || s[0] != rows)
+      throw io::Hdf5Error(g.file_name() + ": " + ds.path() + ": expected " + std::to_string(rows) +
+                          " rows (n_chunks), found first extent " + (s.empty() ? std::string("none") : std::to_string(s[0])));
+  }
   auto a = ds.template read<T>();
   if (shape) *shape = a.shape;
   return std::move(a.data);
+}
+
+// An integer attribute in [lo, hi], named in the error otherwise (a cast to int would wrap).
+int int_attr(const io::Hdf5Group& g, const char* key, std::int64_t lo, std::int64_t hi) {
+  const std::int64_t v = g.attr_int64(key);
+  if (v < lo || v > hi)
+    throw io::Hdf5Error(g.file_name() + ": " + g.path() + ": attribute " + key + " = " + std::to_string(v) + ", expected " +
+                        std::to_string(lo) + ".." + std::to_string(hi));
+  return static_cast<int>(v);
+}
+
+constexpr std::int64_t kIntMax = 2147483647;
+
+// Extent i of a shape just read, as an int (an empty dataset can declare any extent).
+int extent(const std::vector<I>& shape, std::size_t i, const io::Hdf5Group& g) {
+  if (shape[i] > kIntMax)
+    throw io::Hdf5Error(g.file_name() + ": " + g.path() + ": a dataset extent of " + std::to_string(shape[i]) +
+                        ", expected at most 2^31 - 1");
+  return static_cast<int>(shape[i]);
 }
 
 }  // namespace
@@ -146,23 +174,24 @@ void write_episode(io::Hdf5Group& data, const EpisodeRecord& r) {
 
 EpisodeRecord read_episode(const io::Hdf5Group& g) {
   EpisodeRecord r;
-  r.global_index = static_cast<int>(g.attr_int64("global_index"));
+  r.global_index = int_attr(g, "global_index", 0, kIntMax);
   r.task_name = g.attr_string("task_name");
-  r.task_id = static_cast<int>(g.attr_int64("task_id"));
+  r.task_id = int_attr(g, "task_id", 0, kIntMax);
   r.instruction = g.attr_string("instruction");
   r.seed = static_cast<std::uint64_t>(g.attr_int64("seed"));
   r.success = g.attr_int64("success") != 0;
-  r.length = static_cast<int>(g.attr_int64("length"));
-  r.n_chunks = static_cast<int>(g.attr_int64("n_chunks"));
-  r.n_action_steps = g.has_attr("n_action_steps") ? static_cast<int>(g.attr_int64("n_action_steps")) : 0;
-  r.image_size = g.has_attr("image_size") ? static_cast<int>(g.attr_int64("image_size")) : 0;
+  r.length = int_attr(g, "length", 0, kIntMax);
+  r.n_chunks = int_attr(g, "n_chunks", 0, kIntMax);
+  r.n_action_steps = g.has_attr("n_action_steps") ? int_attr(g, "n_action_steps", 0, kIntMax) : 0;
+  r.image_size = g.has_attr("image_size") ? int_attr(g, "image_size", 0, 1 << 16) : 0;
+  const I T = r.n_chunks;
   r.sim_nonfinite_actions = g.attr_int64("sim_nonfinite_actions");
   r.sim_physics_warnings = g.attr_int64("sim_physics_warnings");
   std::vector<I> shape;
   r.kinds = read_as<std::uint8_t>(g, "guard/kinds", 1);
   r.n_positions = static_cast<int>(r.kinds.size());
-  r.saliency = read_as<float>(g, "guard/saliency", 2);
-  if (g.has_dataset("guard/embedding_saliency")) r.embedding_saliency = read_as<float>(g, "guard/embedding_saliency", 2);
+  r.saliency = read_as<float>(g, "guard/saliency", 2, nullptr, T);
+  if (g.has_dataset("guard/embedding_saliency")) r.embedding_saliency = read_as<float>(g, "guard/embedding_saliency", 2, nullptr, T);
   auto guard = g.open_group("guard");
   std::vector<std::string> names;
   {
@@ -174,39 +203,39 @@ EpisodeRecord read_episode(const io::Hdf5Group& g) {
     VariantStream v;
     v.name = name;
     auto vg = guard.open_group(name);
-    v.features = read_as<double>(vg, "features", 2);
-    v.norms = read_as<double>(vg, "norms", 2);
-    v.selected_visual = read_as<std::int32_t>(vg, "selected_visual", 2, &shape);
-    v.k_vis = static_cast<int>(shape[1]);
-    v.selected_language = read_as<std::int32_t>(vg, "selected_language", 2, &shape);
-    v.k_lang = static_cast<int>(shape[1]);
-    v.ok = read_as<std::uint8_t>(vg, "ok", 1);
+    v.features = read_as<double>(vg, "features", 2, nullptr, T);
+    v.norms = read_as<double>(vg, "norms", 2, nullptr, T);
+    v.selected_visual = read_as<std::int32_t>(vg, "selected_visual", 2, &shape, T);
+    v.k_vis = extent(shape, 1, g);
+    v.selected_language = read_as<std::int32_t>(vg, "selected_language", 2, &shape, T);
+    v.k_lang = extent(shape, 1, g);
+    v.ok = read_as<std::uint8_t>(vg, "ok", 1, nullptr, T);
     r.variants.push_back(std::move(v));
   }
-  r.prefix_embedding = read_as<float>(g, "baselines/prefix_embedding", 2, &shape);
-  r.embed_dim = static_cast<int>(shape[1]);
-  r.pre_velocity = read_as<float>(g, "baselines/pre_velocity", 3, &shape);
-  r.flow_steps = static_cast<int>(shape[1]);
-  r.expert_width = static_cast<int>(shape[2]);
-  r.sampled_chunks = read_as<float>(g, "baselines/sampled_chunks", 4, &shape);
-  r.n_samples = static_cast<int>(shape[1]);
-  r.horizon = static_cast<int>(shape[2]);
-  r.sampled_ee = read_as<float>(g, "baselines/sampled_ee", 4);
-  r.executed_chunk = read_as<float>(g, "baselines/executed_chunk", 3, &shape);
-  r.horizon = static_cast<int>(shape[1]);
-  r.tcp = read_as<float>(g, "baselines/tcp", 2);
-  r.timing_ms = read_as<double>(g, "timing_ms", 2);
+  r.prefix_embedding = read_as<float>(g, "baselines/prefix_embedding", 2, &shape, T);
+  r.embed_dim = extent(shape, 1, g);
+  r.pre_velocity = read_as<float>(g, "baselines/pre_velocity", 3, &shape, T);
+  r.flow_steps = extent(shape, 1, g);
+  r.expert_width = extent(shape, 2, g);
+  r.sampled_chunks = read_as<float>(g, "baselines/sampled_chunks", 4, &shape, T);
+  r.n_samples = extent(shape, 1, g);
+  r.horizon = extent(shape, 2, g);
+  r.sampled_ee = read_as<float>(g, "baselines/sampled_ee", 4, nullptr, T);
+  r.executed_chunk = read_as<float>(g, "baselines/executed_chunk", 3, &shape, T);
+  r.horizon = extent(shape, 1, g);
+  r.tcp = read_as<float>(g, "baselines/tcp", 2, nullptr, T);
+  r.timing_ms = read_as<double>(g, "timing_ms", 2, nullptr, T);
   if (g.has_group("monitor")) {
     auto m = g.open_group("monitor");
-    r.monitor_q = read_as<double>(g, "monitor/q", 1);
-    r.monitor_tau = read_as<double>(g, "monitor/tau", 1);
-    r.monitor_alarm = read_as<std::uint8_t>(g, "monitor/alarm", 1);
+    r.monitor_q = read_as<double>(g, "monitor/q", 1, nullptr, T);
+    r.monitor_tau = read_as<double>(g, "monitor/tau", 1, nullptr, T);
+    r.monitor_alarm = read_as<std::uint8_t>(g, "monitor/alarm", 1, nullptr, T);
     r.stopped_on_alarm = m.attr_int64("stopped_on_alarm") != 0;
   }
   if (g.has_group("obs")) {
-    r.agentview_rgb = read_as<std::uint8_t>(g, "obs/agentview_rgb", 4, &shape);
-    r.image_size = static_cast<int>(shape[1]);
-    r.eye_in_hand_rgb = read_as<std::uint8_t>(g, "obs/eye_in_hand_rgb", 4);
+    r.agentview_rgb = read_as<std::uint8_t>(g, "obs/agentview_rgb", 4, &shape, T);
+    r.image_size = extent(shape, 1, g);
+    r.eye_in_hand_rgb = read_as<std::uint8_t>(g, "obs/eye_in_hand_rgb", 4, nullptr, T);
   }
   const auto p = r.problems();
   if (!p.empty()) throw io::Hdf5Error(g.file_name() + ": " + g.path() + ": " + p.front());

@@ -350,6 +350,7 @@ std::string rollout_fingerprint(LoopPolicy& policy, const RolloutConfig& cfg) {
       {"n_action_steps", policy.n_action_steps()},
       {"n_flow_steps", policy.n_flow_steps()},
       {"threads", at::get_num_threads()},
+      {"mujoco", sim::mujoco_version()},
       {"detector", cfg.detector ? (cfg.detector->digest.empty() ? std::string("in-memory") : cfg.detector->digest) : "none"},
       {"stop_on_alarm", cfg.stop_on_alarm},
   };

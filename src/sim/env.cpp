@@ -494,4 +494,9 @@ std::array<double, 3> Env::project(const std::string& camera, const Vec3& p, int
   return {0.5 * size - f * local[1] / depth, 0.5 * size + f * local[0] / depth, depth};
 }
 
+std::string mujoco_version() {
+  const int v = mj_version();  // e.g. 222
+  return std::to_string(v / 100) + "." + std::to_string(v / 10 % 10) + "." + std::to_string(v % 10);
+}
+
 }  // namespace guard::sim

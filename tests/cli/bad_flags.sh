@@ -34,6 +34,20 @@ echo "not json" > "$file"
 expect_error "--out $file: exists and is not a folder" evaluate --rollouts "$file" --out "$file"
 dir="$(mktemp -d /tmp/guard_cli_dir_XXXXXX)"
 expect_error "--overhead $file: not valid JSON" evaluate --rollouts "$file" --out "$dir" --overhead "$file"
+# fit-detector: a folder that is not a detector, a bad alpha
+expect_error "--alpha: expected a number in (0, 1), got '1.5'" fit-detector --rollouts "$file" --out "$dir" --alpha 1.5
+expect_error "guard.json: missing" rollout "${common[@]}" --detector "$dir"
+expect_error "--stop-on-alarm requires --detector" rollout "${common[@]}" --stop-on-alarm
+# an unknown command names the closest one
+expect_error "unknown command 'rolout' (did you mean 'rollout'?)" rolout --episodes 1
+expect_error "unknown command 'overhed' (did you mean 'overhead'?)" bench overhed
+# --version: guard's, libtorch's and MuJoCo's versions and the BLAS library
+version=$("$guard" --version)
+if grep -qE '^guard [0-9]+\.[0-9]+\.[0-9]+ \(libtorch [0-9.]+, MuJoCo [0-9.]+, (EGL|OSMESA), BLAS .+\)$' <<<"$version"; then
+  echo "ok: guard --version -> $version"
+else
+  echo "FAIL: guard --version: $version"; fails=$((fails + 1))
+fi
 rm -rf "$file" "$dir"
 rm -f "$out"
 [ "$fails" -eq 0 ] || { echo "$fails failure(s)"; exit 1; }

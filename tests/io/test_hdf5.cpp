@@ -1,6 +1,7 @@
 // HDF5 wrapper: round trips of every dtype and rank, attributes, groups by
 // path, appends, error messages, and an independent read through h5py.
 #include <gtest/gtest.h>
+#include <hdf5.h>
 
 #include <chrono>
 #include <cstdio>
@@ -10,6 +11,8 @@
 #include <numeric>
 #include <string>
 #include <thread>
+#include <utility>
+#include <vector>
 
 #include "guard/io/hdf5.h"
 #include "guard_test_config.h"
@@ -304,4 +307,36 @@ TEST(Hdf5, ReadsFilesWrittenByH5py) {
   EXPECT_EQ(d.attr_string("fixed"), "bytes");
   EXPECT_EQ(d.attr_int64("n"), 3);
   expect_error([&] { f.open_dataset("u16").dtype(); }, {"/u16", "expected one of", "integer of 2 bytes"});
+}
+
+// A chunked dataset can declare any extent in a file of a few KB (nothing written, no
+// chunk allocated): reading it is refused before anything is allocated, naming the dataset
+// (it allocated 4 GiB, or threw std::length_error, before; found by fuzz_rollout_reader).
+// A shape whose element count overflows is refused too (it wrapped to a small count).
+TEST(Hdf5, SparseHugeDatasetsAreRefusedBeforeAllocating) {
+  const std::string fn = temp_file("sparse.h5");
+  {
+    Hdf5File f = Hdf5File::open(fn, FileMode::kCreate);
+    for (const auto& [name, dims] : std::vector<std::pair<std::string, std::vector<hsize_t>>>{
+             {"huge", {1u << 20, 1u << 20}}, {"overflow", {1ull << 40, 1ull << 40}}}) {
+      const hid_t space = H5Screate_simple(2, dims.data(), nullptr);
+      const hid_t dcpl = H5Pcreate(H5P_DATASET_CREATE);
+      const hsize_t chunk[2] = {16, 16};
+      H5Pset_chunk(dcpl, 2, chunk);
+      const hid_t ds = H5Dcreate2(static_cast<hid_t>(f.id()), name.c_str(), H5T_NATIVE_FLOAT, space, H5P_DEFAULT, dcpl, H5P_DEFAULT);
+      ASSERT_GE(ds, 0);
+      H5Dclose(ds);
+      H5Pclose(dcpl);
+      H5Sclose(space);
+    }
+    f.write("small", std::vector<float>{1, 2, 3});
+  }
+  EXPECT_LT(fs::file_size(fn), 64u * 1024);
+  Hdf5File f = Hdf5File::open(fn, FileMode::kReadOnly);
+  expect_error([&] { f.read<float>("huge"); }, {"sparse.h5", "/huge", "declares shape [1048576, 1048576]", "but stores 0 bytes"});
+  expect_error([&] { f.open_dataset("huge").read_rows<float>(0, 1); }, {"/huge", "declares shape"});
+  expect_error([&] { f.read<float>("overflow"); }, {"/overflow", "more elements than a size_t holds"});
+  EXPECT_EQ(f.read<float>("small").data, (std::vector<float>{1, 2, 3}));
+  EXPECT_THROW(Hdf5Dataset::element_count({1ll << 40, 1ll << 40}), Hdf5Error);
+  EXPECT_EQ(Hdf5Dataset::element_count({1ll << 40, 0, 1ll << 40}), 0u);
 }

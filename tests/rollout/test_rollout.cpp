@@ -695,6 +695,33 @@ TEST_F(RolloutTest, StillHeldAtTheEndTheEpisodesGoToASideFile) {
   for (std::size_t i = 0; i < a.size(); ++i) expect_same(a[i], b[i]);
 }
 
+// The reader checks what it casts and what it allocates: an attribute outside int range
+// (it wrapped: n_chunks = 2^32 read as 0) and a T-indexed dataset whose rows differ from
+// n_chunks are one-line errors naming the attribute or dataset (found by fuzz_rollout_reader).
+TEST_F(RolloutTest, ReaderRefusesOutOfRangeAttributesAndRows) {
+  const auto path = tmp_path("bad_attrs.h5");
+  auto expect_read_error = [&](const std::function<void(guard::io::Hdf5Group&)>& damage, const std::string& want) {
+    fs::copy_file(full_, path, fs::copy_options::overwrite_existing);
+    {
+      auto f = guard::io::Hdf5File::open(path, guard::io::FileMode::kReadWrite);
+      auto g = f.open_group("data/ep_00000");
+      damage(g);
+    }
+    auto f = guard::io::Hdf5File::open(path, guard::io::FileMode::kReadOnly);
+    try {
+      guard::rollout::read_episode(f.open_group("data/ep_00000"));
+      ADD_FAILURE() << "expected an error containing " << want;
+    } catch (const guard::io::Hdf5Error& e) {
+      EXPECT_NE(std::string(e.what()).find(want), std::string::npos) << e.what();
+      EXPECT_EQ(std::string(e.what()).find('\n'), std::string::npos);
+    }
+  };
+  expect_read_error([](auto& g) { g.set_attr("n_chunks", std::int64_t{1} << 32); },
+                    "attribute n_chunks = 4294967296, expected 0..2147483647");
+  expect_read_error([](auto& g) { g.set_attr("global_index", std::int64_t{-5}); }, "attribute global_index = -5");
+  expect_read_error([](auto& g) { g.set_attr("n_chunks", g.attr_int64("n_chunks") + 1); }, "rows (n_chunks), found first extent");
+}
+
 // Two worker threads sharing the policy write the same episodes as one.
 TEST_F(RolloutTest, TwoJobsGiveTheSameFile) {
   const auto path = tmp_path("jobs2.h5");

@@ -172,6 +172,7 @@ class Hdf5Dataset : public Hdf5Object {
   Array<T> read() const {
     Array<T> out;
     out.shape = shape();
+    check_stored(out.shape, sizeof(T));
     out.data.resize(element_count(out.shape));
     read_raw(dtype_of<T>(), out.data.data(), out.data.size());
     return out;
@@ -182,6 +183,7 @@ class Hdf5Dataset : public Hdf5Object {
     Array<T> out;
     out.shape = shape();
     check_rows(out.shape, row0, n_rows);
+    check_stored(out.shape, sizeof(T));
     out.shape[0] = n_rows;
     out.data.resize(element_count(out.shape));
     read_rows_raw(dtype_of<T>(), row0, n_rows, out.data.data());
@@ -193,8 +195,10 @@ class Hdf5Dataset : public Hdf5Object {
     append_raw(dtype_of<T>(), data, rows_shape);
   }
 
-  // Product of a shape's extents (1 for a scalar).
+  // Product of a shape's extents (1 for a scalar); throws Hdf5Error when it overflows.
   static std::size_t element_count(const std::vector<std::int64_t>& shape);
+  // Bytes stored in the file for this dataset (H5Dget_storage_size).
+  std::uint64_t storage_bytes() const;
 
  private:
   friend class Hdf5Group;
@@ -202,6 +206,10 @@ class Hdf5Dataset : public Hdf5Object {
   void read_raw(DType want, void* out, std::size_t n) const;
   void read_rows_raw(DType want, std::int64_t row0, std::int64_t n_rows, void* out) const;
   void check_rows(const std::vector<std::int64_t>& shape, std::int64_t row0, std::int64_t n_rows) const;
+  // Before a read allocates: the shape's byte count must not overflow and must be backed by
+  // stored data (at most ~1000x its stored bytes, deflate's limit): a chunked dataset can
+  // declare any extent in a file of a few KB, and reading it would allocate all of it.
+  void check_stored(const std::vector<std::int64_t>& shape, std::size_t element_size) const;
   void append_raw(DType dt, const void* data, const std::vector<std::int64_t>& rows_shape);
 };
 

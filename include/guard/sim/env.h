@@ -142,4 +142,7 @@ const std::string& builtin_scene_xml();
 // OpenGL backend compiled in: "EGL" or "OSMESA".
 const char* gl_backend();
 
+// The MuJoCo library's version, e.g. "2.2.2" (from mj_version()).
+std::string mujoco_version();
+
 }  // namespace guard::sim
