@@ -6,11 +6,13 @@
 #
 # Everything here is compiled with ASan + UBSan (-fno-sanitize-recover=undefined,
 # so every UBSan report is fatal) and SanitizerCoverage for libFuzzer:
-#   GUARD_BUILD_FUZZERS   fuzz_safetensors, fuzz_tokenizer, fuzz_rollout_reader (libFuzzer)
+#   GUARD_BUILD_FUZZERS   fuzz_safetensors, fuzz_tokenizer, fuzz_rollout_reader,
+#                         fuzz_lerobot_config (libFuzzer)
 #   GUARD_SANITIZE_TESTS  the torch-free unit tests (tests/io, tests/sim) as CTest
 #                         tests labelled "sanitize" (ctest -L sanitize)
 # No libtorch code is compiled: src/io and src/sim are added as they are, the
-# tokenizer and the episode record are compiled from their own .cpp files.
+# tokenizer, the episode record and the checkpoint-folder parser are compiled
+# from their own .cpp files.
 cmake_minimum_required(VERSION 3.21)
 project(guard_fuzz LANGUAGES C CXX)
 
@@ -80,6 +82,13 @@ if(GUARD_BUILD_FUZZERS)
     SOURCES fuzz_rollout_reader.cpp ${GUARD_ROOT}/src/rollout/episode_record.cpp
             ${GUARD_ROOT}/src/probe/warnings.cpp
     LIBS guard_io)
+  # The LeRobot checkpoint-folder parser: checkpoint_config.cpp (config.json,
+  # the model.safetensors header, the processor files) and config.cpp (the
+  # configs' problems()) are torch-free, as is throw_if_problems.
+  guard_fuzzer(fuzz_lerobot_config
+    SOURCES fuzz_lerobot_config.cpp ${GUARD_ROOT}/src/policies/smolvla/checkpoint_config.cpp
+            ${GUARD_ROOT}/src/policies/smolvla/config.cpp ${GUARD_ROOT}/src/core/problems.cpp
+    LIBS guard_io nlohmann_json::nlohmann_json)
 endif()
 
 if(GUARD_SANITIZE_TESTS)

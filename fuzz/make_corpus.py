@@ -11,6 +11,12 @@ fuzz_tokenizer:      the shipped WordLevel tokenizer.json, small byte-level BPE
                      and broken ones (wrong types, missing fields).
 fuzz_rollout_reader: FuzzedDataProvider streams (the harness builds the HDF5
                      episode from them): zeros, 0xff, a few fixed pseudo-random ones.
+fuzz_lerobot_config: policy folders in the harness's section format (see
+                     fuzz/fuzz_lerobot_config.cpp): the shipped policy's config.json,
+                     the model.safetensors header entries read_smolvla_config reads
+                     (no weights), both processor files and their statistics, and
+                     broken variants (bad metadata, zero sizes, missing or degenerate
+                     statistics, bad modes, raw state files).
 """
 import json
 import os
@@ -168,10 +174,138 @@ def make_rollout():
             f.write(data)
 
 
+LEROBOT_SEP = b"\n%%\n"
+
+
+def read_st_header(path):
+    with open(path, "rb") as f:
+        n = struct.unpack("<Q", f.read(8))[0]
+        header = json.loads(f.read(n))
+        data = f.read()
+    return header, data
+
+
+def st_spec(header, data=None, keep=None):
+    """A harness spec: entries without offsets (the harness lays them out), F32 data as lists."""
+    vlm, expert = "model.vlm_with_expert.vlm.model.", "model.vlm_with_expert.lm_expert."
+    spec = {}
+    for k, e in header.items():
+        if k == "__metadata__":
+            spec[k] = e
+            continue
+        if keep is not None and not keep(k):
+            continue
+        alias = "$V." + k[len(vlm):] if k.startswith(vlm) else "$E." + k[len(expert):] if k.startswith(expert) else k
+        entry = {"dtype": e["dtype"], "shape": e["shape"]}
+        if data is not None and e["dtype"] == "F32":
+            b, end = e["data_offsets"]
+            entry["data"] = [float("%.6g" % v) for v in struct.unpack("<%df" % ((end - b) // 4), data[b:end])]
+        spec[alias] = entry
+    return spec
+
+
+def config_keys(k):
+    """The tensors read_smolvla_config reads (shapes and layer counts)."""
+    leaves = ("layer_norm1.weight", "input_layernorm.weight")
+    layer0 = ("mlp.fc1.weight", "self_attn.q_proj.weight", "self_attn.k_proj.weight", "mlp.gate_proj.weight")
+    return (k.endswith(leaves) or (".layers.0." in k and k.endswith(layer0)) or "embeddings" in k or
+            "modality_projection" in k or "embed_tokens" in k or k in ("model.state_proj.weight", "model.action_in_proj.weight"))
+
+
+def compact(obj):
+    return json.dumps(obj, separators=(",", ":")).encode()
+
+
+def make_lerobot():
+    d = out_dir("fuzz_lerobot_config")
+    pol = os.path.join(REPO, "assets/policy/smolvla_tabletop_small")
+    if not os.path.exists(os.path.join(pol, "model.safetensors")):
+        return
+    with open(os.path.join(pol, "config.json")) as f:
+        cfg = json.load(f)
+    model_header, _ = read_st_header(os.path.join(pol, "model.safetensors"))
+    model = st_spec(model_header, keep=config_keys)
+    procs = {}
+    for side, step in (("pre", "policy_preprocessor_step_0_normalizer_processor"),
+                       ("post", "policy_postprocessor_step_0_unnormalizer_processor")):
+        with open(os.path.join(pol, "policy_%sprocessor.json" % side)) as f:
+            procs[side] = json.load(f)
+        h, data = read_st_header(os.path.join(pol, step + ".safetensors"))
+        procs[side + "_state"] = st_spec(h, data)
+        with open(os.path.join(pol, step + ".safetensors"), "rb") as f:
+            procs[side + "_raw"] = f.read()
+
+    def folder(c=cfg, m=model, pre=None, pre_state=None, post=None, post_state=None, n=6):
+        pre = procs["pre"] if pre is None else pre
+        post = procs["post"] if post is None else post
+        pre_state = procs["pre_state"] if pre_state is None else pre_state
+        post_state = procs["post_state"] if post_state is None else post_state
+        parts = [c if isinstance(c, bytes) else compact(c), m if isinstance(m, bytes) else compact(m),
+                 compact(pre), pre_state if isinstance(pre_state, bytes) else compact(pre_state),
+                 compact(post), post_state if isinstance(post_state, bytes) else compact(post_state)]
+        return LEROBOT_SEP.join(parts[:n])
+
+    def edited(obj, fn):
+        o = json.loads(json.dumps(obj))
+        fn(o)
+        return o
+
+    def meta(key, value):
+        return edited(model, lambda m: m["__metadata__"].__setitem__(key, value))
+
+    def set_stat(state, key, index, value):
+        return edited(state, lambda s: s[key]["data"].__setitem__(index, value))
+
+    pe = "$V.vision_model.embeddings.patch_embedding.weight"
+    files = {
+        "shipped": folder(),
+        "shipped_raw_states": folder(pre_state=procs["pre_raw"], post_state=procs["post_raw"]),
+        "no_processors": folder(n=2),
+        "config_only": folder(n=1),
+        "meta_head_dim_0": folder(m=meta("guard.text.head_dim", "0")),
+        "meta_n_heads_abc": folder(m=meta("guard.vision.n_heads", "abc")),
+        "meta_eps_nan": folder(m=meta("guard.text.rms_norm_eps", "nan")),
+        "patch_width_0": folder(m=edited(model, lambda m: m[pe]["shape"].__setitem__(0, 0))),
+        "std_zero": folder(pre_state=set_stat(procs["pre_state"], "observation.state.std", 1, 0.0)),
+        "mean_nan": folder(post_state=set_stat(procs["post_state"], "action.mean", 0, "nan")),
+        "stat_short": folder(pre_state=edited(procs["pre_state"], lambda s: (s["action.std"].__setitem__("shape", [3]),
+                                                                            s["action.std"]["data"].pop()))),
+        "mode_bad": folder(c=edited(cfg, lambda c: c["normalization_mapping"].__setitem__("STATE", "Z_SCORE"))),
+        "norm_map_bad": folder(pre=edited(procs["pre"], lambda p: p["steps"][0]["config"]["norm_map"].__setitem__(
+            "ACTION", "Z_SCORE"))),
+        "min_max": folder(c=edited(cfg, lambda c: c["normalization_mapping"].__setitem__("ACTION", "MIN_MAX")),
+                          post=edited(procs["post"], lambda p: p["steps"][0]["config"]["norm_map"].__setitem__(
+                              "ACTION", "MIN_MAX")),
+                          post_state=edited(procs["post_state"], lambda s: s.update({
+                              "action.min": {"dtype": "F32", "shape": [4], "data": [-1, -2, -3, -4]},
+                              "action.max": {"dtype": "F32", "shape": [4], "data": [1, 2, 3, 4]}}))),
+        "quantiles_no_pre": folder(c=edited(cfg, lambda c: c["normalization_mapping"].update(
+                                       {"ACTION": "QUANTILES", "STATE": "IDENTITY"})),
+                                   pre=edited(procs["pre"], lambda p: p.__setitem__("steps", [])),
+                                   post=edited(procs["post"], lambda p: p["steps"][0]["config"]["norm_map"].__setitem__(
+                                       "ACTION", "QUANTILES")),
+                                   post_state={"action.q01": {"dtype": "F32", "shape": [4], "data": [0, 0, 0, 0]},
+                                               "action.q99": {"dtype": "BF16", "shape": [4]}}),
+        # a header declares any extent with a zero beside it (issue 29's fuzz findings 2 and 3)
+        "huge_dims_zero": folder(m=edited(model, lambda m: (
+            m["$V.vision_model.embeddings.position_embedding.weight"].__setitem__("shape", [2**63 - 1, 0]),
+            m["$V.vision_model.encoder.layers.0.mlp.fc1.weight"].__setitem__("shape", [2**40, 0])))),
+        "state_shape_string": folder(c=edited(cfg, lambda c: c["input_features"]["observation.state"].__setitem__(
+            "shape", "4"))),
+        "state_file_missing": folder(pre=edited(procs["pre"], lambda p: p["steps"][0].__setitem__(
+            "state_file", "absent.safetensors"))),
+        "not_smolvla": folder(c=edited(cfg, lambda c: c.__setitem__("type", "pi0"))),
+    }
+    for name, data in files.items():
+        with open(os.path.join(d, name + ".bin"), "wb") as f:
+            f.write(data)
+
+
 if __name__ == "__main__":
     make_safetensors()
     make_tokenizer()
     make_rollout()
+    make_lerobot()
     total = 0
     for dp, _, fs in os.walk(CORPUS):
         for f in fs:

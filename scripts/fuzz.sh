@@ -5,13 +5,15 @@
 #
 # Configures and builds build-fuzz (cmake -S fuzz: torch-free, never build/),
 # then for each target (default: fuzz_safetensors fuzz_tokenizer
-# fuzz_rollout_reader) first replays fuzz/regressions/<target>/ if present and
+# fuzz_rollout_reader fuzz_lerobot_config) first replays fuzz/regressions/<target>/ if present and
 # then fuzzes for the given time on a copy of fuzz/corpus/<target>/ in a temporary
 # work directory (the repository is never written). Exits non-zero on any finding
 # (crash, sanitizer report, leak, timeout, out-of-memory, unexpected exception
 # type) and prints the reproducer path; replay it with
 #   build-fuzz/<target> <reproducer>
-# GUARD_FUZZ_BUILD_DIR overrides build-fuzz; GUARD_FUZZ_KEEP=1 keeps the work dir.
+# GUARD_FUZZ_BUILD_DIR overrides build-fuzz; GUARD_FUZZ_KEEP=1 keeps the work dir;
+# GUARD_FUZZ_SEED (default 1) fixes libFuzzer's seed, so runs explore the same inputs
+# in the same order (how far they get depends on the time bound).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 ROOT=$(pwd)
@@ -23,7 +25,7 @@ if ! [[ "$SECS" =~ ^[0-9]+$ ]] || [ "$SECS" -lt 1 ]; then
   exit 2
 fi
 TARGETS=("$@")
-if [ "${#TARGETS[@]}" -eq 0 ]; then TARGETS=(fuzz_safetensors fuzz_tokenizer fuzz_rollout_reader); fi
+if [ "${#TARGETS[@]}" -eq 0 ]; then TARGETS=(fuzz_safetensors fuzz_tokenizer fuzz_rollout_reader fuzz_lerobot_config); fi
 BUILD_DIR=${GUARD_FUZZ_BUILD_DIR:-build-fuzz}
 
 # The same lock as the other builds on this machine, so two builds never share the cores.
@@ -70,15 +72,19 @@ for t in "${TARGETS[@]}"; do
     fi
   fi
 
-  # 2. Bounded fuzzing.
+  # 2. Bounded fuzzing. fuzz_lerobot_config's inputs hold a whole policy folder
+  # (config.json, a model header, two processor files and their state files).
+  max_len=4096
+  if [ "$t" = fuzz_lerobot_config ]; then max_len=8192; fi
   set +e
-  (cd "$dir" && "$bin" -max_total_time="$SECS" -timeout=10 -rss_limit_mb=2048 -malloc_limit_mb=1024 \
-      -max_len=4096 -print_final_stats=1 -artifact_prefix="$dir/" "$dir/corpus" >"$dir/fuzz.log" 2>&1)
+  (cd "$dir" && "$bin" -seed="${GUARD_FUZZ_SEED:-1}" -max_total_time="$SECS" -timeout=10 -rss_limit_mb=2048 -malloc_limit_mb=1024 \
+      -max_len="$max_len" -print_final_stats=1 -artifact_prefix="$dir/" "$dir/corpus" >"$dir/fuzz.log" 2>&1)
   rc=$?
   set -e
   execs=$(awk '/stat::number_of_executed_units/ {print $2}' "$dir/fuzz.log" | tail -1)
   rate=$(awk '/stat::average_exec_per_sec/ {print $2}' "$dir/fuzz.log" | tail -1)
-  cov=$(grep -oE 'cov: [0-9]+' "$dir/fuzz.log" | tail -1 | awk '{print $2}')
+  # (|| true: a seed that fails before libFuzzer prints coverage must reach the report below, not end the script)
+  cov=$(grep -oE 'cov: [0-9]+' "$dir/fuzz.log" | tail -1 | awk '{print $2}' || true)
   units=$(find "$dir/corpus" -type f | wc -l)
   line="$t: ${execs:-?} executions in ${SECS} s (${rate:-?}/s), coverage ${cov:-?} edges, corpus $seeds -> $units"
   artifacts=$(find "$dir" -maxdepth 1 -type f \( -name 'crash-*' -o -name 'leak-*' -o -name 'timeout-*' \

@@ -1,10 +1,13 @@
 # guard_policies: SmolVLA in C++ (VLM prefix, action expert, checkpoints,
-# tokenizer, training, FLOP counts). Sources are listed explicitly.
+# tokenizer, training, FLOP counts). Sources are listed explicitly; config.cpp
+# and checkpoint_config.cpp are torch-free (the fuzz build compiles them too).
 add_library(guard_policies STATIC
   smolvla/layers.cpp
   smolvla/expert.cpp
   smolvla/vlm.cpp
+  smolvla/config.cpp
   smolvla/policy.cpp
+  smolvla/checkpoint_config.cpp
   smolvla/checkpoint.cpp
   smolvla/flops.cpp
   smolvla/tokenizer.cpp

@@ -1,4 +1,3 @@
-#include "guard/core/problems.h"
 #include "guard/policies/smolvla/expert.h"
 
 #include <ATen/CPUGeneratorImpl.h>
@@ -16,62 +15,7 @@ namespace smolvla {
 using detail::LlamaLayer;
 using detail::RmsNorm;
 
-bool ExpertConfig::is_self_attn_layer(std::int64_t layer) const {
-  return self_attn_every_n_layers > 0 && layer % self_attn_every_n_layers == 0;
-}
-
-std::vector<std::string> ExpertConfig::problems() const {
-  std::vector<std::string> out;
-  auto positive = [&](const char* name, std::int64_t v) {
-    if (v <= 0) {
-      std::ostringstream os;
-      os << "expert config: " << name << " = " << v << ", expected > 0";
-      out.push_back(os.str());
-    }
-  };
-  positive("n_layers", n_layers);
-  positive("width", width);
-  positive("n_heads", n_heads);
-  positive("n_kv_heads", n_kv_heads);
-  positive("head_dim", head_dim);
-  positive("mlp_dim", mlp_dim);
-  positive("chunk_size", chunk_size);
-  positive("max_action_dim", max_action_dim);
-  if (executed_action_dim < 0 || executed_action_dim > max_action_dim) {
-    std::ostringstream os;
-    os << "expert config: executed_action_dim = " << executed_action_dim << ", expected 0 (all) .. max_action_dim = "
-       << max_action_dim;
-    out.push_back(os.str());
-  }
-  if (n_heads > 0 && n_kv_heads > 0 && n_heads % n_kv_heads != 0) {
-    std::ostringstream os;
-    os << "expert config: n_heads = " << n_heads << " is not a multiple of n_kv_heads = " << n_kv_heads;
-    out.push_back(os.str());
-  }
-  if (head_dim > 0 && head_dim % 2 != 0) {
-    std::ostringstream os;
-    os << "expert config: head_dim = " << head_dim << ", expected an even number (rotate-half RoPE)";
-    out.push_back(os.str());
-  }
-  if (width > 0 && width % 2 != 0) {
-    std::ostringstream os;
-    os << "expert config: width = " << width << ", expected an even number (sin/cos time embedding)";
-    out.push_back(os.str());
-  }
-  if (self_attn_every_n_layers < 0) {
-    std::ostringstream os;
-    os << "expert config: self_attn_every_n_layers = " << self_attn_every_n_layers
-       << ", expected >= 0 (0: every layer is cross-attention)";
-    out.push_back(os.str());
-  }
-  if (!(rms_norm_eps > 0)) out.push_back("expert config: rms_norm_eps must be > 0");
-  if (!(rope_base > 1)) out.push_back("expert config: rope_base must be > 1");
-  if (!(min_period > 0) || !(max_period > min_period))
-    out.push_back("expert config: expected 0 < min_period < max_period for the time embedding");
-  return out;
-}
-
-void ExpertConfig::validate() const { throw_if_problems(problems()); }
+// ExpertConfig: is_self_attn_layer(), problems() and validate() are in config.cpp (torch-free).
 
 namespace {
 

@@ -147,6 +147,10 @@ Tokenizer Tokenizer::from_json(const std::string& text, const std::string& what)
   t.pad_id_ = 0;
   if (root.has("padding") && root.at("padding").require_object().has("pad_id")) {
     t.pad_id_ = root.at("padding").at("pad_id").int64(0, kMaxTokenId);
+    // padded sequences index the embedding table with it
+    if (t.pad_id_ > t.max_id_)
+      fail(what, "padding.pad_id: expected an id of the vocabulary (0.." + std::to_string(t.max_id_) + "), found " +
+                     std::to_string(t.pad_id_));
   } else {
     for (const char* name : {"<pad>", "[PAD]", "<|im_end|>"})
       if (t.token_to_id(name) >= 0) {

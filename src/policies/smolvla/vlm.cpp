@@ -1,4 +1,3 @@
-#include "guard/core/problems.h"
 #include "guard/policies/smolvla/vlm.h"
 
 #include <ATen/CPUGeneratorImpl.h>
@@ -15,14 +14,6 @@ namespace smolvla {
 
 namespace {
 
-void positive(std::vector<std::string>& out, const char* where, const char* name, std::int64_t v) {
-  if (v <= 0) {
-    std::ostringstream os;
-    os << where << ": " << name << " = " << v << ", expected > 0";
-    out.push_back(os.str());
-  }
-}
-
 std::string shape_str(const at::Tensor& t) {
   std::ostringstream os;
   os << t.sizes();
@@ -31,52 +22,7 @@ std::string shape_str(const at::Tensor& t) {
 
 }  // namespace
 
-std::vector<std::string> VisionConfig::problems() const {
-  std::vector<std::string> out;
-  const char* w = "vision config";
-  positive(out, w, "image_size", image_size);
-  positive(out, w, "patch_size", patch_size);
-  positive(out, w, "width", width);
-  positive(out, w, "n_layers", n_layers);
-  positive(out, w, "n_heads", n_heads);
-  positive(out, w, "mlp_dim", mlp_dim);
-  positive(out, w, "scale_factor", scale_factor);
-  if (!out.empty()) return out;
-  if (image_size % patch_size != 0) out.push_back("vision config: image_size must be a multiple of patch_size");
-  if ((image_size / patch_size) % scale_factor != 0)
-    out.push_back("vision config: patches per row (image_size / patch_size) must be a multiple of scale_factor");
-  if (width % n_heads != 0) out.push_back("vision config: width must be a multiple of n_heads");
-  if (!(layer_norm_eps > 0)) out.push_back("vision config: layer_norm_eps must be > 0");
-  return out;
-}
-
-std::vector<std::string> TextConfig::problems() const {
-  std::vector<std::string> out;
-  const char* w = "text config";
-  positive(out, w, "width", width);
-  positive(out, w, "n_layers", n_layers);
-  positive(out, w, "n_heads", n_heads);
-  positive(out, w, "n_kv_heads", n_kv_heads);
-  positive(out, w, "head_dim", head_dim);
-  positive(out, w, "mlp_dim", mlp_dim);
-  positive(out, w, "vocab_size", vocab_size);
-  if (n_heads > 0 && n_kv_heads > 0 && n_heads % n_kv_heads != 0)
-    out.push_back("text config: n_heads must be a multiple of n_kv_heads");
-  if (head_dim > 0 && head_dim % 2 != 0) out.push_back("text config: head_dim must be even (rotate-half RoPE)");
-  if (!(rms_norm_eps > 0)) out.push_back("text config: rms_norm_eps must be > 0");
-  if (!(rope_base > 1)) out.push_back("text config: rope_base must be > 1");
-  return out;
-}
-
-std::vector<std::string> PrefixConfig::problems() const {
-  auto out = vision.problems();
-  for (auto& p : text.problems()) out.push_back(p);
-  positive(out, "prefix config", "n_cameras", n_cameras);
-  positive(out, "prefix config", "max_state_dim", max_state_dim);
-  return out;
-}
-
-void PrefixConfig::validate() const { throw_if_problems(problems()); }
+// VisionConfig, TextConfig, PrefixConfig: problems() and validate() are in config.cpp (torch-free).
 
 namespace {
 

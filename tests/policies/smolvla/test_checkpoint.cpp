@@ -541,3 +541,108 @@ TEST(SmolvlaCheckpoint, ShippedPolicyLoads) {
   const auto tok = Tokenizer::from_file(dir + "/tokenizer.json");
   EXPECT_FALSE(tok.encode("pick up the cube").empty());
 }
+
+// The torch-free readers (checkpoint_config.h) give what load_smolvla uses: the
+// same config and the same normaliser statistics.
+TEST(SmolvlaCheckpoint, TorchFreeReadersMatchTheLoader) {
+  auto p = tiny_policy(12);
+  const auto dir = tmp_dir("ckpt_torch_free");
+  save_smolvla(*p, dir);
+  const SmolVLAConfig c = read_smolvla_config(dir);
+  const NormalizerStats stats = read_normalizer_stats(dir, c);
+  const auto q = load_smolvla(dir);
+  EXPECT_EQ(c.prefix.vision.width, q->config().prefix.vision.width);
+  EXPECT_EQ(c.expert.n_layers, q->config().expert.n_layers);
+  EXPECT_EQ(c.state_dim, q->config().state_dim);
+  EXPECT_EQ(stats.flat(), q->normalizer().flat());
+  EXPECT_EQ(stats.flat(), p->normalizer().flat());
+  EXPECT_EQ(stats.eps, q->normalizer().eps);
+  ASSERT_EQ(stats.features.size(), q->normalizer().features.size());
+  for (const auto& kv : stats.features) EXPECT_EQ(kv.second.mode, q->normalizer().features.at(kv.first).mode) << kv.first;
+  EXPECT_TRUE(stats.problems().empty());
+}
+
+// fuzz_lerobot_config's findings (reproducers in fuzz/regressions/fuzz_lerobot_config/):
+//  1. a bad normalisation mode name in config.json or a processor file escaped
+//     as std::invalid_argument (parse_norm_mode's type), not the documented
+//     std::runtime_error;
+//  2. position_embedding rows near 2^63 (shape [2^63-1, 0], a few header bytes)
+//     overflowed int64 when the square root was squared back (UBSan);
+//  3. sizes read from tensor shapes had no upper bound: fc1 rows of 2^40 with a
+//     zero beside them gave an accepted config with vision.mlp_dim = 2^40, and
+//     SmolVLA's constructor would then have allocated 2^40 x width floats.
+TEST(SmolvlaCheckpoint, FuzzFindingsAreOneLineRuntimeErrors) {
+  auto p = tiny_policy(13);
+  const auto dir = tmp_dir("ckpt_fuzz_findings");
+  save_smolvla(*p, dir);
+  const std::string cf = dir + "/config.json", pre = dir + "/policy_preprocessor.json";
+  auto runtime_error_of = [&](const std::function<void()>& f) -> std::string {
+    try {
+      f();
+    } catch (const std::runtime_error& e) {
+      return e.what();
+    } catch (const std::exception& e) {
+      ADD_FAILURE() << "not a std::runtime_error: " << e.what();
+      return e.what();
+    }
+    ADD_FAILURE() << "no error";
+    return "";
+  };
+  // 1. mode names
+  {
+    const auto original = read_json_file(cf);
+    auto j = original;
+    j["normalization_mapping"]["STATE"] = "Z_SCORE";
+    write_json_file(cf, j);
+    const std::string expected = cf + ": normalization_mapping.STATE: normalization mode 'Z_SCORE', expected IDENTITY, "
+                                      "MEAN_STD, MIN_MAX or QUANTILES";
+    EXPECT_EQ(runtime_error_of([&] { read_smolvla_config(dir); }), expected);
+    EXPECT_EQ(runtime_error_of([&] { load_smolvla(dir); }), expected);
+    write_json_file(cf, original);
+  }
+  {
+    const auto original = read_json_file(pre);
+    auto j = original;
+    j["steps"][0]["config"]["norm_map"]["ACTION"] = "Z_SCORE";
+    write_json_file(pre, j);
+    const SmolVLAConfig c = read_smolvla_config(dir);
+    const std::string expected = pre + ": steps[0].config.norm_map.ACTION: normalization mode 'Z_SCORE', expected "
+                                       "IDENTITY, MEAN_STD, MIN_MAX or QUANTILES";
+    EXPECT_EQ(runtime_error_of([&] { read_normalizer_stats(dir, c); }), expected);
+    EXPECT_EQ(runtime_error_of([&] { load_smolvla(dir); }), expected);
+    write_json_file(pre, original);
+  }
+  // 2. and 3. extents declared with a zero beside them
+  const std::string sf = dir + "/model.safetensors";
+  const auto st = guard::io::read_safetensors(sf);
+  const std::string vlm = "model.vlm_with_expert.vlm.model.";
+  const struct {
+    std::string key;
+    std::vector<std::int64_t> shape;
+    std::string expected;
+  } cases[] = {
+      {vlm + "vision_model.embeddings.position_embedding.weight", {std::numeric_limits<std::int64_t>::max(), 0},
+       "has 9223372036854775807 rows, expected a square number of patches in [1, 2^40]"},
+      {vlm + "vision_model.embeddings.position_embedding.weight", {std::int64_t{1} << 40, 0},
+       "gives an image side of 1048576 patches x patch size 8 = 8388608 pixels, expected at most 2^20"},
+      {vlm + "vision_model.encoder.layers.0.mlp.fc1.weight", {std::int64_t{1} << 40, 0},
+       "has 1099511627776 along axis 0, expected at most 2^20 = 1048576"},
+      {vlm + "text_model.layers.0.mlp.gate_proj.weight", {std::int64_t{1} << 21, 0},
+       "has 2097152 along axis 0, expected at most 2^20"},
+      {"model.vlm_with_expert.lm_expert.layers.0.self_attn.q_proj.weight", {std::int64_t{1} << 30, 0},
+       "has 1073741824 rows, expected at most 2^20"},
+  };
+  for (const auto& k : cases) {
+    auto tensors = st.tensors;
+    ASSERT_TRUE(tensors.count(k.key)) << "fixture key changed: " << k.key;
+    tensors[k.key] = {"F32", k.shape, {}};
+    guard::io::write_safetensors(sf, tensors, st.metadata);
+    const auto e = runtime_error_of([&] { read_smolvla_config(dir); });
+    EXPECT_NE(e.find(sf + ": tensor '" + k.key + "'"), std::string::npos) << e;
+    EXPECT_NE(e.find(k.expected), std::string::npos) << e;
+    EXPECT_EQ(e.find('\n'), std::string::npos) << e;
+    EXPECT_EQ(runtime_error_of([&] { load_smolvla(dir); }), e);
+  }
+  guard::io::write_safetensors(sf, st.tensors, st.metadata);
+  EXPECT_NO_THROW(load_smolvla(dir));
+}

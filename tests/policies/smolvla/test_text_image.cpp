@@ -152,6 +152,8 @@ TEST(SmolvlaTokenizer, TypeErrorsNameTheFileAndField) {
       {"{" + ok_model + R"(,"added_tokens":[{"id":3,"content":["x"]}]})", "t.json: added_tokens[0].content: expected a string, found array [\"x\"]"},
       {"{" + ok_model + R"(,"padding":{"pad_id":"0"}})", "t.json: padding.pad_id: expected an integer in [0, 2147483647], found string \"0\""},
       {"{" + ok_model + R"(,"padding":[0]})", "t.json: padding: expected an object, found array [0]"},
+      // found by fuzz_tokenizer: a pad id past the vocabulary would index past the embedding table
+      {"{" + ok_model + R"(,"padding":{"pad_id":3}})", "t.json: padding.pad_id: expected an id of the vocabulary (0..2), found 3"},
   };
   for (const auto& c : cases) {
     const auto e = tokenizer_error(c.first);

@@ -14,6 +14,7 @@
 #include <string>
 #include <vector>
 
+#include "guard/policies/smolvla/checkpoint_config.h"
 #include "guard/policies/smolvla/policy.h"
 
 namespace guard {
@@ -26,9 +27,8 @@ struct LoadReport {
   std::int64_t n_tensors = 0;                    // tensors in model.safetensors
 };
 
-// The config of a checkpoint folder (config.json + model.safetensors header);
-// throws std::runtime_error naming the file and field on bad input.
-SmolVLAConfig read_smolvla_config(const std::string& dir);
+// read_smolvla_config(dir) and read_normalizer_stats(dir, config), the
+// torch-free parsing of the folder, are in checkpoint_config.h.
 
 // Loads a whole checkpoint folder. A missing or mis-shaped tensor is an error
 // naming the key, the expected and the found shape.

@@ -18,6 +18,7 @@
 
 #include "guard/core/action_head.h"
 #include "guard/core/kv_cache.h"
+#include "guard/policies/smolvla/config.h"
 
 namespace torch {
 namespace nn {
@@ -28,30 +29,7 @@ class Module;
 namespace guard {
 namespace smolvla {
 
-// Dimensions of the action expert. Defaults are lerobot/smolvla_base's.
-struct ExpertConfig {
-  std::int64_t n_layers = 16;               // expert layers; layer i reads cache layer i
-  std::int64_t width = 720;                 // W = 0.75 x the VLM width 960
-  std::int64_t n_heads = 15;                // Hq query heads
-  std::int64_t n_kv_heads = 5;              // Hkv key/value heads (expert and VLM cache alike)
-  std::int64_t head_dim = 64;               // D
-  std::int64_t mlp_dim = 2048;              // SiLU-gated MLP hidden width
-  std::int64_t self_attn_every_n_layers = 2;  // layer i is self-attention when i % n == 0, else cross
-  std::int64_t chunk_size = 50;             // H action tokens per chunk
-  std::int64_t max_action_dim = 32;         // A (actions zero-padded to this)
-  std::int64_t executed_action_dim = 0;     // leading dims the policy executes, 1..A (0 = all A; SmolVLA sets its action_dim)
-  double rms_norm_eps = 1e-5;               // RMSNorm epsilon (SmolLM2's; UNCERTAIN in the notes)
-  double rope_base = 10000.0;               // RoPE max wavelength
-  double min_period = 4e-3;                 // sinusoidal time embedding, smallest period
-  double max_period = 4.0;                  // sinusoidal time embedding, largest period
-
-  // True when expert layer `layer` is a self-attention layer.
-  bool is_self_attn_layer(std::int64_t layer) const;
-  // Every problem with the values (empty when valid).
-  std::vector<std::string> problems() const;
-  // Throws std::invalid_argument listing every problem.
-  void validate() const;
-};
+// ExpertConfig is in config.h (torch-free).
 
 // Outputs of one expert pass.
 struct ExpertOutput {

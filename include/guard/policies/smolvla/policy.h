@@ -13,6 +13,7 @@
 #include <vector>
 
 #include "guard/core/kv_cache.h"
+#include "guard/policies/smolvla/config.h"
 #include "guard/policies/smolvla/expert.h"
 #include "guard/policies/smolvla/normalizer.h"
 #include "guard/policies/smolvla/vlm.h"
@@ -20,30 +21,7 @@
 namespace guard {
 namespace smolvla {
 
-// Everything that fixes a SmolVLA model (defaults: lerobot/smolvla_base with 2 cameras).
-struct SmolVLAConfig {
-  PrefixConfig prefix;                  // vision, text, cameras, max_state_dim
-  ExpertConfig expert;                  // action expert (n_layers = prefix.text.n_layers)
-  std::int64_t num_steps = 10;          // K Euler steps
-  std::int64_t n_action_steps = 50;     // actions executed per chunk
-  std::int64_t tokenizer_max_length = 48;  // language tokens (right-padded)
-  std::int64_t state_dim = 6;           // real state size (<= max_state_dim)
-  std::int64_t action_dim = 6;          // real action size (<= expert.max_action_dim)
-  std::vector<std::string> camera_keys{"observation.images.camera1", "observation.images.camera2"};
-  std::string state_key = "observation.state";
-  std::string action_key = "action";
-  NormMode state_norm = NormMode::kMeanStd;
-  NormMode action_norm = NormMode::kMeanStd;
-
-  // The real SmolVLA dimensions with `n_cameras` cameras.
-  static SmolVLAConfig smolvla_base(std::int64_t n_cameras = 2);
-  // A tiny model for tests and the simulated benchmark's small policy.
-  static SmolVLAConfig tiny();
-  // Every problem, including consistency between prefix and expert.
-  std::vector<std::string> problems() const;
-  // Throws std::invalid_argument listing every problem.
-  void validate() const;
-};
+// SmolVLAConfig is in config.h (torch-free).
 
 // A SmolVLA policy (fixed model; holds no per-episode state).
 class SmolVLA {

@@ -20,6 +20,7 @@
 #include <vector>
 
 #include "guard/core/kv_cache.h"
+#include "guard/policies/smolvla/config.h"
 
 namespace torch {
 namespace nn {
@@ -30,53 +31,7 @@ class Module;
 namespace guard {
 namespace smolvla {
 
-// Vision tower and connector dimensions (defaults: SmolVLM2-500M).
-struct VisionConfig {
-  std::int64_t image_size = 512;    // S, square input side
-  std::int64_t patch_size = 16;     // patch side (S / patch_size patches per row)
-  std::int64_t width = 768;         // ViT width
-  std::int64_t n_layers = 12;       // ViT blocks
-  std::int64_t n_heads = 12;        // ViT attention heads
-  std::int64_t mlp_dim = 3072;      // ViT MLP hidden width (tanh-GELU)
-  double layer_norm_eps = 1e-6;     // LayerNorm epsilon (UNCERTAIN in the notes)
-  std::int64_t scale_factor = 4;    // pixel-shuffle factor: T = (S/patch)^2 / scale^2 tokens per camera
-
-  // Patches per image.
-  std::int64_t n_patches() const { return (image_size / patch_size) * (image_size / patch_size); }
-  // Tokens per camera after the connector (T).
-  std::int64_t tokens_per_camera() const { return n_patches() / (scale_factor * scale_factor); }
-  // Every problem with the values (empty when valid).
-  std::vector<std::string> problems() const;
-};
-
-// Text model dimensions (defaults: SmolLM2 inside SmolVLM2-500M, 16 of 32 layers kept).
-struct TextConfig {
-  std::int64_t width = 960;         // E
-  std::int64_t n_layers = 16;       // num_vlm_layers kept
-  std::int64_t n_heads = 15;
-  std::int64_t n_kv_heads = 5;
-  std::int64_t head_dim = 64;
-  std::int64_t mlp_dim = 2560;
-  std::int64_t vocab_size = 49280;
-  double rms_norm_eps = 1e-5;       // (UNCERTAIN in the notes)
-  double rope_base = 10000.0;
-
-  // Every problem with the values (empty when valid).
-  std::vector<std::string> problems() const;
-};
-
-// What the prefix needs besides weights.
-struct PrefixConfig {
-  VisionConfig vision;
-  TextConfig text;
-  std::int64_t n_cameras = 2;       // C
-  std::int64_t max_state_dim = 32;  // state zero-padded to this
-
-  // Every problem, including cross-field consistency.
-  std::vector<std::string> problems() const;
-  // Throws std::invalid_argument listing every problem.
-  void validate() const;
-};
+// VisionConfig, TextConfig and PrefixConfig are in config.h (torch-free).
 
 // Inputs of one prefix pass (already preprocessed and normalised).
 struct PrefixInputs {
