@@ -56,6 +56,42 @@ add_library(guard INTERFACE)
 add_library(guard::guard ALIAS guard)
 target_link_libraries(guard INTERFACE ${GUARD_AREA_TARGETS})
 
+# Install and export: `cmake --install build --prefix P` puts the public headers,
+# the static libraries and guardConfig.cmake under P; a consumer calls
+# find_package(guard) and links guard::guard or an area (guard::detect, ...).
+include(GNUInstallDirs)
+include(CMakePackageConfigHelpers)
+set(GUARD_INSTALL_CMAKEDIR ${CMAKE_INSTALL_LIBDIR}/cmake/guard)
+foreach(target IN LISTS GUARD_AREA_TARGETS)
+  # in-tree include paths hold only while building; installed, the headers sit under include/
+  get_target_property(dirs ${target} INTERFACE_INCLUDE_DIRECTORIES)
+  set(exported)
+  foreach(dir IN LISTS dirs)
+    string(FIND "${dir}" "${PROJECT_SOURCE_DIR}" in_source)
+    string(FIND "${dir}" "${PROJECT_BINARY_DIR}" in_binary)
+    if(in_source EQUAL 0 OR in_binary EQUAL 0)
+      list(APPEND exported "$<BUILD_INTERFACE:${dir}>")
+    else()
+      list(APPEND exported "${dir}")
+    endif()
+  endforeach()
+  list(APPEND exported "$<INSTALL_INTERFACE:${CMAKE_INSTALL_INCLUDEDIR}>")
+  string(REGEX REPLACE "^guard_" "" area ${target})
+  set_target_properties(${target} PROPERTIES INTERFACE_INCLUDE_DIRECTORIES "${exported}" EXPORT_NAME ${area})
+endforeach()
+install(TARGETS guard ${GUARD_AREA_TARGETS} EXPORT guardTargets
+        ARCHIVE DESTINATION ${CMAKE_INSTALL_LIBDIR}
+        LIBRARY DESTINATION ${CMAKE_INSTALL_LIBDIR}
+        INCLUDES DESTINATION ${CMAKE_INSTALL_INCLUDEDIR})
+install(DIRECTORY include/guard DESTINATION ${CMAKE_INSTALL_INCLUDEDIR})
+install(EXPORT guardTargets NAMESPACE guard:: DESTINATION ${GUARD_INSTALL_CMAKEDIR})
+string(TOLOWER "${GUARD_GL_BACKEND}" GUARD_GL_PKG)
+configure_package_config_file(cmake/guardConfig.cmake.in ${PROJECT_BINARY_DIR}/guardConfig.cmake
+                              INSTALL_DESTINATION ${GUARD_INSTALL_CMAKEDIR})
+write_basic_package_version_file(${PROJECT_BINARY_DIR}/guardConfigVersion.cmake COMPATIBILITY SameMinorVersion)
+install(FILES ${PROJECT_BINARY_DIR}/guardConfig.cmake ${PROJECT_BINARY_DIR}/guardConfigVersion.cmake
+        DESTINATION ${GUARD_INSTALL_CMAKEDIR})
+
 if(GUARD_BUILD_APPS)
   add_subdirectory(apps/guard)
 endif()

@@ -10,3 +10,4 @@ target_compile_definitions(guard_cli PRIVATE
   GUARD_VERSION="${PROJECT_VERSION}"
   GUARD_DEFAULT_POLICY_DIR="${PROJECT_SOURCE_DIR}/assets/policy/smolvla_tabletop_small")
 guard_warnings(guard_cli)
+install(TARGETS guard_cli RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})

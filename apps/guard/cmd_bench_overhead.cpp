@@ -12,6 +12,7 @@
 
 #include <algorithm>
 #include <chrono>
+#include <memory>
 #include <cstdio>
 #include <nlohmann/json.hpp>
 #include <string>
@@ -25,6 +26,11 @@
 #include "guard/probe/ablation.h"
 #include "guard/probe/counterfactual_probe.h"
 #include "guard/probe/guard_probe.h"
+#include "guard/detect/detector_bundle.h"
+#include "guard/rollout/loop_timing.h"
+#include "guard/rollout/rollout_config.h"
+#include "guard/rollout/smolvla_loop_policy.h"
+#include "guard/sim/tasks.h"
 
 namespace {
 
@@ -37,7 +43,97 @@ struct Options {
   bool json = false;
   std::uint64_t seed = 0;
   std::string policy = "expert";  // expert | smolvla-shaped | small
+  // --async: the closed loop instead (plain vs GUARD synchronous vs asynchronous)
+  bool async = false;
+  std::string loop_policy = GUARD_DEFAULT_POLICY_DIR;
+  std::string loop_tasks = "press_button,pick_place_plate";
+  int loop_episodes = 2;
+  double control_hz = 10.0;
+  std::string detector;  // a fit-detector folder; empty: an untrained detector of the usual size (same cost)
 };
+
+// A detector that costs what a fitted one costs (GRU, 2 layers of 64, window 8) for timing.
+std::unique_ptr<guard::DetectorBundle> timing_detector(const guard::ProbeConfig& probe, int n_action_steps) {
+  guard::ClassifierConfig mc;
+  mc.type = guard::ClassifierType::kGRU;
+  mc.n_features = 7;
+  mc.hidden = 64;
+  mc.layers = 2;
+  guard::Classifier c(mc, 1);
+  guard::FeatureNormalizer norm;
+  norm.mean.assign(7, 0.0f);
+  norm.scale.assign(7, 1.0f);
+  guard::WindowConfig w;
+  w.length = 8;
+  w.per_episode = 8;
+  std::vector<guard::ScoreCurve> curves = {{std::vector<double>(40, 0.4), 2}, {std::vector<double>(40, 0.6), 2}};
+  guard::Detector det(c, norm, w, guard::FeatureLayout{}, guard::FunctionalConformalBand::fit(curves, {}), 0.1, 40);
+  return std::make_unique<guard::DetectorBundle>(guard::DetectorBundle{det, probe, "", n_action_steps, "{}", "timing"});
+}
+
+void run_loop(const Options& o) {
+  at::set_num_threads(o.threads > 0 ? o.threads : 1);
+  auto policy = guard::rollout::SmolVlaLoopPolicy::load(o.loop_policy, guard::rollout::kTabletopNActionSteps);
+  guard::rollout::RolloutConfig cfg;
+  cfg.tasks = guard::sim::resolve_task_list(o.loop_tasks);
+  cfg.episodes_per_task = (o.loop_episodes + static_cast<int>(cfg.tasks.size()) - 1) / static_cast<int>(cfg.tasks.size());
+  cfg.seed = o.seed;
+  cfg.probe.calib_start = guard::rollout::kTabletopCalibStart;
+  cfg.probe.calib_end = guard::rollout::kTabletopCalibEnd;
+  cfg.probe.n_flow_steps = policy->n_flow_steps();
+  std::unique_ptr<guard::DetectorBundle> bundle;
+  if (!o.detector.empty()) bundle = std::make_unique<guard::DetectorBundle>(guard::load_detector_bundle(o.detector));
+  else bundle = timing_detector(cfg.probe, policy->n_action_steps());
+  const int n = std::min(o.loop_episodes * static_cast<int>(cfg.tasks.size()), cfg.total_episodes());
+  nlohmann::json rows = nlohmann::json::array();
+  const double period_ms = o.control_hz > 0 ? 1000.0 / o.control_hz : 0.0;
+  std::vector<double> periods = {0.0};
+  if (period_ms > 0) periods.push_back(period_ms);
+  for (double period : periods) {
+    double plain_ms = 0;
+    std::vector<int> plain_lengths;
+    for (auto mode : {guard::rollout::LoopMonitor::kNone, guard::rollout::LoopMonitor::kSync, guard::rollout::LoopMonitor::kAsync}) {
+      std::fprintf(stderr, "bench overhead --async: %s, %s ...\n", guard::rollout::loop_monitor_name(mode),
+                   period > 0 ? "paced" : "unpaced");
+      const auto t = guard::rollout::time_loop(*policy, cfg, n, bundle.get(), mode, period);
+      if (mode == guard::rollout::LoopMonitor::kNone) {
+        plain_ms = t.wall_ms;
+        plain_lengths = t.lengths;
+      }
+      rows.push_back({{"mode", guard::rollout::loop_monitor_name(mode)},
+                      {"action_period_ms", period},
+                      {"episodes", t.episodes},
+                      {"chunk_steps", t.chunk_steps},
+                      {"wall_s", t.wall_ms / 1000.0},
+                      {"ms_per_chunk", t.wall_ms / std::max(1, t.chunk_steps)},
+                      {"ratio_vs_plain", t.wall_ms / plain_ms},
+                      {"waits", t.waits},
+                      {"waited_ms_per_chunk", t.waited_ms / std::max(1, t.chunk_steps)},
+                      {"late_ms_per_chunk", t.late_ms / std::max(1, t.chunk_steps)},
+                      {"same_episodes_as_plain", t.lengths == plain_lengths}});
+    }
+  }
+  nlohmann::json out = {{"loop", rows},
+                        {"policy", o.loop_policy},
+                        {"tasks", o.loop_tasks},
+                        {"n_action_steps", policy->n_action_steps()},
+                        {"n_flow_steps", policy->n_flow_steps()},
+                        {"control_hz", o.control_hz},
+                        {"threads", at::get_num_threads()},
+                        {"detector", o.detector.empty() ? "untrained GRU 2x64, window 8 (timing only)" : o.detector}};
+  if (o.json) {
+    std::printf("%s\n", out.dump(2).c_str());
+    return;
+  }
+  std::printf("| loop | pacing | chunk steps | ms per chunk | ratio vs plain | waits | waited ms per chunk | late ms per chunk | same episodes |\n");
+  std::printf("|---|---|---|---|---|---|---|---|---|\n");
+  for (const auto& r : rows)
+    std::printf("| %s | %s | %d | %.1f | %.2fx | %d | %.1f | %.1f | %s |\n", r["mode"].get<std::string>().c_str(),
+                r["action_period_ms"].get<double>() > 0 ? ("actions at " + std::to_string(static_cast<int>(o.control_hz)) + " Hz").c_str() : "simulator speed",
+                r["chunk_steps"].get<int>(), r["ms_per_chunk"].get<double>(), r["ratio_vs_plain"].get<double>(),
+                r["waits"].get<int>(), r["waited_ms_per_chunk"].get<double>(), r["late_ms_per_chunk"].get<double>(),
+                r["same_episodes_as_plain"].get<bool>() ? "yes" : "no");
+}
 
 // Full action generation (vision + VLM prefix + K expert steps) of a SmolVLA
 // model with random weights, with and without GUARD, for saliency_steps all and 1.
@@ -186,7 +282,16 @@ void setup(CLI::App& root) {
                   "expert: the SmolVLA-shaped expert alone; smolvla-shaped: full generation at the real SmolVLA "
                   "dimensions (random weights); small: the small benchmark policy's dimensions")
       ->check(CLI::IsMember({"expert", "smolvla-shaped", "small"}));
-  cmd->callback([opts] { run(*opts); });
+  cmd->add_flag("--async", opts->async,
+                "The closed loop instead: plain vs GUARD synchronous vs asynchronous (probe on a worker while the "
+                "chunk executes), on the same episodes, at simulator speed and paced at --control-hz");
+  cmd->add_option("--loop-policy", opts->loop_policy, "--async: policy folder")->capture_default_str();
+  cmd->add_option("--loop-tasks", opts->loop_tasks, "--async: tasks")->capture_default_str();
+  cmd->add_option("--loop-episodes", opts->loop_episodes, "--async: episodes per task")->check(guard_cli::Positive)->capture_default_str();
+  cmd->add_option("--control-hz", opts->control_hz, "--async: a robot's action rate for the paced runs (0: unpaced only)")
+      ->check(guard_cli::NonNegative)->capture_default_str();
+  cmd->add_option("--detector", opts->detector, "--async: a fit-detector folder (default: an untrained detector of the usual size)");
+  cmd->callback([opts] { opts->async ? run_loop(*opts) : run(*opts); });
 }
 
 GUARD_REGISTER_COMMAND(setup);

@@ -156,6 +156,9 @@ void run_rollout(const Options& o) {
   cfg.detector = detector;
   cfg.stop_on_alarm = o.stop_on_alarm;
   cfg.validate();
+  std::fprintf(stderr, "guard rollout: %zu tasks x %d episodes = %d episodes (shard %s), %zu probe variants, %d extra samples -> %s\n",
+               cfg.tasks.size(), cfg.episodes_per_task, cfg.total_episodes(), o.shard.c_str(), cfg.variants.size(),
+               cfg.n_samples, o.out.c_str());
   // alarms per task of the episodes this run collects
   struct TaskAlarms {
     int episodes = 0, alarmed = 0, stopped = 0, failures = 0, alarmed_failures = 0;
@@ -260,6 +263,8 @@ void run_eval_policy(const Options& o, const std::string& out_dir) {
   at::set_num_threads(o.threads);
   auto policy = make_policy(o);
   auto cfg = make_config(o);
+  std::fprintf(stderr, "guard eval-policy: %zu tasks x %d episodes = %d episodes (shard %s), %s resets\n", cfg.tasks.size(),
+               cfg.episodes_per_task, cfg.total_episodes(), o.shard.c_str(), variation_label(o).c_str());
   const auto res = guard::rollout::evaluate_policy(*policy, cfg, [&](int done, int total, int succ) {
     std::fprintf(stderr, "\reval-policy: %d/%d episodes, success %.0f %%   ", done, total, 100.0 * succ / done);
     std::fflush(stderr);
@@ -299,7 +304,6 @@ void add_common(CLI::App* cmd, const std::shared_ptr<Options>& o) {
   cmd->add_option("--suite", o->suite, "Benchmark suite");
   cmd->add_option("--tasks", o->tasks, "'all' or comma-separated task ids");
   cmd->add_option("--seed", o->seed, "Seed of resets, sampling and probe noise")->check(guard_cli::NonNegative);
-  cmd->add_option("--samples", o->samples, "Extra chunks per step for FIPER/STAC")->check(guard_cli::NonNegative);
   auto* nominal = cmd->add_flag("--nominal", o->nominal, "Demonstration-like resets instead of the evaluation setting");
   cmd->add_flag("--harder", o->harder,
                 "The wide setting (1.5x ranges, 2 distractors, colour and light jitter) instead of the evaluation setting")
@@ -307,20 +311,26 @@ void add_common(CLI::App* cmd, const std::shared_ptr<Options>& o) {
   cmd->add_option("--variation", o->variation,
                   "JSON object of reset-variation fields overriding the evaluation / --nominal / --harder setting, e.g. "
                   "'{\"n_distractors\": 1, \"position_range_scale\": 1.25}' (fields: docs/sim.md)");
-  cmd->add_option("--calib-start", o->calib_start, "GUARD calibration window start (chunk step)");
-  cmd->add_option("--calib-end", o->calib_end, "GUARD calibration window end (chunk step, inclusive)");
   cmd->add_option("--n-action-steps", o->n_action_steps, "Actions executed per chunk (0: the policy's)")
       ->check(guard_cli::NonNegative);
-  cmd->add_option("--saliency-steps", o->saliency_steps, "Flow steps back-propagated for saliency (0: all)");
   cmd->add_option("--threads", o->threads, "libtorch threads per job")->check(guard_cli::Positive);
-  cmd->add_option("--variants", o->variants, "'all' or comma-separated probe variants, kv_top_10 first");
   cmd->add_option("--jobs", o->jobs, "Episodes run in parallel (threads sharing the policy)")->check(guard_cli::Positive);
+}
+
+// The monitoring flags (rollout and bench rollout; eval-policy runs no probe).
+void add_monitoring(CLI::App* cmd, const std::shared_ptr<Options>& o) {
+  cmd->add_option("--samples", o->samples, "Extra chunks per step for FIPER/STAC")->check(guard_cli::NonNegative);
+  cmd->add_option("--calib-start", o->calib_start, "GUARD calibration window start (chunk step)");
+  cmd->add_option("--calib-end", o->calib_end, "GUARD calibration window end (chunk step, inclusive)");
+  cmd->add_option("--saliency-steps", o->saliency_steps, "Flow steps back-propagated for saliency (0: all)");
+  cmd->add_option("--variants", o->variants, "'all' or comma-separated probe variants, kv_top_10 first");
 }
 
 void setup(CLI::App& root) {
   auto o = std::make_shared<Options>();
   auto* cmd = root.add_subcommand("rollout", "Run the policy closed loop with GUARD and record monitored rollouts");
   add_common(cmd, o);
+  add_monitoring(cmd, o);
   cmd->add_option("--episodes", o->episodes, "Episodes per task")->check(guard_cli::Positive);
   cmd->add_option("--out", o->out, "Output HDF5 file");
   cmd->add_flag("--resume", o->resume, "Continue an interrupted file");
@@ -369,6 +379,7 @@ void setup(CLI::App& root) {
   auto bo = std::make_shared<Options>();
   auto* bench = guard_cli::bench_group(root).add_subcommand("rollout", "Time per control step split into simulator, policy, probe and baselines");
   add_common(bench, bo);
+  add_monitoring(bench, bo);
   bench->add_flag("--json", bo->json, "Print JSON");
   bench->callback([bo] { run_bench(*bo); });
 }

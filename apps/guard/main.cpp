@@ -116,6 +116,7 @@ int main(int argc, char** argv) {
   keep_freed_memory_on_the_heap();
   CLI::App app{"GUARD: runtime failure monitor for flow-matching VLA policies"};
   app.require_subcommand(1);
+  app.option_defaults()->always_capture_default();  // every --help shows each option's default
   app.set_version_flag("--version", version_text, "Print guard's version, the libtorch and MuJoCo versions and the active BLAS");
   CLI::App* bench = app.add_subcommand("bench", "Benchmarks that print JSON (ratios measured side by side)");
   bench->require_subcommand(1);

@@ -56,8 +56,10 @@ RolloutDataset read_rollout_dataset(const std::string& path, const DatasetOption
     (void)T;
     rf.streams[baselines::streams::kEmbedding] = stream_of(r.prefix_embedding, {r.embed_dim});
     rf.streams[baselines::streams::kPreVelocity] = stream_of(r.pre_velocity, {r.flow_steps, 1, r.expert_width});
-    rf.streams[baselines::streams::kActionSamples] = stream_of(r.sampled_chunks, {r.n_samples, r.horizon, 4});
-    rf.streams[baselines::streams::kEeSamples] = stream_of(r.sampled_ee, {r.n_samples, r.horizon, 3});
+    if (r.n_samples > 0) {  // --samples 0 records none: FIPER and STAC have nothing to read then
+      rf.streams[baselines::streams::kActionSamples] = stream_of(r.sampled_chunks, {r.n_samples, r.horizon, 4});
+      rf.streams[baselines::streams::kEeSamples] = stream_of(r.sampled_ee, {r.n_samples, r.horizon, 3});
+    }
     rf.streams[baselines::streams::kExecutedChunk] = stream_of(r.executed_chunk, {r.horizon, 4});
     const rollout::VariantStream* def = nullptr;
     for (const auto& v : r.variants) {

@@ -9,6 +9,8 @@ add_library(guard_rollout STATIC
   episode_record.cpp
   embedding_target.cpp
   runner.cpp
+  loop_timing.cpp
+  closed_loop.cpp
   merge.cpp
   smolvla_loop_policy.cpp
   policy_eval.cpp

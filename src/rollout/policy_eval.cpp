@@ -14,6 +14,7 @@
 #include <stdexcept>
 
 #include "guard/core/flow_sampler.h"
+#include "guard/rollout/closed_loop.h"
 #include "guard/rollout/runner.h"
 #include "guard/sim/demos.h"
 #include "rollout/episode_pool.h"
@@ -23,14 +24,8 @@ namespace guard::rollout {
 PlainEpisode run_plain_episode(LoopPolicy& policy, const RolloutConfig& cfg, int global_index) {
   torch::NoGradGuard no_grad;
   sim::Env env(episode_env_config(cfg, global_index));
-  const std::uint64_t seed = episode_seed(cfg.seed, global_index);
-  const int K = policy.n_flow_steps();
-  const int n_exec = policy.n_action_steps();
-  const auto H = policy.head().chunk_size(), A = policy.head().action_dim();
-
   PlainEpisode e;
   e.global_index = global_index;
-  sim::Observation obs = env.reset(seed);
   const auto& task = env.task();
   e.subgoals_ever.assign(static_cast<std::size_t>(task.n_subgoals), false);
   auto track = [&] {
@@ -39,18 +34,21 @@ PlainEpisode run_plain_episode(LoopPolicy& policy, const RolloutConfig& cfg, int
       if (now[k]) e.subgoals_ever[k] = true;
     return now;
   };
-  while (!env.done()) {
-    const auto noise = chunk_noise(seed, e.n_chunks, H, A);  // as run_episode() draws it
-    const EncodedObservation enc = policy.encode(obs);
-    const auto chunk = sample_flow(policy.head(), enc.cache, noise, K);
-    const auto actions = policy.to_env_actions(chunk, static_cast<int>(H));
-    for (const auto& a : actions) e.executed_chunk.insert(e.executed_chunk.end(), a.begin(), a.end());
-    for (int i = 0; i < std::min<int>(n_exec, static_cast<int>(actions.size())) && !env.done(); ++i) {
-      obs = env.step(actions[static_cast<std::size_t>(i)]);
+  // the plain loop's observer: the executed chunks and the sub-goals met on the way
+  struct Plain : LoopObserver {
+    PlainEpisode& e;
+    const sim::TaskSpec& task;
+    std::function<std::vector<bool>()> track;
+    Plain(PlainEpisode& ep, const sim::TaskSpec& ts, std::function<std::vector<bool>()> tr) : e(ep), task(ts), track(std::move(tr)) {}
+    bool before_execute(ChunkStep& step) override {
+      for (const auto& a : step.actions) e.executed_chunk.insert(e.executed_chunk.end(), a.begin(), a.end());
+      return true;
+    }
+    void after_action(const sim::Env&) override {
       if (task.n_subgoals > 1) track();
     }
-    ++e.n_chunks;
-  }
+  } plain(e, task, track);
+  e.n_chunks = run_closed_loop(policy, env, episode_seed(cfg.seed, global_index), {&plain}).n_chunks;
   e.subgoals_end = track();
   e.end_state = env.world_state();
   e.length = env.steps();

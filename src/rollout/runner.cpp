@@ -22,6 +22,7 @@
 #include "guard/detect/guard_monitor.h"
 #include "guard/io/record_store.h"
 #include "guard/probe/guard_probe.h"
+#include "guard/rollout/closed_loop.h"
 #include "guard/rollout/embedding_target.h"
 #include "rollout/episode_pool.h"
 
@@ -191,7 +192,7 @@ EpisodeRecord run_episode(LoopPolicy& policy, const RolloutConfig& config, int g
   }
   const int K = policy.n_flow_steps();
   const int n_exec = policy.n_action_steps();
-  const auto H = policy.head().chunk_size(), A = policy.head().action_dim();
+  const auto H = policy.head().chunk_size();
   r.flow_steps = K;
   r.n_action_steps = n_exec;
   r.horizon = static_cast<int>(H);
@@ -206,115 +207,125 @@ EpisodeRecord run_episode(LoopPolicy& policy, const RolloutConfig& config, int g
     monitor->reset(r.seed);
   }
 
-  auto t_sim = Clock::now();
-  sim::Observation obs = env.reset(r.seed);
-  double sim_ms = ms_since(t_sim);
-  int t = 0;
-  while (!env.done()) {
-    double timing[kNumTimings] = {sim_ms, 0, 0, 0, 0};
-    const std::uint64_t step_seed = chunk_step_seed(r.seed, t);
-    // policy: prefix, then the chunk with GUARD's saliency pass
-    auto t0 = Clock::now();
-    EncodedObservation enc = policy.encode(obs);
-    timing[kTimeEncode] = ms_since(t0);
-    if (t == 0) {
-      r.n_positions = static_cast<int>(enc.cache.n_positions());
-      for (auto k : enc.cache.kinds) r.kinds.push_back(static_cast<std::uint8_t>(k));
-      r.embed_dim = static_cast<int>(enc.pooled.size(-1));
-    } else if (enc.cache.n_positions() != r.n_positions) {
-      throw std::runtime_error("rollout: the cache changed from " + std::to_string(r.n_positions) + " to " +
-                               std::to_string(enc.cache.n_positions()) + " positions within an episode");
-    }
-    const auto noise = chunk_noise(r.seed, t, H, A);
-    t0 = Clock::now();
-    ProbeWarnings pass_warnings;
-    SaliencyPass pass = saliency_pass(policy.head(), enc.cache, noise, K, grad_steps, &pass_warnings);
-    timing[kTimeSample] = ms_since(t0);
-
-    // every variant observes the same policy call; the KV-target variants
-    // share one batched counterfactual call
-    t0 = Clock::now();
-    std::vector<GuardProbe*> kv_probes;
-    std::vector<std::size_t> kv_slots;
-    for (std::size_t v = 0; v < cfg.variants.size(); ++v) {
-      if (cfg.variants[v].embedding_target) {
-        const auto pc = variant_probe_config(cfg, cfg.variants[v]);
-        auto ep = embedding_probe(policy, enc, noise, pass.actions, probes[v]->probe_noise_for(pass.actions), pc, &pass);
-        append_step(r.variants[v], probes[v]->observe_responses(ep.responses, ep.selection));
-        if (r.embedding_saliency.size() < static_cast<std::size_t>(t + 1) * r.n_positions) {
-          auto g = ep.saliency.to(torch::kFloat).contiguous();
-          r.embedding_saliency.insert(r.embedding_saliency.end(), g.data_ptr<float>(), g.data_ptr<float>() + g.numel());
-        }
-      } else {
-        kv_probes.push_back(probes[v].get());
-        kv_slots.push_back(v);
-      }
-    }
-    const auto kv_steps = GuardProbe::observe_all(kv_probes, policy.head(), enc.cache, pass);
+  // the closed loop's observer: the chunk from GUARD's saliency pass, every variant's probe,
+  // the monitor, the baselines' inputs, frames and stage timings
+  struct Recorder : LoopObserver {
+    LoopPolicy& policy;
+    const RolloutConfig& cfg;
+    sim::Env& env;
+    EpisodeRecord& r;
+    std::vector<std::unique_ptr<GuardProbe>>& probes;
+    Monitor* monitor;
+    std::size_t monitored;
+    int K, grad_steps;
+    std::int64_t H, A;
+    double sample_ms = 0, probe_ms = 0;
     bool alarm = false;
-    for (std::size_t j = 0; j < kv_slots.size(); ++j) {
-      append_step(r.variants[kv_slots[j]], kv_steps[j]);
-      if (monitor && kv_slots[j] == monitored) {
-        const MonitorStep ms = monitor->observe(kv_steps[j]);
-        r.monitor_q.push_back(ms.q);
-        r.monitor_tau.push_back(ms.tau);
-        r.monitor_alarm.push_back(ms.alarm ? 1 : 0);
-        alarm = ms.alarm;
-      }
-    }
-    {
-      auto g = pass.saliency.to(torch::kFloat).contiguous();
-      r.saliency.insert(r.saliency.end(), g.data_ptr<float>(), g.data_ptr<float>() + g.numel());
-    }
-    timing[kTimeProbe] = ms_since(t0);
+    Recorder(LoopPolicy& p, const RolloutConfig& c, sim::Env& e, EpisodeRecord& rec, std::vector<std::unique_ptr<GuardProbe>>& pr,
+             Monitor* m, std::size_t mv, int k, int g)
+        : policy(p), cfg(c), env(e), r(rec), probes(pr), monitor(m), monitored(mv), K(k), grad_steps(g),
+          H(p.head().chunk_size()), A(p.head().action_dim()) {}
 
-    // baselines: B chunks with independent noise plus the executed noise in
-    // slot 0, whose flow-step features are SAFE's pre-velocity
-    t0 = Clock::now();
-    {
-      auto pooled = enc.pooled.to(torch::kFloat).contiguous();
-      r.prefix_embedding.insert(r.prefix_embedding.end(), pooled.data_ptr<float>(), pooled.data_ptr<float>() + pooled.numel());
-      const std::int64_t Bp = cfg.n_samples + 1;
-      auto x = gaussian_noise({Bp, H, A}, mix_seed(step_seed, 2));
-      x[0].copy_(noise[0]);
-      for (int k = 0; k < K; ++k) {
-        auto tt = torch::full({Bp}, flow_step_time(k, K));
-        HeadFeatures hf = policy.head_features(x, tt, enc.cache);  // one cache for the Bp chunks
-        auto pv = hf.pre_velocity[0].mean(0).to(torch::kFloat).contiguous();  // (W)
-        if (t == 0 && k == 0) r.expert_width = static_cast<int>(pv.numel());
-        r.pre_velocity.insert(r.pre_velocity.end(), pv.data_ptr<float>(), pv.data_ptr<float>() + pv.numel());
-        x = x + (-1.0 / K) * hf.velocity;
+    at::Tensor sample(ChunkStep& step) override {
+      const EncodedObservation& enc = *step.enc;
+      const int t = step.t;
+      if (t == 0) {
+        r.n_positions = static_cast<int>(enc.cache.n_positions());
+        for (auto k : enc.cache.kinds) r.kinds.push_back(static_cast<std::uint8_t>(k));
+        r.embed_dim = static_cast<int>(enc.pooled.size(-1));
+      } else if (enc.cache.n_positions() != r.n_positions) {
+        throw std::runtime_error("rollout: the cache changed from " + std::to_string(r.n_positions) + " to " +
+                                 std::to_string(enc.cache.n_positions()) + " positions within an episode");
       }
-      const auto ws = env.world_state();
-      for (int d = 0; d < 3; ++d) r.tcp.push_back(static_cast<float>(ws.tcp_pos[d]));
-      for (std::int64_t b = 1; b < Bp; ++b) {
-        auto acts = policy.to_env_actions(x.narrow(0, b, 1), static_cast<int>(H));
-        for (const auto& a : acts) r.sampled_chunks.insert(r.sampled_chunks.end(), a.begin(), a.end());
-        chunk_ee(acts, ws.tcp_pos, r.sampled_ee);
-      }
-    }
-    timing[kTimeBaselines] = ms_since(t0);
+      auto t0 = Clock::now();
+      ProbeWarnings pass_warnings;
+      SaliencyPass pass = saliency_pass(policy.head(), enc.cache, step.noise, K, grad_steps, &pass_warnings);
+      sample_ms = ms_since(t0);
 
-    // execute
-    auto full_chunk = policy.to_env_actions(pass.actions, static_cast<int>(H));
-    for (const auto& a : full_chunk) r.executed_chunk.insert(r.executed_chunk.end(), a.begin(), a.end());
-    if (cfg.record_frames) {
-      r.agentview_rgb.insert(r.agentview_rgb.end(), obs.agentview_rgb.begin(), obs.agentview_rgb.end());
-      r.eye_in_hand_rgb.insert(r.eye_in_hand_rgb.end(), obs.eye_in_hand_rgb.begin(), obs.eye_in_hand_rgb.end());
+      // every variant observes the same policy call; the KV-target variants share one batched
+      // counterfactual call
+      t0 = Clock::now();
+      std::vector<GuardProbe*> kv_probes;
+      std::vector<std::size_t> kv_slots;
+      for (std::size_t v = 0; v < cfg.variants.size(); ++v) {
+        if (cfg.variants[v].embedding_target) {
+          const auto pc = variant_probe_config(cfg, cfg.variants[v]);
+          auto ep = embedding_probe(policy, enc, step.noise, pass.actions, probes[v]->probe_noise_for(pass.actions), pc, &pass);
+          append_step(r.variants[v], probes[v]->observe_responses(ep.responses, ep.selection));
+          if (r.embedding_saliency.size() < static_cast<std::size_t>(t + 1) * r.n_positions) {
+            auto g = ep.saliency.to(torch::kFloat).contiguous();
+            r.embedding_saliency.insert(r.embedding_saliency.end(), g.data_ptr<float>(), g.data_ptr<float>() + g.numel());
+          }
+        } else {
+          kv_probes.push_back(probes[v].get());
+          kv_slots.push_back(v);
+        }
+      }
+      const auto kv_steps = GuardProbe::observe_all(kv_probes, policy.head(), enc.cache, pass);
+      alarm = false;
+      for (std::size_t j = 0; j < kv_slots.size(); ++j) {
+        append_step(r.variants[kv_slots[j]], kv_steps[j]);
+        if (monitor && kv_slots[j] == monitored) {
+          const MonitorStep ms = monitor->observe(kv_steps[j]);
+          r.monitor_q.push_back(ms.q);
+          r.monitor_tau.push_back(ms.tau);
+          r.monitor_alarm.push_back(ms.alarm ? 1 : 0);
+          alarm = ms.alarm;
+        }
+      }
+      {
+        auto g = pass.saliency.to(torch::kFloat).contiguous();
+        r.saliency.insert(r.saliency.end(), g.data_ptr<float>(), g.data_ptr<float>() + g.numel());
+      }
+      probe_ms = ms_since(t0);
+      return pass.actions;
     }
-    if (alarm && cfg.stop_on_alarm) {  // the chunk is not executed: the episode ends here
+
+    bool before_execute(ChunkStep& step) override {
+      const EncodedObservation& enc = *step.enc;
+      // baselines: B chunks with independent noise plus the executed noise in slot 0, whose
+      // flow-step features are SAFE's pre-velocity
+      const auto t0 = Clock::now();
+      {
+        auto pooled = enc.pooled.to(torch::kFloat).contiguous();
+        r.prefix_embedding.insert(r.prefix_embedding.end(), pooled.data_ptr<float>(), pooled.data_ptr<float>() + pooled.numel());
+        const std::int64_t Bp = cfg.n_samples + 1;
+        auto x = gaussian_noise({Bp, H, A}, mix_seed(chunk_step_seed(step.episode_seed, step.t), 2));
+        x[0].copy_(step.noise[0]);
+        for (int k = 0; k < K; ++k) {
+          auto tt = torch::full({Bp}, flow_step_time(k, K));
+          HeadFeatures hf = policy.head_features(x, tt, enc.cache);  // one cache for the Bp chunks
+          auto pv = hf.pre_velocity[0].mean(0).to(torch::kFloat).contiguous();  // (W)
+          if (step.t == 0 && k == 0) r.expert_width = static_cast<int>(pv.numel());
+          r.pre_velocity.insert(r.pre_velocity.end(), pv.data_ptr<float>(), pv.data_ptr<float>() + pv.numel());
+          x = x + (-1.0 / K) * hf.velocity;
+        }
+        const auto ws = env.world_state();
+        for (int d = 0; d < 3; ++d) r.tcp.push_back(static_cast<float>(ws.tcp_pos[d]));
+        for (std::int64_t b = 1; b < Bp; ++b) {
+          auto acts = policy.to_env_actions(x.narrow(0, b, 1), static_cast<int>(H));
+          for (const auto& a : acts) r.sampled_chunks.insert(r.sampled_chunks.end(), a.begin(), a.end());
+          chunk_ee(acts, ws.tcp_pos, r.sampled_ee);
+        }
+      }
+      const double baselines_ms = ms_since(t0);
+      for (const auto& a : step.actions) r.executed_chunk.insert(r.executed_chunk.end(), a.begin(), a.end());
+      if (cfg.record_frames) {
+        r.agentview_rgb.insert(r.agentview_rgb.end(), step.obs->agentview_rgb.begin(), step.obs->agentview_rgb.end());
+        r.eye_in_hand_rgb.insert(r.eye_in_hand_rgb.end(), step.obs->eye_in_hand_rgb.begin(), step.obs->eye_in_hand_rgb.end());
+      }
+      const double timing[kNumTimings] = {step.sim_ms, step.encode_ms, sample_ms, probe_ms, baselines_ms};
       r.timing_ms.insert(r.timing_ms.end(), timing, timing + kNumTimings);
-      r.stopped_on_alarm = true;
-      ++t;
-      break;
+      if (alarm && cfg.stop_on_alarm) {  // the chunk is not executed: the episode ends here
+        r.stopped_on_alarm = true;
+        return false;
+      }
+      return true;
     }
-    t_sim = Clock::now();
-    for (int i = 0; i < std::min<int>(n_exec, static_cast<int>(full_chunk.size())) && !env.done(); ++i)
-      obs = env.step(full_chunk[static_cast<std::size_t>(i)]);
-    sim_ms = ms_since(t_sim);
-    r.timing_ms.insert(r.timing_ms.end(), timing, timing + kNumTimings);
-    ++t;
-  }
+  };
+  Recorder rec(policy, cfg, env, r, probes, monitor.get(), monitored, K, grad_steps);
+  const LoopOutcome outcome = run_closed_loop(policy, env, r.seed, {&rec});
+  const int t = outcome.n_chunks;
   r.n_chunks = t;
   r.length = env.steps();
   r.success = env.success();

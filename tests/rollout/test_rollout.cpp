@@ -19,6 +19,7 @@
 #include "guard/detect/detector_bundle.h"
 #include "guard/detect/scoring.h"
 #include "guard/monitor.h"
+#include "guard/rollout/loop_timing.h"
 #include "guard/io/hdf5.h"
 #include "guard/probe/saliency.h"
 #include "guard/rollout/embedding_target.h"
@@ -496,6 +497,54 @@ TEST_F(RolloutTest, OnlineAlarmsAreRecordedAndEqualTheOfflineScores) {
   } catch (const std::invalid_argument& e) {
     EXPECT_NE(std::string(e.what()).find("policy smolvla-0123, this run's policy is tiny-loop-3"), std::string::npos) << e.what();
   }
+}
+
+// GUARD off the control path: AsyncMonitor's results equal Monitor::step's, step by step
+// (the worker runs the same probe and detector on the same cache and noise), and the chunk
+// the loop samples itself without autograd is the one the saliency pass samples; the timed
+// loops execute the same episodes in every mode.
+TEST_F(RolloutTest, AsyncMonitorGivesTheSynchronousResults) {
+  const auto plain = read_all(full_);
+  const auto bundle = tiny_detector(plain, false);
+  const auto cfg = tiny_config();
+  guard::sim::Env env(guard::rollout::episode_env_config(cfg, 2));
+  const auto seed = guard::rollout::episode_seed(cfg.seed, 2);
+  guard::Monitor sync(*bundle);
+  guard::AsyncMonitor async(*bundle);
+  sync.reset(seed);
+  async.reset(seed);
+  auto obs = env.reset(seed);
+  const auto H = policy_->head().chunk_size(), A = policy_->head().action_dim();
+  int t = 0;
+  for (; !env.done(); ++t) {
+    const auto enc = policy_->encode(obs);
+    const auto noise = guard::rollout::chunk_noise(seed, t, H, A);
+    at::Tensor chunk;
+    {
+      torch::NoGradGuard ng;
+      chunk = guard::sample_flow(policy_->head(), enc.cache, noise, policy_->n_flow_steps(), 0);
+    }
+    async.submit(policy_->head(), enc.cache, noise);
+    EXPECT_THROW(async.submit(policy_->head(), enc.cache, noise), std::logic_error);  // one step in flight
+    const guard::MonitorStep a = async.result();
+    const guard::MonitorStep s = sync.step(policy_->head(), enc.cache, noise);
+    EXPECT_TRUE(torch::equal(a.actions, s.actions)) << "t " << t;
+    EXPECT_TRUE(torch::allclose(chunk, s.actions, 1e-6, 1e-6)) << "t " << t;
+    EXPECT_EQ(a.x, s.x) << "t " << t;
+    EXPECT_EQ(a.q, s.q) << "t " << t;
+    EXPECT_EQ(a.alarm, s.alarm) << "t " << t;
+    const auto acts = policy_->to_env_actions(s.actions, static_cast<int>(H));
+    for (int i = 0; i < policy_->n_action_steps() && !env.done(); ++i) obs = env.step(acts[static_cast<std::size_t>(i)]);
+  }
+  EXPECT_GT(t, 3);
+  EXPECT_THROW(async.result(), std::logic_error);  // nothing in flight
+  const auto none = guard::rollout::time_loop(*policy_, cfg, 2, nullptr, guard::rollout::LoopMonitor::kNone, 0);
+  const auto on = guard::rollout::time_loop(*policy_, cfg, 2, bundle.get(), guard::rollout::LoopMonitor::kSync, 0);
+  const auto off = guard::rollout::time_loop(*policy_, cfg, 2, bundle.get(), guard::rollout::LoopMonitor::kAsync, 0);
+  EXPECT_EQ(none.lengths, on.lengths);
+  EXPECT_EQ(on.lengths, off.lengths);
+  EXPECT_EQ(on.alarms, off.alarms);
+  EXPECT_EQ(none.lengths[0], plain[0].n_chunks);
 }
 
 // --stop-on-alarm ends each episode at its first alarm, before executing that chunk: with a

@@ -16,9 +16,14 @@
 #include <ATen/core/Tensor.h>
 
 #include <array>
+#include <condition_variable>
 #include <cstddef>
 #include <cstdint>
+#include <exception>
+#include <memory>
+#include <mutex>
 #include <string>
+#include <thread>
 
 #include "guard/detect/detector_bundle.h"
 #include "guard/detect/monitor.h"
@@ -65,6 +70,60 @@ class Monitor {
   const DetectorBundle* bundle_;
   GuardProbe probe_;
   MonitorState state_;
+};
+
+// GUARD off the control path: the loop samples and executes chunk t itself
+// (plain sampling, no autograd) while a worker thread runs chunk t's saliency
+// pass, probe and detector step on the same cache and noise (so on the same
+// chunk: the worker's saliency pass samples it again, bit for bit). The loop
+// collects the result before it generates chunk t + 1 (result()); when the
+// worker is not done yet, result() blocks and reports how long it waited.
+//
+//   guard::AsyncMonitor monitor(bundle);
+//   monitor.reset(seed);
+//   for (t = 0; !done; ++t) {
+//     if (t > 0 && monitor.result().alarm) stop();   // chunk t-1's alarm, before chunk t
+//     cache = encode(obs);  chunk = sample(head, cache, noise_t);   // the loop's own call
+//     monitor.submit(head, cache, noise_t);                         // returns at once
+//     execute(chunk);
+//   }
+// The head must allow concurrent forward calls (SmolVLA's expert does: it holds
+// no per-call state). The worker uses one libtorch thread.
+class AsyncMonitor {
+ public:
+  explicit AsyncMonitor(const DetectorBundle& bundle, const MonitorOptions& options = {});
+  ~AsyncMonitor();
+  AsyncMonitor(const AsyncMonitor&) = delete;
+  AsyncMonitor& operator=(const AsyncMonitor&) = delete;
+
+  // Starts an episode (waits for a step in flight first).
+  void reset(std::uint64_t episode_seed);
+  // Hands chunk t (cache and noise (1, H, A)) to the worker and returns; the
+  // previous step's result must have been collected. Throws std::logic_error otherwise.
+  void submit(FlowActionHead& head, const KVCache& cache, const at::Tensor& noise);
+  // The submitted step's result (blocks until the worker has it; rethrows its error).
+  MonitorStep result();
+  // True when a submitted step's result is ready (or nothing is in flight).
+  bool ready() const;
+  // Milliseconds result() spent blocked since construction, and how many calls blocked.
+  double waited_ms() const { return waited_ms_; }
+  int waits() const { return waits_; }
+
+ private:
+  void work();
+
+  Monitor monitor_;
+  std::thread worker_;
+  mutable std::mutex mu_;
+  std::condition_variable cv_;
+  bool stop_ = false, has_job_ = false, has_result_ = false, collected_ = true;
+  FlowActionHead* head_ = nullptr;
+  KVCache cache_;
+  at::Tensor noise_;
+  MonitorStep result_;
+  std::exception_ptr error_;
+  double waited_ms_ = 0.0;
+  int waits_ = 0;
 };
 
 }  // namespace guard
