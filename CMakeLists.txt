@@ -56,6 +56,11 @@ add_library(guard INTERFACE)
 add_library(guard::guard ALIAS guard)
 target_link_libraries(guard INTERFACE ${GUARD_AREA_TARGETS})
 
+# Synthetic data for the tests, benchmarks and `guard bench` (not installed).
+if(GUARD_BUILD_TESTS OR GUARD_BUILD_BENCH OR GUARD_BUILD_APPS)
+  add_subdirectory(src/testing)
+endif()
+
 # Install and export: `cmake --install build --prefix P` puts the public headers,
 # the static libraries and guardConfig.cmake under P; a consumer calls
 # find_package(guard) and links guard::guard or an area (guard::detect, ...).
@@ -83,7 +88,7 @@ install(TARGETS guard ${GUARD_AREA_TARGETS} EXPORT guardTargets
         ARCHIVE DESTINATION ${CMAKE_INSTALL_LIBDIR}
         LIBRARY DESTINATION ${CMAKE_INSTALL_LIBDIR}
         INCLUDES DESTINATION ${CMAKE_INSTALL_INCLUDEDIR})
-install(DIRECTORY include/guard DESTINATION ${CMAKE_INSTALL_INCLUDEDIR})
+install(DIRECTORY include/guard DESTINATION ${CMAKE_INSTALL_INCLUDEDIR} PATTERN testing EXCLUDE)
 install(EXPORT guardTargets NAMESPACE guard:: DESTINATION ${GUARD_INSTALL_CMAKEDIR})
 string(TOLOWER "${GUARD_GL_BACKEND}" GUARD_GL_PKG)
 configure_package_config_file(cmake/guardConfig.cmake.in ${PROJECT_BINARY_DIR}/guardConfig.cmake

@@ -3,7 +3,7 @@ find_package(CLI11 REQUIRED)
 file(GLOB GUARD_CLI_COMMANDS CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/cmd_*.cpp)
 add_executable(guard_cli main.cpp ${GUARD_CLI_COMMANDS})
 set_target_properties(guard_cli PROPERTIES OUTPUT_NAME guard)
-target_link_libraries(guard_cli PRIVATE guard::guard CLI11::CLI11)
+target_link_libraries(guard_cli PRIVATE guard::guard guard_testing CLI11::CLI11)
 # guard demo's default policy: the checkpoint shipped in the source tree.
 target_link_libraries(guard_cli PRIVATE ${CMAKE_DL_LIBS})
 target_compile_definitions(guard_cli PRIVATE

@@ -16,7 +16,7 @@
 
 #include "command.h"
 #include "guard/baselines/failure_scorer.h"
-#include "guard/baselines/synthetic.h"
+#include "guard/testing/synthetic_features.h"
 
 namespace {
 

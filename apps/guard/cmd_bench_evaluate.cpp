@@ -11,7 +11,7 @@
 #include "guard/eval/figures.h"
 #include "guard/eval/protocol.h"
 #include "guard/eval/report.h"
-#include "guard/eval/synthetic_rollouts.h"
+#include "guard/testing/synthetic_rollouts.h"
 
 namespace {
 

@@ -1,6 +1,7 @@
 // guard evaluate: the comparison on a monitored-rollout file: results.json,
 // report.md and the figures. guard report: report.md again from a results.json
 // (after a change of the report's layout; nothing is recomputed).
+#include <algorithm>
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
@@ -46,7 +47,12 @@ void run(const Options& o) {
   const nlohmann::json overhead =
       o.overhead.empty() ? nlohmann::json()
                          : read_json_file(o.overhead, "--overhead " + o.overhead, "the JSON of guard bench overhead --json");
-  auto data = guard::eval::read_rollout_dataset(o.rollouts);
+  // GUARD and the reference rows read only GUARD's streams: the baselines' inputs stay on disk
+  guard::eval::DatasetOptions dopt;
+  dopt.baselines = o.methods.empty() || std::any_of(o.methods.begin(), o.methods.end(), [](const std::string& m) {
+                     return m != "guard" && m != "length" && m != "chance";
+                   });
+  auto data = guard::eval::read_rollout_dataset(o.rollouts, dopt);
   guard::eval::EvalConfig cfg;
   cfg.splits.seed = o.seed;
   cfg.budget = o.budget;

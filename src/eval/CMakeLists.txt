@@ -10,7 +10,6 @@ add_library(guard_eval STATIC
   statistics.cpp
   protocol.cpp
   report.cpp
-  synthetic_rollouts.cpp
   figures.cpp
   gnuplot.cpp
   saliency_overlay.cpp

@@ -44,7 +44,10 @@ RolloutDataset read_rollout_dataset(const std::string& path, const DatasetOption
   auto data = f.open_group("data");
   for (const auto& name : io::list_records(data, "ep_")) {  // complete episodes only
     auto g = data.open_group(name);
-    const rollout::EpisodeRecord r = rollout::read_episode(g);
+    rollout::EpisodeReadOptions ro;
+    ro.baselines = options.baselines;
+    ro.frames = false;  // no stream reads them
+    const rollout::EpisodeRecord r = rollout::read_episode(g, ro);
     if (ds.n_action_steps == 0) ds.n_action_steps = r.n_action_steps;
     if (ds.variants.empty())
       for (const auto& v : r.variants) ds.variants.push_back(v.name);
@@ -54,13 +57,15 @@ RolloutDataset read_rollout_dataset(const std::string& path, const DatasetOption
     rf.failed = !r.success;
     const auto T = static_cast<std::int64_t>(r.n_chunks);
     (void)T;
-    rf.streams[baselines::streams::kEmbedding] = stream_of(r.prefix_embedding, {r.embed_dim});
-    rf.streams[baselines::streams::kPreVelocity] = stream_of(r.pre_velocity, {r.flow_steps, 1, r.expert_width});
-    if (r.n_samples > 0) {  // --samples 0 records none: FIPER and STAC have nothing to read then
-      rf.streams[baselines::streams::kActionSamples] = stream_of(r.sampled_chunks, {r.n_samples, r.horizon, 4});
-      rf.streams[baselines::streams::kEeSamples] = stream_of(r.sampled_ee, {r.n_samples, r.horizon, 3});
+    if (options.baselines) {
+      rf.streams[baselines::streams::kEmbedding] = stream_of(r.prefix_embedding, {r.embed_dim});
+      rf.streams[baselines::streams::kPreVelocity] = stream_of(r.pre_velocity, {r.flow_steps, 1, r.expert_width});
+      if (r.n_samples > 0) {  // --samples 0 records none: FIPER and STAC have nothing to read then
+        rf.streams[baselines::streams::kActionSamples] = stream_of(r.sampled_chunks, {r.n_samples, r.horizon, 4});
+        rf.streams[baselines::streams::kEeSamples] = stream_of(r.sampled_ee, {r.n_samples, r.horizon, 3});
+      }
+      rf.streams[baselines::streams::kExecutedChunk] = stream_of(r.executed_chunk, {r.horizon, 4});
     }
-    rf.streams[baselines::streams::kExecutedChunk] = stream_of(r.executed_chunk, {r.horizon, 4});
     const rollout::VariantStream* def = nullptr;
     for (const auto& v : r.variants) {
       rf.streams[variant_stream(v.name)] = features_stream(v.features);

@@ -172,7 +172,7 @@ void write_episode(io::Hdf5Group& data, const EpisodeRecord& r) {
   io::append_record(data, episode_group_name(r.global_index), [&](io::Hdf5Group& g) { fill_episode(g, r); });
 }
 
-EpisodeRecord read_episode(const io::Hdf5Group& g) {
+EpisodeRecord read_episode(const io::Hdf5Group& g, const EpisodeReadOptions& options) {
   EpisodeRecord r;
   r.global_index = int_attr(g, "global_index", 0, kIntMax);
   r.task_name = g.attr_string("task_name");
@@ -212,17 +212,19 @@ EpisodeRecord read_episode(const io::Hdf5Group& g) {
     v.ok = read_as<std::uint8_t>(vg, "ok", 1, nullptr, T);
     r.variants.push_back(std::move(v));
   }
-  r.prefix_embedding = read_as<float>(g, "baselines/prefix_embedding", 2, &shape, T);
-  r.embed_dim = extent(shape, 1, g);
-  r.pre_velocity = read_as<float>(g, "baselines/pre_velocity", 3, &shape, T);
-  r.flow_steps = extent(shape, 1, g);
-  r.expert_width = extent(shape, 2, g);
-  r.sampled_chunks = read_as<float>(g, "baselines/sampled_chunks", 4, &shape, T);
-  r.n_samples = extent(shape, 1, g);
-  r.horizon = extent(shape, 2, g);
-  r.sampled_ee = read_as<float>(g, "baselines/sampled_ee", 4, nullptr, T);
-  r.executed_chunk = read_as<float>(g, "baselines/executed_chunk", 3, &shape, T);
-  r.horizon = extent(shape, 1, g);
+  if (options.baselines) {
+    r.prefix_embedding = read_as<float>(g, "baselines/prefix_embedding", 2, &shape, T);
+    r.embed_dim = extent(shape, 1, g);
+    r.pre_velocity = read_as<float>(g, "baselines/pre_velocity", 3, &shape, T);
+    r.flow_steps = extent(shape, 1, g);
+    r.expert_width = extent(shape, 2, g);
+    r.sampled_chunks = read_as<float>(g, "baselines/sampled_chunks", 4, &shape, T);
+    r.n_samples = extent(shape, 1, g);
+    r.horizon = extent(shape, 2, g);
+    r.sampled_ee = read_as<float>(g, "baselines/sampled_ee", 4, nullptr, T);
+    r.executed_chunk = read_as<float>(g, "baselines/executed_chunk", 3, &shape, T);
+    r.horizon = extent(shape, 1, g);
+  }
   r.tcp = read_as<float>(g, "baselines/tcp", 2, nullptr, T);
   r.timing_ms = read_as<double>(g, "timing_ms", 2, nullptr, T);
   if (g.has_group("monitor")) {
@@ -232,7 +234,7 @@ EpisodeRecord read_episode(const io::Hdf5Group& g) {
     r.monitor_alarm = read_as<std::uint8_t>(g, "monitor/alarm", 1, nullptr, T);
     r.stopped_on_alarm = m.attr_int64("stopped_on_alarm") != 0;
   }
-  if (g.has_group("obs")) {
+  if (options.frames && g.has_group("obs")) {
     r.agentview_rgb = read_as<std::uint8_t>(g, "obs/agentview_rgb", 4, &shape, T);
     r.image_size = extent(shape, 1, g);
     r.eye_in_hand_rgb = read_as<std::uint8_t>(g, "obs/eye_in_hand_rgb", 4, nullptr, T);

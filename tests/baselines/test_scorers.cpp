@@ -18,7 +18,7 @@
 #include "guard/baselines/logpzo.h"
 #include "guard/baselines/safe.h"
 #include "guard/baselines/stac.h"
-#include "guard/baselines/synthetic.h"
+#include "guard/testing/synthetic_features.h"
 #include "guard_test_config.h"
 
 using namespace guard::baselines;

@@ -13,7 +13,7 @@
 #include "guard/baselines/guard_scorer.h"
 #include "guard/eval/deploy.h"
 #include "guard/eval/rollout_dataset.h"
-#include "guard/eval/synthetic_rollouts.h"
+#include "guard/testing/synthetic_rollouts.h"
 #include "guard/io/hdf5.h"
 #include "guard/monitor.h"
 

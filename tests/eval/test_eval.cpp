@@ -2,6 +2,8 @@
 // layout: splits, results.json completeness, the report.
 #include <cmath>
 #include <gtest/gtest.h>
+
+#include <functional>
 #include <torch/torch.h>
 
 #include <filesystem>
@@ -22,7 +24,7 @@
 #include "guard/baselines/guard_scorer.h"
 #include "guard/detect/targets.h"
 #include "guard/probe/guard_probe.h"
-#include "guard/eval/synthetic_rollouts.h"
+#include "guard/testing/synthetic_rollouts.h"
 
 namespace fs = std::filesystem;
 
@@ -228,6 +230,42 @@ TEST(Protocol, ResultsHaveEveryMethodAndMetricAndTheReportRenders) {
 // Only length separates the outcomes (no failure signal; every failure runs past every
 // success): under the protocol every method, the length row included, sits near chance,
 // while the same runs scored on whole episodes let length alone decide.
+// Reading only GUARD's streams (guard evaluate --methods guard,length,chance) gives the same
+// GUARD streams and calibration flags, no baseline stream, and the same reference rows.
+TEST(Dataset, GuardOnlyReadLeavesTheBaselinesStreamsOnDisk) {
+  guard::eval::DatasetOptions light;
+  light.baselines = false;
+  const auto full = guard::eval::read_rollout_dataset(synthetic_file());
+  const auto lean = guard::eval::read_rollout_dataset(synthetic_file(), light);
+  ASSERT_EQ(full.set.size(), lean.set.size());
+  for (std::size_t i = 0; i < full.set.size(); ++i) {
+    const auto& a = full.set.rollouts[i];
+    const auto& b = lean.set.rollouts[i];
+    EXPECT_EQ(a.stream(guard::baselines::streams::kGuard).data, b.stream(guard::baselines::streams::kGuard).data);
+    EXPECT_EQ(a.calib, b.calib);
+    EXPECT_TRUE(a.streams.count(guard::baselines::streams::kEmbedding));
+    EXPECT_FALSE(b.streams.count(guard::baselines::streams::kEmbedding));
+    EXPECT_FALSE(b.streams.count(guard::baselines::streams::kActionSamples));
+  }
+  auto cfg = short_config(1, 2);
+  cfg.methods = {"chance", "length"};
+  cfg.table2 = cfg.embedding_target = cfg.leave_one_out = false;
+  cfg.bootstrap = 0;
+  cfg.chance_draws = 0;
+  std::function<void(nlohmann::json&)> drop_seconds = [&](nlohmann::json& j) {  // wall-clock timings differ
+    if (j.is_object()) {
+      j.erase("seconds");
+      for (auto& [k, v] : j.items()) drop_seconds(v);
+    } else if (j.is_array()) {
+      for (auto& v : j) drop_seconds(v);
+    }
+  };
+  auto a = guard::eval::run_protocol(full, cfg)["methods"], b = guard::eval::run_protocol(lean, cfg)["methods"];
+  drop_seconds(a);
+  drop_seconds(b);
+  EXPECT_EQ(a, b);
+}
+
 TEST(Protocol, LengthAloneGivesChanceUnderTheTaskHorizon) {
   at::set_num_threads(1);
   auto p = (fs::temp_directory_path() / ("guard_eval_leak_" + std::to_string(::getpid()) + ".h5")).string();

@@ -27,6 +27,7 @@ struct RolloutDataset {
 struct DatasetOptions {
   std::string default_variant = "kv_top_10";
   bool leave_one_out_streams = true;   // add the 7 streams with one GUARD feature removed
+  bool baselines = true;               // read the baselines' streams (false: GUARD's and the reference rows' only)
 };
 
 // Reads every complete episode; throws naming the file, episode and field on

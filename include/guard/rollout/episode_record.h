@@ -76,7 +76,13 @@ std::string episode_group_name(int global_index);
 // Writes the record as a new group under data, crash-consistently
 // (io::append_record: visible only once complete).
 void write_episode(io::Hdf5Group& data, const EpisodeRecord& record);
+// What read_episode reads (everything by default).
+struct EpisodeReadOptions {
+  bool baselines = true;  // the baselines' inputs (prefix embedding, pre-velocity, samples, executed chunk); tcp always
+  bool frames = true;     // obs/* camera frames
+};
+
 // Reads a complete episode group back; throws io::Hdf5Error naming the field.
-EpisodeRecord read_episode(const io::Hdf5Group& group);
+EpisodeRecord read_episode(const io::Hdf5Group& group, const EpisodeReadOptions& options = {});
 
 }  // namespace guard::rollout

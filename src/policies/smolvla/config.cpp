@@ -24,15 +24,6 @@ void positive(std::vector<std::string>& out, const char* where, const char* name
   }
 }
 
-std::pair<const char*, const char*> stat_names(NormMode m) {
-  switch (m) {
-    case NormMode::kMeanStd: return {"mean", "std"};
-    case NormMode::kMinMax: return {"min", "max"};
-    case NormMode::kQuantiles: return {"q01", "q99"};
-    default: return {nullptr, nullptr};
-  }
-}
-
 }  // namespace
 
 // ---- prefix ----
@@ -164,6 +155,15 @@ const char* norm_mode_name(NormMode m) {
   return "IDENTITY";
 }
 
+std::pair<const char*, const char*> norm_stat_names(NormMode m) {
+  switch (m) {
+    case NormMode::kMeanStd: return {"mean", "std"};
+    case NormMode::kMinMax: return {"min", "max"};
+    case NormMode::kQuantiles: return {"q01", "q99"};
+    default: return {nullptr, nullptr};
+  }
+}
+
 std::vector<std::string> NormalizerStats::problems() const {
   std::vector<std::string> out;
   if (!std::isfinite(eps) || eps < 0) out.push_back("normalizer: eps = " + std::to_string(eps) + ", expected a finite number >= 0");
@@ -173,7 +173,7 @@ std::vector<std::string> NormalizerStats::problems() const {
     return os.str();
   };
   for (const auto& kv : features) {
-    const auto names = stat_names(kv.second.mode);
+    const auto names = norm_stat_names(kv.second.mode);
     if (!names.first) continue;
     bool complete = true;
     for (const char* n : {names.first, names.second}) {

@@ -17,26 +17,13 @@ namespace smolvla {
 
 namespace {
 
-std::pair<const char*, const char*> stat_names(NormMode m) {
-  switch (m) {
-    case NormMode::kMeanStd: return {"mean", "std"};
-    case NormMode::kMinMax: return {"min", "max"};
-    case NormMode::kQuantiles: return {"q01", "q99"};
-    default: return {nullptr, nullptr};
-  }
-}
-
-}  // namespace
-
-namespace {
-
 // The two statistics (mean/std, min/max or q01/q99) of `feature` as tensors,
 // checked against x's last dimension; false when the feature passes through.
 bool feature_stats(const std::map<std::string, FeatureStats>& features, const std::string& feature,
                    const at::Tensor& x, NormMode* mode, at::Tensor* a, at::Tensor* b) {
   auto it = features.find(feature);
   if (it == features.end() || it->second.mode == NormMode::kIdentity) return false;
-  const auto names = stat_names(it->second.mode);
+  const auto names = norm_stat_names(it->second.mode);
   *mode = it->second.mode;
   *a = torch::tensor(it->second.stats.at(names.first));
   *b = torch::tensor(it->second.stats.at(names.second));

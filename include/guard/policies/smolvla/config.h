@@ -9,6 +9,7 @@
 #include <cstdint>
 #include <map>
 #include <string>
+#include <utility>
 #include <vector>
 
 namespace guard {
@@ -100,6 +101,8 @@ enum class NormMode { kIdentity, kMeanStd, kMinMax, kQuantiles };
 NormMode parse_norm_mode(const std::string& s, const std::string& where);
 // The LeRobot spelling of a mode.
 const char* norm_mode_name(NormMode mode);
+// The two statistics a mode reads ("mean"/"std", "min"/"max", "q01"/"q99"); nulls for IDENTITY.
+std::pair<const char*, const char*> norm_stat_names(NormMode mode);
 
 // Statistics and mode of one feature.
 struct FeatureStats {

@@ -1,5 +1,5 @@
 // Synthetic rollouts carrying every baseline stream, with injected failure anomalies.
-#include "guard/baselines/synthetic.h"
+#include "guard/testing/synthetic_features.h"
 
 #include <algorithm>
 #include <cmath>

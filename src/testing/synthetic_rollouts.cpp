@@ -1,4 +1,4 @@
-#include "guard/eval/synthetic_rollouts.h"
+#include "guard/testing/synthetic_rollouts.h"
 
 #include <algorithm>
 #include <cmath>
