@@ -56,24 +56,27 @@ AsyncMonitor::~AsyncMonitor() {
 }
 
 void AsyncMonitor::work() {
-  at::set_num_threads(1);  // the loop's thread keeps the other core
+  try {
+    at::set_num_threads(1);  // the loop's thread keeps the other core
+  } catch (...) {
+  }
   std::unique_lock<std::mutex> lock(mu_);
   for (;;) {
     cv_.wait(lock, [this] { return stop_ || has_job_; });
     if (stop_) return;
     has_job_ = false;
-    FlowActionHead* head = head_;
-    const KVCache cache = cache_;
-    const at::Tensor noise = noise_;
-    lock.unlock();
     MonitorStep out;
     std::exception_ptr err;
     try {
+      FlowActionHead* head = head_;
+      const KVCache cache = cache_;
+      const at::Tensor noise = noise_;
+      lock.unlock();
       out = monitor_.step(*head, cache, noise);
     } catch (...) {
       err = std::current_exception();
     }
-    lock.lock();
+    if (!lock.owns_lock()) lock.lock();
     result_ = std::move(out);
     error_ = err;
     has_result_ = true;

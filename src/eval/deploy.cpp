@@ -298,8 +298,10 @@ DeployResult fit_deployable_detector(const RolloutDataset& data, const EvalConfi
       best = std::move(s);
     }
   }
-  if (!best) throw std::runtime_error("fit-detector: every configuration failed (first error: " +
-                                      search.front()["error"].get<std::string>() + ")");
+  if (!best)
+    throw std::runtime_error(search.empty() ? std::string("fit-detector: the search has no configuration (guard budget 0?)")
+                                            : "fit-detector: every configuration failed (first error: " +
+                                                  search.front()["error"].get<std::string>() + ")");
   best->calibrate(view, parts.selection);
 
   json card = {

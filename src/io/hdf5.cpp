@@ -39,8 +39,8 @@ std::string hdf5_reason() {
 // its own message ("unable to lock file, errno = 11") does not say who holds it.
 std::string with_lock_hint(const std::string& reason) {
   if (reason.find("unable to lock file") == std::string::npos) return reason;
-  return reason + ": another process has the file open (a writer excludes every other process); "
-                  "wait for it to finish or stop it";
+  return reason + ": another process (or another open handle in this one) has the file open (a writer "
+                  "excludes every other opener); wait for it to finish or stop it";
 }
 
 std::string shape_str(const std::vector<std::int64_t>& s) {
@@ -657,11 +657,12 @@ Hdf5File Hdf5File::open(const std::string& filename, FileMode mode) {
     }
   };
   auto create = [&] {
-    ::unlink(detail::journal_path(filename).c_str());  // the file is truncated: an old journal has nothing to restore
     Handle fapl(detail::journaled_fapl());
     if (!fapl.valid()) fail(filename + ": cannot set up the journaled file driver" + hdf5_reason());
     // track attribute/link creation order is not needed; the 1.8 format keeps h5py compatibility
     id = H5Fcreate(filename.c_str(), H5F_ACC_TRUNC, H5P_DEFAULT, fapl.id());
+    // the file is truncated (under this process's lock): an old journal has nothing to restore
+    if (id >= 0) ::unlink(detail::journal_path(filename).c_str());
     if (id < 0) {
       const std::string reason = hdf5_reason();
       if (reason.find("unable to lock file") != std::string::npos)
@@ -700,7 +701,10 @@ void Hdf5File::close() {
     handle_.reset();
     fail(file_ + ": flush on close failed" + reason);
   }
-  handle_.reset();
+  // the journaled driver commits when the file really closes (now, or when the last group or
+  // dataset handle of it closes); a failed commit is reported, not swallowed
+  const hid_t id = static_cast<hid_t>(handle_.release());
+  if (H5Iis_valid(id) > 0 && H5Fclose(id) < 0) fail(file_ + ": close failed (the session may not be committed)" + hdf5_reason());
 }
 
 Hdf5File::~Hdf5File() {

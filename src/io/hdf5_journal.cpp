@@ -112,9 +112,23 @@ bool save_old_bytes(JournalFile& f, haddr_t b, haddr_t e) {
   std::vector<char> rec(16 + len + 8);
   std::memcpy(rec.data(), &off, 8);
   std::memcpy(rec.data() + 8, &len, 8);
-  if (!pread_all(f.fd, rec.data() + 16, static_cast<std::size_t>(len), static_cast<off_t>(off))) {
-    push_error("save_old_bytes", H5E_READERROR, f.name + ": cannot read the bytes to journal: " + std::strerror(errno));
-    return false;
+  {
+    // bytes past the current end (after a shrink this session journaled) read as zeros: the
+    // shrink's record, replayed later in the reverse order, restores them
+    std::size_t got = 0;
+    while (got < len) {
+      const ssize_t r = ::pread(f.fd, rec.data() + 16 + got, static_cast<std::size_t>(len) - got, static_cast<off_t>(off + got));
+      if (r < 0 && errno == EINTR) continue;
+      if (r < 0) {
+        push_error("save_old_bytes", H5E_READERROR, f.name + ": cannot read the bytes to journal: " + std::strerror(errno));
+        return false;
+      }
+      if (r == 0) {
+        std::memset(rec.data() + 16 + got, 0, static_cast<std::size_t>(len) - got);
+        break;
+      }
+      got += static_cast<std::size_t>(r);
+    }
   }
   const std::uint64_t sum = record_checksum(off, len, rec.data() + 16);
   std::memcpy(rec.data() + 16 + len, &sum, 8);
@@ -140,14 +154,28 @@ bool commit(JournalFile& f) {
 }
 
 H5FD_t* j_open(const char* name, unsigned flags, hid_t, haddr_t maxaddr) {
-  int o = (flags & H5F_ACC_RDWR) ? O_RDWR : O_RDONLY;
-  if (flags & H5F_ACC_TRUNC) o |= O_TRUNC;
+  int o = (flags & H5F_ACC_RDWR) ? O_RDWR : O_RDONLY;  // truncation waits for the lock (below)
   if (flags & H5F_ACC_CREAT) o |= O_CREAT;
   if (flags & H5F_ACC_EXCL) o |= O_EXCL;
   const int fd = ::open(name, o | O_CLOEXEC, 0644);
   if (fd < 0) {
     push_error("j_open", H5E_CANTOPENFILE, std::string("unable to open file: name = '") + name + "', errno = " +
                                                std::to_string(errno) + ", error message = '" + std::strerror(errno) + "'");
+    return nullptr;
+  }
+  // the driver's own lock (whatever HDF5_USE_FILE_LOCKING says): a writer holds it exclusively for
+  // the whole session, so a journal whose file nobody holds is hot
+  if (::flock(fd, ((flags & H5F_ACC_RDWR) ? LOCK_EX : LOCK_SH) | LOCK_NB) != 0 && errno != ENOSYS) {
+    const int e = errno;
+    ::close(fd);
+    push_error("j_open", H5E_CANTLOCKFILE, "unable to lock file, errno = " + std::to_string(e) + ", error message = '" +
+                                               std::strerror(e) + "'");
+    return nullptr;
+  }
+  if ((flags & H5F_ACC_TRUNC) && ::ftruncate(fd, 0) != 0) {
+    const int e = errno;
+    ::close(fd);
+    push_error("j_open", H5E_CANTOPENFILE, std::string("unable to truncate file ") + name + ": " + std::strerror(e));
     return nullptr;
   }
   struct stat st;
@@ -169,7 +197,7 @@ H5FD_t* j_open(const char* name, unsigned flags, hid_t, haddr_t maxaddr) {
   return &f->pub;
 }
 
-herr_t j_close(H5FD_t* file) {
+herr_t j_close_impl(H5FD_t* file) {
   auto* f = reinterpret_cast<JournalFile*>(file);
   const bool ok = commit(*f);
   ::close(f->fd);
@@ -230,7 +258,7 @@ herr_t j_read(H5FD_t* file, H5FD_mem_t, hid_t, haddr_t addr, size_t size, void* 
   return 0;
 }
 
-herr_t j_write(H5FD_t* file, H5FD_mem_t, hid_t, haddr_t addr, size_t size, const void* buf) {
+herr_t j_write_impl(H5FD_t* file, haddr_t addr, size_t size, const void* buf) {
   auto* f = reinterpret_cast<JournalFile*>(file);
   if (addr + size > f->eoa) {
     push_error("j_write", H5E_OVERFLOW, f->name + ": write past the end of the allocated space");
@@ -245,7 +273,7 @@ herr_t j_write(H5FD_t* file, H5FD_mem_t, hid_t, haddr_t addr, size_t size, const
   return 0;
 }
 
-herr_t j_truncate(H5FD_t* file, hid_t, hbool_t) {
+herr_t j_truncate_impl(H5FD_t* file) {
   auto* f = reinterpret_cast<JournalFile*>(file);
   if (f->eoa == f->eof) return 0;
   // bytes a shrink would drop are journaled like an overwrite
@@ -256,6 +284,34 @@ herr_t j_truncate(H5FD_t* file, hid_t, hbool_t) {
   }
   f->eof = f->eoa;
   return 0;
+}
+
+// The callbacks HDF5 calls: a C++ exception (bad_alloc in a large journal record) must not
+// unwind through HDF5's C frames.
+herr_t j_write(H5FD_t* file, H5FD_mem_t, hid_t, haddr_t addr, size_t size, const void* buf) {
+  try {
+    return j_write_impl(file, addr, size, buf);
+  } catch (...) {
+    push_error("j_write", H5E_WRITEERROR, "write failed: out of memory or internal error");
+    return -1;
+  }
+}
+
+herr_t j_truncate(H5FD_t* file, hid_t, hbool_t) {
+  try {
+    return j_truncate_impl(file);
+  } catch (...) {
+    push_error("j_truncate", H5E_SEEKERROR, "truncate failed: out of memory or internal error");
+    return -1;
+  }
+}
+
+herr_t j_close(H5FD_t* file) {
+  try {
+    return j_close_impl(file);
+  } catch (...) {
+    return -1;
+  }
 }
 
 herr_t j_lock(H5FD_t* file, hbool_t rw) {
@@ -269,13 +325,8 @@ herr_t j_lock(H5FD_t* file, hbool_t rw) {
   return 0;
 }
 
-herr_t j_unlock(H5FD_t* file) {
-  auto* f = reinterpret_cast<JournalFile*>(file);
-  if (::flock(f->fd, LOCK_UN) != 0 && errno != ENOSYS) {
-    push_error("j_unlock", H5E_CANTUNLOCKFILE, "unable to unlock file: " + std::string(std::strerror(errno)));
-    return -1;
-  }
-  return 0;
+herr_t j_unlock(H5FD_t*) {
+  return 0;  // the driver's own lock lasts until close (the journal relies on it)
 }
 
 H5FD_class_t make_class() {
@@ -340,17 +391,20 @@ bool recover_journal(const std::string& filename) {
     }
     return fail(std::string("the file does not open for writing: ") + std::strerror(errno));
   }
-  // a live writer holds the file's lock: its journal is not hot
-  if (::flock(fd, LOCK_EX | LOCK_NB) != 0 && errno != ENOSYS) {
+  // a live writer holds the file's lock: its journal is not hot (without flock support nothing
+  // can tell, so nothing is rolled back)
+  if (::flock(fd, LOCK_EX | LOCK_NB) != 0) {
     ::close(fd);
     return false;
   }
   const int jfd = ::open(jp.c_str(), O_RDONLY | O_CLOEXEC);
-  if (jfd < 0) {
+  struct stat jst;
+  if (jfd < 0 || ::fstat(jfd, &jst) != 0) {  // removed meanwhile by a committing writer
+    if (jfd >= 0) ::close(jfd);
     ::close(fd);
-    return false;  // removed meanwhile by a committing writer
+    return false;
   }
-  std::vector<char> j(static_cast<std::size_t>(st.st_size));
+  std::vector<char> j(static_cast<std::size_t>(jst.st_size));  // sized under the lock
   const bool read_ok = j.empty() || pread_all(jfd, j.data(), j.size(), 0);
   ::close(jfd);
   if (!read_ok) {
@@ -391,7 +445,8 @@ bool recover_journal(const std::string& filename) {
     return fail(std::string("truncating to the old size failed: ") + std::strerror(errno));
   }
   ::close(fd);
-  ::unlink(jp.c_str());
+  if (::unlink(jp.c_str()) != 0)
+    return fail(std::string("the session was rolled back but the journal cannot be removed: ") + std::strerror(errno));
   return true;
 }
 

@@ -29,11 +29,16 @@ LoopOutcome run_closed_loop(LoopPolicy& policy, sim::Env& env, std::uint64_t epi
   // probe when it runs synchronously); a late action is sent at once and the schedule slips
   Clock::time_point tick;
   bool ticking = false;
+  // the observers see a last before_chunk on every way out (e.g. an async probe's result is collected)
+  auto finish = [&] {
+    for (auto* o : observers) o->before_chunk(out.n_chunks);
+    return out;
+  };
   for (int t = 0; !env.done(); ++t) {
     for (auto* o : observers)
       if (!o->before_chunk(t)) {
         out.stopped = true;
-        return out;
+        return out;  // the observer that ended it has seen this step's before_chunk
       }
     ChunkStep step;
     step.t = t;
@@ -61,7 +66,7 @@ LoopOutcome run_closed_loop(LoopPolicy& policy, sim::Env& env, std::uint64_t epi
     for (auto* o : observers) go = o->before_execute(step) && go;
     if (!go) {
       out.stopped = true;
-      return out;
+      return finish();
     }
     t_sim = Clock::now();
     for (int i = 0; i < std::min<int>(n_exec, static_cast<int>(step.actions.size())) && !env.done(); ++i) {
@@ -84,8 +89,7 @@ LoopOutcome run_closed_loop(LoopPolicy& policy, sim::Env& env, std::uint64_t epi
     }
     sim_ms = ms_since(t_sim);
   }
-  for (auto* o : observers) o->before_chunk(out.n_chunks);  // the last chunk's results (e.g. an async probe) are collected
-  return out;
+  return finish();
 }
 
 }  // namespace guard::rollout

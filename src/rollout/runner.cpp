@@ -493,29 +493,51 @@ CollectionSummary collect_rollouts(LoopPolicy& policy, const RolloutConfig& cfg,
   prog.done = static_cast<int>(mine.size() - todo.size());
   sum.resumed = prog.resumed = prog.done;
   prog.successes = sum.successes;
-  detail::run_episode_pool(
-      todo, jobs,
-      [&, threads = at::get_num_threads()](int i) {
-        at::set_num_threads(threads);  // per-thread OpenMP setting: workers use the caller's
-        return run_episode(policy, cfg, i);
-      },
-      [&](int, const EpisodeRecord& rec) {
-        pending.push_back(rec);
-        while (!pending.empty() && try_write(pending.front())) pending.erase(pending.begin());
-        prog.unwritten = static_cast<int>(pending.size());
-        ++sum.episodes;
-        sum.successes += rec.success;
-        sum.chunk_steps += rec.n_chunks;
-        for (int t = 0; t < rec.n_chunks; ++t)
-          for (int c = 0; c < kNumTimings; ++c)
-            sum.stage_ms[c] += rec.timing_ms[static_cast<std::size_t>(t * kNumTimings + c)];
-        ++prog.done;
-        prog.successes = sum.successes;
-        prog.elapsed_s = std::chrono::duration<double>(Clock::now() - t_start).count();
-        prog.last = &rec;
-        if (on_progress) on_progress(prog);
-        prog.last = nullptr;
-      });
+  // Finished episodes still waiting for the file are written to a file of their own, on every way out.
+  auto spill_pending = [&]() -> std::string {
+    const std::string spill = out_path + ".unwritten-" + std::to_string(::getpid()) + ".h5";
+    auto f = io::Hdf5File::open(spill, io::FileMode::kCreate);
+    write_header(f, fingerprint, cfg);
+    {
+      auto data = f.require_group("data");
+      for (const auto& rec : pending) write_episode(data, rec);
+    }
+    f.close();
+    return spill;
+  };
+  try {
+    detail::run_episode_pool(
+        todo, jobs,
+        [&, threads = at::get_num_threads()](int i) {
+          at::set_num_threads(threads);  // per-thread OpenMP setting: workers use the caller's
+          return run_episode(policy, cfg, i);
+        },
+        [&](int, const EpisodeRecord& rec) {
+          pending.push_back(rec);
+          while (!pending.empty() && try_write(pending.front())) pending.erase(pending.begin());
+          prog.unwritten = static_cast<int>(pending.size());
+          ++sum.episodes;
+          sum.successes += rec.success;
+          sum.chunk_steps += rec.n_chunks;
+          for (int t = 0; t < rec.n_chunks; ++t)
+            for (int c = 0; c < kNumTimings; ++c)
+              sum.stage_ms[c] += rec.timing_ms[static_cast<std::size_t>(t * kNumTimings + c)];
+          ++prog.done;
+          prog.successes = sum.successes;
+          prog.elapsed_s = std::chrono::duration<double>(Clock::now() - t_start).count();
+          prog.last = &rec;
+          if (on_progress) on_progress(prog);
+          prog.last = nullptr;
+        });
+  } catch (...) {
+    if (!pending.empty()) {
+      try {
+        spill_pending();
+      } catch (...) {
+      }
+    }
+    throw;
+  }
   // a reader still holding the file: wait for it, then keep what is left in a file of its own
   const auto wait_start = Clock::now();
   while (!pending.empty() && std::chrono::duration<double>(Clock::now() - wait_start).count() < cfg.busy_wait_s) {
@@ -523,13 +545,7 @@ CollectionSummary collect_rollouts(LoopPolicy& policy, const RolloutConfig& cfg,
     while (!pending.empty() && try_write(pending.front())) pending.erase(pending.begin());
   }
   if (!pending.empty()) {
-    const std::string spill = out_path + ".unwritten-" + std::to_string(::getpid()) + ".h5";
-    {
-      auto f = io::Hdf5File::open(spill, io::FileMode::kCreate);
-      write_header(f, fingerprint, cfg);
-      auto data = f.require_group("data");
-      for (const auto& rec : pending) write_episode(data, rec);
-    }
+    const std::string spill = spill_pending();
     throw io::Hdf5Error(out_path + ": held by another process for " + std::to_string(static_cast<int>(cfg.busy_wait_s)) +
                         " s after the last episode; its " + std::to_string(pending.size()) +
                         " unwritten episodes are in " + spill + " (guard merge joins them)");

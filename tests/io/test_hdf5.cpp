@@ -208,9 +208,11 @@ TEST(Hdf5, CreateOrAppendKeepsExistingContent) {
   {
     Hdf5File f = Hdf5File::open(fn, FileMode::kReadOnly);
     EXPECT_EQ(f.list_datasets(), (std::vector<std::string>{"first", "second"}));
-    // a second writer on an open file is refused with a clear message
-    expect_error([&] { Hdf5File::open(fn, FileMode::kCreate); }, {"append_mode.h5", "cannot create", "already open"});
+    // a second writer on an open file is refused with a clear message, and truncates nothing
+    expect_error([&] { Hdf5File::open(fn, FileMode::kCreate); }, {"append_mode.h5", "cannot create", "has the file open"});
+    EXPECT_EQ(f.list_datasets(), (std::vector<std::string>{"first", "second"}));
   }
+  EXPECT_EQ(Hdf5File::open(fn, FileMode::kReadOnly).list_datasets(), (std::vector<std::string>{"first", "second"}));
   { Hdf5File t = Hdf5File::open(fn, FileMode::kCreate); }  // truncates
   EXPECT_TRUE(Hdf5File::open(fn, FileMode::kReadOnly).list_datasets().empty());
 }
@@ -237,8 +239,8 @@ os.remove(sys.argv[2])
   ASSERT_EQ(std::system(cmd.c_str()), 0);
   for (int i = 0; i < 300 && !fs::exists(held); ++i) std::this_thread::sleep_for(std::chrono::milliseconds(100));
   ASSERT_TRUE(fs::exists(held)) << "the holder did not start";
-  expect_error([&] { Hdf5File::open(fn, FileMode::kReadOnly); }, {"held.h5", "cannot open", "another process has the file open"});
-  expect_error([&] { Hdf5File::open(fn, FileMode::kCreateOrAppend); }, {"held.h5", "another process has the file open"});
+  expect_error([&] { Hdf5File::open(fn, FileMode::kReadOnly); }, {"held.h5", "cannot open", "another process (or another open handle in this one) has the file open"});
+  expect_error([&] { Hdf5File::open(fn, FileMode::kCreateOrAppend); }, {"held.h5", "has the file open"});
   std::ofstream(release) << "";
   for (int i = 0; i < 300 && fs::exists(held); ++i) std::this_thread::sleep_for(std::chrono::milliseconds(100));
   ASSERT_FALSE(fs::exists(held)) << "the holder did not let go";

@@ -113,7 +113,6 @@ class AsyncMonitor {
   void work();
 
   Monitor monitor_;
-  std::thread worker_;
   mutable std::mutex mu_;
   std::condition_variable cv_;
   bool stop_ = false, has_job_ = false, has_result_ = false, collected_ = true;
@@ -124,6 +123,7 @@ class AsyncMonitor {
   std::exception_ptr error_;
   double waited_ms_ = 0.0;
   int waits_ = 0;
+  std::thread worker_;  // last: started in the constructor, it reads every member above
 };
 
 }  // namespace guard

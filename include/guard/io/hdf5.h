@@ -92,6 +92,8 @@ class Handle {
   bool valid() const { return id_ >= 0; }
   // Closes the identifier now (idempotent).
   void reset();
+  // Gives up ownership without closing; returns the identifier (or -1).
+  std::int64_t release() { return std::exchange(id_, -1); }
 
  private:
   std::int64_t id_ = -1;
