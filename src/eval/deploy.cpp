@@ -28,8 +28,6 @@ constexpr double kNaN = std::numeric_limits<double>::quiet_NaN();
 
 json num(double x) { return std::isfinite(x) ? json(x) : json(); }
 
-std::size_t alarm_from(const baselines::RolloutFeatures& r) { return post_calibration_start(r.calib); }
-
 // The probe settings of the file's default variant, from its run fingerprint.
 ProbeConfig probe_of(const json& fp, const std::string& variant, const std::string& where) {
   auto need = [&](const json& j, const char* key) -> const json& {
@@ -101,44 +99,10 @@ Parts stratified_parts(const RolloutSet& set, double train_fraction, double sele
   return p;
 }
 
-struct PartScores {
-  double roc_auc = kNaN, within_task_auc = kNaN, tpr = kNaN, tnr = kNaN, balanced_accuracy = kNaN,
-         balanced_accuracy_within_task = kNaN, detection_time = kNaN;
-  std::size_t n = 0, failures = 0;
-  json to_json() const {
-    return {{"n", n},
-            {"failures", failures},
-            {"roc_auc", num(roc_auc)},
-            {"within_task_auc", num(within_task_auc)},
-            {"tpr", num(tpr)},
-            {"tnr", num(tnr)},
-            {"balanced_accuracy", num(balanced_accuracy)},
-            {"balanced_accuracy_within_task", num(balanced_accuracy_within_task)},
-            {"detection_time", num(detection_time)}};
-  }
-};
-
-PartScores score_part(const baselines::GuardScorer& s, const RolloutSet& set, const std::vector<std::size_t>& idx) {
-  PartScores p;
-  p.n = idx.size();
-  const auto ev = baselines::evaluate_scorer(s, set, idx, alarm_from);
-  std::vector<int> y, task;
-  for (auto i : idx) {
-    y.push_back(set.rollouts[i].failed ? 1 : 0);
-    task.push_back(set.rollouts[i].task_id);
-    p.failures += set.rollouts[i].failed ? 1 : 0;
-  }
-  p.roc_auc = ev.roc_auc;
-  p.within_task_auc = within_task_auc(ev.episode_scores, y, task);
-  p.tpr = ev.tpr;
-  p.tnr = ev.tnr;
-  p.balanced_accuracy = ev.balanced_accuracy;
-  p.detection_time = ev.mean_detection_time;
-  if (!ev.alarms.empty()) {
-    std::vector<bool> a;
-    for (const auto& r : ev.alarms) a.push_back(r.alarm);
-    p.balanced_accuracy_within_task = within_task_balanced_accuracy(a, y, task);
-  }
+// A part's metrics (the protocol's part_metrics) with its count of failures.
+json score_part(const baselines::GuardScorer& s, const RolloutSet& set, const std::vector<std::size_t>& idx) {
+  json p = part_metrics(s, set, idx);
+  p["failures"] = std::count_if(idx.begin(), idx.end(), [&](std::size_t i) { return set.rollouts[i].failed; });
   return p;
 }
 
@@ -328,9 +292,12 @@ DeployResult fit_deployable_detector(const RolloutDataset& data, const EvalConfi
       {"search", search},
       {"chosen", {{"config", best->config()}, {"selection_auc", num(best_auc)}}},
       {"scores",
-       {{"selection", score_part(*best, view, parts.selection).to_json()},
-        {"held_out", parts.held_out.empty() ? json(nullptr) : score_part(*best, view, parts.held_out).to_json()}}}};
-  if (parts.held_out.empty()) card["scores"]["held_out"] = PartScores{}.to_json();
+       {{"selection", score_part(*best, view, parts.selection)},
+        {"held_out", parts.held_out.empty()
+                         ? json{{"n", 0}, {"failures", 0}, {"roc_auc", nullptr}, {"within_task_auc", nullptr},
+                                {"tpr", nullptr}, {"tnr", nullptr}, {"balanced_accuracy", nullptr},
+                                {"balanced_accuracy_within_task", nullptr}, {"detection_time", nullptr}}
+                         : score_part(*best, view, parts.held_out)}}}};
 
   DeployResult out;
   const std::string policy = fp.value("policy", std::string());

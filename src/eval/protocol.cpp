@@ -273,6 +273,10 @@ struct Views {
 
 }  // namespace
 
+json part_metrics(const FailureScorer& s, const RolloutSet& set, const std::vector<std::size_t>& idx) {
+  return part_json(evaluate_part(s, set, idx));
+}
+
 std::vector<baselines::GuardScorerConfig> guard_search_configs(const EvalConfig& cfg) {
   SearchConfig sc;
   sc.budget = cfg.guard_budget;

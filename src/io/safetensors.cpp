@@ -1,4 +1,5 @@
 #include "guard/io/safetensors.h"
+#include "guard/io/file_kind.h"
 
 #include <nlohmann/json.hpp>
 
@@ -6,7 +7,6 @@
 #include <cmath>
 #include <cstdio>
 #include <cstring>
-#include <filesystem>
 #include <fstream>
 #include <functional>
 #include <limits>
@@ -236,20 +236,9 @@ std::uint64_t file_size_of(std::ifstream& f, const std::string& path) {
   return static_cast<std::uint64_t>(end);
 }
 
-// A FIFO, a device or a directory is refused before open() (opening a FIFO for
-// reading blocks until some writer appears). A missing path falls through to
-// open(), which reports it.
+// A FIFO, a device or a directory is refused before open() (io/file_kind.h).
 void require_regular_file(const std::string& path) {
-  namespace fs = std::filesystem;
-  std::error_code ec;
-  const auto st = fs::status(path, ec);
-  if (ec || !fs::exists(st) || fs::is_regular_file(st)) return;
-  const char* kind = fs::is_directory(st)  ? "a directory"
-                     : fs::is_fifo(st)     ? "a FIFO"
-                     : fs::is_socket(st)   ? "a socket"
-                     : fs::is_character_file(st) || fs::is_block_file(st) ? "a device"
-                                                                         : "not a regular file";
-  fail(path, std::string("expected a regular file, found ") + kind);
+  if (const char* kind = non_regular_file_kind(path)) fail(path, std::string("expected a regular file, found ") + kind);
 }
 
 Safetensors read_file(const std::string& path, bool read_data, std::map<std::string, StEntry>* entries) {

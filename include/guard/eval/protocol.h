@@ -75,6 +75,13 @@ struct EvalConfig {
 // guard_budget, trained with guard_train), in the order the protocol tries them.
 std::vector<baselines::GuardScorerConfig> guard_search_configs(const EvalConfig& config);
 
+// A fitted (and, for its alarms, calibrated) scorer's reported metrics on some episodes, as
+// every part of results.json gives them: {roc_auc, within_task_auc, tpr, tnr,
+// balanced_accuracy, balanced_accuracy_within_task, detection_time, n}, alarms from the first
+// step after GUARD's calibration window.
+nlohmann::json part_metrics(const baselines::FailureScorer& scorer, const baselines::RolloutSet& set,
+                            const std::vector<std::size_t>& indices);
+
 // One line of scores.jsonl: a method's episode score of one episode on one split.
 struct ScoreRow {
   std::string method;

@@ -10,7 +10,6 @@
 #include <nlohmann/json.hpp>
 
 #include <cstdint>
-#include <filesystem>
 #include <fstream>
 #include <limits>
 #include <sstream>
@@ -18,6 +17,8 @@
 #include <string>
 #include <utility>
 #include <vector>
+
+#include "guard/io/file_kind.h"
 
 namespace guard {
 namespace smolvla {
@@ -46,20 +47,10 @@ inline std::string describe(const json& v) {
   return std::string(type) + " " + text;
 }
 
-// A path that exists but is not a regular file (a FIFO would block open() until
-// a writer appears, a directory reads as empty) is refused before it is opened.
-// A missing path is left to the caller's open(), which reports it.
+// A path that exists but is not a regular file is refused before it is opened (io/file_kind.h).
 inline void require_regular_file(const std::string& path) {
-  namespace fs = std::filesystem;
-  std::error_code ec;
-  const auto st = fs::status(path, ec);
-  if (ec || !fs::exists(st) || fs::is_regular_file(st)) return;
-  const char* kind = fs::is_directory(st)                                  ? "a directory"
-                     : fs::is_fifo(st)                                     ? "a FIFO"
-                     : fs::is_socket(st)                                   ? "a socket"
-                     : fs::is_character_file(st) || fs::is_block_file(st) ? "a device"
-                                                                           : "something else";
-  throw std::runtime_error(path + ": expected a regular file, found " + kind);
+  if (const char* kind = io::non_regular_file_kind(path))
+    throw std::runtime_error(path + ": expected a regular file, found " + kind);
 }
 
 // The whole text of a regular file; one-line errors naming the path.
