@@ -113,6 +113,7 @@ if(GUARD_BUILD_TESTS)
   endforeach()
   if(TARGET guard_cli)
     add_subdirectory(tests/cli)  # the command line itself (bad flags)
+    add_subdirectory(tests/slurm)  # guard slurm on a local single-node Slurm cluster (label slurm)
   endif()
 endif()
 

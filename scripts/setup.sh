@@ -26,6 +26,8 @@ PACKAGES=(
   libmujoco-dev libqhull-dev libegl-dev libegl-mesa0 libgl1-mesa-dri libpng-dev
   # independent reference scripts in tests (Debian's python3-torch, h5py)
   python3-torch python3-h5py python3-numpy
+  # guard slurm's test: a single-node Slurm cluster on localhost (scripts/slurm_local.sh)
+  slurm-wlm munge
   # figures
   gnuplot-nox
   # libFuzzer for clang 14 (scripts/fuzz.sh: -fsanitize=fuzzer targets in fuzz/, built into build-fuzz)

@@ -18,7 +18,7 @@ namespace {
 struct Options {
   int episodes_per_task = 50;
   std::size_t budget = 6, guard_budget = 6;
-  bool quick = false, json = false;
+  bool quick = false, json = false, file_only = false;
   std::string keep;  // folder to keep the file, results and figures in
 };
 
@@ -30,6 +30,11 @@ void run(const Options& o) {
   guard::eval::SyntheticRolloutConfig sc;
   sc.episodes_per_task = o.episodes_per_task;
   const int n = guard::eval::write_synthetic_rollouts(file, sc);
+  if (o.file_only) {  // e.g. input for guard evaluate / guard slurm evaluate tests
+    std::printf("%s\n", file.c_str());
+    std::fprintf(stderr, "guard bench evaluate: %d synthetic episodes in %s\n", n, file.c_str());
+    return;
+  }
   const auto t0 = std::chrono::steady_clock::now();
   auto data = guard::eval::read_rollout_dataset(file);
   guard::eval::EvalConfig cfg;
@@ -73,6 +78,8 @@ void setup(CLI::App& root) {
   cmd->add_flag("--quick", o->quick, "Capped training epochs");
   cmd->add_option("--keep", o->keep, "Keep the file, results.json, report.md and figures in this folder");
   cmd->add_flag("--json", o->json, "Print JSON");
+  cmd->add_flag("--file-only", o->file_only, "Write the synthetic rollout file into --keep, print its path and stop")
+      ->needs(cmd->get_option("--keep"));
   cmd->callback([o] { run(*o); });
 }
 

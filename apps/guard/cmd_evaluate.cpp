@@ -8,6 +8,7 @@
 #include <memory>
 #include <nlohmann/json.hpp>
 #include <string>
+#include <unistd.h>
 
 #include "command.h"
 #include "protocol_flags.h"
@@ -27,7 +28,38 @@ struct Options {
   std::vector<std::string> methods;
   bool quick = false, no_ablations = false, no_figures = false;
   guard_cli::ProtocolFlags protocol;
+  // The search spread over processes (guard slurm evaluate): --list-units, --unit K, --partials DIR.
+  std::size_t configs_per_unit = 0;
+  bool list_units = false;
+  long long unit = -1;
+  std::string partials;
 };
+
+std::string unit_file(const std::string& dir, std::size_t k) {
+  return (std::filesystem::path(dir) / ("unit-" + std::to_string(k) + ".json")).string();
+}
+
+// Every unit-*.json of a partials folder, each named for the merge's errors.
+std::vector<guard::eval::SearchPartial> read_partials(const std::string& dir) {
+  namespace fs = std::filesystem;
+  if (!fs::is_directory(dir)) throw std::runtime_error("--partials " + dir + ": not a folder (expected guard evaluate --unit's output folder)");
+  std::vector<std::string> files;
+  for (const auto& e : fs::directory_iterator(dir)) {
+    const auto name = e.path().filename().string();
+    if (name.rfind("unit-", 0) == 0 && e.path().extension() == ".json") files.push_back(e.path().string());
+  }
+  std::sort(files.begin(), files.end());
+  std::vector<guard::eval::SearchPartial> out;
+  for (const auto& f : files) {
+    std::ifstream in(f);
+    try {
+      out.push_back({f, nlohmann::json::parse(in)});
+    } catch (const nlohmann::json::exception& e) {
+      throw std::runtime_error(f + ": not valid JSON (" + e.what() + "; rerun its unit)");
+    }
+  }
+  return out;
+}
 
 // A JSON file; `where` prefixes both errors ("--overhead FILE" or the file), `expected` says what it should be.
 nlohmann::json read_json_file(const std::string& path, const std::string& where, const std::string& expected) {
@@ -42,8 +74,11 @@ nlohmann::json read_json_file(const std::string& path, const std::string& where,
 
 void run(const Options& o) {
   namespace fs = std::filesystem;
+  const bool one_unit = o.unit >= 0 || o.list_units;  // a piece of the search: no report
+  if (o.unit >= 0 && o.partials.empty()) throw std::invalid_argument("--unit needs --partials DIR (where its result goes)");
   // everything that can fail without computing anything, first
-  guard_cli::require_output_dir(o.out, "--out");
+  if (one_unit) guard_cli::require_output_dir(o.partials.empty() ? fs::path(".") : fs::path(o.partials), "--partials");
+  else guard_cli::require_output_dir(o.out, "--out");
   const nlohmann::json overhead =
       o.overhead.empty() ? nlohmann::json()
                          : read_json_file(o.overhead, "--overhead " + o.overhead, "the JSON of guard bench overhead --json");
@@ -63,8 +98,28 @@ void run(const Options& o) {
   o.protocol.apply(cfg);
   cfg.log = [](const std::string& s) { std::fprintf(stderr, "guard evaluate: %s\n", s.c_str()); };
   std::fprintf(stderr, "guard evaluate: %zu rollouts from %s\n", data.set.size(), o.rollouts.c_str());
+  if (o.list_units) {
+    const auto units = guard::eval::search_units(data, cfg, o.configs_per_unit);
+    for (std::size_t k = 0; k < units.size(); ++k)
+      std::fprintf(stderr, "guard evaluate: unit %zu: %s split %d, configurations %zu-%zu\n", k, units[k].method.c_str(),
+                   units[k].split, units[k].first, units[k].first + units[k].count - 1);
+    std::printf("%zu\n", units.size());
+    return;
+  }
+  if (o.unit >= 0) {
+    const auto k = static_cast<std::size_t>(o.unit);
+    const auto path = unit_file(o.partials, k);
+    auto partial = guard::eval::run_search_unit(data, cfg, o.configs_per_unit, k);
+    // written whole under a temporary name, then renamed: a killed unit leaves no partial behind
+    const auto tmp = path + ".tmp-" + std::to_string(::getpid());
+    guard_cli::write_text(tmp, partial.dump() + "\n");
+    fs::rename(tmp, path);
+    std::fprintf(stderr, "guard evaluate: wrote %s\n", path.c_str());
+    return;
+  }
   std::vector<guard::eval::ScoreRow> scores;
-  auto results = guard::eval::run_protocol(data, cfg, &scores);
+  auto results = o.partials.empty() ? guard::eval::run_protocol(data, cfg, &scores)
+                                    : guard::eval::run_protocol(data, cfg, &scores, read_partials(o.partials));
   guard::eval::write_scores_jsonl((fs::path(o.out) / "scores.jsonl").string(), scores);
   if (!overhead.is_null()) results["overhead"] = overhead;
   guard_cli::write_text(fs::path(o.out) / "results.json", results.dump(2) + "\n");
@@ -112,6 +167,15 @@ void setup(CLI::App& root) {
   cmd->add_flag("--no-ablations", o->no_ablations, "Skip Table 2, leave-one-feature-out and the embedding target");
   cmd->add_flag("--no-figures", o->no_figures, "Do not draw the PNG figures");
   o->protocol.add_to(cmd);
+  auto* list = cmd->add_flag("--list-units", o->list_units,
+                             "Print the number of search units (the search spread over processes) and exit");
+  cmd->add_option("--configs-per-unit", o->configs_per_unit,
+                  "Configurations of one method's search on one split per unit (0: the whole search)");
+  cmd->add_option("--unit", o->unit, "Run only search unit K, writing PARTIALS/unit-K.json (guard slurm evaluate)")
+      ->check(guard_cli::NonNegative)
+      ->excludes(list);
+  cmd->add_option("--partials", o->partials,
+                  "Folder of the units' results: with --unit, where it goes; alone, merge them instead of searching");
   cmd->callback([o] { run(*o); });
 }
 

@@ -271,6 +271,374 @@ struct Views {
   std::vector<std::size_t> file_index;  // view/full index -> index in the dataset
 };
 
+// Everything the search and the report share, from the data and the settings alone:
+// results.json's header (dataset, horizons, protocol, splits), the evaluation views, the
+// splits and the methods in their order.
+struct Prepared {
+  json header;
+  Views v;
+  std::vector<TaskSplit> splits;
+  std::vector<std::string> methods;
+};
+
+Prepared prepare(const RolloutDataset& data, const EvalConfig& cfg) {
+  Prepared p;
+  auto& methods = p.methods;
+  methods = cfg.methods;
+  if (methods.empty()) {
+    methods = baselines::reference_methods();
+    for (const auto& m : baselines::scorer_methods()) methods.push_back(m);
+  }
+  auto task_name = [&](int id) { return task_name_of(data, id); };
+
+  json& out = p.header;
+  // dataset summary: per-task success
+  {
+    json per_task = json::object();
+    int succ = 0;
+    for (const auto& r : data.set.rollouts) {
+      auto& e = per_task[task_name(r.task_id)];
+      if (e.is_null()) e = {{"task_id", r.task_id}, {"episodes", 0}, {"successes", 0}};
+      e["episodes"] = e["episodes"].get<int>() + 1;
+      e["successes"] = e["successes"].get<int>() + (r.failed ? 0 : 1);
+      succ += r.failed ? 0 : 1;
+    }
+    for (auto& [k, v] : per_task.items()) v["success_rate"] = v["successes"].get<double>() / v["episodes"].get<double>();
+    out["dataset"] = {{"episodes", data.set.size()},
+                      {"success_rate", double(succ) / data.set.size()},
+                      {"per_task", per_task},
+                      {"variants", data.variants},
+                      {"default_variant", data.default_variant},
+                      {"n_action_steps", data.n_action_steps}};
+  }
+
+  // horizons: each task's cut, GUARD's first alarm step, the monitored horizon; short tasks left out
+  Views& v = p.v;
+  {
+    std::set<int> excluded;
+    json hz = json::object();
+    const auto horizons = task_horizons(data.set);
+    std::map<int, std::size_t> cut;
+    for (const auto& h : horizons) {
+      cut[h.task_id] = h.cut;
+      const bool keep = static_cast<int>(h.monitored) >= cfg.min_monitored;
+      if (!keep) excluded.insert(h.task_id);
+      hz[task_name(h.task_id)] = {{"task_id", h.task_id},
+                                  {"cut", h.cut},
+                                  {"first_alarm_step", h.first_alarm_step},
+                                  {"monitored", h.monitored},
+                                  {"included", keep}};
+    }
+    for (std::size_t i = 0; i < data.set.rollouts.size(); ++i) {
+      const auto& r = data.set.rollouts[i];
+      if (excluded.count(r.task_id)) continue;
+      v.full.rollouts.push_back(r);
+      v.view.rollouts.push_back(cfg.horizon == Horizon::kTaskMin ? r.prefix(cut[r.task_id]) : r);
+      v.file_index.push_back(i);
+    }
+    if (v.full.rollouts.empty()) throw std::invalid_argument("evaluate: every task is monitored for fewer than " +
+                                                             std::to_string(cfg.min_monitored) + " chunk steps");
+    json names = json::array();
+    for (int t : excluded) names.push_back(task_name(t));
+    out["horizons"] = {{"per_task", hz},
+                       {"excluded_tasks", names},
+                       {"min_monitored", cfg.min_monitored},
+                       {"rule", cfg.horizon == Horizon::kTaskMin
+                                    ? "every episode scored on chunk steps t < its task's shortest episode (SAFE's task_min_step); "
+                                      "alarms from the first step after GUARD's calibration window, for every method"
+                                    : "every episode scored on all its steps (leaks episode length)"}};
+  }
+  const auto& full = v.full;
+  p.splits = make_splits(full, cfg.splits);
+  const auto& splits = p.splits;
+
+  out["protocol"] = {{"n_splits", cfg.splits.n_splits},
+                     {"n_unseen", cfg.splits.n_unseen},
+                     {"train_fraction", cfg.splits.train_fraction},
+                     {"selection_fraction", cfg.splits.selection_fraction},
+                     {"seed", cfg.splits.seed},
+                     {"budget", cfg.budget},
+                     {"guard_budget", cfg.guard_budget},
+                     {"guard_max_epochs", cfg.guard_train.max_epochs},
+                     {"alphas", cfg.alphas},
+                     {"overrides", cfg.overrides},
+                     {"variant_seeds", cfg.variant_seeds},
+                     {"bootstrap", cfg.bootstrap},
+                     {"chance_draws", cfg.chance_draws},
+                     {"horizon", cfg.horizon == Horizon::kTaskMin ? "task_min" : "episode"},
+                     {"metric", cfg.within_task ? "within_task_auc" : "roc_auc"},
+                     {"threads_per_job", cfg.threads},
+                     {"jobs", cfg.jobs},
+                     {"selection", std::string(cfg.within_task ? "within-task ROC-AUC" : "pooled ROC-AUC") +
+                                       " on the selection episodes; thresholds and GUARD's band calibrated on the selection "
+                                       "successes; reported on seen-test and unseen, never used to choose"}};
+  for (const auto& sp : splits) {
+    json unseen_names = json::array();
+    for (int t : sp.unseen_tasks) unseen_names.push_back(task_name(t));
+    out["splits"].push_back({{"index", sp.index},
+                             {"seen_tasks", sp.seen_tasks},
+                             {"unseen_tasks", sp.unseen_tasks},
+                             {"unseen_task_names", unseen_names},
+                             {"n_train", sp.train.size()},
+                             {"n_selection", sp.selection.size()},
+                             {"n_seen_test", sp.seen_test.size()},
+                             {"n_unseen", sp.unseen.size()}});
+  }
+  return p;
+}
+
+// Some consecutive configurations [first, first + count) of one method's search on one split:
+// each configuration's fit and selection ROC-AUC, and the best of them calibrated and evaluated
+// (its share of the split's run). A split's blocks combine into its run exactly as one search
+// over all its configurations would (combine_blocks), so the search can be spread over processes.
+struct BlockOutcome {
+  json search = json::array();
+  bool has_best = false;
+  double best_auc = -1;
+  json run = json::object();  // config, calibration_error, seen, unseen, whole_episode, alphas, alpha_sweep
+  ScoredEpisodes seen, unseen;
+  std::vector<ScoreRow> rows;
+  bool has_chosen = false;
+  baselines::GuardScorerConfig chosen;
+  double seconds = 0;
+};
+
+BlockOutcome run_block(const RolloutDataset& data, const EvalConfig& cfg, const Prepared& p, const std::string& method,
+                       const TaskSplit& sp, std::size_t first, std::size_t count, bool with_rows) {
+  const auto t0 = std::chrono::steady_clock::now();
+  const auto& full = p.v.full;
+  const auto& view = p.v.view;
+  BlockOutcome o;
+  json& run = o.run;
+  std::unique_ptr<FailureScorer> best;
+  const auto cands = candidates_for(method, cfg, data.n_action_steps);
+  const std::size_t end = std::min(cands.size(), first + std::min(count, cands.size()));
+  for (std::size_t k = first; k < end; ++k) {
+    const auto& c = cands[k];
+    std::unique_ptr<FailureScorer> s;
+    double auc = kNaN;
+    std::string error;
+    try {
+      s = c.make();
+      s->fit(full, sp.train);
+      const Aucs sel = aucs_of(*s, view, sp.selection);
+      auc = cfg.within_task ? sel.within : sel.pooled;
+    } catch (const std::exception& e) {
+      error = e.what();
+    }
+    o.search.push_back({{"config", c.description},
+                        {"selection_auc", num(auc)},
+                        {"optimizer_steps", s ? s->optimizer_steps() : 0},
+                        {"error", error}});
+    // a method that cannot rank (constant scores: auc 0.5) is still reported
+    if (s && (std::isfinite(auc) ? auc : 0.0) > o.best_auc) {
+      o.best_auc = std::isfinite(auc) ? auc : 0.0;
+      best = std::move(s);
+    }
+  }
+  o.has_best = best != nullptr;
+  if (best) {
+    run["config"] = best->config();
+    try {
+      best->calibrate(view, sp.selection);
+    } catch (const std::exception& e) {
+      run["calibration_error"] = e.what();
+    }
+    const auto seen = evaluate_part(*best, view, sp.seen_test);
+    const auto unseen = evaluate_part(*best, view, sp.unseen);
+    run["seen"] = part_json(seen);
+    run["unseen"] = part_json(unseen);
+    o.unseen = unseen.scored;
+    o.seen = seen.scored;
+    if (cfg.whole_episode_table && cfg.horizon == Horizon::kTaskMin)
+      run["whole_episode"] = {{"seen", aucs_of(*best, full, sp.seen_test).to_json()},
+                              {"unseen", aucs_of(*best, full, sp.unseen).to_json()}};
+    if (with_rows) {
+      // train and selection are scored here; seen-test and unseen reuse the scores reported above
+      const struct {
+        const char* role;
+        const std::vector<std::size_t>* idx;
+        const std::vector<double>* scores;
+      } roles[] = {{"train", &sp.train, nullptr},
+                   {"selection", &sp.selection, nullptr},
+                   {"seen-test", &sp.seen_test, &seen.scored.scores},
+                   {"unseen", &sp.unseen, &unseen.scored.scores}};
+      for (const auto& part : roles)
+        for (std::size_t k = 0; k < part.idx->size(); ++k) {
+          const std::size_t i = (*part.idx)[k];
+          const auto& r = view.rollouts[i];
+          double q = kNaN;
+          if (part.scores) {
+            q = (*part.scores)[k];
+          } else {
+            try {
+              q = best->episode_score(r);
+            } catch (const std::exception&) {
+            }
+          }
+          o.rows.push_back({method, sp.index, p.v.file_index[i], r.id, r.task_id, r.failed, part.role, q});
+        }
+    }
+    if (method == "guard") {
+      auto* g = dynamic_cast<baselines::GuardScorer*>(best.get());
+      if (g) {
+        o.chosen = g->settings();
+        o.has_chosen = true;
+      }
+      if (g && g->detector()) {
+        const auto& band = g->detector()->band();
+        for (double a : cfg.alphas)
+          // The band's order statistic: with n calibration curves every alpha below
+          // 1/(n+1) picks the largest score, so neighbouring alphas can alarm alike.
+          run["alphas"][alpha_key(a)] = {{"seen", guard_at_alpha(*g, view, sp.seen_test, a)},
+                                         {"unseen", guard_at_alpha(*g, view, sp.unseen, a)},
+                                         {"band", {{"n_calibration", band.n()},
+                                                   {"k_alpha", band.k_alpha(a)},
+                                                   {"lambda", num(band.lambda(a))}}}};
+        for (double a : cfg.alpha_sweep)
+          run["alpha_sweep"][alpha_key(a)] = {{"seen", guard_at_alpha(*g, view, sp.seen_test, a)},
+                                              {"unseen", guard_at_alpha(*g, view, sp.unseen, a)}};
+      }
+    }
+  }
+  o.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  return o;
+}
+
+// One split of one method: the search over every configuration, the best one's run.
+struct SplitOutcome {
+  json run;
+  ScoredEpisodes seen, unseen;
+  std::vector<ScoreRow> rows;
+  baselines::GuardScorerConfig chosen;
+  std::string log;  // the progress line
+};
+
+// The blocks of one split (in configuration order) as one search: the configurations' entries
+// in order, the first configuration of greatest selection ROC-AUC as the best, time summed.
+SplitOutcome combine_blocks(const std::vector<const BlockOutcome*>& blocks, const EvalConfig& cfg,
+                            const std::string& method, int split) {
+  SplitOutcome o;
+  json search = json::array();
+  double seconds = 0, best_auc = -1;
+  const BlockOutcome* best = nullptr;
+  for (const auto* b : blocks) {
+    for (const auto& e : b->search) search.push_back(e);
+    seconds += b->seconds;
+    if (b->has_best && b->best_auc > best_auc) {
+      best_auc = b->best_auc;
+      best = b;
+    }
+  }
+  if (!best) {
+    o.run = {{"search", search}, {"error", "every configuration failed"}};
+    o.log = method + " split " + std::to_string(split) + ": every configuration failed";
+    return o;
+  }
+  o.run = best->run;
+  o.run["search"] = search;
+  o.run["seconds"] = seconds;
+  o.seen = best->seen;
+  o.unseen = best->unseen;
+  o.rows = best->rows;
+  if (best->has_chosen) o.chosen = best->chosen;
+  const json& run = o.run;
+  const char* metric = cfg.within_task ? "within_task_auc" : "roc_auc";
+  char line[256];
+  std::snprintf(line, sizeof line, "%s split %d: %s seen-test %.3f, unseen %.3f (%zu configs, %.1f s)", method.c_str(),
+                split, metric, run["seen"][metric].is_number() ? run["seen"][metric].get<double>() : kNaN,
+                run["unseen"][metric].is_number() ? run["unseen"][metric].get<double>() : kNaN, search.size(), seconds);
+  o.log = line;
+  return o;
+}
+
+// A block outcome as JSON and back, bit for bit: doubles print as their shortest round-trip
+// text and NaN as null.
+json doubles_json(const std::vector<double>& xs) {
+  json a = json::array();
+  for (double x : xs) a.push_back(num(x));
+  return a;
+}
+std::vector<double> doubles_from(const json& a) {
+  std::vector<double> xs;
+  for (const auto& x : a) xs.push_back(x.is_number() ? x.get<double>() : kNaN);
+  return xs;
+}
+json scored_json(const ScoredEpisodes& s) {
+  return {{"scores", doubles_json(s.scores)}, {"labels", s.labels}, {"tasks", s.tasks}};
+}
+ScoredEpisodes scored_from(const json& j) {
+  ScoredEpisodes s;
+  s.scores = doubles_from(j.at("scores"));
+  s.labels = j.at("labels").get<std::vector<int>>();
+  s.tasks = j.at("tasks").get<std::vector<int>>();
+  return s;
+}
+json rows_json(const std::vector<ScoreRow>& rows) {
+  json a = json::array();
+  for (const auto& r : rows)
+    a.push_back({r.method, r.split, r.episode, r.id, r.task_id, r.failed, r.role, num(r.score)});
+  return a;
+}
+std::vector<ScoreRow> rows_from(const json& a) {
+  std::vector<ScoreRow> rows;
+  for (const auto& r : a)
+    rows.push_back({r.at(0).get<std::string>(), r.at(1).get<int>(), r.at(2).get<std::size_t>(), r.at(3).get<std::string>(),
+                    r.at(4).get<int>(), r.at(5).get<bool>(), r.at(6).get<std::string>(),
+                    r.at(7).is_number() ? r.at(7).get<double>() : kNaN});
+  return rows;
+}
+json block_json(const BlockOutcome& b) {
+  json j = {{"search", b.search}, {"has_best", b.has_best}, {"best_auc", b.best_auc}, {"run", b.run},
+            {"seen", scored_json(b.seen)}, {"unseen", scored_json(b.unseen)}, {"rows", rows_json(b.rows)},
+            {"seconds", b.seconds}};
+  if (b.has_chosen) j["chosen"] = baselines::to_json(b.chosen);
+  return j;
+}
+BlockOutcome block_from(const json& j) {
+  BlockOutcome b;
+  b.search = j.at("search");
+  b.has_best = j.at("has_best").get<bool>();
+  b.best_auc = j.at("best_auc").get<double>();
+  b.run = j.at("run");
+  b.seen = scored_from(j.at("seen"));
+  b.unseen = scored_from(j.at("unseen"));
+  b.rows = rows_from(j.at("rows"));
+  b.seconds = j.at("seconds").get<double>();
+  if (j.contains("chosen")) {
+    b.chosen = baselines::guard_config_from_json(j["chosen"], {});
+    b.has_chosen = true;
+  }
+  return b;
+}
+
+// The search's units: (method, split, block of configs_per_unit configurations; 0 = a whole
+// search per unit), in that order.
+std::vector<SearchUnit> units_of(const RolloutDataset& data, const EvalConfig& cfg, const Prepared& p,
+                                 std::size_t configs_per_unit) {
+  std::vector<SearchUnit> units;
+  for (const auto& method : p.methods) {
+    const std::size_t n = std::max<std::size_t>(1, candidates_for(method, cfg, data.n_action_steps).size());
+    const std::size_t per = configs_per_unit == 0 ? n : configs_per_unit;
+    for (const auto& sp : p.splits)
+      for (std::size_t first = 0; first < n; first += per) units.push_back({method, sp.index, first, per});
+  }
+  return units;
+}
+
+// What every partial of one evaluation must agree on: results.json's header (the data's
+// summary, horizons, protocol and splits, without the thread counts, which change no number),
+// the methods and the units.
+json unit_settings(const Prepared& p, std::size_t configs_per_unit, std::size_t n_units) {
+  json s = p.header;
+  s["protocol"].erase("jobs");
+  s["protocol"].erase("threads_per_job");
+  s["methods"] = p.methods;
+  s["configs_per_unit"] = configs_per_unit;
+  s["n_units"] = n_units;
+  return s;
+}
+
 }  // namespace
 
 json part_metrics(const FailureScorer& s, const RolloutSet& set, const std::vector<std::size_t>& idx) {
@@ -420,229 +788,137 @@ std::vector<double> chance_split_means(const RolloutSet& set, const std::vector<
   return out;
 }
 
-json run_protocol(const RolloutDataset& data, const EvalConfig& cfg, std::vector<ScoreRow>* score_rows) {
+namespace {
+
+struct RestoreThreads {  // the fits set libtorch's intra-op threads (cfg.threads); restored on return
+  int before = at::get_num_threads();
+  ~RestoreThreads() { at::set_num_threads(before); }
+};
+
+void check_config(const EvalConfig& cfg) {
   const auto problems = cfg.problems();
   if (!problems.empty()) throw std::invalid_argument(problems.front());
-  // the fits below set libtorch's intra-op threads (cfg.threads); the caller's count is restored on return
-  struct RestoreThreads {
-    int before = at::get_num_threads();
-    ~RestoreThreads() { at::set_num_threads(before); }
-  } restore_threads;
-  std::vector<std::string> methods = cfg.methods;
-  if (methods.empty()) {
-    methods = baselines::reference_methods();
-    for (const auto& m : baselines::scorer_methods()) methods.push_back(m);
-  }
-  auto task_name = [&](int id) { return task_name_of(data, id); };
+}
 
-  json out;
-  // dataset summary: per-task success
-  {
-    json per_task = json::object();
-    int succ = 0;
-    for (const auto& r : data.set.rollouts) {
-      auto& e = per_task[task_name(r.task_id)];
-      if (e.is_null()) e = {{"task_id", r.task_id}, {"episodes", 0}, {"successes", 0}};
-      e["episodes"] = e["episodes"].get<int>() + 1;
-      e["successes"] = e["successes"].get<int>() + (r.failed ? 0 : 1);
-      succ += r.failed ? 0 : 1;
-    }
-    for (auto& [k, v] : per_task.items()) v["success_rate"] = v["successes"].get<double>() / v["episodes"].get<double>();
-    out["dataset"] = {{"episodes", data.set.size()},
-                      {"success_rate", double(succ) / data.set.size()},
-                      {"per_task", per_task},
-                      {"variants", data.variants},
-                      {"default_variant", data.default_variant},
-                      {"n_action_steps", data.n_action_steps}};
-  }
+// "method safe, split 2, configurations 3-5"
+std::string unit_text(const SearchUnit& u) {
+  return "method " + u.method + ", split " + std::to_string(u.split) + ", configurations " + std::to_string(u.first) +
+         "-" + std::to_string(u.first + u.count - 1);
+}
 
-  // horizons: each task's cut, GUARD's first alarm step, the monitored horizon; short tasks left out
-  Views v;
-  {
-    std::set<int> excluded;
-    json hz = json::object();
-    const auto horizons = task_horizons(data.set);
-    std::map<int, std::size_t> cut;
-    for (const auto& h : horizons) {
-      cut[h.task_id] = h.cut;
-      const bool keep = static_cast<int>(h.monitored) >= cfg.min_monitored;
-      if (!keep) excluded.insert(h.task_id);
-      hz[task_name(h.task_id)] = {{"task_id", h.task_id},
-                                  {"cut", h.cut},
-                                  {"first_alarm_step", h.first_alarm_step},
-                                  {"monitored", h.monitored},
-                                  {"included", keep}};
-    }
-    for (std::size_t i = 0; i < data.set.rollouts.size(); ++i) {
-      const auto& r = data.set.rollouts[i];
-      if (excluded.count(r.task_id)) continue;
-      v.full.rollouts.push_back(r);
-      v.view.rollouts.push_back(cfg.horizon == Horizon::kTaskMin ? r.prefix(cut[r.task_id]) : r);
-      v.file_index.push_back(i);
-    }
-    if (v.full.rollouts.empty()) throw std::invalid_argument("evaluate: every task is monitored for fewer than " +
-                                                             std::to_string(cfg.min_monitored) + " chunk steps");
-    json names = json::array();
-    for (int t : excluded) names.push_back(task_name(t));
-    out["horizons"] = {{"per_task", hz},
-                       {"excluded_tasks", names},
-                       {"min_monitored", cfg.min_monitored},
-                       {"rule", cfg.horizon == Horizon::kTaskMin
-                                    ? "every episode scored on chunk steps t < its task's shortest episode (SAFE's task_min_step); "
-                                      "alarms from the first step after GUARD's calibration window, for every method"
-                                    : "every episode scored on all its steps (leaks episode length)"}};
-  }
-  const auto& full = v.full;
-  const auto& view = v.view;
-  const auto splits = make_splits(full, cfg.splits);
-
-  out["protocol"] = {{"n_splits", cfg.splits.n_splits},
-                     {"n_unseen", cfg.splits.n_unseen},
-                     {"train_fraction", cfg.splits.train_fraction},
-                     {"selection_fraction", cfg.splits.selection_fraction},
-                     {"seed", cfg.splits.seed},
-                     {"budget", cfg.budget},
-                     {"guard_budget", cfg.guard_budget},
-                     {"guard_max_epochs", cfg.guard_train.max_epochs},
-                     {"alphas", cfg.alphas},
-                     {"overrides", cfg.overrides},
-                     {"variant_seeds", cfg.variant_seeds},
-                     {"bootstrap", cfg.bootstrap},
-                     {"chance_draws", cfg.chance_draws},
-                     {"horizon", cfg.horizon == Horizon::kTaskMin ? "task_min" : "episode"},
-                     {"metric", cfg.within_task ? "within_task_auc" : "roc_auc"},
-                     {"threads_per_job", cfg.threads},
-                     {"jobs", cfg.jobs},
-                     {"selection", std::string(cfg.within_task ? "within-task ROC-AUC" : "pooled ROC-AUC") +
-                                       " on the selection episodes; thresholds and GUARD's band calibrated on the selection "
-                                       "successes; reported on seen-test and unseen, never used to choose"}};
-  for (const auto& sp : splits) {
-    json unseen_names = json::array();
-    for (int t : sp.unseen_tasks) unseen_names.push_back(task_name(t));
-    out["splits"].push_back({{"index", sp.index},
-                             {"seen_tasks", sp.seen_tasks},
-                             {"unseen_tasks", sp.unseen_tasks},
-                             {"unseen_task_names", unseen_names},
-                             {"n_train", sp.train.size()},
-                             {"n_selection", sp.selection.size()},
-                             {"n_seen_test", sp.seen_test.size()},
-                             {"n_unseen", sp.unseen.size()}});
-  }
-
-  // One split of one method: search, calibrate, evaluate. Fills its own slot only, so the splits
-  // of a method can run side by side (every fit draws its initial weights under one lock and
-  // nothing else from libtorch's global generator).
-  struct SplitOutcome {
-    json run;
-    ScoredEpisodes seen, unseen;
-    std::vector<ScoreRow> rows;
-    baselines::GuardScorerConfig chosen;
+// The partials' blocks by (method, split), checked against the evaluation they claim to be of.
+std::map<std::pair<std::string, int>, std::vector<BlockOutcome>> read_partials(const RolloutDataset& data,
+                                                                               const EvalConfig& cfg, const Prepared& p,
+                                                                               const std::vector<SearchPartial>& partials) {
+  if (partials.empty()) throw std::invalid_argument("evaluate: no partial results given");
+  auto where = [](const SearchPartial& s) { return s.source.empty() ? std::string("a partial result") : s.source; };
+  auto field = [&](const SearchPartial& s, const char* key) -> const json& {
+    if (!s.result.is_object() || !s.result.contains(key))
+      throw std::invalid_argument(where(s) + ": field " + key + ": missing (expected a partial result of guard evaluate --unit)");
+    return s.result[key];
   };
-  std::mutex log_mutex;
-  auto run_split = [&](const std::string& method, const TaskSplit& sp, SplitOutcome& o) {
-    const auto t0 = std::chrono::steady_clock::now();
-    json& run = o.run;
-    std::unique_ptr<FailureScorer> best;
-    double best_auc = -1;
-    json search = json::array();
-    for (const auto& c : candidates_for(method, cfg, data.n_action_steps)) {
-      std::unique_ptr<FailureScorer> s;
-      double auc = kNaN;
-      std::string error;
-      try {
-        s = c.make();
-        s->fit(full, sp.train);
-        const Aucs sel = aucs_of(*s, view, sp.selection);
-        auc = cfg.within_task ? sel.within : sel.pooled;
-      } catch (const std::exception& e) {
-        error = e.what();
-      }
-      search.push_back({{"config", c.description},
-                        {"selection_auc", num(auc)},
-                        {"optimizer_steps", s ? s->optimizer_steps() : 0},
-                        {"error", error}});
-      // a method that cannot rank (constant scores: auc 0.5) is still reported
-      if (s && (std::isfinite(auc) ? auc : 0.0) > best_auc) {
-        best_auc = std::isfinite(auc) ? auc : 0.0;
-        best = std::move(s);
-      }
+  const json& first_settings = field(partials.front(), "settings");
+  const std::size_t per = first_settings.value("configs_per_unit", std::size_t{0});
+  const auto units = units_of(data, cfg, p, per);
+  const json expected = unit_settings(p, per, units.size());
+  std::vector<const SearchPartial*> by_unit(units.size(), nullptr);
+  for (const auto& s : partials) {
+    const json& settings = field(s, "settings");
+    if (settings != expected) {
+      const json patch = json::diff(expected, settings);
+      const std::string at = patch.empty() ? std::string("?") : patch[0].value("path", std::string("?"));
+      throw std::invalid_argument(where(s) + ": settings differ from this evaluation's at " + at +
+                                  " (a partial of another run, rollout file or flags)");
     }
-    run["search"] = search;
-    if (!best) {
-      run["error"] = "every configuration failed";
-      std::lock_guard<std::mutex> lock(log_mutex);
-      say(cfg, method + " split " + std::to_string(sp.index) + ": every configuration failed");
-      return;
+    const std::size_t k = field(s, "unit").get<std::size_t>();
+    if (k >= units.size())
+      throw std::invalid_argument(where(s) + ": field unit: " + std::to_string(k) + " (expected < " +
+                                  std::to_string(units.size()) + ")");
+    if (by_unit[k] && by_unit[k]->result != s.result)
+      throw std::invalid_argument(where(s) + ": unit " + std::to_string(k) + " is also in " + where(*by_unit[k]) +
+                                  " with other results");
+    by_unit[k] = &s;
+  }
+  std::string missing;
+  std::size_t n_missing = 0;
+  for (std::size_t k = 0; k < units.size(); ++k)
+    if (!by_unit[k]) {
+      if (n_missing++ < 8) missing += (missing.empty() ? "" : "; ") + std::to_string(k) + " (" + unit_text(units[k]) + ")";
     }
-    run["config"] = best->config();
+  if (n_missing)
+    throw std::invalid_argument("evaluate: " + std::to_string(n_missing) + " of " + std::to_string(units.size()) +
+                                " search units missing: " + missing + (n_missing > 8 ? "; ..." : ""));
+  std::map<std::pair<std::string, int>, std::vector<BlockOutcome>> blocks;
+  for (std::size_t k = 0; k < units.size(); ++k) {
     try {
-      best->calibrate(view, sp.selection);
-    } catch (const std::exception& e) {
-      run["calibration_error"] = e.what();
+      blocks[{units[k].method, units[k].split}].push_back(block_from(field(*by_unit[k], "outcome")));
+    } catch (const json::exception& e) {
+      throw std::invalid_argument(where(*by_unit[k]) + ": field outcome: malformed (" + e.what() + ")");
     }
-    const auto seen = evaluate_part(*best, view, sp.seen_test);
-    const auto unseen = evaluate_part(*best, view, sp.unseen);
-    run["seen"] = part_json(seen);
-    run["unseen"] = part_json(unseen);
-    o.unseen = unseen.scored;
-    o.seen = seen.scored;
-    if (cfg.whole_episode_table && cfg.horizon == Horizon::kTaskMin)
-      run["whole_episode"] = {{"seen", aucs_of(*best, full, sp.seen_test).to_json()},
-                              {"unseen", aucs_of(*best, full, sp.unseen).to_json()}};
-    if (score_rows) {
-      // train and selection are scored here; seen-test and unseen reuse the scores reported above
-      const struct {
-        const char* role;
-        const std::vector<std::size_t>* idx;
-        const std::vector<double>* scores;
-      } roles[] = {{"train", &sp.train, nullptr},
-                   {"selection", &sp.selection, nullptr},
-                   {"seen-test", &sp.seen_test, &seen.scored.scores},
-                   {"unseen", &sp.unseen, &unseen.scored.scores}};
-      for (const auto& part : roles)
-        for (std::size_t k = 0; k < part.idx->size(); ++k) {
-          const std::size_t i = (*part.idx)[k];
-          const auto& r = view.rollouts[i];
-          double q = kNaN;
-          if (part.scores) {
-            q = (*part.scores)[k];
-          } else {
-            try {
-              q = best->episode_score(r);
-            } catch (const std::exception&) {
-            }
-          }
-          o.rows.push_back({method, sp.index, v.file_index[i], r.id, r.task_id, r.failed, part.role, q});
-        }
-    }
-    if (method == "guard") {
-      auto* g = dynamic_cast<baselines::GuardScorer*>(best.get());
-      if (g) o.chosen = g->settings();
-      if (g && g->detector()) {
-        const auto& band = g->detector()->band();
-        for (double a : cfg.alphas)
-          // The band's order statistic: with n calibration curves every alpha below
-          // 1/(n+1) picks the largest score, so neighbouring alphas can alarm alike.
-          run["alphas"][alpha_key(a)] = {{"seen", guard_at_alpha(*g, view, sp.seen_test, a)},
-                                         {"unseen", guard_at_alpha(*g, view, sp.unseen, a)},
-                                         {"band", {{"n_calibration", band.n()},
-                                                   {"k_alpha", band.k_alpha(a)},
-                                                   {"lambda", num(band.lambda(a))}}}};
-        for (double a : cfg.alpha_sweep)
-          run["alpha_sweep"][alpha_key(a)] = {{"seen", guard_at_alpha(*g, view, sp.seen_test, a)},
-                                              {"unseen", guard_at_alpha(*g, view, sp.unseen, a)}};
-      }
-    }
-    run["seconds"] = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-    const char* metric = cfg.within_task ? "within_task_auc" : "roc_auc";
-    char line[256];
-    std::snprintf(line, sizeof line, "%s split %d: %s seen-test %.3f, unseen %.3f (%zu configs, %.1f s)", method.c_str(),
-                  sp.index, metric, run["seen"][metric].is_number() ? run["seen"][metric].get<double>() : kNaN,
-                  run["unseen"][metric].is_number() ? run["unseen"][metric].get<double>() : kNaN, search.size(),
-                  run["seconds"].get<double>());
-    std::lock_guard<std::mutex> lock(log_mutex);
-    say(cfg, line);
-  };
+  }
+  return blocks;  // units are in (method, split, block) order: each vector is in configuration order
+}
+
+json run_protocol_impl(const RolloutDataset& data, const EvalConfig& cfg, std::vector<ScoreRow>* score_rows,
+                       const std::vector<SearchPartial>* partials);
+
+}  // namespace
+
+std::vector<SearchUnit> search_units(const RolloutDataset& data, const EvalConfig& cfg, std::size_t configs_per_unit) {
+  check_config(cfg);
+  return units_of(data, cfg, prepare(data, cfg), configs_per_unit);
+}
+
+json run_search_unit(const RolloutDataset& data, const EvalConfig& cfg, std::size_t configs_per_unit, std::size_t unit) {
+  check_config(cfg);
+  RestoreThreads restore_threads;
+  const Prepared p = prepare(data, cfg);
+  const auto units = units_of(data, cfg, p, configs_per_unit);
+  if (unit >= units.size())
+    throw std::invalid_argument("evaluate: --unit " + std::to_string(unit) + ": expected < " +
+                                std::to_string(units.size()) + " (the search units of these settings)");
+  const SearchUnit& u = units[unit];
+  BlockOutcome b;
+  parallel_splits(1, 1, cfg.threads, [&](std::size_t) {
+    b = run_block(data, cfg, p, u.method, p.splits[static_cast<std::size_t>(u.split)], u.first, u.count, true);
+  });
+  char took[32];
+  std::snprintf(took, sizeof took, "%.1f s", b.seconds);
+  say(cfg, "unit " + std::to_string(unit) + " of " + std::to_string(units.size()) + " (" + unit_text(u) + "): " +
+               std::to_string(b.search.size()) + " configurations in " + took);
+  return {{"settings", unit_settings(p, configs_per_unit, units.size())},
+          {"unit", unit},
+          {"method", u.method},
+          {"split", u.split},
+          {"first", u.first},
+          {"count", u.count},
+          {"outcome", block_json(b)}};
+}
+
+json run_protocol(const RolloutDataset& data, const EvalConfig& cfg, std::vector<ScoreRow>* score_rows) {
+  return run_protocol_impl(data, cfg, score_rows, nullptr);
+}
+
+json run_protocol(const RolloutDataset& data, const EvalConfig& cfg, std::vector<ScoreRow>* score_rows,
+                  const std::vector<SearchPartial>& partials) {
+  return run_protocol_impl(data, cfg, score_rows, &partials);
+}
+
+namespace {
+
+json run_protocol_impl(const RolloutDataset& data, const EvalConfig& cfg, std::vector<ScoreRow>* score_rows,
+                       const std::vector<SearchPartial>* partials) {
+  check_config(cfg);
+  RestoreThreads restore_threads;
+  const Prepared p = prepare(data, cfg);
+  const auto& methods = p.methods;
+  json out = p.header;
+  const auto& full = p.v.full;
+  const auto& view = p.v.view;
+  const auto& splits = p.splits;
+  std::map<std::pair<std::string, int>, std::vector<BlockOutcome>> given;
+  if (partials) given = read_partials(data, cfg, p, *partials);
+  std::mutex log_mutex;
 
   // per method and split: the reported episodes' scores (for the paired differences)
   std::map<std::string, std::vector<ScoredEpisodes>> unseen_scores, seen_scores;
@@ -652,7 +928,24 @@ json run_protocol(const RolloutDataset& data, const EvalConfig& cfg, std::vector
     const auto t_method = std::chrono::steady_clock::now();
     std::vector<SplitOutcome> outcomes(splits.size());
     const int threads = cfg.threads;  // per fit, whatever the jobs: the numbers never depend on --eval-jobs
-    parallel_splits(splits.size(), jobs, threads, [&](std::size_t i) { run_split(method, splits[i], outcomes[i]); });
+    auto one_split = [&](std::size_t i) {
+      std::vector<const BlockOutcome*> blocks;
+      BlockOutcome here;
+      if (partials) {
+        for (const auto& b : given.at({method, splits[i].index})) blocks.push_back(&b);
+      } else {
+        here = run_block(data, cfg, p, method, splits[i], 0, std::numeric_limits<std::size_t>::max(), score_rows != nullptr);
+        blocks.push_back(&here);
+      }
+      outcomes[i] = combine_blocks(blocks, cfg, method, splits[i].index);
+      std::lock_guard<std::mutex> lock(log_mutex);
+      say(cfg, outcomes[i].log);
+    };
+    if (partials) {
+      for (std::size_t i = 0; i < splits.size(); ++i) one_split(i);
+    } else {
+      parallel_splits(splits.size(), jobs, threads, one_split);
+    }
     std::vector<json> runs;
     for (std::size_t i = 0; i < splits.size(); ++i) {
       auto& o = outcomes[i];
@@ -880,5 +1173,7 @@ json run_protocol(const RolloutDataset& data, const EvalConfig& cfg, std::vector
   out["premise"] = premise_statistics(data, cfg.bootstrap > 0 ? std::min(cfg.bootstrap, 1000) : 0, cfg.bootstrap_seed + 41);
   return out;
 }
+
+}  // namespace
 
 }  // namespace guard::eval

@@ -473,3 +473,81 @@ TEST(Protocol, ParallelSplitsGiveTheSameNumbers) {
   ASSERT_TRUE(one.contains("table2"));
   EXPECT_EQ(one["table2"].dump(), two["table2"].dump());
 }
+
+// The search spread over processes (guard slurm evaluate): every unit run on its own from a
+// fresh scorer, its partial result through JSON text, and the merge give the one-process
+// results.json and scores.jsonl exactly (timings aside); missing units and partials of other
+// settings are refused by name.
+TEST(Protocol, SearchUnitsMergeToTheOneProcessResults) {
+  auto ds = guard::eval::read_rollout_dataset(synthetic_file());
+  auto cfg = short_config(3, 4);
+  cfg.methods = {"length", "chance", "safe_mlp", "knn_cosine", "stac", "guard"};
+  cfg.budget = 3;
+  cfg.guard_budget = 3;
+  cfg.guard_train.max_epochs = 4;
+  cfg.overrides = {{"safe_mlp", {{"epochs", 10}}}};
+  cfg.embedding_target = cfg.leave_one_out = false;
+  cfg.table2 = true;
+  cfg.variant_seeds = 1;
+  cfg.bootstrap = 50;
+  cfg.chance_draws = 20;
+  cfg.threads = 1;
+  std::vector<guard::eval::ScoreRow> rows_one, rows_merged;
+  auto one = guard::eval::run_protocol(ds, cfg, &rows_one);
+
+  const std::size_t per = 2;  // 3 configurations -> blocks [0, 2) and [2, 3)
+  const auto units = guard::eval::search_units(ds, cfg, per);
+  std::map<std::string, std::size_t> per_method;
+  for (const auto& u : units) per_method[u.method] += 1;
+  EXPECT_EQ(per_method["length"], 4u);     // 4 splits, one configuration each
+  EXPECT_EQ(per_method["safe_mlp"], 8u);   // two blocks per split
+  EXPECT_EQ(per_method["guard"], 8u);
+
+  std::vector<guard::eval::SearchPartial> partials;
+  for (std::size_t k = units.size(); k-- > 0;)  // any order
+    partials.push_back({"unit-" + std::to_string(k) + ".json",
+                        nlohmann::json::parse(guard::eval::run_search_unit(ds, cfg, per, k).dump())});
+  auto merged = guard::eval::run_protocol(ds, cfg, &rows_merged, partials);
+  std::function<void(nlohmann::json&)> drop_seconds = [&](nlohmann::json& j) {  // wall-clock timings differ
+    if (j.is_object()) {
+      j.erase("seconds");
+      for (auto& [k, v] : j.items()) drop_seconds(v);
+    } else if (j.is_array()) {
+      for (auto& v : j) drop_seconds(v);
+    }
+  };
+  drop_seconds(one);
+  drop_seconds(merged);
+  for (const auto& m : cfg.methods) EXPECT_EQ(one["methods"][m].dump(), merged["methods"][m].dump()) << m;
+  EXPECT_EQ(one.dump(), merged.dump());
+  ASSERT_EQ(rows_one.size(), rows_merged.size());
+  const auto tmp = fs::temp_directory_path() / ("guard_units_" + std::to_string(::getpid()));
+  fs::create_directories(tmp);
+  const auto a = (tmp / "scores_one.jsonl").string(), b = (tmp / "scores_merged.jsonl").string();
+  guard::eval::write_scores_jsonl(a, rows_one);
+  guard::eval::write_scores_jsonl(b, rows_merged);
+  std::ifstream fa(a), fb(b);
+  EXPECT_EQ(std::string(std::istreambuf_iterator<char>(fa), {}), std::string(std::istreambuf_iterator<char>(fb), {}));
+
+  auto error_of = [&](const std::vector<guard::eval::SearchPartial>& ps, const guard::eval::EvalConfig& c) {
+    try {
+      guard::eval::run_protocol(ds, c, nullptr, ps);
+    } catch (const std::exception& e) {
+      return std::string(e.what());
+    }
+    return std::string("(no error)");
+  };
+  auto lacking = partials;
+  lacking.erase(lacking.begin() + 1);  // unit units.size() - 2
+  const std::size_t gone = units.size() - 2;
+  EXPECT_NE(error_of(lacking, cfg).find("1 of " + std::to_string(units.size()) + " search units missing: " +
+                                        std::to_string(gone) + " (method " + units[gone].method),
+            std::string::npos)
+      << error_of(lacking, cfg);
+  auto other = cfg;
+  other.splits.seed = 7;  // another run's partials
+  const auto e = error_of(partials, other);
+  EXPECT_NE(e.find("unit-" + std::to_string(units.size() - 1) + ".json: settings differ from this evaluation's at /"),
+            std::string::npos)
+      << e;
+}

@@ -1,6 +1,7 @@
 // The monitored closed loop end to end on a tiny random policy: every field
 // present with the right shapes, determinism, resume after a kill, shards.
 #include <gtest/gtest.h>
+#include <hdf5.h>
 #include <torch/torch.h>
 
 #include <chrono>
@@ -21,6 +22,7 @@
 #include "guard/monitor.h"
 #include "guard/rollout/loop_timing.h"
 #include "guard/io/hdf5.h"
+#include "guard/io/record_store.h"
 #include "guard/probe/saliency.h"
 #include "guard/rollout/embedding_target.h"
 #include "guard/rollout/policy_eval.h"
@@ -806,6 +808,39 @@ TEST_F(RolloutTest, MergedShardsEqualOneRun) {
   ASSERT_EQ(a.size(), b.size());
   for (std::size_t i = 0; i < a.size(); ++i) expect_same(a[i], b[i]);
   EXPECT_THROW(guard::rollout::merge_rollouts({shards[0], shards[0]}, tmp_path("dup.h5")), guard::io::Hdf5Error);
+
+  // A merge names what is missing and leaves nothing at --out: a shard of the split, a shard
+  // file, an episode of a shard cut short (a cancelled job).
+  auto merge_error = [&](const std::vector<std::string>& in, const std::string& out) {
+    fs::remove(out);
+    try {
+      guard::rollout::merge_rollouts(in, out);
+    } catch (const std::exception& e) {
+      EXPECT_FALSE(fs::exists(out)) << out;
+      for (const auto& f : fs::directory_iterator(fs::path(out).parent_path()))
+        EXPECT_EQ(f.path().string().find(out + ".merging-"), std::string::npos) << f.path();
+      return std::string(e.what());
+    }
+    return std::string("(no error)");
+  };
+  const auto out = tmp_path("merged_bad.h5");
+  EXPECT_NE(merge_error({shards[1]}, out).find("merge: shards 0 of 2 missing"), std::string::npos) << merge_error({shards[1]}, out);
+  EXPECT_NE(merge_error({shards[0], tmp_path("no_such_shard.h5")}, out).find("1 of 2 shard files missing: " + tmp_path("no_such_shard.h5")),
+            std::string::npos);
+  {
+    // shard 1 with one of its episodes lost: copy it without ep of global index 3
+    const auto cut = tmp_path("shard1_cut.h5");
+    fs::remove(cut);
+    fs::copy_file(shards[1], cut);
+    {
+      auto f = guard::io::Hdf5File::open(cut, guard::io::FileMode::kReadWrite);
+      auto data = f.open_group("data");
+      for (const auto& name : guard::io::list_records(data, "ep_"))
+        if (data.open_group(name).attr_int64("global_index") == 3) H5Ldelete(static_cast<hid_t>(data.id()), name.c_str(), H5P_DEFAULT);
+    }
+    const auto e = merge_error({shards[0], cut}, out);
+    EXPECT_NE(e.find("merge: 1 of 4 episodes missing, global indices 3 (shard 1: " + cut + ")"), std::string::npos) << e;
+  }
 }
 
 // Two expert demos each of close_drawer and press_button (short tasks), written afresh.

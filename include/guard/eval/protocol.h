@@ -100,6 +100,39 @@ struct ScoreRow {
 // also every (method, split, episode) score.
 nlohmann::json run_protocol(const RolloutDataset& data, const EvalConfig& config, std::vector<ScoreRow>* scores = nullptr);
 
+// The search spread over processes (guard evaluate --unit, guard slurm evaluate): a unit is
+// `count` consecutive configurations of one method's search on one split. It fits them, keeps
+// the best by selection ROC-AUC, and calibrates and scores that one exactly as the one-process
+// search would, so the merge (run_protocol with the partials) picks across a split's units and
+// gives the same results.json as run_protocol alone (timings aside).
+struct SearchUnit {
+  std::string method;
+  int split = 0;
+  std::size_t first = 0, count = 0;  // configurations [first, first + count) of the method's search
+};
+
+// The units of an evaluation in their fixed order (method, split, block); configs_per_unit 0
+// puts a method's whole search on one split in one unit.
+std::vector<SearchUnit> search_units(const RolloutDataset& data, const EvalConfig& config, std::size_t configs_per_unit);
+
+// Runs unit `unit`: the partial result (JSON) the merge reads. It carries the evaluation's
+// settings (the data's summary, horizons, protocol, splits, methods and units) so a merge
+// refuses a partial of another run.
+nlohmann::json run_search_unit(const RolloutDataset& data, const EvalConfig& config, std::size_t configs_per_unit,
+                               std::size_t unit);
+
+// A partial result and where it came from (named in errors).
+struct SearchPartial {
+  std::string source;
+  nlohmann::json result;
+};
+
+// run_protocol with the search read from every unit's partial result (any order) instead of
+// fitted here; the rest (variants, differences, chance, premise) is computed as usual. Throws,
+// naming them, on missing units and on partials of other settings.
+nlohmann::json run_protocol(const RolloutDataset& data, const EvalConfig& config, std::vector<ScoreRow>* scores,
+                            const std::vector<SearchPartial>& partials);
+
 // Writes scores.jsonl (one JSON object per row); throws naming the file.
 void write_scores_jsonl(const std::string& path, const std::vector<ScoreRow>& rows);
 

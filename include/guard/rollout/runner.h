@@ -90,8 +90,11 @@ struct EpisodeFrames {
 };
 EpisodeFrames replay_frames(const EpisodeRecord& record, const sim::VariationConfig& variation);
 
-// Joins shard files (same collection) into out_path; throws when a global
-// index appears twice or the headers differ.
+// Joins shard files (same collection) into out_path, written under a temporary
+// name and renamed when complete; throws naming the problem when a file is
+// missing, the headers or fingerprints differ, a global index appears twice,
+// a shard of the split is absent or an episode of the run is missing (a shard
+// cut short: finish it with --resume).
 int merge_rollouts(const std::vector<std::string>& shards, const std::string& out_path);
 
 }  // namespace guard::rollout
