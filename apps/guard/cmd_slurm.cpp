@@ -63,6 +63,24 @@ struct SbatchOptions {
     for (const auto& e : extra) l.push_back(e);
     return l;
   }
+  // The same options as guard slurm's own flags (for a command that submits again).
+  std::vector<std::string> cli_args() const {
+    std::vector<std::string> a;
+    auto add = [&](const char* flag, const std::string& v) {
+      if (!v.empty()) a.insert(a.end(), {flag, v});
+    };
+    add("--partition", partition);
+    add("--account", account);
+    add("--time", time);
+    add("--mem", mem);
+    add("--constraint", constraint);
+    add("--gpus", gpus);
+    add("--qos", qos);
+    if (cpus > 0) add("--cpus-per-task", std::to_string(cpus));
+    if (max_parallel > 0) add("--max-parallel", std::to_string(max_parallel));
+    for (const auto& e : extra) a.push_back("--sbatch=" + e);
+    return a;
+  }
   json to_json() const {
     return {{"partition", partition}, {"account", account}, {"time", time},     {"mem", mem},    {"constraint", constraint},
             {"gpus", gpus},           {"qos", qos},         {"cpus", cpus},     {"extra", extra}, {"max_parallel", max_parallel}};
@@ -253,6 +271,10 @@ void launch(json state, const std::string& array_script, const std::string& fina
   write_file(f, final_script, true);
   state["scripts"] = {{"array", a}, {"final", f}};
   state["history"] = json::array();
+  if (!dry_run) {  // a new submission: the status of an earlier one in this folder is stale
+    std::error_code ec;
+    for (const auto& e : fs::directory_iterator(fs::path(work) / "status", ec)) fs::remove(e.path(), ec);
+  }
   if (dry_run) {
     std::printf("# %s\n%s\n# %s (after the array: --dependency=afterok:<array job>)\n%s", a.c_str(), array_script.c_str(),
                 f.c_str(), final_script.c_str());
@@ -301,10 +323,7 @@ void run_rollout(const RolloutOptions& o) {
   if (o.evaluate_fan_out) {
     std::vector<std::string> ev = {"slurm", "evaluate", "--work", work + "/evaluate"};
     if (o.configs_per_unit) ev.insert(ev.end(), {"--configs-per-unit", std::to_string(o.configs_per_unit)});
-    const auto sb = o.sbatch.to_json();
-    const auto so = SbatchOptions::from_json(sb);
-    for (const auto& l : so.lines()) ev.push_back("--sbatch=" + l);
-    if (so.max_parallel) ev.insert(ev.end(), {"--max-parallel", std::to_string(so.max_parallel)});
+    for (const auto& a : o.sbatch.cli_args()) ev.push_back(a);
     final_body << "  " << sh(guard) << " " << join_sh(ev) << " -- --rollouts " << sh(merged) << " " << o.evaluate << "\n";
   } else if (!o.evaluate.empty()) {
     final_body << "  " << sh(guard) << " evaluate --rollouts " << sh(merged) << " " << o.evaluate << "\n";
@@ -341,6 +360,14 @@ void run_evaluate(const EvaluateOptions& o) {
   make_work(work);
   auto args = o.args;
   args.insert(args.end(), {"--configs-per-unit", std::to_string(o.configs_per_unit)});
+  // The numbers depend on libtorch's thread count: without --eval-threads every unit would take
+  // its node's default (the node's cores), so fix it to the task's CPUs (and say so).
+  if (!has_flag(o.args, "--eval-threads")) {
+    const std::string threads = std::to_string(o.sbatch.cpus > 0 ? o.sbatch.cpus : 1);
+    args.insert(args.end(), {"--eval-threads", threads});
+    std::fprintf(stderr, "guard slurm evaluate: --eval-threads %s (the numbers depend on it; pass it to choose)\n",
+                 threads.c_str());
+  }
   // The units of these settings, counted by the command the jobs run (one parser of the flags).
   std::vector<std::string> count = {guard, "evaluate"};
   count.insert(count.end(), args.begin(), args.end());
