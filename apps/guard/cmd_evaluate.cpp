@@ -30,13 +30,13 @@ struct Options {
   guard_cli::ProtocolFlags protocol;
   // The search spread over processes (guard slurm evaluate): --list-units, --unit K, --partials DIR.
   std::size_t configs_per_unit = 0;
-  bool list_units = false;
-  long long unit = -1;
+  bool list_units = false, list_variant_units = false;
+  long long unit = -1, variant_unit = -1;
   std::string partials;
 };
 
-std::string unit_file(const std::string& dir, std::size_t k) {
-  return (std::filesystem::path(dir) / ("unit-" + std::to_string(k) + ".json")).string();
+std::string unit_file(const std::string& dir, const char* kind, std::size_t k) {
+  return (std::filesystem::path(dir) / (std::string(kind) + "-" + std::to_string(k) + ".json")).string();
 }
 
 // Every unit-*.json of a partials folder, each named for the merge's errors.
@@ -46,7 +46,8 @@ std::vector<guard::eval::SearchPartial> read_partials(const std::string& dir) {
   std::vector<std::string> files;
   for (const auto& e : fs::directory_iterator(dir)) {
     const auto name = e.path().filename().string();
-    if (name.rfind("unit-", 0) == 0 && e.path().extension() == ".json") files.push_back(e.path().string());
+    if ((name.rfind("unit-", 0) == 0 || name.rfind("variant-", 0) == 0) && e.path().extension() == ".json")
+      files.push_back(e.path().string());
   }
   std::sort(files.begin(), files.end());
   std::vector<guard::eval::SearchPartial> out;
@@ -74,8 +75,10 @@ nlohmann::json read_json_file(const std::string& path, const std::string& where,
 
 void run(const Options& o) {
   namespace fs = std::filesystem;
-  const bool one_unit = o.unit >= 0 || o.list_units;  // a piece of the search: no report
+  const bool one_unit = o.unit >= 0 || o.variant_unit >= 0 || o.list_units || o.list_variant_units;  // no report
   if (o.unit >= 0 && o.partials.empty()) throw std::invalid_argument("--unit needs --partials DIR (where its result goes)");
+  if (o.variant_unit >= 0 && o.partials.empty())
+    throw std::invalid_argument("--variant-unit needs --partials DIR (the search units' results; its result goes there)");
   // everything that can fail without computing anything, first
   if (one_unit) guard_cli::require_output_dir(o.partials.empty() ? fs::path(".") : fs::path(o.partials), "--partials");
   else guard_cli::require_output_dir(o.out, "--out");
@@ -106,10 +109,16 @@ void run(const Options& o) {
     std::printf("%zu\n", units.size());
     return;
   }
-  if (o.unit >= 0) {
-    const auto k = static_cast<std::size_t>(o.unit);
-    const auto path = unit_file(o.partials, k);
-    auto partial = guard::eval::run_search_unit(data, cfg, o.configs_per_unit, k);
+  if (o.list_variant_units) {
+    std::printf("%zu\n", guard::eval::variant_unit_count(data, cfg));
+    return;
+  }
+  if (o.unit >= 0 || o.variant_unit >= 0) {
+    const bool variant = o.variant_unit >= 0;
+    const auto k = static_cast<std::size_t>(variant ? o.variant_unit : o.unit);
+    const auto path = unit_file(o.partials, variant ? "variant" : "unit", k);
+    auto partial = variant ? guard::eval::run_variant_unit(data, cfg, read_partials(o.partials), k)
+                           : guard::eval::run_search_unit(data, cfg, o.configs_per_unit, k);
     // written whole under a temporary name, then renamed: a killed unit leaves no partial behind
     const auto tmp = path + ".tmp-" + std::to_string(::getpid());
     guard_cli::write_text(tmp, partial.dump() + "\n");
@@ -174,6 +183,13 @@ void setup(CLI::App& root) {
   cmd->add_option("--unit", o->unit, "Run only search unit K, writing PARTIALS/unit-K.json (guard slurm evaluate)")
       ->check(guard_cli::NonNegative)
       ->excludes(list);
+  auto* list_variants = cmd->add_flag("--list-variant-units", o->list_variant_units,
+                                      "Print the number of GUARD's variant units (one variant on one split) and exit");
+  cmd->add_option("--variant-unit", o->variant_unit,
+                  "Run only variant unit K from the search units' results in --partials, writing PARTIALS/variant-K.json")
+      ->check(guard_cli::NonNegative)
+      ->excludes(list)
+      ->excludes(list_variants);
   cmd->add_option("--partials", o->partials,
                   "Folder of the units' results: with --unit, where it goes; alone, merge them instead of searching");
   cmd->callback([o] { run(*o); });

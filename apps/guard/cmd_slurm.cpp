@@ -27,6 +27,7 @@
 #include <memory>
 #include <nlohmann/json.hpp>
 #include <sstream>
+#include <tuple>
 #include <stdexcept>
 #include <string>
 #include <vector>
@@ -244,50 +245,95 @@ std::string dependency(const std::string& kind, const std::vector<std::string>& 
   return s;
 }
 
-// Submits the array (or the given tasks of it) and the final job after it; returns the ids.
-// `after_any`: earlier arrays still in the queue the final job must also wait for.
-std::pair<std::string, std::string> submit_pipeline(json& state, const std::string& tasks,
-                                                    const std::vector<std::string>& after_any) {
-  const std::string array_id = submit({"--array=" + tasks}, state["scripts"]["array"]);
-  std::string dep = dependency("afterok", {array_id});
-  if (!after_any.empty()) dep += "," + dependency("afterany", after_any);
-  const std::string final_id = submit({"--dependency=" + dep, "--kill-on-invalid-dep=yes"}, state["scripts"]["final"]);
-  state["history"].push_back({{"array_job", array_id}, {"tasks", tasks}, {"final_job", final_id}, {"time", std::time(nullptr)}});
-  state["array_job"] = array_id;
-  state["final_job"] = final_id;
-  return {array_id, final_id};
+// One array of the pipeline: its name (the status files' prefix), script and task count.
+struct Stage {
+  std::string name, script;
+  int tasks = 0;
+};
+
+std::vector<Stage> stages_of(const json& state) {
+  std::vector<Stage> out;
+  for (const auto& s : state["stages"]) out.push_back({s["name"], s["script"], s["tasks"].get<int>()});
+  return out;
 }
 
 std::string array_spec(int n, int max_parallel) {
   return "0-" + std::to_string(n - 1) + (max_parallel > 0 ? "%" + std::to_string(max_parallel) : "");
 }
 
-// Writes the scripts and the state file; submits unless dry_run (then prints the scripts).
-void launch(json state, const std::string& array_script, const std::string& final_script, bool dry_run) {
-  const std::string work = state["work"];
-  const std::string a = work + "/jobs/" + state["kind"].get<std::string>() + "-array.sbatch";
-  const std::string f = work + "/jobs/" + state["kind"].get<std::string>() + "-final.sbatch";
-  write_file(a, array_script, true);
-  write_file(f, final_script, true);
-  state["scripts"] = {{"array", a}, {"final", f}};
-  state["history"] = json::array();
-  if (!dry_run) {  // a new submission: the status of an earlier one in this folder is stale
-    std::error_code ec;
-    for (const auto& e : fs::directory_iterator(fs::path(work) / "status", ec)) fs::remove(e.path(), ec);
+// Submits the given tasks of each stage (stage name -> --array spec; a stage not named runs
+// nothing), each stage after the one before, then the final job after all of them; records the
+// ids. `after_any`: arrays of an earlier submission still queued, which the stages after them
+// and the final job must also wait for (stage name -> job ids).
+void submit_pipeline(json& state, const std::map<std::string, std::string>& tasks,
+                     const std::map<std::string, std::vector<std::string>>& after_any) {
+  std::vector<std::string> ok, any;  // dependencies of the next submission
+  for (const auto& st : stages_of(state)) {
+    const auto it = tasks.find(st.name);
+    if (it != tasks.end()) {
+      std::vector<std::string> args = {"--array=" + it->second};
+      std::string dep = dependency("afterok", ok);
+      if (!any.empty()) dep += (dep.empty() ? "" : ",") + dependency("afterany", any);
+      if (!dep.empty()) args.insert(args.end(), {"--dependency=" + dep, "--kill-on-invalid-dep=yes"});
+      const std::string id = submit(args, st.script);
+      state["array_jobs"][st.name] = id;
+      state["history"].push_back({{"stage", st.name}, {"array_job", id}, {"tasks", it->second}, {"time", std::time(nullptr)}});
+      ok.push_back(id);
+    }
+    const auto queued = after_any.find(st.name);
+    if (queued != after_any.end()) any.insert(any.end(), queued->second.begin(), queued->second.end());
   }
+  std::string dep = dependency("afterok", ok);
+  if (!any.empty()) dep += (dep.empty() ? "" : ",") + dependency("afterany", any);
+  std::vector<std::string> args;
+  if (!dep.empty()) args = {"--dependency=" + dep, "--kill-on-invalid-dep=yes"};
+  const std::string final_id = submit(args, state["scripts"]["final"]);
+  state["history"].push_back({{"stage", "final"}, {"job", final_id}, {"time", std::time(nullptr)}});
+  state["final_job"] = final_id;
+}
+
+// Writes the scripts and the state file; submits unless dry_run (then prints the scripts).
+// `arrays`: (stage name, script text, tasks) in order.
+void launch(json state, const std::vector<std::tuple<std::string, std::string, int>>& arrays,
+            const std::string& final_name, const std::string& final_script, bool dry_run) {
+  const std::string work = state["work"];
+  state["stages"] = json::array();
+  std::string printed;
+  for (const auto& [name, text, tasks] : arrays) {
+    if (tasks <= 0) continue;  // e.g. no variant units without GUARD
+    const std::string path = work + "/jobs/" + name + ".sbatch";
+    write_file(path, text, true);
+    state["stages"].push_back({{"name", name}, {"script", path}, {"tasks", tasks}});
+    printed += "# " + path + (printed.empty() ? "" : " (after the array before it: --dependency=afterok)") + "\n" + text + "\n";
+  }
+  const std::string f = work + "/jobs/" + final_name + ".sbatch";
+  write_file(f, final_script, true);
+  state["scripts"] = {{"final", f}};
+  state["final_name"] = final_name;
+  state["history"] = json::array();
+  state["array_jobs"] = json::object();
   if (dry_run) {
-    std::printf("# %s\n%s\n# %s (after the array: --dependency=afterok:<array job>)\n%s", a.c_str(), array_script.c_str(),
-                f.c_str(), final_script.c_str());
+    std::printf("%s# %s (after the arrays: --dependency=afterok)\n%s", printed.c_str(), f.c_str(), final_script.c_str());
     state["dry_run"] = true;
     guard_cli::write_text(state_path(work), state.dump(2) + "\n");
     return;
   }
+  {  // a new submission: the status of an earlier one in this folder is stale
+    std::error_code ec;
+    for (const auto& e : fs::directory_iterator(fs::path(work) / "status", ec)) fs::remove(e.path(), ec);
+  }
   const auto sb = SbatchOptions::from_json(state["sbatch"]);
-  const auto [array_id, final_id] = submit_pipeline(state, array_spec(state["tasks"].get<int>(), sb.max_parallel), {});
+  std::map<std::string, std::string> tasks;
+  for (const auto& st : stages_of(state)) tasks[st.name] = array_spec(st.tasks, sb.max_parallel);
+  submit_pipeline(state, tasks, {});
   guard_cli::write_text(state_path(work), state.dump(2) + "\n");
-  std::printf("%s\n", array_id.c_str());
-  std::fprintf(stderr, "guard slurm: array job %s (%d tasks), then job %s; guard slurm status %s\n", array_id.c_str(),
-               state["tasks"].get<int>(), final_id.c_str(), work.c_str());
+  std::string what;
+  for (const auto& st : stages_of(state))
+    what += (what.empty() ? "" : ", then ") + st.name + " array job " + state["array_jobs"][st.name].get<std::string>() +
+            " (" + std::to_string(st.tasks) + " tasks)";
+  std::printf("%s\n", state["array_jobs"][stages_of(state).front().name].get<std::string>().c_str());
+  std::fprintf(stderr, "guard slurm: %s, then %s job %s; guard slurm status %s\n", what.c_str(), final_name.c_str(),
+               state["final_job"].get<std::string>().c_str(), work.c_str());
 }
 
 // ---- rollout ----------------------------------------------------------------
@@ -331,13 +377,14 @@ void run_rollout(const RolloutOptions& o) {
   json state = {{"kind", "rollout"},
                 {"work", work},
                 {"guard", guard},
-                {"tasks", o.shards},
                 {"out", merged},
                 {"command", args},
                 {"evaluate", o.evaluate},
                 {"sbatch", o.sbatch.to_json()}};
-  launch(state, job_script("rollout", work, o.sbatch, array_spec(o.shards, o.sbatch.max_parallel), array_body.str()),
-         job_script("merge", work, o.sbatch, "", final_body.str()), o.dry_run);
+  launch(state,
+         {{"rollout", job_script("rollout", work, o.sbatch, array_spec(o.shards, o.sbatch.max_parallel), array_body.str()),
+           o.shards}},
+         "merge", job_script("merge", work, o.sbatch, "", final_body.str()), o.dry_run);
 }
 
 // ---- evaluate ---------------------------------------------------------------
@@ -354,7 +401,7 @@ void run_evaluate(const EvaluateOptions& o) {
   if (o.work.empty()) throw std::invalid_argument("--work: required (the folder for scripts, logs, status and partials)");
   if (flag_value(o.args, "--rollouts").empty())
     throw std::invalid_argument("guard evaluate arguments: --rollouts FILE is required");
-  for (const char* f : {"--unit", "--partials", "--list-units", "--configs-per-unit"})
+  for (const char* f : {"--unit", "--variant-unit", "--partials", "--list-units", "--list-variant-units", "--configs-per-unit"})
     if (has_flag(o.args, f)) throw std::invalid_argument(std::string("guard evaluate arguments: ") + f + " is set by guard slurm evaluate");
   const std::string work = absolute(o.work), guard = self_path();
   make_work(work);
@@ -369,31 +416,40 @@ void run_evaluate(const EvaluateOptions& o) {
                  threads.c_str());
   }
   // The units of these settings, counted by the command the jobs run (one parser of the flags).
-  std::vector<std::string> count = {guard, "evaluate"};
-  count.insert(count.end(), args.begin(), args.end());
-  count.push_back("--list-units");
-  const auto [rc, text] = capture(join_sh(count), false);
-  const std::string last = trimmed(text).substr(trimmed(text).find_last_of('\n') + 1);
-  if (rc != 0 || last.empty() || last.find_first_not_of("0123456789") != std::string::npos) {
-    const auto [rc2, why] = capture(join_sh(count));
-    throw std::runtime_error("slurm evaluate: counting the search units failed: " + trimmed(why));
-  }
-  const int units = std::stoi(last);
+  auto count = [&](const char* flag) {
+    std::vector<std::string> cmd = {guard, "evaluate"};
+    cmd.insert(cmd.end(), args.begin(), args.end());
+    cmd.push_back(flag);
+    const auto [rc, text] = capture(join_sh(cmd), false);
+    const std::string last = trimmed(text).substr(trimmed(text).find_last_of('\n') + 1);
+    if (rc != 0 || last.empty() || last.find_first_not_of("0123456789") != std::string::npos) {
+      const auto [rc2, why] = capture(join_sh(cmd));
+      throw std::runtime_error(std::string("slurm evaluate: counting the units (") + flag + ") failed: " + trimmed(why));
+    }
+    return std::stoi(last);
+  };
+  const int units = count("--list-units"), variants = count("--list-variant-units");
   const std::string partials = work + "/partials";
-  std::ostringstream array_body;
+  std::ostringstream array_body, variant_body;
   array_body << "  " << sh(guard) << " evaluate " << join_sh(args) << " --unit \"$task\" --partials " << sh(partials)
              << "\n";
+  variant_body << "  " << sh(guard) << " evaluate " << join_sh(args) << " --variant-unit \"$task\" --partials "
+               << sh(partials) << "\n";
   std::ostringstream final_body;
   final_body << "  " << sh(guard) << " evaluate " << join_sh(args) << " --partials " << sh(partials) << "\n";
   json state = {{"kind", "evaluate"},
                 {"work", work},
                 {"guard", guard},
-                {"tasks", units},
                 {"out", absolute(flag_value(o.args, "--out").empty() ? "guard_eval" : flag_value(o.args, "--out"))},
                 {"command", args},
                 {"sbatch", o.sbatch.to_json()}};
-  launch(state, job_script("unit", work, o.sbatch, array_spec(units, o.sbatch.max_parallel), array_body.str()),
-         job_script("report", work, o.sbatch, "", final_body.str()), o.dry_run);
+  launch(state,
+         {{"unit", job_script("unit", work, o.sbatch, array_spec(units, o.sbatch.max_parallel), array_body.str()), units},
+          {"variant",
+           variants > 0 ? job_script("variant", work, o.sbatch, array_spec(variants, o.sbatch.max_parallel), variant_body.str())
+                        : std::string(),
+           variants}},
+         "report", job_script("report", work, o.sbatch, "", final_body.str()), o.dry_run);
 }
 
 // ---- status / resubmit --------------------------------------------------------
@@ -448,6 +504,7 @@ std::string read_word(const fs::path& p) {
 }
 
 struct TaskStatus {
+  std::string stage;
   int index = 0;
   std::string state;  // pending | running | done | failed | cancelled | lost | not started
   int exit_code = -1;
@@ -470,40 +527,54 @@ std::pair<long long, long long> shard_episodes(const std::string& path) {
   }
 }
 
+// The array jobs ever submitted for a stage (resubmissions included).
+std::vector<std::string> stage_arrays(const json& state, const std::string& stage) {
+  std::vector<std::string> ids;
+  for (const auto& h : state["history"])
+    if (h.value("stage", "") == stage) ids.push_back(h["array_job"]);
+  return ids;
+}
+
+// Every task of every stage: queued (Slurm's state), else what its status files say.
 std::vector<TaskStatus> task_statuses(const json& state) {
   const std::string work = state["work"], kind = state["kind"];
-  const std::string name = kind == "rollout" ? "rollout" : "unit";
-  std::vector<std::string> arrays;
-  for (const auto& h : state["history"]) arrays.push_back(h["array_job"]);
-  const auto queued = queued_tasks(arrays);
   std::vector<TaskStatus> out;
-  for (int i = 0; i < state["tasks"].get<int>(); ++i) {
-    TaskStatus t;
-    t.index = i;
-    const fs::path st = fs::path(work) / "status" / (name + "-" + std::to_string(i));
-    const std::string exit_text = read_word(st.string() + ".exit");
-    if (queued.count(i)) {
-      std::string s = queued.at(i);
-      std::transform(s.begin(), s.end(), s.begin(), [](unsigned char c) { return std::tolower(c); });
-      t.state = s;
-    } else if (!exit_text.empty()) {
-      t.exit_code = std::atoi(exit_text.c_str());
-      t.state = t.exit_code == 0 ? "done" : t.exit_code == 143 ? "cancelled" : "failed";
-    } else if (fs::exists(st.string() + ".started")) {
-      t.state = "lost";  // started, no exit recorded, not in the queue: killed
-    } else {
-      t.state = "not started";
+  for (const auto& st : stages_of(state)) {
+    const auto queued = queued_tasks(stage_arrays(state, st.name));
+    for (int i = 0; i < st.tasks; ++i) {
+      TaskStatus t;
+      t.stage = st.name;
+      t.index = i;
+      const fs::path base = fs::path(work) / "status" / (st.name + "-" + std::to_string(i));
+      const std::string exit_text = read_word(base.string() + ".exit");
+      if (queued.count(i)) {
+        std::string s = queued.at(i);
+        std::transform(s.begin(), s.end(), s.begin(), [](unsigned char c) { return std::tolower(c); });
+        t.state = s;
+      } else if (!exit_text.empty()) {
+        t.exit_code = std::atoi(exit_text.c_str());
+        t.state = t.exit_code == 0 ? "done" : t.exit_code == 143 ? "cancelled" : "failed";
+      } else if (fs::exists(base.string() + ".started")) {
+        t.state = "lost";  // started, no exit recorded, not in the queue: killed
+      } else {
+        t.state = "not started";
+      }
+      if (kind == "rollout") {
+        const auto [n, expected] = shard_episodes(work + "/shards/shard-" + std::to_string(i) + ".h5");
+        t.episodes = n;
+        t.expected = expected;
+      } else if (t.state != "running" &&
+                 fs::exists(fs::path(work) / "partials" / (st.name + "-" + std::to_string(i) + ".json"))) {
+        t.state = "done";  // its result is there (written whole, then renamed)
+      }
+      out.push_back(t);
     }
-    if (kind == "rollout") {
-      const auto [n, expected] = shard_episodes(work + "/shards/shard-" + std::to_string(i) + ".h5");
-      t.episodes = n;
-      t.expected = expected;
-    } else if (fs::exists(fs::path(work) / "partials" / ("unit-" + std::to_string(i) + ".json")) && t.state != "running") {
-      t.state = "done";
-    }
-    out.push_back(t);
   }
   return out;
+}
+
+bool needs_rerun(const TaskStatus& t) {
+  return t.state == "failed" || t.state == "cancelled" || t.state == "lost" || t.state == "not started";
 }
 
 // A work folder, or a job id whose --comment names one.
@@ -522,88 +593,103 @@ std::string work_of(const std::string& what) {
   throw std::invalid_argument(what + ": not a work folder of guard slurm (no such folder) nor a job id");
 }
 
+json submitted_state(const std::string& work) {
+  json state = read_state(work);
+  if (state.value("dry_run", false)) throw std::invalid_argument(work + ": a --dry-run (nothing was submitted)");
+  if (!state.contains("stages")) throw std::invalid_argument(state_path(work) + ": field stages: missing (expected guard slurm's state file)");
+  return state;
+}
+
 void run_status(const std::string& what, bool as_json) {
   const std::string work = work_of(what);
-  const json state = read_state(work);
-  if (state.value("dry_run", false)) throw std::invalid_argument(work + ": a --dry-run (nothing was submitted)");
+  const json state = submitted_state(work);
+  const bool rollout = state["kind"] == "rollout";
   const auto tasks = task_statuses(state);
-  std::map<std::string, int> counts;
+  std::map<std::string, std::map<std::string, int>> counts;  // stage -> state -> tasks
   long long episodes = 0, expected = 0;
+  int to_redo = 0;
+  bool any_queued = false;
   for (const auto& t : tasks) {
-    ++counts[t.state];
+    ++counts[t.stage][t.state];
     if (t.episodes > 0) episodes += t.episodes;
     if (t.expected > 0) expected += t.expected;
+    to_redo += needs_rerun(t) ? 1 : 0;
+    any_queued = any_queued || (!needs_rerun(t) && t.state != "done");
   }
   const std::string final_id = state.value("final_job", "");
+  const std::string final_name = state.value("final_name", rollout ? "merge" : "report");
   std::string final_state = job_state(final_id);
-  const std::string final_name = state["kind"] == "rollout" ? "merge" : "report";
   const std::string final_exit = read_word(fs::path(work) / "status" / (final_name + "-0.exit"));
   if (final_state.empty()) final_state = final_exit.empty() ? "not run" : final_exit == "0" ? "done" : "failed (exit " + final_exit + ")";
   if (as_json) {
-    json j = {{"work", work}, {"kind", state["kind"]}, {"array_job", state["array_job"]}, {"final_job", final_id},
-              {"final_state", final_state}, {"counts", counts}, {"tasks", json::array()}};
+    json j = {{"work", work},           {"kind", state["kind"]},       {"array_jobs", state["array_jobs"]},
+              {"final_job", final_id},  {"final_state", final_state}, {"counts", counts},
+              {"tasks", json::array()}};
     for (const auto& t : tasks) {
-      json e = {{"index", t.index}, {"state", t.state}, {"exit_code", t.exit_code}};
-      if (state["kind"] == "rollout") e["episodes"] = t.episodes, e["expected"] = t.expected;
+      json e = {{"stage", t.stage}, {"index", t.index}, {"state", t.state}, {"exit_code", t.exit_code}};
+      if (rollout) e["episodes"] = t.episodes, e["expected"] = t.expected;
       j["tasks"].push_back(e);
     }
-    if (state["kind"] == "rollout") j["episodes"] = episodes, j["expected"] = expected;
+    if (rollout) j["episodes"] = episodes, j["expected"] = expected;
     std::printf("%s\n", j.dump(2).c_str());
     return;
   }
-  std::printf("%s: %s, array job %s, %zu tasks\n", work.c_str(), state["kind"].get<std::string>().c_str(),
-              state["array_job"].get<std::string>().c_str(), tasks.size());
-  std::string summary;
-  for (const auto& [s, n] : counts) summary += (summary.empty() ? "" : ", ") + std::to_string(n) + " " + s;
-  std::printf("  tasks: %s\n", summary.c_str());
-  if (state["kind"] == "rollout") std::printf("  episodes written: %lld of %lld\n", episodes, expected);
+  std::printf("%s: %s\n", work.c_str(), state["kind"].get<std::string>().c_str());
+  for (const auto& st : stages_of(state)) {
+    std::string summary;
+    for (const auto& [s, n] : counts[st.name]) summary += (summary.empty() ? "" : ", ") + std::to_string(n) + " " + s;
+    std::printf("  %s array job %s: %d tasks: %s\n", st.name.c_str(), state["array_jobs"].value(st.name, "?").c_str(),
+                st.tasks, summary.c_str());
+  }
+  if (rollout) std::printf("  episodes written: %lld of %lld\n", episodes, expected);
   for (const auto& t : tasks)
     if (t.state != "done" || (t.expected >= 0 && t.episodes != t.expected)) {
-      std::printf("  task %d: %s", t.index, t.state.c_str());
+      std::printf("  %s task %d: %s", t.stage.c_str(), t.index, t.state.c_str());
       if (t.exit_code > 0) std::printf(" (exit %d)", t.exit_code);
       if (t.episodes >= 0 && t.expected >= 0) std::printf(", %lld of %lld episodes", t.episodes, t.expected);
-      if (t.episodes < 0 && state["kind"] == "rollout") std::printf(", shard busy or unreadable");
+      if (t.episodes < 0 && rollout) std::printf(", shard busy or unreadable");
       std::printf("\n");
     }
   std::printf("  %s job %s: %s\n", final_name.c_str(), final_id.c_str(), final_state.c_str());
-  const int to_redo = counts["failed"] + counts["cancelled"] + counts["lost"] + counts["not started"];
-  if (to_redo > 0 && queued_tasks({state["array_job"]}).empty())
+  if (to_redo > 0 && !any_queued)
     std::printf("  %d tasks to run again: guard slurm resubmit %s\n", to_redo, work.c_str());
 }
 
 void run_resubmit(const std::string& what, bool dry_run) {
   const std::string work = work_of(what);
-  json state = read_state(work);
-  if (state.value("dry_run", false)) throw std::invalid_argument(work + ": a --dry-run (nothing was submitted)");
+  json state = submitted_state(work);
   const auto tasks = task_statuses(state);
-  std::vector<int> redo;
-  bool still_queued = false;
+  std::map<std::string, std::string> redo;  // stage -> task list
+  std::map<std::string, bool> queued;       // stage -> some task still queued
   for (const auto& t : tasks) {
-    if (t.state == "failed" || t.state == "cancelled" || t.state == "lost" || t.state == "not started") redo.push_back(t.index);
-    else if (t.state != "done") still_queued = true;
+    if (needs_rerun(t)) redo[t.stage] += (redo[t.stage].empty() ? "" : ",") + std::to_string(t.index);
+    else if (t.state != "done") queued[t.stage] = true;
   }
   if (redo.empty()) {
     std::fprintf(stderr, "guard slurm resubmit: nothing to resubmit (%zu tasks done or queued)\n", tasks.size());
     return;
   }
-  std::string spec;
-  for (int i : redo) spec += (spec.empty() ? "" : ",") + std::to_string(i);
-  std::fprintf(stderr, "guard slurm resubmit: tasks %s again (each resumes where it stopped)%s\n", spec.c_str(),
-               dry_run ? " [dry run]" : "");
+  for (const auto& [stage, list] : redo)
+    std::fprintf(stderr, "guard slurm resubmit: %s tasks %s again (each resumes where it stopped)%s\n", stage.c_str(),
+                 list.c_str(), dry_run ? " [dry run]" : "");
   if (dry_run) return;
-  // The old final job waits on an array that can no longer end well: replace it.
+  // The old final job waits on arrays that can no longer end well: replace it.
   const std::string old_final = state.value("final_job", "");
   if (!job_state(old_final).empty()) capture("scancel " + old_final);
-  std::vector<std::string> after_any;
-  if (still_queued)
-    for (const auto& h : state["history"])
-      if (!queued_tasks({h["array_job"]}).empty()) after_any.push_back(h["array_job"]);
+  std::map<std::string, std::vector<std::string>> after_any;  // arrays with tasks still queued
+  for (const auto& [stage, yes] : queued)
+    if (yes)
+      for (const auto& id : stage_arrays(state, stage))
+        if (!queued_tasks({id}).empty()) after_any[stage].push_back(id);
   const auto sb = SbatchOptions::from_json(state["sbatch"]);
-  if (sb.max_parallel > 0) spec += "%" + std::to_string(sb.max_parallel);
-  const auto [array_id, final_id] = submit_pipeline(state, spec, after_any);
+  if (sb.max_parallel > 0)
+    for (auto& [stage, list] : redo) list += "%" + std::to_string(sb.max_parallel);
+  submit_pipeline(state, redo, after_any);
   guard_cli::write_text(state_path(work), state.dump(2) + "\n");
-  std::printf("%s\n", array_id.c_str());
-  std::fprintf(stderr, "guard slurm resubmit: array job %s, then job %s\n", array_id.c_str(), final_id.c_str());
+  std::string ids;
+  for (const auto& [stage, list] : redo) ids += (ids.empty() ? "" : ", ") + stage + " " + state["array_jobs"][stage].get<std::string>();
+  std::printf("%s\n", state["array_jobs"][redo.begin()->first].get<std::string>().c_str());
+  std::fprintf(stderr, "guard slurm resubmit: %s, then job %s\n", ids.c_str(), state["final_job"].get<std::string>().c_str());
 }
 
 void setup(CLI::App& root) {

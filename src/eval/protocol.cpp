@@ -387,6 +387,98 @@ Prepared prepare(const RolloutDataset& data, const EvalConfig& cfg) {
   return p;
 }
 
+// ---- GUARD's variant refits ----------------------------------------------------
+
+std::string default_kv_variant(const RolloutDataset& data) {
+  return data.default_variant.empty() ? "kv_top_10" : data.default_variant;
+}
+
+// One variant refit of GUARD: which stream it reads, and where c_t and b_t sit in it.
+struct VariantSpec {
+  std::string key, stream, label;
+  FeatureLayout layout;
+};
+
+// Every variant the report's tables need, each once, in the order they are computed: Table 2's
+// KV variants, the saliency targets (with the default KV row), leave-one-feature-out (with the
+// default KV row when Table 2 does not compute it).
+std::vector<VariantSpec> variant_specs(const RolloutDataset& data, const EvalConfig& cfg) {
+  std::vector<VariantSpec> out;
+  std::set<std::string> seen;
+  auto add = [&](const std::string& key, const std::string& stream, const FeatureLayout& layout, const std::string& label) {
+    if (seen.insert(key).second) out.push_back({key, stream, label, layout});
+  };
+  const std::string kv_default = default_kv_variant(data);
+  if (cfg.table2)
+    for (const auto& var : data.variants)
+      if (var.rfind("kv_", 0) == 0) add(var, variant_stream(var), FeatureLayout{}, "table 2: " + var);
+  if (cfg.embedding_target) {
+    bool any = false;
+    for (const auto& var : data.variants)
+      if (var.rfind("emb_", 0) == 0) {
+        add(var, variant_stream(var), FeatureLayout{}, "saliency target: " + var);
+        any = true;
+      }
+    if (any) add(kv_default, variant_stream(kv_default), FeatureLayout{}, "saliency target: " + kv_default);
+  }
+  if (cfg.leave_one_out) {
+    if (!cfg.table2) add(kv_default, variant_stream(kv_default), FeatureLayout{}, "leave one out: baseline " + kv_default);
+    for (int f = 0; f < static_cast<int>(kGuardFeatureNames.size()); ++f) {
+      FeatureLayout layout;
+      auto shift = [f](int idx) { return idx == f ? -1 : (idx > f ? idx - 1 : idx); };
+      layout.calibration_index = shift(kGuardFeatureC);
+      layout.lse_index = shift(kGuardFeatureB);
+      add(std::string("-") + kGuardFeatureNames[f], drop_feature_stream(f), layout,
+          std::string("leave one out: -") + kGuardFeatureNames[f]);
+    }
+  }
+  return out;
+}
+
+// One variant on one split: its seeds' refits of the split's chosen configuration.
+struct VariantSplit {
+  json run;
+  double unseen_mean = kNaN;
+};
+
+VariantSplit variant_split(const EvalConfig& cfg, const Prepared& p, const baselines::GuardScorerConfig& chosen,
+                           const VariantSpec& spec, const TaskSplit& sp) {
+  const auto& full = p.v.full;
+  const auto& view = p.v.view;
+  json run;
+  std::vector<double> seen_aucs, unseen_aucs;
+  for (int seed = 0; seed < cfg.variant_seeds; ++seed) {
+    auto gc = chosen;
+    gc.stream = spec.stream;
+    gc.layout = spec.layout;
+    gc.train.targets.lse_index = spec.layout.lse_index;  // b_t from the stream, or from the default stream's flags
+    gc.train.seed += static_cast<std::uint64_t>(seed);
+    try {
+      baselines::GuardScorer s(gc);
+      s.fit(full, sp.train);
+      const Aucs a = aucs_of(s, view, sp.seen_test), b = aucs_of(s, view, sp.unseen);
+      seen_aucs.push_back(cfg.within_task ? a.within : a.pooled);
+      unseen_aucs.push_back(cfg.within_task ? b.within : b.pooled);
+    } catch (const std::exception& e) {
+      run["error"] = e.what();
+    }
+  }
+  auto mean = [](const std::vector<double>& xs) {
+    double s = 0;
+    int n = 0;
+    for (double x : xs)
+      if (std::isfinite(x)) { s += x; ++n; }
+    return n ? s / n : kNaN;
+  };
+  const char* metric = cfg.within_task ? "within_task_auc" : "roc_auc";
+  run["seen"] = {{metric, num(mean(seen_aucs))}};
+  run["unseen"] = {{metric, num(mean(unseen_aucs))}};
+  json per_seed = json::array();
+  for (std::size_t i = 0; i < unseen_aucs.size(); ++i) per_seed.push_back({{"seen", num(seen_aucs[i])}, {"unseen", num(unseen_aucs[i])}});
+  run["per_seed"] = per_seed;
+  return {run, mean(unseen_aucs)};
+}
+
 // Some consecutive configurations [first, first + count) of one method's search on one split:
 // each configuration's fit and selection ROC-AUC, and the best of them calibrated and evaluated
 // (its share of the split's run). A split's blocks combine into its run exactly as one search
@@ -859,6 +951,41 @@ std::map<std::pair<std::string, int>, std::vector<BlockOutcome>> read_partials(c
   return blocks;  // units are in (method, split, block) order: each vector is in configuration order
 }
 
+// The variant units' results, checked against the search partials' settings; all of them.
+std::map<std::size_t, VariantSplit> read_variant_partials(const RolloutDataset& data, const EvalConfig& cfg,
+                                                          const Prepared& p, const SearchPartial& a_search,
+                                                          const std::vector<SearchPartial>& variants) {
+  const bool have_guard = std::find(p.methods.begin(), p.methods.end(), "guard") != p.methods.end();
+  const auto specs = have_guard ? variant_specs(data, cfg) : std::vector<VariantSpec>{};
+  const std::size_t n = specs.size() * p.splits.size();
+  auto where = [](const SearchPartial& s) { return s.source.empty() ? std::string("a partial result") : s.source; };
+  std::map<std::size_t, VariantSplit> out;
+  for (const auto& v : variants) {
+    if (v.result.value("settings", json()) != a_search.result.at("settings"))
+      throw std::invalid_argument(where(v) + ": settings differ from the search units' (" + where(a_search) +
+                                  "): a variant unit of another run");
+    const auto k = v.result.at("variant_unit").get<std::size_t>();
+    if (k >= n)
+      throw std::invalid_argument(where(v) + ": field variant_unit: " + std::to_string(k) + " (expected < " +
+                                  std::to_string(n) + ")");
+    if (v.result.value("key", std::string()) != specs[k / p.splits.size()].key)
+      throw std::invalid_argument(where(v) + ": field key: " + v.result.value("key", std::string()) + " (expected " +
+                                  specs[k / p.splits.size()].key + ")");
+    const json& m = v.result.at("unseen_mean");
+    out[k] = {v.result.at("run"), m.is_number() ? m.get<double>() : kNaN};
+  }
+  std::string missing;
+  std::size_t n_missing = 0;
+  for (std::size_t k = 0; k < n; ++k)
+    if (!out.count(k) && n_missing++ < 8)
+      missing += (missing.empty() ? "" : "; ") + std::to_string(k) + " (" + specs[k / p.splits.size()].label + ", split " +
+                 std::to_string(p.splits[k % p.splits.size()].index) + ")";
+  if (n_missing)
+    throw std::invalid_argument("evaluate: " + std::to_string(n_missing) + " of " + std::to_string(n) +
+                                " variant units missing: " + missing + (n_missing > 8 ? "; ..." : ""));
+  return out;
+}
+
 json run_protocol_impl(const RolloutDataset& data, const EvalConfig& cfg, std::vector<ScoreRow>* score_rows,
                        const std::vector<SearchPartial>* partials);
 
@@ -895,6 +1022,48 @@ json run_search_unit(const RolloutDataset& data, const EvalConfig& cfg, std::siz
           {"outcome", block_json(b)}};
 }
 
+std::size_t variant_unit_count(const RolloutDataset& data, const EvalConfig& cfg) {
+  check_config(cfg);
+  const Prepared p = prepare(data, cfg);
+  const bool have_guard = std::find(p.methods.begin(), p.methods.end(), "guard") != p.methods.end();
+  return have_guard ? variant_specs(data, cfg).size() * p.splits.size() : 0;
+}
+
+json run_variant_unit(const RolloutDataset& data, const EvalConfig& cfg, const std::vector<SearchPartial>& search,
+                      std::size_t unit) {
+  check_config(cfg);
+  RestoreThreads restore_threads;
+  const Prepared p = prepare(data, cfg);
+  const bool have_guard = std::find(p.methods.begin(), p.methods.end(), "guard") != p.methods.end();
+  const auto specs = have_guard ? variant_specs(data, cfg) : std::vector<VariantSpec>{};
+  const std::size_t n = specs.size() * p.splits.size();
+  if (unit >= n)
+    throw std::invalid_argument("evaluate: --variant-unit " + std::to_string(unit) + ": expected < " + std::to_string(n) +
+                                " (the variant units of these settings)");
+  std::vector<SearchPartial> search_only;
+  for (const auto& s : search)
+    if (!s.result.contains("variant_unit")) search_only.push_back(s);
+  const auto blocks = read_partials(data, cfg, p, search_only);
+  const std::size_t si = unit % p.splits.size();
+  const auto& spec = specs[unit / p.splits.size()];
+  std::vector<const BlockOutcome*> guard_blocks;
+  for (const auto& b : blocks.at({"guard", p.splits[si].index})) guard_blocks.push_back(&b);
+  const auto chosen = combine_blocks(guard_blocks, cfg, "guard", p.splits[si].index).chosen;
+  VariantSplit r;
+  const auto t0 = std::chrono::steady_clock::now();
+  parallel_splits(1, 1, cfg.threads, [&](std::size_t) { r = variant_split(cfg, p, chosen, spec, p.splits[si]); });
+  char took[32];
+  std::snprintf(took, sizeof took, "%.1f s", std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
+  say(cfg, "variant unit " + std::to_string(unit) + " of " + std::to_string(n) + " (" + spec.label + ", split " +
+               std::to_string(p.splits[si].index) + "): " + took);
+  return {{"settings", search_only.front().result.at("settings")},
+          {"variant_unit", unit},
+          {"key", spec.key},
+          {"split", p.splits[si].index},
+          {"run", r.run},
+          {"unseen_mean", num(r.unseen_mean)}};
+}
+
 json run_protocol(const RolloutDataset& data, const EvalConfig& cfg, std::vector<ScoreRow>* score_rows) {
   return run_protocol_impl(data, cfg, score_rows, nullptr);
 }
@@ -917,7 +1086,13 @@ json run_protocol_impl(const RolloutDataset& data, const EvalConfig& cfg, std::v
   const auto& view = p.v.view;
   const auto& splits = p.splits;
   std::map<std::pair<std::string, int>, std::vector<BlockOutcome>> given;
-  if (partials) given = read_partials(data, cfg, p, *partials);
+  std::map<std::size_t, VariantSplit> given_variants;  // variant unit -> its result
+  if (partials) {
+    std::vector<SearchPartial> search, variants;
+    for (const auto& s : *partials) (s.result.contains("variant_unit") ? variants : search).push_back(s);
+    given = read_partials(data, cfg, p, search);
+    if (!variants.empty()) given_variants = read_variant_partials(data, cfg, p, search.front(), variants);
+  }
   std::mutex log_mutex;
 
   // per method and split: the reported episodes' scores (for the paired differences)
@@ -1072,54 +1247,32 @@ json run_protocol_impl(const RolloutDataset& data, const EvalConfig& cfg, std::v
 
   // GUARD's variants: each split's chosen configuration (its full settings, so on the default
   // stream the seed-0 refit reproduces Table 1's fit), trained again on another stream with
-  // variant_seeds training seeds; per split the mean over seeds.
+  // variant_seeds training seeds; per split the mean over seeds. Each (variant, split) is one
+  // variant unit: computed here, or read from its partial result (guard evaluate --variant-unit).
   std::map<std::string, std::vector<double>> variant_unseen;  // stream key -> per-split seed-mean unseen AUC
-  auto variant_runs = [&](const std::string& key, const std::string& stream, const FeatureLayout& layout) {
+  std::map<std::string, json> variant_json;                   // stream key -> its table row
+  const auto specs = have_guard ? variant_specs(data, cfg) : std::vector<VariantSpec>{};
+  for (std::size_t vi = 0; vi < specs.size(); ++vi) {
+    const auto& spec = specs[vi];
+    say(cfg, spec.label);
     std::vector<json> runs(splits.size());
     std::vector<double> unseen_means(splits.size(), kNaN);
-    parallel_splits(splits.size(), jobs, cfg.threads, [&](std::size_t si) {
-      const auto& sp = splits[si];
-      json run;
-      std::vector<double> seen_aucs, unseen_aucs;
-      for (int seed = 0; seed < cfg.variant_seeds; ++seed) {
-        auto gc = guard_chosen[static_cast<std::size_t>(sp.index)];
-        gc.stream = stream;
-        gc.layout = layout;
-        gc.train.targets.lse_index = layout.lse_index;  // b_t from the stream, or from the default stream's flags
-        gc.train.seed += static_cast<std::uint64_t>(seed);
-        try {
-          baselines::GuardScorer s(gc);
-          s.fit(full, sp.train);
-          const Aucs a = aucs_of(s, view, sp.seen_test), b = aucs_of(s, view, sp.unseen);
-          seen_aucs.push_back(cfg.within_task ? a.within : a.pooled);
-          unseen_aucs.push_back(cfg.within_task ? b.within : b.pooled);
-        } catch (const std::exception& e) {
-          run["error"] = e.what();
-        }
-      }
-      auto mean = [](const std::vector<double>& xs) {
-        double s = 0;
-        int n = 0;
-        for (double x : xs)
-          if (std::isfinite(x)) { s += x; ++n; }
-        return n ? s / n : kNaN;
-      };
-      const char* metric = cfg.within_task ? "within_task_auc" : "roc_auc";
-      run["seen"] = {{metric, num(mean(seen_aucs))}};
-      run["unseen"] = {{metric, num(mean(unseen_aucs))}};
-      json per_seed = json::array();
-      for (std::size_t i = 0; i < unseen_aucs.size(); ++i) per_seed.push_back({{"seen", num(seen_aucs[i])}, {"unseen", num(unseen_aucs[i])}});
-      run["per_seed"] = per_seed;
-      unseen_means[si] = mean(unseen_aucs);
-      runs[si] = run;
-    });
-    variant_unseen[key] = unseen_means;
+    auto one = [&](std::size_t si) {
+      const auto k = vi * splits.size() + si;
+      const VariantSplit r = given_variants.count(k) ? given_variants.at(k)
+                                                     : variant_split(cfg, p, guard_chosen[si], spec, splits[si]);
+      runs[si] = r.run;
+      unseen_means[si] = r.unseen_mean;
+    };
+    if (given_variants.empty()) parallel_splits(splits.size(), jobs, cfg.threads, one);
+    else for (std::size_t si = 0; si < splits.size(); ++si) one(si);
+    variant_unseen[spec.key] = unseen_means;
     json j = {{"per_split", runs}};
     j.update(aggregate(runs));
     j["unseen_interval"] = interval_json(mean_interval(unseen_means, cfg.bootstrap, cfg.bootstrap_seed + 17));
-    return j;
-  };
-  const std::string kv_default = data.default_variant.empty() ? "kv_top_10" : data.default_variant;
+    variant_json[spec.key] = j;
+  }
+  const std::string kv_default = default_kv_variant(data);
   auto add_differences = [&](json& table) {
     if (!variant_unseen.count(kv_default)) return;
     const auto& base = variant_unseen[kv_default];
@@ -1135,39 +1288,21 @@ json run_protocol_impl(const RolloutDataset& data, const EvalConfig& cfg, std::v
     }
   };
   if (have_guard && cfg.table2) {
-    for (const auto& var : data.variants) {
-      if (var.rfind("kv_", 0) != 0) continue;
-      say(cfg, "table 2: " + var);
-      out["table2"][var] = variant_runs(var, variant_stream(var), FeatureLayout{});
-    }
+    for (const auto& var : data.variants)
+      if (var.rfind("kv_", 0) == 0) out["table2"][var] = variant_json.at(var);
     add_differences(out["table2"]);
   }
   if (have_guard && cfg.embedding_target) {
-    for (const auto& var : data.variants) {
-      if (var.rfind("emb_", 0) != 0) continue;
-      say(cfg, "saliency target: " + var);
-      out["saliency_target"][var] = variant_runs(var, variant_stream(var), FeatureLayout{});
-    }
+    for (const auto& var : data.variants)
+      if (var.rfind("emb_", 0) == 0) out["saliency_target"][var] = variant_json.at(var);
     // The KV-cache row is the same refit as Table 2's default row.
     if (out.contains("saliency_target")) {
-      out["saliency_target"][kv_default] = out.contains("table2") && out["table2"].contains(kv_default)
-                                               ? out["table2"][kv_default]
-                                               : variant_runs(kv_default, variant_stream(kv_default), FeatureLayout{});
+      out["saliency_target"][kv_default] = variant_json.at(kv_default);
       add_differences(out["saliency_target"]);
     }
   }
   if (have_guard && cfg.leave_one_out) {
-    if (!variant_unseen.count(kv_default) && !cfg.table2)
-      variant_runs(kv_default, variant_stream(kv_default), FeatureLayout{});
-    for (int f = 0; f < static_cast<int>(kGuardFeatureNames.size()); ++f) {
-      FeatureLayout layout;
-      auto shift = [f](int idx) { return idx == f ? -1 : (idx > f ? idx - 1 : idx); };
-      layout.calibration_index = shift(kGuardFeatureC);
-      layout.lse_index = shift(kGuardFeatureB);
-      say(cfg, std::string("leave one out: -") + kGuardFeatureNames[f]);
-      out["leave_one_out"][kGuardFeatureNames[f]] =
-          variant_runs(std::string("-") + kGuardFeatureNames[f], drop_feature_stream(f), layout);
-    }
+    for (const auto* name : kGuardFeatureNames) out["leave_one_out"][name] = variant_json.at(std::string("-") + name);
     add_differences(out["leave_one_out"]);
   }
   out["premise"] = premise_statistics(data, cfg.bootstrap > 0 ? std::min(cfg.bootstrap, 1000) : 0, cfg.bootstrap_seed + 41);

@@ -486,8 +486,8 @@ TEST(Protocol, SearchUnitsMergeToTheOneProcessResults) {
   cfg.guard_budget = 3;
   cfg.guard_train.max_epochs = 4;
   cfg.overrides = {{"safe_mlp", {{"epochs", 10}}}};
-  cfg.embedding_target = cfg.leave_one_out = false;
-  cfg.table2 = true;
+  cfg.embedding_target = false;
+  cfg.table2 = cfg.leave_one_out = true;
   cfg.variant_seeds = 1;
   cfg.bootstrap = 50;
   cfg.chance_draws = 20;
@@ -507,7 +507,15 @@ TEST(Protocol, SearchUnitsMergeToTheOneProcessResults) {
   for (std::size_t k = units.size(); k-- > 0;)  // any order
     partials.push_back({"unit-" + std::to_string(k) + ".json",
                         nlohmann::json::parse(guard::eval::run_search_unit(ds, cfg, per, k).dump())});
-  auto merged = guard::eval::run_protocol(ds, cfg, &rows_merged, partials);
+  // GUARD's variant refits as units too: they read the chosen configurations from the search's partials
+  const std::size_t n_variants = guard::eval::variant_unit_count(ds, cfg);
+  EXPECT_GE(n_variants, 4u * 8u);  // 4 splits x (Table 2's KV variants + 7 leave-one-out rows)
+  auto with_variants = partials;
+  for (std::size_t k = 0; k < n_variants; ++k)
+    with_variants.push_back({"variant-" + std::to_string(k) + ".json",
+                             nlohmann::json::parse(guard::eval::run_variant_unit(ds, cfg, partials, k).dump())});
+  auto merged = guard::eval::run_protocol(ds, cfg, &rows_merged, with_variants);
+  auto merged_search_only = guard::eval::run_protocol(ds, cfg, nullptr, partials);  // variants refit in the merge
   std::function<void(nlohmann::json&)> drop_seconds = [&](nlohmann::json& j) {  // wall-clock timings differ
     if (j.is_object()) {
       j.erase("seconds");
@@ -518,6 +526,23 @@ TEST(Protocol, SearchUnitsMergeToTheOneProcessResults) {
   };
   drop_seconds(one);
   drop_seconds(merged);
+  drop_seconds(merged_search_only);
+  ASSERT_TRUE(one.contains("table2") && one.contains("leave_one_out"));
+  EXPECT_EQ(one["leave_one_out"].dump(), merged["leave_one_out"].dump());
+  EXPECT_EQ(one.dump(), merged_search_only.dump());
+  {  // a variant unit missing is named
+    auto lacking_variant = with_variants;
+    lacking_variant.pop_back();
+    try {
+      guard::eval::run_protocol(ds, cfg, nullptr, lacking_variant);
+      ADD_FAILURE() << "a missing variant unit passed";
+    } catch (const std::exception& e) {
+      EXPECT_NE(std::string(e.what()).find("1 of " + std::to_string(n_variants) + " variant units missing: " +
+                                           std::to_string(n_variants - 1) + " (leave one out: -b"),
+                std::string::npos)
+          << e.what();
+    }
+  }
   for (const auto& m : cfg.methods) EXPECT_EQ(one["methods"][m].dump(), merged["methods"][m].dump()) << m;
   EXPECT_EQ(one.dump(), merged.dump());
   ASSERT_EQ(rows_one.size(), rows_merged.size());

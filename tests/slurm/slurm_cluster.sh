@@ -5,7 +5,8 @@
 #      bit for bit (timings aside; tests/slurm/compare_rollouts.py reads both with h5py);
 #   2. a second array with one task cancelled while it runs: status names it, resubmit runs
 #      it again with --resume, and the merged file again equals the one-process run;
-#   3. the evaluation's search as an array of units + the report job: results.json equals
+#   3. the evaluation's search as an array of units, GUARD's variant refits as a second array,
+#      then the report job: results.json equals
 #      the one-machine guard evaluate (timings aside), scores.jsonl byte for byte;
 #   4. a merge that lacks a shard names it.
 # Exit 77 (skipped) without slurm-wlm/munge or root. The daemons it started are stopped by PID.
@@ -57,7 +58,7 @@ wait_job "$final" 180
 [ -f "$T/r1.h5" ] || fail "the merge job wrote no $T/r1.h5"
 "$PY" "$SRC/tests/slurm/compare_rollouts.py" "$T/one.h5" "$T/r1.h5" || fail "merged shards differ from the one-process run"
 "$GUARD" slurm status "$T/r1" | tee "$T/status1.txt"
-grep -q "tasks: 2 done" "$T/status1.txt" || fail "status: expected 2 done tasks"
+grep -q "rollout array job .*: 2 tasks: 2 done" "$T/status1.txt" || fail "status: expected 2 done tasks"
 grep -q "episodes written: 6 of 6" "$T/status1.txt" || fail "status: expected 6 of 6 episodes"
 grep -q "merge job .*: done" "$T/status1.txt" || fail "status: expected the merge job done"
 "$GUARD" slurm status "$(cat "$T/r1.id")" > /dev/null || fail "status by job id"
@@ -84,7 +85,7 @@ for _ in $(seq 120); do
   sleep 0.5
 done
 "$GUARD" slurm status "$T/r2" | tee "$T/status2.txt"
-grep -q "task 1: cancelled" "$T/status2.txt" || fail "status: task 1 should be cancelled"
+grep -q "rollout task 1: cancelled" "$T/status2.txt" || fail "status: task 1 should be cancelled"
 "$GUARD" slurm resubmit "$T/r2" > "$T/r2.resubmitted"
 final=$("$PY" -c "import json,sys; print(json.load(open(sys.argv[1]))['final_job'])" "$T/r2/slurm.json")
 wait_job "$final" 180
@@ -96,7 +97,7 @@ grep -q "resumed" "$T"/r2/logs/rollout-"$(cat "$T/r2.resubmitted")"_1.out || fai
 # 3. The evaluation's search as units: the same results.json as one machine.
 syn=$("$GUARD" bench evaluate --keep "$T/syn" --episodes-per-task 6 --file-only)
 EV=(--rollouts "$syn" --methods length,chance,safe_mlp,stac,guard --budget 2 --guard-budget 2 --quick --no-figures
-    --no-ablations --splits 3 --bootstrap 50 --eval-threads 1)
+    --splits 3 --bootstrap 50 --variant-seeds 1 --eval-threads 1)
 "$GUARD" evaluate "${EV[@]}" --out "$T/eval_one" 2> "$T/eval_one.log" || { tail "$T/eval_one.log"; fail "one-machine evaluate"; }
 "$GUARD" slurm evaluate --work "$T/e1" --configs-per-unit 1 -- "${EV[@]}" --out "$T/eval_slurm" > "$T/e1.id"
 final=$("$PY" -c "import json,sys; print(json.load(open(sys.argv[1]))['final_job'])" "$T/e1/slurm.json")
@@ -119,6 +120,9 @@ if a != b:
 print("results.json: same as the one-machine run (%d methods)" % len(a["methods"]))
 EOF
 cmp "$T/eval_one/scores.jsonl" "$T/eval_slurm/scores.jsonl" || fail "scores.jsonl differs"
-units=$("$PY" -c "import json,sys; print(json.load(open(sys.argv[1]))['tasks'])" "$T/e1/slurm.json")
-"$GUARD" slurm status "$T/e1" | grep -q "tasks: $units done" || fail "status: expected $units done units"
-echo "PASS: rollout array + merge, cancel + resubmit, search units + report ($units units)"
+units=$("$PY" -c "import json,sys; print(json.load(open(sys.argv[1]))['stages'][0]['tasks'])" "$T/e1/slurm.json")
+variants=$("$PY" -c "import json,sys; print(json.load(open(sys.argv[1]))['stages'][1]['tasks'])" "$T/e1/slurm.json")
+"$GUARD" slurm status "$T/e1" | tee "$T/status3.txt"
+grep -q "unit array job .*: $units tasks: $units done" "$T/status3.txt" || fail "status: expected $units done units"
+grep -q "variant array job .*: $variants tasks: $variants done" "$T/status3.txt" || fail "status: expected $variants done variant units"
+echo "PASS: rollout array + merge, cancel + resubmit, search units + variant units + report ($units + $variants units)"

@@ -115,21 +115,29 @@ struct SearchUnit {
 // puts a method's whole search on one split in one unit.
 std::vector<SearchUnit> search_units(const RolloutDataset& data, const EvalConfig& config, std::size_t configs_per_unit);
 
-// Runs unit `unit`: the partial result (JSON) the merge reads. It carries the evaluation's
-// settings (the data's summary, horizons, protocol, splits, methods and units) so a merge
-// refuses a partial of another run.
-nlohmann::json run_search_unit(const RolloutDataset& data, const EvalConfig& config, std::size_t configs_per_unit,
-                               std::size_t unit);
-
 // A partial result and where it came from (named in errors).
 struct SearchPartial {
   std::string source;
   nlohmann::json result;
 };
 
+// Runs unit `unit`: the partial result (JSON) the merge reads. It carries the evaluation's
+// settings (the data's summary, horizons, protocol, splits, methods and units) so a merge
+// refuses a partial of another run.
+nlohmann::json run_search_unit(const RolloutDataset& data, const EvalConfig& config, std::size_t configs_per_unit,
+                               std::size_t unit);
+
+// GUARD's variant refits (Table 2, saliency target, leave-one-out) spread the same way: a
+// variant unit is one variant on one split (its variant_seeds refits of the split's chosen
+// configuration), which it reads from the search units' partials (all of them). 0 without GUARD.
+std::size_t variant_unit_count(const RolloutDataset& data, const EvalConfig& config);
+nlohmann::json run_variant_unit(const RolloutDataset& data, const EvalConfig& config,
+                                const std::vector<SearchPartial>& search_partials, std::size_t unit);
+
 // run_protocol with the search read from every unit's partial result (any order) instead of
-// fitted here; the rest (variants, differences, chance, premise) is computed as usual. Throws,
-// naming them, on missing units and on partials of other settings.
+// fitted here, and GUARD's variants too when the partials include every variant unit's; the
+// rest (differences, chance, premise) is computed as usual. Throws, naming them, on missing
+// units and on partials of other settings.
 nlohmann::json run_protocol(const RolloutDataset& data, const EvalConfig& config, std::vector<ScoreRow>* scores,
                             const std::vector<SearchPartial>& partials);
 
