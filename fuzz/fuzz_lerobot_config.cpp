@@ -1,8 +1,9 @@
 // libFuzzer target: the LeRobot checkpoint-folder parser, torch-free
 // (src/policies/smolvla/checkpoint_config.cpp and config.cpp, compiled into
 // this binary on their own): read_smolvla_config (config.json, the
-// model.safetensors header and metadata) and read_normalizer_stats (the
-// processor files and their normaliser state files).
+// model.safetensors header and metadata), read_normalizer_stats (the
+// processor files and their normaliser state files) and find_tokenizer_file
+// (the tokenizer step of policy_preprocessor.json).
 //
 // Input: up to six sections separated by the line "%%" ("\n%%\n"), in order
 //   0 config.json                          (text, written as is)
@@ -346,5 +347,12 @@ extern "C" int LLVMFuzzerTestOneInput(const std::uint8_t* data, std::size_t size
   }
   NormalizerStats stats;
   if (run("read_normalizer_stats", [&] { stats = read_normalizer_stats(dir, config); })) check_stats(stats, config, mapping);
+  // The tokenizer lookup reads the preprocessor's tokenizer step (section 2); the harness
+  // writes no tokenizer, so a path it returns must at least exist.
+  std::string tokenizer;
+  if (run("find_tokenizer_file", [&] { tokenizer = find_tokenizer_file(dir); })) {
+    std::error_code ec;
+    if (!std::filesystem::exists(tokenizer, ec)) finding("find_tokenizer_file returned a missing file: " + tokenizer);
+  }
   return 0;
 }

@@ -295,6 +295,19 @@ def make_lerobot():
         "state_file_missing": folder(pre=edited(procs["pre"], lambda p: p["steps"][0].__setitem__(
             "state_file", "absent.safetensors"))),
         "not_smolvla": folder(c=edited(cfg, lambda c: c.__setitem__("type", "pi0"))),
+        # issue 27: LeRobot's six-step preprocessor (a tokenizer step naming DIR/tokenizer/),
+        # cameras in non-alphabetical order, and a setting that is refused by name
+        "lerobot_pipeline": folder(pre=edited(procs["pre"], lambda p: p.__setitem__("steps", [
+            {"registry_name": "rename_observations_processor", "config": {"rename_map": {}}},
+            {"registry_name": "to_batch_processor", "config": {}},
+            {"registry_name": "smolvla_new_line_processor", "config": {}},
+            {"registry_name": "tokenizer_processor", "config": {"tokenizer_name": "tokenizer", "max_length": 16,
+                                                                "padding": "max_length", "padding_side": "right"}},
+            {"registry_name": "device_processor", "config": {"device": "cpu", "float_dtype": None}},
+            p["steps"][0]]))),
+        "camera_order": folder(c=edited(cfg, lambda c: c.__setitem__("input_features", dict(
+            reversed(list(c["input_features"].items())))))),
+        "special_tokens": folder(c=edited(cfg, lambda c: c.__setitem__("add_image_special_tokens", True))),
     }
     for name, data in files.items():
         with open(os.path.join(d, name + ".bin"), "wb") as f:

@@ -12,7 +12,10 @@ expected outputs to a safetensors file:
   velocity                     (B, H, A) v(x_t, t) under that cache
   chunk                        (B, H, A) after num_steps Euler steps from `noise`
 
-Usage: smolvla_reference.py CHECKPOINT_DIR INPUTS.safetensors OUT.safetensors
+Usage: smolvla_reference.py CHECKPOINT_DIR INPUTS.safetensors OUT.safetensors [--expert-bf16]
+  --expert-bf16: the action expert as LeRobot runs it, in bfloat16: every expert linear
+  layer takes bf16 inputs and weights (its output back in float32, attention and norms in
+  float32) and reads the prefix cache rounded to bf16; the prefix itself stays float32.
 Inputs: images (B,C,3,S,S), tokens (B,L) (I64), token_mask (B,L) (0/1), state (B,max_state_dim),
         x_t (B,H,A), t (B), noise (B,H,A), camera_present (C) (0/1).
 """
@@ -117,6 +120,7 @@ def pixel_shuffle_explicit(x, s):
 
 def main():
     ckpt, inputs_path, out_path = sys.argv[1:4]
+    bf16 = "--expert-bf16" in sys.argv[4:]
     cfg = json.load(open(f"{ckpt}/config.json"))
     W, meta = read_safetensors(f"{ckpt}/model.safetensors")
     W = canon(W)
@@ -200,6 +204,12 @@ def main():
 
     prefix_valid = pad[0]
 
+    def elin(x, w):  # an expert linear layer (bf16 with --expert-bf16)
+        return F.linear(x.bfloat16(), w.bfloat16()).float() if bf16 else F.linear(x, w)
+
+    def cached(c):
+        return c.bfloat16().float() if bf16 else c
+
     def velocity(x_t, t):
         width = W["model.action_in_proj.weight"].shape[0]
         a = F.linear(x_t, W["model.action_in_proj.weight"], W["model.action_in_proj.bias"])
@@ -216,24 +226,24 @@ def main():
         for l in range(n_vlm):
             P = f"{EX}layers.{l}."
             x = rms(hh, W[P + "input_layernorm.weight"], txt_eps)
-            q = F.linear(x, W[P + "self_attn.q_proj.weight"]).view(B, H, -1, head_dim)
+            q = elin(x, W[P + "self_attn.q_proj.weight"]).view(B, H, -1, head_dim)
             eq = q.shape[2]
             if every > 0 and l % every == 0:
-                k = rope(F.linear(x, W[P + "self_attn.k_proj.weight"]).view(B, H, hkv, head_dim), suffix_pos, 10000.0)
-                v = F.linear(x, W[P + "self_attn.v_proj.weight"]).view(B, H, hkv, head_dim)
+                k = rope(elin(x, W[P + "self_attn.k_proj.weight"]).view(B, H, hkv, head_dim), suffix_pos, 10000.0)
+                v = elin(x, W[P + "self_attn.v_proj.weight"]).view(B, H, hkv, head_dim)
                 q = rope(q, suffix_pos, 10000.0)
-                kk = torch.cat([cache_k[l], k], 1)
-                vv = torch.cat([cache_v[l], v], 1)
+                kk = torch.cat([cached(cache_k[l]), k], 1)
+                vv = torch.cat([cached(cache_v[l]), v], 1)
                 o = attend(q, kk, vv, torch.cat([pre, causal], 1), hkv)
             else:
-                ck = cache_k[l].reshape(B, N, -1)
-                cv = cache_v[l].reshape(B, N, -1)
-                k = F.linear(ck, W[P + "self_attn.k_proj.weight"]).view(B, N, hkv, head_dim)
-                v = F.linear(cv, W[P + "self_attn.v_proj.weight"]).view(B, N, hkv, head_dim)
+                ck = cached(cache_k[l]).reshape(B, N, -1)
+                cv = cached(cache_v[l]).reshape(B, N, -1)
+                k = elin(ck, W[P + "self_attn.k_proj.weight"]).view(B, N, hkv, head_dim)
+                v = elin(cv, W[P + "self_attn.v_proj.weight"]).view(B, N, hkv, head_dim)
                 q = rope(q, torch.arange(H), 10000.0)
                 o = attend(q, k, v, pre, hkv)
-            hh = hh + F.linear(o, W[P + "self_attn.o_proj.weight"])
-            hh = hh + mlp(rms(hh, W[P + "post_attention_layernorm.weight"], txt_eps), W, P)
+            hh = hh + elin(o, W[P + "self_attn.o_proj.weight"])
+            hh = hh + mlp(rms(hh, W[P + "post_attention_layernorm.weight"], txt_eps), W, P, elin)
         hh = rms(hh, W[EX + "norm.weight"], txt_eps)
         return F.linear(hh, W["model.action_out_proj.weight"], W["model.action_out_proj.bias"])
 
@@ -248,9 +258,9 @@ def main():
     write_safetensors(out_path, out)
 
 
-def mlp(x, W, P):
-    return F.linear(F.silu(F.linear(x, W[P + "mlp.gate_proj.weight"])) * F.linear(x, W[P + "mlp.up_proj.weight"]),
-                    W[P + "mlp.down_proj.weight"])
+def mlp(x, W, P, lin=F.linear):
+    return lin(F.silu(lin(x, W[P + "mlp.gate_proj.weight"])) * lin(x, W[P + "mlp.up_proj.weight"]),
+               W[P + "mlp.down_proj.weight"])
 
 
 if __name__ == "__main__":

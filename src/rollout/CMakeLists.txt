@@ -7,6 +7,7 @@ endif()
 add_library(guard_rollout STATIC
   rollout_config.cpp
   episode_record.cpp
+  rollout_schema.cpp
   embedding_target.cpp
   runner.cpp
   loop_timing.cpp

@@ -4,6 +4,7 @@
 #include <sstream>
 
 #include "guard/io/record_store.h"
+#include "guard/rollout/rollout_schema.h"
 
 namespace guard::rollout {
 
@@ -131,8 +132,8 @@ void fill_episode(io::Hdf5Group& g, const EpisodeRecord& r) {
   if (!r.embedding_saliency.empty()) guard.write("embedding_saliency", r.embedding_saliency, {T, r.n_positions}, compressed({T, r.n_positions}));
   for (const auto& v : r.variants) {
     auto vg = guard.create_group(v.name);
-    vg.write("features", v.features, {T, 7});
-    vg.write("norms", v.norms, {T, 4});
+    vg.write("features", v.features, {T, 7}).set_attr("columns", kFeatureColumns);  // docs/rollout-format.md
+    vg.write("norms", v.norms, {T, 4}).set_attr("columns", kNormColumns);
     vg.write("selected_visual", v.selected_visual, {T, v.k_vis});
     vg.write("selected_language", v.selected_language, {T, v.k_lang});
     vg.write("ok", v.ok, {T});

@@ -41,11 +41,8 @@ TinyTabletopSpec tiny_tabletop_spec() {
 }
 
 std::unique_ptr<SmolVlaLoopPolicy> SmolVlaLoopPolicy::load(const std::string& dir, int n_action_steps) {
-  const auto tok = (std::filesystem::path(dir) / "tokenizer.json").string();
-  if (!std::filesystem::exists(tok))
-    throw std::runtime_error(tok + ": missing; a policy folder for guard rollout needs the tokenizer.json of the "
-                             "policy's VLM next to config.json (SmolVLA: SmolVLM2's byte-level BPE tokenizer, "
-                             "HuggingFaceTB/SmolVLM2-500M-Video-Instruct)");
+  // DIR/tokenizer/tokenizer.json (newer LeRobot) or DIR/tokenizer.json; one line naming what is missing otherwise.
+  const std::string tok = smolvla::find_tokenizer_file(dir);
   return std::make_unique<SmolVlaLoopPolicy>(smolvla::load_smolvla(dir), smolvla::Tokenizer::from_file(tok),
                                              n_action_steps);
 }

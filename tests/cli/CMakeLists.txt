@@ -2,3 +2,7 @@
 add_test(NAME Cli.BadFlagValuesAreOneLineErrors
          COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/bad_flags.sh $<TARGET_FILE:guard_cli>)
 set_tests_properties(Cli.BadFlagValuesAreOneLineErrors PROPERTIES LABELS unit TIMEOUT 120)
+# guard check-rollouts: a good file's summary, and each defect one line naming file, path, expected, found.
+add_test(NAME Cli.CheckRollouts
+         COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/check_rollouts.sh $<TARGET_FILE:guard_cli> /usr/bin/python3)
+set_tests_properties(Cli.CheckRollouts PROPERTIES LABELS unit TIMEOUT 120)

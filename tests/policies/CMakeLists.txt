@@ -14,3 +14,4 @@ policies_test(test_smolvla_checkpoint SOURCES smolvla/test_checkpoint.cpp LIBS g
 policies_test(test_smolvla_flops SOURCES smolvla/test_flops.cpp LIBS guard::policies LABELS unit)
 policies_test(test_smolvla_text_image SOURCES smolvla/test_text_image.cpp LIBS guard::policies LABELS unit)
 policies_test(test_smolvla_train SOURCES smolvla/test_train.cpp LIBS guard::policies LABELS unit)
+policies_test(test_smolvla_lerobot_folder SOURCES smolvla/test_lerobot_folder.cpp LIBS guard::policies LABELS unit)

@@ -19,7 +19,6 @@ namespace guard {
 namespace smolvla {
 
 namespace fs = std::filesystem;
-using json = nlohmann::json;
 using checkpoint_keys::canonical;
 using checkpoint_keys::kExpert;
 using checkpoint_keys::shape_str;
@@ -103,14 +102,24 @@ bool stored_bf16(const std::string& key, const ExpertConfig& e) {
   return true;
 }
 
-void write_json(const fs::path& path, const json& j) {
+// Written in insertion order (nlohmann::ordered_json): the cameras of
+// input_features stay in the policy's camera order, which is the order LeRobot
+// (and read_smolvla_config) gives the camera blocks of the prefix.
+using ojson = nlohmann::ordered_json;
+
+void write_json(const fs::path& path, const ojson& j) {
   std::ofstream f(path);
   if (!f) fail(path.string(), "cannot open for writing");
   f << j.dump(2) << "\n";
   if (!f) fail(path.string(), "write error");
 }
 
-json feature(const char* type, std::vector<std::int64_t> shape) { return {{"type", type}, {"shape", shape}}; }
+ojson feature(const char* type, std::vector<std::int64_t> shape) {
+  ojson f = ojson::object();
+  f["type"] = type;
+  f["shape"] = shape;
+  return f;
+}
 
 }  // namespace
 
@@ -133,11 +142,12 @@ void save_smolvla(const SmolVLA& policy, const std::string& dir, const SaveOptio
   meta["guard.vision.layer_norm_eps"] = eps.str();
   io::write_safetensors((root / "model.safetensors").string(), tensors, meta);
 
-  json in = json::object();
   const auto S = c.prefix.vision.image_size;
+  ojson in = ojson::object();
   for (const auto& k : c.camera_keys) in[k] = feature("VISUAL", {3, S, S});
   in[c.state_key] = feature("STATE", {c.state_dim});
-  json out = {{c.action_key, feature("ACTION", {c.action_dim})}};
+  ojson out = ojson::object();
+  out[c.action_key] = feature("ACTION", {c.action_dim});
   // The normaliser's own modes win over the config's (they are what the state files hold).
   // A feature the normaliser does not hold is not normalised: IDENTITY (not the
   // config's default), so that the folder loads back as it ran.
@@ -145,52 +155,102 @@ void save_smolvla(const SmolVLA& policy, const std::string& dir, const SaveOptio
     auto it = policy.normalizer().features.find(key);
     return it == policy.normalizer().features.end() ? NormMode::kIdentity : it->second.mode;
   };
-  json nm = {{"VISUAL", "IDENTITY"},
-             {"STATE", norm_mode_name(mode_of(c.state_key))},
-             {"ACTION", norm_mode_name(mode_of(c.action_key))}};
-  json cfg = {{"type", "smolvla"},
-              {"n_obs_steps", 1},
-              {"input_features", in},
-              {"output_features", out},
-              {"normalization_mapping", nm},
-              {"chunk_size", c.expert.chunk_size},
-              {"n_action_steps", c.n_action_steps},
-              {"max_state_dim", c.prefix.max_state_dim},
-              {"max_action_dim", c.expert.max_action_dim},
-              {"resize_imgs_with_padding", {S, S}},
-              {"tokenizer_max_length", c.tokenizer_max_length},
-              {"num_steps", c.num_steps},
-              {"num_vlm_layers", c.prefix.text.n_layers},
-              {"num_expert_layers", c.expert.n_layers},
-              {"self_attn_every_n_layers", c.expert.self_attn_every_n_layers},
-              {"expert_width_multiplier", static_cast<double>(c.expert.width) / static_cast<double>(c.prefix.text.width)},
-              {"attention_mode", "cross_attn"},
-              {"min_period", c.expert.min_period},
-              {"max_period", c.expert.max_period},
-              {"add_image_special_tokens", false},
-              {"pad_language_to", "max_length"}};
+  ojson nm = ojson::object();
+  nm["VISUAL"] = "IDENTITY";
+  nm["STATE"] = norm_mode_name(mode_of(c.state_key));
+  nm["ACTION"] = norm_mode_name(mode_of(c.action_key));
+  ojson cfg = ojson::object();
+  cfg["type"] = "smolvla";
+  cfg["n_obs_steps"] = 1;
+  cfg["input_features"] = in;
+  cfg["output_features"] = out;
+  cfg["normalization_mapping"] = nm;
+  cfg["chunk_size"] = c.expert.chunk_size;
+  cfg["n_action_steps"] = c.n_action_steps;
+  cfg["max_state_dim"] = c.prefix.max_state_dim;
+  cfg["max_action_dim"] = c.expert.max_action_dim;
+  cfg["resize_imgs_with_padding"] = {S, S};
+  cfg["empty_cameras"] = 0;
+  cfg["adapt_to_pi_aloha"] = false;
+  cfg["use_delta_joint_actions_aloha"] = false;
+  cfg["tokenizer_max_length"] = c.tokenizer_max_length;
+  cfg["num_steps"] = c.num_steps;
+  cfg["vlm_model_name"] = kSmolVlmName;
+  cfg["num_vlm_layers"] = c.prefix.text.n_layers;
+  cfg["num_expert_layers"] = c.expert.n_layers;
+  cfg["self_attn_every_n_layers"] = c.expert.self_attn_every_n_layers;
+  cfg["expert_width_multiplier"] = static_cast<double>(c.expert.width) / static_cast<double>(c.prefix.text.width);
+  cfg["attention_mode"] = "cross_attn";
+  cfg["min_period"] = c.expert.min_period;
+  cfg["max_period"] = c.expert.max_period;
+  cfg["add_image_special_tokens"] = false;
+  cfg["pad_language_to"] = "max_length";
   write_json(root / "config.json", cfg);
 
-  // Normaliser state files and the processor descriptions that name them.
+  // The tokenizer, when given, in LeRobot's newer layout (DIR/tokenizer/, named "tokenizer").
+  std::string tokenizer_name = kSmolVlmName;
+  if (!options.tokenizer_json.empty()) {
+    fs::create_directories(root / "tokenizer");
+    const fs::path tp = root / "tokenizer" / "tokenizer.json";
+    std::ofstream f(tp);
+    f << options.tokenizer_json << "\n";
+    if (!f) fail(tp.string(), "write error");
+    tokenizer_name = "tokenizer";
+  }
+
+  // LeRobot's SmolVLA pipelines (processor_smolvla.py), step for step:
+  //   pre:  rename_observations_processor, to_batch_processor, smolvla_new_line_processor,
+  //         tokenizer_processor, device_processor, normalizer_processor (state file)
+  //   post: unnormalizer_processor (state file), device_processor
+  // A state file is named "<pipeline>_step_<index>_<registry_name>.safetensors".
   std::map<std::string, io::StTensor> stats;
   for (const auto& kv : policy.normalizer().flat()) stats[kv.first] = {"F32", {static_cast<std::int64_t>(kv.second.size())}, kv.second};
-  json features = json::object();
-  for (const auto& k : c.camera_keys) features[k] = feature("VISUAL", {3, S, S});
-  features[c.state_key] = feature("STATE", {c.state_dim});
-  features[c.action_key] = feature("ACTION", {c.action_dim});
-  const std::string pre_state = "policy_preprocessor_step_0_normalizer_processor.safetensors";
+  ojson all_features = in;
+  all_features[c.action_key] = feature("ACTION", {c.action_dim});
+  auto norm_cfg = [&](const ojson& features) {
+    ojson j = ojson::object();
+    j["eps"] = policy.normalizer().eps;
+    j["features"] = features;
+    j["norm_map"] = nm;
+    return j;
+  };
+  auto step = [](const char* registry, ojson config, const std::string& state_file = "") {
+    ojson s = ojson::object();
+    s["registry_name"] = registry;
+    s["config"] = std::move(config);
+    if (!state_file.empty()) s["state_file"] = state_file;
+    return s;
+  };
+  auto device = [](const char* where) {
+    ojson d = ojson::object();
+    d["device"] = where;
+    d["float_dtype"] = nullptr;
+    return d;
+  };
+  ojson rename = ojson::object();
+  rename["rename_map"] = ojson::object();
+  ojson tok = ojson::object();
+  tok["tokenizer_name"] = tokenizer_name;
+  tok["max_length"] = c.tokenizer_max_length;
+  tok["task_key"] = "task";
+  tok["padding_side"] = "right";
+  tok["padding"] = "max_length";
+  tok["truncation"] = true;
+  const std::string pre_state = "policy_preprocessor_step_5_normalizer_processor.safetensors";
   const std::string post_state = "policy_postprocessor_step_0_unnormalizer_processor.safetensors";
   io::write_safetensors((root / pre_state).string(), stats);
   io::write_safetensors((root / post_state).string(), stats);
-  json norm_cfg = {{"eps", policy.normalizer().eps}, {"features", features}, {"norm_map", nm}};
-  write_json(root / "policy_preprocessor.json",
-             {{"name", "policy_preprocessor"},
-              {"steps",
-               {{{"registry_name", "normalizer_processor"}, {"config", norm_cfg}, {"state_file", pre_state}}}}});
-  write_json(root / "policy_postprocessor.json",
-             {{"name", "policy_postprocessor"},
-              {"steps",
-               {{{"registry_name", "unnormalizer_processor"}, {"config", norm_cfg}, {"state_file", post_state}}}}});
+  ojson pre = ojson::object();
+  pre["name"] = "policy_preprocessor";
+  pre["steps"] = ojson::array({step("rename_observations_processor", rename), step("to_batch_processor", ojson::object()),
+                               step("smolvla_new_line_processor", ojson::object()), step("tokenizer_processor", tok),
+                               step("device_processor", device("cpu")),
+                               step("normalizer_processor", norm_cfg(all_features), pre_state)});
+  write_json(root / "policy_preprocessor.json", pre);
+  ojson post = ojson::object();
+  post["name"] = "policy_postprocessor";
+  post["steps"] = ojson::array({step("unnormalizer_processor", norm_cfg(out), post_state), step("device_processor", device("cpu"))});
+  write_json(root / "policy_postprocessor.json", post);
 }
 
 }  // namespace smolvla

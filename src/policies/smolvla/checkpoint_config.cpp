@@ -202,13 +202,59 @@ void check_declared_normalization(const std::string& dir, const SmolVLAConfig& c
   check("ACTION", c.action_key, c.action_norm, c.action_dim);
 }
 
+// `keys` (members of the object `member` of the JSON text) in the order the
+// text lists them: an order-keeping parse (nlohmann::ordered_json) of text that
+// already parsed as JSON. A key listed twice keeps its first place.
+std::vector<std::string> file_order(const std::string& text, const char* member, const std::vector<std::string>& keys) {
+  const auto oj = nlohmann::ordered_json::parse(text);
+  std::vector<std::string> out;
+  auto it = oj.find(member);
+  if (it == oj.end() || !it->is_object()) return keys;
+  for (auto f = it->begin(); f != it->end(); ++f)
+    if (std::find(keys.begin(), keys.end(), f.key()) != keys.end() &&
+        std::find(out.begin(), out.end(), f.key()) == out.end())
+      out.push_back(f.key());
+  return out.size() == keys.size() ? out : keys;
+}
+
+// LeRobot SmolVLA settings that change what the policy computes but that this
+// implementation does not implement: refused by name (file, field, expected
+// value) instead of being ignored. Absent or null fields take LeRobot's
+// defaults, which are the implemented ones.
+void refuse_unsupported(const Field& cfg, std::int64_t image_size) {
+  auto must_be_false = [&](const char* key, const char* why) {
+    if (cfg.has(key) && cfg.at(key).boolean()) cfg.at(key).fail(std::string("false (") + why + ")");
+  };
+  must_be_false("add_image_special_tokens", "GUARD's SmolVLA puts no special tokens around the image features");
+  must_be_false("adapt_to_pi_aloha", "the Aloha joint/gripper space conversion is not implemented");
+  must_be_false("use_delta_joint_actions_aloha", "delta joint actions are not implemented");
+  if (cfg.has("resize_imgs_with_padding")) {
+    const Field r = cfg.at("resize_imgs_with_padding");
+    const auto hw = r.int_array();
+    if (hw.size() != 2 || hw[0] != image_size || hw[1] != image_size)
+      r.fail("[" + std::to_string(image_size) + ", " + std::to_string(image_size) +
+             "] (the vision tower's input side, from model.safetensors' position_embedding)");
+  }
+  if (cfg.has("vlm_model_name") && cfg.at("vlm_model_name").str() != kSmolVlmName)
+    cfg.at("vlm_model_name").fail(std::string("\"") + kSmolVlmName + "\" (the VLM this implementation follows)");
+  if (cfg.has("empty_cameras") && cfg.at("empty_cameras").int64() != 0)
+    cfg.at("empty_cameras").fail("0 (cameras are the VISUAL input_features; empty cameras are not added)");
+  if (cfg.has("attention_mode") && cfg.at("attention_mode").str() != "cross_attn")
+    cfg.at("attention_mode").fail("\"cross_attn\" (the only attention mode implemented)");
+  if (cfg.has("pad_language_to")) {
+    const std::string p = cfg.at("pad_language_to").str();
+    if (p != "max_length" && p != "longest") cfg.at("pad_language_to").fail("\"max_length\" or \"longest\"");
+  }
+}
+
 }  // namespace
 
 SmolVLAConfig read_smolvla_config(const std::string& dir) {
   const fs::path root(dir);
   const fs::path cfg_path = root / "config.json";
   const std::string cf = cfg_path.string();
-  const json j = read_json(cfg_path);
+  const std::string cfg_text = json_fields::read_text_file(cf);
+  const json j = json_fields::parse_json(cfg_text, cf);
   const Field cfg(j, cf);
   cfg.require_object();
   if (!(j.contains("type") && j["type"].is_string() && j["type"].get<std::string>() == "smolvla"))
@@ -326,6 +372,9 @@ SmolVLAConfig read_smolvla_config(const std::string& dir) {
       c.state_dim = shape[0];
     }
   }
+  // nlohmann::json sorts object keys; LeRobot keeps the file's order of the
+  // VISUAL features, and camera block c of the prefix is the c-th of them.
+  c.camera_keys = file_order(cfg_text, "input_features", c.camera_keys);
   c.prefix.n_cameras = static_cast<std::int64_t>(c.camera_keys.size());
   for (const auto& f : cfg.at("output_features", "an object of features").items()) {
     f.second.require_object();
@@ -341,6 +390,7 @@ SmolVLAConfig read_smolvla_config(const std::string& dir) {
     if (nm.has("STATE")) c.state_norm = norm_mode(nm.at("STATE").str(), nm.at("STATE").where());
     if (nm.has("ACTION")) c.action_norm = norm_mode(nm.at("ACTION").str(), nm.at("ACTION").where());
   }
+  refuse_unsupported(cfg, v.image_size);
   auto problems = c.problems();
   if (!problems.empty()) fail(dir, "inconsistent checkpoint: " + problems[0]);
   return c;
@@ -354,6 +404,66 @@ NormalizerStats read_normalizer_stats(const std::string& dir, const SmolVLAConfi
   for (auto& kv : post.features) stats.features.emplace(kv.first, kv.second);  // pre wins on overlap
   check_declared_normalization(dir, config, stats, has_pre, has_post);
   return stats;
+}
+
+std::string find_tokenizer_file(const std::string& dir) {
+  const fs::path root(dir);
+  std::error_code ec;
+  auto is_file = [&](const fs::path& p) { return fs::exists(fs::symlink_status(p, ec)); };
+  // What the preprocessor's tokenizer step names (a folder inside DIR, or a hub repo).
+  std::string named, named_where;
+  const fs::path pre = root / "policy_preprocessor.json";
+  if (is_file(pre)) {
+    const json j = read_json(pre);
+    const Field top(j, pre.string());
+    for (const auto& step : top.at("steps", "an array of processor steps").require_array().elements()) {
+      step.require_object();
+      if (step.str_or("registry_name", "") != "tokenizer_processor" || !step.has("config")) continue;
+      const Field cfg = step.at("config").require_object();
+      if (cfg.has("tokenizer_name")) {
+        named = cfg.at("tokenizer_name").str();
+        named_where = cfg.at("tokenizer_name").where();
+      }
+      break;
+    }
+  }
+  // A hub repo id is "owner/name"; anything else names a local folder (relative: inside DIR).
+  const fs::path rel(named);
+  const bool hub = !named.empty() && rel.is_relative() && std::count(named.begin(), named.end(), '/') == 1 &&
+                   named.front() != '.' && !fs::is_directory(root / rel, ec);
+  const bool local = !named.empty() && !hub;
+  const fs::path folder = rel.is_absolute() ? rel : root / rel;
+  std::vector<fs::path> candidates;
+  if (local) candidates.push_back(folder / "tokenizer.json");
+  candidates.push_back(root / "tokenizer.json");
+  candidates.push_back(root / "tokenizer" / "tokenizer.json");
+  for (const auto& c : candidates)
+    if (is_file(c)) return c.string();
+  std::string msg = dir + ": no tokenizer: expected " + (root / "tokenizer" / "tokenizer.json").string() +
+                    " (newer LeRobot saves it there, tokenizer_name \"tokenizer\") or " +
+                    (root / "tokenizer.json").string();
+  if (local) {
+    msg += "; " + named_where + " = \"" + named + "\" names the folder " + folder.string() +
+           (fs::is_directory(folder, ec) ? ", which holds no tokenizer.json" : ", which does not exist");
+  } else {
+    std::string repo = named, where = named_where;
+    if (repo.empty()) {  // no tokenizer step: the VLM of config.json (LeRobot's default when absent)
+      repo = kSmolVlmName;
+      where = (root / "config.json").string() + ": vlm_model_name";
+      try {
+        const json cj = read_json(root / "config.json");
+        if (cj.is_object() && cj.contains("vlm_model_name") && cj["vlm_model_name"].is_string())
+          repo = cj["vlm_model_name"].get<std::string>();
+        else
+          where += " (default)";
+      } catch (const std::runtime_error&) {
+        where += " (default)";
+      }
+    }
+    msg += "; " + where + " = \"" + repo + "\" is a Hugging Face repo this folder does not ship (copy that repo's " +
+           "tokenizer.json into " + (root / "tokenizer").string() + "/)";
+  }
+  throw std::runtime_error(msg);
 }
 
 }  // namespace smolvla

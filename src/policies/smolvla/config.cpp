@@ -297,5 +297,17 @@ std::vector<std::string> SmolVLAConfig::problems() const {
 
 void SmolVLAConfig::validate() const { throw_if_problems(problems()); }
 
+std::vector<PrefixBlock> prefix_layout(const SmolVLAConfig& c) {
+  std::vector<PrefixBlock> out;
+  const std::int64_t T = c.prefix.vision.tokens_per_camera();
+  for (std::int64_t cam = 0; cam < c.prefix.n_cameras; ++cam)
+    out.push_back({"visual", cam < static_cast<std::int64_t>(c.camera_keys.size()) ? c.camera_keys[cam] : "", cam * T,
+                   (cam + 1) * T});
+  const std::int64_t L0 = c.prefix.n_cameras * T;
+  out.push_back({"language", "", L0, L0 + c.tokenizer_max_length});
+  out.push_back({"state", c.state_key, L0 + c.tokenizer_max_length, L0 + c.tokenizer_max_length + 1});
+  return out;
+}
+
 }  // namespace smolvla
 }  // namespace guard

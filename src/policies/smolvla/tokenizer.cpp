@@ -335,7 +335,9 @@ std::vector<std::int64_t> Tokenizer::encode(const std::string& text) const {
 }
 
 TokenizedText Tokenizer::encode_task(const std::string& task, std::int64_t max_length, bool append_newline) const {
-  auto ids = encode(append_newline ? task + "\n" : task);
+  // LeRobot's smolvla_new_line_processor: "\n" only when the task does not end with one.
+  const bool add = append_newline && (task.empty() || task.back() != '\n');
+  auto ids = encode(add ? task + "\n" : task);
   TokenizedText out;
   const auto L = static_cast<std::size_t>(max_length);
   if (ids.size() > L) ids.resize(L);

@@ -462,7 +462,11 @@ std::string Trainer::save_checkpoint(const std::string& dir) {
   const fs::path state_dir = step_dir / "training_state";
   fs::create_directories(model_dir);
   fs::create_directories(state_dir);
-  save_smolvla(*I.policy, model_dir.string());
+  // A WordLevel tokenizer (the simulated policy's) ships with the folder, in LeRobot's
+  // layout (tokenizer/tokenizer.json) and at the top (tokenizer.json, what older readers open).
+  SaveOptions save_options;
+  if (I.tokenizer->model_type() == "WordLevel") save_options.tokenizer_json = I.tokenizer->to_json();
+  save_smolvla(*I.policy, model_dir.string(), save_options);
   if (I.tokenizer->model_type() == "WordLevel") std::ofstream(model_dir / "tokenizer.json") << I.tokenizer->to_json() << "\n";
   std::map<std::string, io::StTensor> opt;
   for (std::size_t i = 0; i < I.params.size(); ++i) {

@@ -77,7 +77,7 @@ std::string error_with_edit(const std::string& dir, const std::string& file, con
 TEST(SmolvlaCheckpoint, RoundTripsExactlyWithLerobotDtypes) {
   auto p = tiny_policy(1);
   const auto dir = tmp_dir("ckpt_roundtrip");
-  save_smolvla(*p, dir, {true});
+  save_smolvla(*p, dir, {true, ""});  // LeRobot's dtype mix, no tokenizer
   LoadReport report;
   auto q = load_smolvla(dir, &report);
   EXPECT_TRUE(report.unused_keys.empty());
@@ -114,7 +114,7 @@ TEST(SmolvlaCheckpoint, RoundTripsExactlyWithLerobotDtypes) {
   }
   // Saving the loaded policy again gives byte-identical weights.
   const auto dir2 = tmp_dir("ckpt_roundtrip2");
-  save_smolvla(*q, dir2, {true});
+  save_smolvla(*q, dir2, {true, ""});  // LeRobot's dtype mix, no tokenizer
   std::ifstream f1(dir + "/model.safetensors", std::ios::binary), f2(dir2 + "/model.safetensors", std::ios::binary);
   std::string s1((std::istreambuf_iterator<char>(f1)), {}), s2((std::istreambuf_iterator<char>(f2)), {});
   EXPECT_EQ(s1, s2);
@@ -240,7 +240,7 @@ TEST(SmolvlaCheckpoint, NormalizerInvertsLikeLerobot) {
 TEST(SmolvlaCheckpoint, MatchesIndependentPythonReference) {
   auto p = tiny_policy(5);
   const auto dir = tmp_dir("ckpt_reference");
-  save_smolvla(*p, dir, {true});
+  save_smolvla(*p, dir, {true, ""});  // LeRobot's dtype mix, no tokenizer
   auto q = load_smolvla(dir);
   const auto& c = q->config();
   const std::int64_t B = 2, H = c.expert.chunk_size, A = c.expert.max_action_dim;
@@ -266,6 +266,9 @@ TEST(SmolvlaCheckpoint, MatchesIndependentPythonReference) {
   auto expected = guard::to_tensors(guard::io::read_safetensors(dir + "/expected.safetensors"));
   auto out = q->encode(in);
   // Tolerance: float32 on both sides with different operation orders; values are O(1).
+  // LeRobot runs the expert in bf16: against its actions the stated tolerance is
+  // 1e-2 x (1 + max |chunk|) (LerobotFolder.Bf16ExpertAgreesWithinTheStatedTolerance, which
+  // runs this reference with --expert-bf16).
   const double tol = 2e-4;
   for (std::int64_t l = 0; l < out.cache.n_layers(); ++l) {
     const double scale_k = 1.0 + expected.at("prefix.k." + std::to_string(l)).abs().max().item<double>();
@@ -284,7 +287,7 @@ TEST(SmolvlaCheckpoint, MatchesIndependentPythonReference) {
 TEST(SmolvlaCheckpoint, NonFiniteWeightsAreOneLineErrors) {
   auto p = tiny_policy(6);
   const auto dir = tmp_dir("ckpt_nonfinite");
-  save_smolvla(*p, dir, {true});
+  save_smolvla(*p, dir, {true, ""});  // LeRobot's dtype mix, no tokenizer
   const auto st = guard::io::read_safetensors(dir + "/model.safetensors");
   const std::string sf = dir + "/model.safetensors";
   struct Case {
@@ -316,7 +319,7 @@ TEST(SmolvlaCheckpoint, NonFiniteWeightsAreOneLineErrors) {
 // not finite are one-line errors naming the state file and the statistic's entry.
 TEST(SmolvlaCheckpoint, DegenerateNormaliserStatisticsAreErrors) {
   const auto dir = tmp_dir("ckpt_norm_stats");
-  const std::string state_file = dir + "/policy_preprocessor_step_0_normalizer_processor.safetensors";
+  const std::string state_file = dir + "/policy_preprocessor_step_5_normalizer_processor.safetensors";
   auto error_with = [&](const std::string& feature, const std::string& stat, std::size_t i, float v) {
     auto p = tiny_policy(7);
     p->normalizer().features.at(feature).stats.at(stat).at(i) = v;
@@ -387,12 +390,13 @@ TEST(SmolvlaCheckpoint, DeclaredNormaliserMustBePresent) {
   fs::rename(post + ".off", post);
   EXPECT_NO_THROW(load_smolvla(dir));
   // The processors list no action (and the state file lacks it): the declared MIN_MAX has no statistics.
-  auto drop_action = [](nlohmann::json& j) { j["steps"][0]["config"]["features"].erase("action"); };
+  // (LeRobot's pipelines: the normalizer is step 5 of the preprocessor, the unnormalizer step 0 of the postprocessor)
+  auto drop_action = [](nlohmann::json& j, int step) { j["steps"][step]["config"]["features"].erase("action"); };
   {
     const auto pre_j = read_json_file(pre), post_j = read_json_file(post);
     auto a = pre_j, b = post_j;
-    drop_action(a);
-    drop_action(b);
+    drop_action(a, 5);
+    drop_action(b, 0);
     write_json_file(pre, a);
     write_json_file(post, b);
     EXPECT_EQ(error_of(dir), cf + ": normalization_mapping.ACTION = MIN_MAX for 'action', but the processor files give it "
@@ -406,7 +410,7 @@ TEST(SmolvlaCheckpoint, DeclaredNormaliserMustBePresent) {
                     "it with MEAN_STD");
   // A state file without the state's std.
   {
-    const std::string sfile = dir + "/policy_preprocessor_step_0_normalizer_processor.safetensors";
+    const std::string sfile = dir + "/policy_preprocessor_step_5_normalizer_processor.safetensors";
     auto st = guard::io::read_safetensors(sfile);
     auto partial = st.tensors;
     partial.erase("observation.state.std");
@@ -473,27 +477,27 @@ TEST(SmolvlaCheckpoint, JsonTypeErrorsNameFileAndField) {
       {"config.json", [](J& j) { j = J::array({1}); }, cf + ": expected an object, found array [1]"},
       {"policy_preprocessor.json", [](J& j) { j["steps"] = J::object(); },
        pre + ": steps: expected an array, found object {}"},
-      {"policy_preprocessor.json", [](J& j) { j["steps"][0] = "normalizer_processor"; },
-       pre + ": steps[0]: expected an object, found string \"normalizer_processor\""},
-      {"policy_preprocessor.json", [](J& j) { j["steps"][0]["registry_name"] = 2; },
-       pre + ": steps[0].registry_name: expected a string, found integer 2"},
-      {"policy_preprocessor.json", [](J& j) { j["steps"][0]["config"]["norm_map"]["STATE"] = 2; },
-       pre + ": steps[0].config.norm_map.STATE: expected a string, found integer 2"},
-      {"policy_preprocessor.json", [](J& j) { j["steps"][0]["config"]["norm_map"]["STATE"] = "Z_SCORE"; },
-       pre + ": steps[0].config.norm_map.STATE: normalization mode 'Z_SCORE', expected IDENTITY, MEAN_STD, MIN_MAX or "
+      {"policy_preprocessor.json", [](J& j) { j["steps"][5] = "normalizer_processor"; },
+       pre + ": steps[5]: expected an object, found string \"normalizer_processor\""},
+      {"policy_preprocessor.json", [](J& j) { j["steps"][5]["registry_name"] = 2; },
+       pre + ": steps[5].registry_name: expected a string, found integer 2"},
+      {"policy_preprocessor.json", [](J& j) { j["steps"][5]["config"]["norm_map"]["STATE"] = 2; },
+       pre + ": steps[5].config.norm_map.STATE: expected a string, found integer 2"},
+      {"policy_preprocessor.json", [](J& j) { j["steps"][5]["config"]["norm_map"]["STATE"] = "Z_SCORE"; },
+       pre + ": steps[5].config.norm_map.STATE: normalization mode 'Z_SCORE', expected IDENTITY, MEAN_STD, MIN_MAX or "
              "QUANTILES"},
-      {"policy_preprocessor.json", [](J& j) { j["steps"][0]["config"]["features"] = J::array({1}); },
-       pre + ": steps[0].config.features: expected an object, found array [1]"},
-      {"policy_preprocessor.json", [](J& j) { j["steps"][0]["config"]["features"]["action"]["type"] = J::object(); },
-       pre + ": steps[0].config.features.action.type: expected a string, found object {}"},
-      {"policy_preprocessor.json", [](J& j) { j["steps"][0]["config"]["eps"] = "1e-8"; },
-       pre + ": steps[0].config.eps: expected a number, found string \"1e-8\""},
-      {"policy_preprocessor.json", [](J& j) { j["steps"][0]["config"]["eps"] = -1; },
-       pre + ": steps[0].config.eps: expected a finite number >= 0, found integer -1"},
-      {"policy_preprocessor.json", [](J& j) { j["steps"][0]["state_file"] = 3; },
-       pre + ": steps[0].state_file: expected a string, found integer 3"},
-      {"policy_preprocessor.json", [](J& j) { j["steps"][0].erase("state_file"); },
-       pre + ": steps[0].state_file: missing, expected the name of the statistics file"},
+      {"policy_preprocessor.json", [](J& j) { j["steps"][5]["config"]["features"] = J::array({1}); },
+       pre + ": steps[5].config.features: expected an object, found array [1]"},
+      {"policy_preprocessor.json", [](J& j) { j["steps"][5]["config"]["features"]["action"]["type"] = J::object(); },
+       pre + ": steps[5].config.features.action.type: expected a string, found object {}"},
+      {"policy_preprocessor.json", [](J& j) { j["steps"][5]["config"]["eps"] = "1e-8"; },
+       pre + ": steps[5].config.eps: expected a number, found string \"1e-8\""},
+      {"policy_preprocessor.json", [](J& j) { j["steps"][5]["config"]["eps"] = -1; },
+       pre + ": steps[5].config.eps: expected a finite number >= 0, found integer -1"},
+      {"policy_preprocessor.json", [](J& j) { j["steps"][5]["state_file"] = 3; },
+       pre + ": steps[5].state_file: expected a string, found integer 3"},
+      {"policy_preprocessor.json", [](J& j) { j["steps"][5].erase("state_file"); },
+       pre + ": steps[5].state_file: missing, expected the name of the statistics file"},
   };
   for (const auto& c : cases) {
     const auto e = error_with_edit(dir, c.file, c.edit);
@@ -603,10 +607,10 @@ TEST(SmolvlaCheckpoint, FuzzFindingsAreOneLineRuntimeErrors) {
   {
     const auto original = read_json_file(pre);
     auto j = original;
-    j["steps"][0]["config"]["norm_map"]["ACTION"] = "Z_SCORE";
+    j["steps"][5]["config"]["norm_map"]["ACTION"] = "Z_SCORE";
     write_json_file(pre, j);
     const SmolVLAConfig c = read_smolvla_config(dir);
-    const std::string expected = pre + ": steps[0].config.norm_map.ACTION: normalization mode 'Z_SCORE', expected "
+    const std::string expected = pre + ": steps[5].config.norm_map.ACTION: normalization mode 'Z_SCORE', expected "
                                        "IDENTITY, MEAN_STD, MIN_MAX or QUANTILES";
     EXPECT_EQ(runtime_error_of([&] { read_normalizer_stats(dir, c); }), expected);
     EXPECT_EQ(runtime_error_of([&] { load_smolvla(dir); }), expected);

@@ -43,9 +43,17 @@ struct SaveOptions {
   // true: LeRobot's mix (VLM and expert layer weights BF16; the expert's
   // cross-attention k/v_proj and the model.* heads F32); false: all F32.
   bool lerobot_dtypes = false;
+  // The text of a tokenizer.json to ship: written to DIR/tokenizer/tokenizer.json
+  // and named "tokenizer" by the preprocessor's tokenizer step. Empty: the step
+  // names the VLM's hub repo (kSmolVlmName), as LeRobot's own folders do.
+  std::string tokenizer_json;
 };
 
-// Writes the policy as a LeRobot checkpoint folder (created if needed).
+// Writes the policy as a LeRobot checkpoint folder (created if needed):
+// config.json (cameras in the policy's order), model.safetensors, and LeRobot's
+// SmolVLA processor pipelines (policy_preprocessor.json: rename, to_batch,
+// smolvla_new_line, tokenizer, device, normalizer; policy_postprocessor.json:
+// unnormalizer, device) with their normaliser state files.
 void save_smolvla(const SmolVLA& policy, const std::string& dir, const SaveOptions& options = {});
 
 }  // namespace smolvla

@@ -150,5 +150,17 @@ struct SmolVLAConfig {
   void validate() const;
 };
 
+// One block of the prefix (vlm.h: [camera 0 | ... | camera C-1 | language | state]):
+// kind "visual" (feature = camera_keys[c], the c-th VISUAL input feature of
+// config.json in the file's order), "language" or "state" (feature = state_key);
+// positions [begin, end) of the cache.
+struct PrefixBlock {
+  std::string kind;
+  std::string feature;
+  std::int64_t begin = 0, end = 0;
+};
+// The prefix blocks of a config, in cache order.
+std::vector<PrefixBlock> prefix_layout(const SmolVLAConfig& config);
+
 }  // namespace smolvla
 }  // namespace guard

@@ -41,8 +41,9 @@ class Tokenizer {
 
   // Token ids of text (no padding, no truncation).
   std::vector<std::int64_t> encode(const std::string& text) const;
-  // SmolVLA's language input: task + "\n" when append_newline, truncated or
-  // right-padded with pad_id() to max_length.
+  // SmolVLA's language input: task + "\n" when append_newline and the task
+  // does not already end with "\n" (LeRobot's smolvla_new_line_processor),
+  // truncated or right-padded with pad_id() to max_length.
   TokenizedText encode_task(const std::string& task, std::int64_t max_length, bool append_newline = true) const;
 
   // "BPE" or "WordLevel".
