@@ -40,6 +40,27 @@ endif()
 find_package(Torch REQUIRED)
 find_package(nlohmann_json 3.9 REQUIRED)
 
+# The Python module `guard` (python/, docs/python.md): on where pybind11, Python's
+# headers and a torch for that Python are found, quietly off otherwise. The static
+# libraries link into a shared extension, so everything is compiled -fPIC then
+# (one flag for libraries and executables alike: they share one torch PCH).
+option(GUARD_BUILD_PYTHON "Build the Python module guard (pybind11)" ON)
+if(GUARD_BUILD_PYTHON AND GUARD_SANITIZE)
+  message(STATUS "guard python module: off (GUARD_SANITIZE: the extension would need the ASan runtime preloaded)")
+  set(GUARD_BUILD_PYTHON OFF)
+endif()
+if(GUARD_BUILD_PYTHON)
+  include(python/GuardPythonDeps.cmake)
+  if(GUARD_PYTHON_OK)
+    add_compile_options(-fPIC)
+  elseif(GUARD_REQUIRE_PYTHON)  # set by setup.py (pip install .): a missing piece is an error there
+    message(FATAL_ERROR "guard python module: ${GUARD_PYTHON_WHY}")
+  else()
+    message(STATUS "guard python module: off (${GUARD_PYTHON_WHY})")
+    set(GUARD_BUILD_PYTHON OFF)
+  endif()
+endif()
+
 # One static library per area; an area is built when its folder exists.
 set(GUARD_AREAS core probe io sim detect policies baselines rollout eval)
 set(GUARD_AREA_TARGETS)
@@ -119,4 +140,8 @@ endif()
 
 if(GUARD_BUILD_BENCH)
   add_subdirectory(bench)
+endif()
+
+if(GUARD_BUILD_PYTHON)
+  add_subdirectory(python)  # guard._core and the package around it; tests/python runs under ctest
 endif()

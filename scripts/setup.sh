@@ -26,6 +26,8 @@ PACKAGES=(
   libmujoco-dev libqhull-dev libegl-dev libegl-mesa0 libgl1-mesa-dri libpng-dev
   # independent reference scripts in tests (Debian's python3-torch, h5py)
   python3-torch python3-h5py python3-numpy
+  # the Python module `guard` (pybind11 over the C++ library), its pytest suite, `pip install .` in a venv
+  pybind11-dev python3-pybind11 python3-pytest python3-venv
   # guard slurm's test: a single-node Slurm cluster on localhost (scripts/slurm_local.sh)
   slurm-wlm munge
   # figures
