@@ -48,37 +48,28 @@ struct SbatchOptions {
   int max_parallel = 0;             // array throttle %K (0: none)
   std::vector<std::string> extra;   // raw "#SBATCH" arguments, e.g. --exclusive
 
+  // (sbatch flag, value) of every option that is set, max_parallel and extra aside.
+  std::vector<std::pair<std::string, std::string>> fields() const {
+    std::vector<std::pair<std::string, std::string>> f;
+    for (const auto& [flag, v] : std::vector<std::pair<const char*, std::string>>{
+             {"--partition", partition}, {"--account", account}, {"--time", time}, {"--mem", mem},
+             {"--constraint", constraint}, {"--gpus", gpus}, {"--qos", qos},
+             {"--cpus-per-task", cpus > 0 ? std::to_string(cpus) : std::string()}})
+      if (!v.empty()) f.emplace_back(flag, v);
+    return f;
+  }
+  // The "#SBATCH" arguments of a job script.
   std::vector<std::string> lines() const {
     std::vector<std::string> l;
-    auto add = [&](const char* flag, const std::string& v) {
-      if (!v.empty()) l.push_back(std::string(flag) + "=" + v);
-    };
-    add("--partition", partition);
-    add("--account", account);
-    add("--time", time);
-    add("--mem", mem);
-    add("--constraint", constraint);
-    add("--gpus", gpus);
-    add("--qos", qos);
-    if (cpus > 0) l.push_back("--cpus-per-task=" + std::to_string(cpus));
-    for (const auto& e : extra) l.push_back(e);
+    for (const auto& [flag, v] : fields()) l.push_back(flag + "=" + v);
+    l.insert(l.end(), extra.begin(), extra.end());
     return l;
   }
   // The same options as guard slurm's own flags (for a command that submits again).
   std::vector<std::string> cli_args() const {
     std::vector<std::string> a;
-    auto add = [&](const char* flag, const std::string& v) {
-      if (!v.empty()) a.insert(a.end(), {flag, v});
-    };
-    add("--partition", partition);
-    add("--account", account);
-    add("--time", time);
-    add("--mem", mem);
-    add("--constraint", constraint);
-    add("--gpus", gpus);
-    add("--qos", qos);
-    if (cpus > 0) add("--cpus-per-task", std::to_string(cpus));
-    if (max_parallel > 0) add("--max-parallel", std::to_string(max_parallel));
+    for (const auto& [flag, v] : fields()) a.insert(a.end(), {flag, v});
+    if (max_parallel > 0) a.insert(a.end(), {"--max-parallel", std::to_string(max_parallel)});
     for (const auto& e : extra) a.push_back("--sbatch=" + e);
     return a;
   }

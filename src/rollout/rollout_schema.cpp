@@ -471,10 +471,20 @@ RolloutCheckSummary check_rollout_file(const std::string& path, const RolloutChe
       sum.unfed[m.name] = "no baselines' inputs (" + baselines_missing + " is missing)";
     } else if (m.samples && sum.n_samples < 1) {
       sum.unfed[m.name] = std::string("no sampled chunks (B = 0); it reads ") + m.reads;
+    } else if (m.baselines && std::string(m.reads).find("prefix_embedding") != std::string::npos && sum.embed_dim < 1) {
+      sum.unfed[m.name] = "zero-width baselines/prefix_embedding (E = 0: recorded without the policy's features)";
+    } else if (m.baselines && std::string(m.reads).find("pre_velocity") != std::string::npos &&
+               (sum.flow_steps < 1 || sum.expert_width < 1)) {
+      sum.unfed[m.name] = "zero-width baselines/pre_velocity (K = " + std::to_string(sum.flow_steps) + ", W = " +
+                          std::to_string(sum.expert_width) + ": recorded without the policy's features)";
     } else {
       sum.methods.push_back(m.name);
     }
   }
+  for (const auto* m : wanted)
+    if (sum.unfed.count(m->name))
+      throw RolloutSchemaError(path + ": --methods " + m->name + ": expected a file that feeds it, found " +
+                               sum.unfed.at(m->name));
   return sum;
 }
 

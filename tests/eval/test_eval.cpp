@@ -39,6 +39,16 @@ guard::eval::EvalConfig short_config(std::uint64_t split_seed, int n_splits) {
   return cfg;
 }
 
+// Removes every "seconds" key (wall-clock timings differ between any two runs).
+void drop_seconds(nlohmann::json& j) {
+  if (j.is_object()) {
+    j.erase("seconds");
+    for (auto& [k, v] : j.items()) drop_seconds(v);
+  } else if (j.is_array()) {
+    for (auto& v : j) drop_seconds(v);
+  }
+}
+
 std::string synthetic_file() {
   static std::string path = [] {
     auto p = (fs::temp_directory_path() / ("guard_eval_test_" + std::to_string(::getpid()) + ".h5")).string();
@@ -252,14 +262,6 @@ TEST(Dataset, GuardOnlyReadLeavesTheBaselinesStreamsOnDisk) {
   cfg.table2 = cfg.embedding_target = cfg.leave_one_out = false;
   cfg.bootstrap = 0;
   cfg.chance_draws = 0;
-  std::function<void(nlohmann::json&)> drop_seconds = [&](nlohmann::json& j) {  // wall-clock timings differ
-    if (j.is_object()) {
-      j.erase("seconds");
-      for (auto& [k, v] : j.items()) drop_seconds(v);
-    } else if (j.is_array()) {
-      for (auto& v : j) drop_seconds(v);
-    }
-  };
   auto a = guard::eval::run_protocol(full, cfg)["methods"], b = guard::eval::run_protocol(lean, cfg)["methods"];
   drop_seconds(a);
   drop_seconds(b);
@@ -516,14 +518,6 @@ TEST(Protocol, SearchUnitsMergeToTheOneProcessResults) {
                              nlohmann::json::parse(guard::eval::run_variant_unit(ds, cfg, partials, k).dump())});
   auto merged = guard::eval::run_protocol(ds, cfg, &rows_merged, with_variants);
   auto merged_search_only = guard::eval::run_protocol(ds, cfg, nullptr, partials);  // variants refit in the merge
-  std::function<void(nlohmann::json&)> drop_seconds = [&](nlohmann::json& j) {  // wall-clock timings differ
-    if (j.is_object()) {
-      j.erase("seconds");
-      for (auto& [k, v] : j.items()) drop_seconds(v);
-    } else if (j.is_array()) {
-      for (auto& v : j) drop_seconds(v);
-    }
-  };
   drop_seconds(one);
   drop_seconds(merged);
   drop_seconds(merged_search_only);

@@ -5,6 +5,7 @@
 // shapes that differ between episodes) is one line naming the file, the
 // path, what was expected and what was found.
 #include <gtest/gtest.h>
+#include <hdf5.h>
 #include <unistd.h>
 
 #include <algorithm>
@@ -18,6 +19,7 @@
 #include "guard/baselines/failure_scorer.h"
 #include "guard/eval/rollout_dataset.h"
 #include "guard/io/hdf5.h"
+#include "guard/io/record_store.h"
 #include "guard/rollout/rollout_schema.h"
 #include "guard/testing/synthetic_rollouts.h"
 #include "guard_test_config.h"
@@ -319,4 +321,36 @@ TEST(RolloutSchema, NotARolloutFile) {
                         }),
             "/data: expected at least one complete episode (a group ep_<index> with the attribute complete = 1), found "
             "none (6 ep_* groups without complete = 1)");
+}
+
+// Baseline inputs recorded at zero width (a writer without the policy's features) cannot feed
+// the methods that read them: the summary says so, and --methods naming one is an error.
+TEST(RolloutSchema, ZeroWidthBaselineInputsFeedNoBaseline) {
+  auto zero_embedding = [](Hdf5File& f) {
+    auto data = f.open_group("data");
+    for (const auto& name : guard::io::list_records(data, "ep_")) {
+      auto g = data.open_group(name + "/baselines");
+      const auto T = static_cast<std::int64_t>(data.open_group(name).attr_int64("n_chunks"));
+      H5Ldelete(static_cast<hid_t>(g.id()), "prefix_embedding", H5P_DEFAULT);
+      g.write("prefix_embedding", std::vector<float>{}, {T, 0});
+    }
+  };
+  const std::string p = tmp_path("zero_width.h5");
+  fs::copy_file(good_file(), p, fs::copy_options::overwrite_existing);
+  {
+    auto f = Hdf5File::open(p, FileMode::kReadWrite);
+    zero_embedding(f);
+    f.close();
+  }
+  const auto s = check_rollout_file(p);
+  for (const char* m : {"knn_cosine", "knn_euclidean", "mahalanobis", "pca_kmeans", "logpzo", "fiper"}) {
+    ASSERT_TRUE(s.unfed.count(m)) << m;
+    EXPECT_NE(s.unfed.at(m).find("zero-width baselines/prefix_embedding (E = 0"), std::string::npos) << s.unfed.at(m);
+  }
+  EXPECT_EQ(s.unfed.count("safe_mlp"), 0u);  // it reads pre_velocity, which is there
+  RolloutCheckOptions want;
+  want.methods = {"guard", "knn_cosine"};
+  EXPECT_EQ(error_after("zero_width_wanted", zero_embedding, want),
+            "--methods knn_cosine: expected a file that feeds it, found zero-width baselines/prefix_embedding (E = 0: "
+            "recorded without the policy's features)");
 }
