@@ -141,6 +141,8 @@ Tokenizer Tokenizer::from_json(const std::string& text, const std::string& what)
       t.vocab_[content] = id;
       t.max_id_ = std::max(t.max_id_, id);
     }
+  // no token at all: nothing to encode into, and no id a padded sequence could use
+  if (t.vocab_.empty()) fail(what, "model.vocab: expected at least one token (or added_tokens), found none");
   std::sort(t.added_.begin(), t.added_.end(), [](const auto& x, const auto& y) { return x.first.size() > y.first.size(); });
   const std::string unk = m.str_or("unk_token", "");
   if (!unk.empty()) t.unk_id_ = t.token_to_id(unk);

@@ -154,6 +154,8 @@ TEST(SmolvlaTokenizer, TypeErrorsNameTheFileAndField) {
       {"{" + ok_model + R"(,"padding":[0]})", "t.json: padding: expected an object, found array [0]"},
       // found by fuzz_tokenizer: a pad id past the vocabulary would index past the embedding table
       {"{" + ok_model + R"(,"padding":{"pad_id":3}})", "t.json: padding.pad_id: expected an id of the vocabulary (0..2), found 3"},
+      // found by fuzz_tokenizer: an empty vocabulary loaded, and its to_json() (pad id 0) did not load back
+      {R"({"model": {"type": "WordLevel", "vocab": {}}})", "t.json: model.vocab: expected at least one token (or added_tokens), found none"},
   };
   for (const auto& c : cases) {
     const auto e = tokenizer_error(c.first);
