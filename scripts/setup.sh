@@ -20,6 +20,8 @@ PACKAGES=(
   libgtest-dev libgmock-dev libbenchmark-dev
   # CLI, JSON, logging
   libcli11-dev nlohmann-json3-dev libspdlog-dev
+  # Pi0's PaliGemma tokenizer (sentencepiece; spm_train for tests' tiny models)
+  libsentencepiece-dev sentencepiece
   # rollouts and demonstrations
   libhdf5-dev
   # simulation: MuJoCo 2.2.2 (its CMake config needs libqhull-dev), offscreen EGL on Mesa llvmpipe, PNG

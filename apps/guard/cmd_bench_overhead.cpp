@@ -12,6 +12,8 @@
 
 #include <algorithm>
 #include <chrono>
+#include <fstream>
+#include <stdexcept>
 #include <memory>
 #include <cstdio>
 #include <nlohmann/json.hpp>
@@ -21,6 +23,8 @@
 #include "command.h"
 #include "guard/core/flow_sampler.h"
 #include "guard/core/timing.h"
+#include "guard/policies/pi0/flops.h"
+#include "guard/policies/pi0/overhead.h"
 #include "guard/policies/smolvla/expert.h"
 #include "guard/policies/smolvla/overhead.h"
 #include "guard/probe/ablation.h"
@@ -42,7 +46,11 @@ struct Options {
   int n_language = 48;
   bool json = false;
   std::uint64_t seed = 0;
-  std::string policy = "expert";  // expert | smolvla-shaped | small
+  std::string policy = "expert";  // expert | smolvla-shaped | small | pi0-shaped | pi0-small
+  int pi0_vision_layers = 0;      // pi0-shaped: SigLIP depth (0: the real 27)
+  int pi0_gemma_layers = 0;       // pi0-shaped: prefix and expert depth (0: the real 18)
+  std::string pi0_saliency = "both";  // pi0-*: saliency through all steps, the last one, or both
+  bool cameras_given = false;     // --cameras on the command line (pi0-shaped defaults to Pi0's 3)
   // --async: the closed loop instead (plain vs GUARD synchronous vs asynchronous)
   bool async = false;
   std::string loop_policy = GUARD_DEFAULT_POLICY_DIR;
@@ -169,6 +177,80 @@ void run_policy(const Options& o) {
                 r["guard_ms"].get<double>(), r["ratio"].get<double>(), r["flop_ratio"].get<double>());
 }
 
+// MemAvailable of /proc/meminfo in bytes (-1 when unknown).
+std::int64_t available_memory() {
+  std::ifstream f("/proc/meminfo");
+  std::string key;
+  std::int64_t kb = 0;
+  std::string unit;
+  while (f >> key >> kb >> unit)
+    if (key == "MemAvailable:") return kb * 1024;
+  return -1;
+}
+
+// Full action generation of a Pi0 with random weights (pi0-shaped: the real
+// dimensions, 3 cameras, prefix 816, optionally with fewer layers; pi0-small:
+// the test config), with and without GUARD, for saliency_steps all and 1.
+void run_pi0(const Options& o) {
+  if (o.threads > 0) at::set_num_threads(o.threads);
+  torch::NoGradGuard outer_no_grad;
+  auto cfg = o.policy == "pi0-small" ? guard::pi0::Pi0Config::tiny() : guard::pi0::Pi0Config::pi0_base(o.cameras_given ? o.n_cameras : 3);
+  cfg.num_steps = o.steps;
+  if (o.pi0_vision_layers > 0) cfg.vision.n_layers = o.pi0_vision_layers;
+  if (o.pi0_gemma_layers > 0) cfg.text.n_layers = cfg.expert.n_layers = o.pi0_gemma_layers;
+  const auto need = guard::pi0::pi0_memory_estimate(cfg);
+  const auto have = available_memory();
+  if (have > 0 && need > have)
+    throw std::runtime_error("bench overhead --policy " + o.policy + ": needs about " + std::to_string(need >> 20) +
+                             " MiB (float32 weights " + std::to_string((4 * guard::pi0::pi0_parameter_count(cfg).total()) >> 20) +
+                             " MiB), " + std::to_string(have >> 20) +
+                             " MiB available; use --pi0-vision-layers / --pi0-gemma-layers for a shallower model");
+  guard::pi0::Pi0 policy(cfg, o.seed);
+  const auto inputs = guard::pi0::random_pi0_inputs(cfg, std::min<std::int64_t>(o.n_language, cfg.tokenizer_max_length), o.seed + 1);
+  nlohmann::json runs = nlohmann::json::array();
+  std::vector<int> settings;
+  if (o.pi0_saliency != "1") settings.push_back(0);
+  if (o.pi0_saliency != "all") settings.push_back(1);
+  for (int s : settings) {
+    guard::ProbeConfig pc;
+    pc.saliency_steps = s;
+    runs.push_back(guard::smolvla::timing_to_json(guard::pi0::time_pi0_generation(policy, inputs, pc, o.reps, o.seed + 2), s));
+  }
+  const auto real = guard::pi0::pi0_flops(guard::pi0::Pi0Config::pi0_base(3));
+  nlohmann::json out = {{"policy", o.policy},
+                        {"parameters", policy.parameter_count()},
+                        {"vision_layers", cfg.vision.n_layers},
+                        {"gemma_layers", cfg.text.n_layers},
+                        {"cameras", cfg.n_cameras},
+                        {"prefix_positions", cfg.prefix_positions()},
+                        {"memory_estimate_mib", need >> 20},
+                        {"plain_ms", runs[0]["plain_ms"]},
+                        {"guard_ms", runs[0]["guard_ms"]},
+                        {"ratio", runs[0]["ratio"]},
+                        {"flop_ratio", runs[0]["flop_ratio"]},
+                        {"saliency_steps", runs[0]["saliency_steps"]},
+                        {"runs", runs},
+                        {"real_pi0_flops", guard::smolvla::flops_to_json(real)},
+                        {"threads", at::get_num_threads()},
+                        {"blas", guard::active_blas()},
+                        {"reps", o.reps}};
+  if (o.json) {
+    std::printf("%s\n", out.dump(2).c_str());
+    return;
+  }
+  std::printf("GUARD overhead, full action generation of %s (%lld parameters, %lld SigLIP / %lld Gemma layers, "
+              "%lld cameras, prefix %lld; %s BLAS, %d thread(s))\n",
+              o.policy.c_str(), static_cast<long long>(policy.parameter_count()), (long long)cfg.vision.n_layers,
+              (long long)cfg.text.n_layers, (long long)cfg.n_cameras, (long long)cfg.prefix_positions(),
+              out["blas"].get<std::string>().c_str(), at::get_num_threads());
+  for (const auto& r : runs)
+    std::printf("  saliency steps %-5s prefix %9.1f ms  plain %9.1f ms  GUARD %9.1f ms  wall ratio %.3fx  FLOP ratio %.3fx"
+                "  (%.4f TF plain)\n",
+                r["saliency_steps"].dump().c_str(), r["prefix_ms"].get<double>(), r["plain_ms"].get<double>(),
+                r["guard_ms"].get<double>(), r["ratio"].get<double>(), r["flop_ratio"].get<double>(),
+                r["flops"]["generation_tflops"].get<double>());
+}
+
 guard::KVCache smolvla_shaped_cache(const guard::smolvla::ExpertConfig& cfg, int n_cameras, int n_language,
                                     std::uint64_t seed) {
   auto gen = at::detail::createCPUGenerator(seed);
@@ -185,6 +267,7 @@ guard::KVCache smolvla_shaped_cache(const guard::smolvla::ExpertConfig& cfg, int
 }
 
 void run(const Options& o) {
+  if (o.policy == "pi0-shaped" || o.policy == "pi0-small") return run_pi0(o);
   if (o.policy != "expert") return run_policy(o);
   if (o.threads > 0) at::set_num_threads(o.threads);
   torch::NoGradGuard outer_no_grad;  // the probe enables autograd where it needs it
@@ -280,8 +363,16 @@ void setup(CLI::App& root) {
   cmd->add_flag("--json", opts->json, "Print JSON instead of a table");
   cmd->add_option("--policy", opts->policy,
                   "expert: the SmolVLA-shaped expert alone; smolvla-shaped: full generation at the real SmolVLA "
-                  "dimensions (random weights); small: the small benchmark policy's dimensions")
-      ->check(CLI::IsMember({"expert", "smolvla-shaped", "small"}));
+                  "dimensions (random weights); small: the small benchmark policy's dimensions; pi0-shaped: full "
+                  "Pi0 generation at the real dimensions (3.2 B parameters, ~13 GB float32; random weights); "
+                  "pi0-small: Pi0's test dimensions")
+      ->check(CLI::IsMember({"expert", "smolvla-shaped", "small", "pi0-shaped", "pi0-small"}));
+  cmd->add_option("--pi0-vision-layers", opts->pi0_vision_layers, "pi0-shaped: SigLIP layers (0: the real 27)")
+      ->check(guard_cli::NonNegative);
+  cmd->add_option("--pi0-saliency", opts->pi0_saliency, "pi0-*: saliency through all steps, the last step, or both")
+      ->check(CLI::IsMember({"all", "1", "both"}))->capture_default_str();
+  cmd->add_option("--pi0-gemma-layers", opts->pi0_gemma_layers, "pi0-shaped: prefix and expert layers (0: the real 18)")
+      ->check(guard_cli::NonNegative);
   cmd->add_flag("--async", opts->async,
                 "The closed loop instead: plain vs GUARD synchronous vs asynchronous (probe on a worker while the "
                 "chunk executes), on the same episodes, at simulator speed and paced at --control-hz");
@@ -291,7 +382,10 @@ void setup(CLI::App& root) {
   cmd->add_option("--control-hz", opts->control_hz, "--async: a robot's action rate for the paced runs (0: unpaced only)")
       ->check(guard_cli::NonNegative)->capture_default_str();
   cmd->add_option("--detector", opts->detector, "--async: a fit-detector folder (default: an untrained detector of the usual size)");
-  cmd->callback([opts] { opts->async ? run_loop(*opts) : run(*opts); });
+  cmd->callback([opts, cmd] {
+    opts->cameras_given = cmd->get_option("--cameras")->count() > 0;
+    opts->async ? run_loop(*opts) : run(*opts);
+  });
 }
 
 GUARD_REGISTER_COMMAND(setup);

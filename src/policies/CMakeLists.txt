@@ -28,3 +28,32 @@ if(GUARD_CORE_PIC)
 endif()
 guard_torch_pch(guard_policies)
 guard_warnings(guard_policies)
+
+# Pi0 (guard/policies/pi0) and the private building blocks the policies share
+# (src/policies/common); Pi0's tokenizer links Debian's libsentencepiece.
+target_sources(guard_policies PRIVATE
+  common/layers.cpp
+  pi0/config.cpp
+  pi0/prefix.cpp
+  pi0/expert.cpp
+  pi0/policy.cpp
+  pi0/checkpoint.cpp
+  pi0/tokenizer.cpp
+  pi0/flops.cpp
+  pi0/overhead.cpp
+)
+# Debian's libsentencepiece carries its own copy of protobuf with exported
+# symbols, which clash with the libprotobuf that libtorch loads (a crash in
+# static initialisers). So sentencepiece lives in a small shared shim with a C
+# interface, loaded at run time with RTLD_LOCAL | RTLD_DEEPBIND (pi0/tokenizer.cpp),
+# and nothing that links libtorch links sentencepiece.
+find_library(GUARD_SENTENCEPIECE_LIB sentencepiece REQUIRED)
+find_library(GUARD_SENTENCEPIECE_TRAIN_LIB sentencepiece_train REQUIRED)
+find_path(GUARD_SENTENCEPIECE_INCLUDE sentencepiece_processor.h REQUIRED)
+add_library(guard_spm_shim SHARED pi0/spm_shim.cpp)
+target_include_directories(guard_spm_shim PRIVATE ${GUARD_SENTENCEPIECE_INCLUDE} ${PROJECT_SOURCE_DIR}/src)
+target_link_libraries(guard_spm_shim PRIVATE ${GUARD_SENTENCEPIECE_TRAIN_LIB} ${GUARD_SENTENCEPIECE_LIB})
+add_dependencies(guard_policies guard_spm_shim)
+set_source_files_properties(pi0/tokenizer.cpp PROPERTIES
+  COMPILE_DEFINITIONS "GUARD_SPM_SHIM_PATH=\"$<TARGET_FILE:guard_spm_shim>\"")
+target_link_libraries(guard_policies PRIVATE ${CMAKE_DL_LIBS})

@@ -15,3 +15,12 @@ policies_test(test_smolvla_flops SOURCES smolvla/test_flops.cpp LIBS guard::poli
 policies_test(test_smolvla_text_image SOURCES smolvla/test_text_image.cpp LIBS guard::policies LABELS unit)
 policies_test(test_smolvla_train SOURCES smolvla/test_train.cpp LIBS guard::policies LABELS unit)
 policies_test(test_smolvla_lerobot_folder SOURCES smolvla/test_lerobot_folder.cpp LIBS guard::policies LABELS unit)
+# Pi0 (tests/policies/pi0); the tokenizer test trains a tiny sentencepiece model.
+policies_test(test_pi0_model SOURCES pi0/test_model.cpp LIBS guard::policies LABELS unit)
+policies_test(test_pi0_reference SOURCES pi0/test_reference.cpp LIBS guard::policies LABELS unit)
+policies_test(test_pi0_checkpoint SOURCES pi0/test_checkpoint.cpp LIBS guard::policies LABELS unit)
+# test_pi0_checkpoint also runs `guard inspect` on a Pi0 folder.
+target_compile_definitions(test_pi0_checkpoint PRIVATE GUARD_CLI_PATH="$<TARGET_FILE:guard_cli>")
+add_dependencies(test_pi0_checkpoint guard_cli)
+policies_test(test_pi0_flops SOURCES pi0/test_flops.cpp LIBS guard::policies LABELS unit)
+policies_test(test_pi0_tokenizer SOURCES pi0/test_tokenizer.cpp LIBS guard::policies LABELS unit)
