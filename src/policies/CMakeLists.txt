@@ -2,7 +2,6 @@
 # tokenizer, training, FLOP counts). Sources are listed explicitly; config.cpp
 # and checkpoint_config.cpp are torch-free (the fuzz build compiles them too).
 add_library(guard_policies STATIC
-  smolvla/layers.cpp
   smolvla/expert.cpp
   smolvla/vlm.cpp
   smolvla/config.cpp

@@ -1,5 +1,5 @@
-// Private building blocks that the policies in C++ share (Pi0 uses them;
-// SmolVLA's own copies in src/policies/smolvla/layers.h are the same maths):
+// Private building blocks that the policies in C++ share (Pi0 and SmolVLA,
+// whose src/policies/smolvla/layers.h names their Llama forms):
 // RMSNorm in its Llama (w * x / rms) and Gemma ((1 + w) * x / rms) forms, the
 // gated MLP (SiLU or tanh-GELU), Llama/Gemma attention projections and decoder
 // layer modules, grouped-query attention with a boolean mask, rotate-half RoPE,

@@ -30,11 +30,11 @@ struct ExpertStackImpl : torch::nn::Module {
     for (std::int64_t i = 0; i < c.n_layers; ++i) {
       // Cross-attention layers project the VLM cache (kv_width) instead of the expert hidden state.
       const std::int64_t kv_in = c.is_self_attn_layer(i) ? c.width : kv_width;
-      auto layer = LlamaLayer(c.width, c.n_heads, c.n_kv_heads, c.head_dim, kv_in, c.mlp_dim, c.rms_norm_eps);
+      auto layer = detail::llama_layer(c.width, c.n_heads, c.n_kv_heads, c.head_dim, kv_in, c.mlp_dim, c.rms_norm_eps);
       layers->push_back(layer);
       typed.push_back(layer);
     }
-    norm = register_module("norm", RmsNorm(c.width, c.rms_norm_eps));
+    norm = register_module("norm", detail::llama_norm(c.width, c.rms_norm_eps));
   }
   torch::nn::ModuleList layers{nullptr};
   std::vector<LlamaLayer> typed;
@@ -125,11 +125,7 @@ void ActionExpert::set_trainable(bool trainable) { detail::set_requires_grad(*im
 
 at::Tensor ActionExpert::time_embedding(const at::Tensor& t, std::int64_t width, double min_period,
                                         double max_period) {
-  auto frac = torch::linspace(0.0, 1.0, width / 2, torch::kDouble);
-  auto period = min_period * torch::pow(torch::tensor(max_period / min_period, torch::kDouble), frac);
-  auto scale = (2.0 * M_PI) / period;                                    // (W/2)
-  auto arg = scale.unsqueeze(0) * t.to(torch::kDouble).unsqueeze(1);     // (B, W/2)
-  return torch::cat({torch::sin(arg), torch::cos(arg)}, 1).to(torch::kFloat);  // (B, W)
+  return common::time_embedding(t, width, min_period, max_period);
 }
 
 at::Tensor apply_rope(const at::Tensor& x, const at::Tensor& positions, double base) {

@@ -1,5 +1,8 @@
 #include "guard/policies/smolvla/flops.h"
 
+#include "guard/policies/pi0/config.h"
+#include "guard/policies/pi0/flops.h"
+
 #include <cstdio>
 
 namespace guard {
@@ -81,28 +84,8 @@ FlopCount smolvla_flops(const SmolVLAConfig& c, std::int64_t n_language, std::in
 }
 
 FlopCount pi0_flops(std::int64_t n_cameras, std::int64_t n_language, std::int64_t grad_steps, std::int64_t probe_batch) {
-  FlopCount f;
-  // SigLIP So400m/14 at 224: 256 patches, width 1152, 27 layers, MLP 4304; projector 1152 -> 2048.
-  const double cams = static_cast<double>(n_cameras);
-  f.vision = 2 * cams * (vit_macs(256, 1152, 4304, 27, 3.0 * 14 * 14) + 256.0 * 1152 * 2048);
-  // Gemma 2B: width 2048, 18 layers, 8 x 256 query heads, 1 x 256 KV head, gated MLP 16384.
-  const double N = cams * 256 + n_language;
-  f.prefix_positions = static_cast<std::int64_t>(N);
-  const LayerShape gemma{2048, 8 * 256, 256, 16384, 1};
-  f.prefix = 2 * 18 * layer_macs(gemma, N, N, N, 2048);
-  // Gemma 300M expert: width 1024, 18 layers, 8/1 heads of 256, MLP 4096; 51 suffix tokens
-  // (state + 50 actions) attending [prefix ; suffix] in every layer.
-  const double S = 51, H = 50, W = 1024, A = 32;
-  const LayerShape ex{W, 8 * 256, 256, 4096, 1};
-  double step = A * W + H * (A * W + 2 * W * W + W * W + W * A);  // state_proj, action_in, time MLP, action_out
-  double back = step - A * W - H * A * W;
-  step += 18 * layer_macs(ex, S, N + S, S, W);
-  back += 18 * layer_backward_macs(ex, S, N + S, S, W);
-  f.expert_step = 2 * step;
-  f.n_steps = 10;
-  f.saliency_backward = 2 * back * static_cast<double>(grad_steps == 0 ? 10 : grad_steps);
-  f.probe = static_cast<double>(probe_batch) * f.expert_step;
-  return f;
+  // One count for Pi0: the one of its C++ implementation, at lerobot/pi0_base's dimensions.
+  return pi0::pi0_flops(pi0::Pi0Config::pi0_base(n_cameras), n_language, grad_steps, probe_batch);
 }
 
 std::string describe(const FlopCount& f) {

@@ -122,11 +122,11 @@ struct TextModelImpl : torch::nn::Module {
     embed_tokens = register_module("embed_tokens", torch::nn::Embedding(c.vocab_size, c.width));
     layers = register_module("layers", torch::nn::ModuleList());
     for (std::int64_t i = 0; i < c.n_layers; ++i) {
-      auto l = LlamaLayer(c.width, c.n_heads, c.n_kv_heads, c.head_dim, c.width, c.mlp_dim, c.rms_norm_eps);
+      auto l = detail::llama_layer(c.width, c.n_heads, c.n_kv_heads, c.head_dim, c.width, c.mlp_dim, c.rms_norm_eps);
       layers->push_back(l);
       typed.push_back(l);
     }
-    norm = register_module("norm", RmsNorm(c.width, c.rms_norm_eps));
+    norm = register_module("norm", detail::llama_norm(c.width, c.rms_norm_eps));
   }
   torch::nn::Embedding embed_tokens{nullptr};
   torch::nn::ModuleList layers{nullptr};

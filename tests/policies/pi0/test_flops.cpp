@@ -1,6 +1,6 @@
 // Pi0's FLOP counter from its config: 4.379 TF at the real dimensions (3
 // cameras, prefix 816; the GUARD paper's figure and the notes' stage split),
-// the same as the hard-coded cross-check smolvla::pi0_flops, and a tiny
+// GUARD's saliency and probe shares pinned, and a tiny
 // config counted by hand. Parameter counts: config formula == built model.
 #include <gtest/gtest.h>
 
@@ -17,9 +17,13 @@ TEST(Pi0Flops, RealDimensionsGiveThePapersFigure) {
   EXPECT_NEAR(f.expert_step / 1e9, 38.6, 0.1);
   EXPECT_EQ(f.n_steps, 10);
   EXPECT_NEAR(f.generation() / 1e12, 4.379, 0.0005);
-  const auto g = guard::smolvla::pi0_flops(3);
-  EXPECT_NEAR(f.generation(), g.generation(), 1e-9 * g.generation());
-  EXPECT_NEAR(f.saliency_backward, g.saliency_backward, 1e-9 * g.saliency_backward);
+  // GUARD's share at the real size (the count the hard-coded smolvla::pi0_flops gave before it
+  // became this function at pi0_base): full-chain saliency 451.2 GF, 4 probe copies 154.4 GF.
+  EXPECT_NEAR(f.saliency_backward / 1e9, 451.2, 0.1);
+  EXPECT_NEAR(f.probe / 1e9, 154.4, 0.1);
+  EXPECT_NEAR(f.ratio(), 1.138, 0.0005);
+  const auto g = guard::smolvla::pi0_flops(3);  // the SmolVLA-side name of the same count
+  EXPECT_EQ(f.generation(), g.generation());
   std::printf("%s\n", guard::smolvla::describe(f).c_str());
 }
 
