@@ -102,6 +102,40 @@ torch::Tensor rope_apply(const torch::Tensor& x, const torch::Tensor& cos, const
   return torch::cat({x1 * cos - x2 * sin, x2 * cos + x1 * sin}, -1);
 }
 
+torch::Tensor valid_position_ids(const std::vector<TokenKind>& kinds) {
+  std::vector<std::int64_t> pos(kinds.size());
+  std::int64_t c = 0;
+  for (std::size_t i = 0; i < kinds.size(); ++i) {
+    c += kinds[i] != TokenKind::kPadding;
+    pos[i] = c - 1;
+  }
+  return torch::tensor(pos, torch::kLong);
+}
+
+PrefixPass prefix_pass(std::vector<DecoderLayer>& layers, RmsNorm& norm, torch::Tensor h, const torch::Tensor& mask,
+                       const std::pair<torch::Tensor, torch::Tensor>& rope, std::int64_t n_heads, std::int64_t n_kv_heads,
+                       std::int64_t head_dim, const std::vector<TokenKind>& kinds) {
+  PrefixPass out;
+  for (auto& layer : layers) {
+    auto& a = layer->self_attn;
+    auto x = layer->input_layernorm(h);
+    auto q = rope_apply(split_heads(a->q_proj(x), n_heads, head_dim), rope.first, rope.second);
+    auto k = rope_apply(split_heads(a->k_proj(x), n_kv_heads, head_dim), rope.first, rope.second);  // post-RoPE
+    auto v = split_heads(a->v_proj(x), n_kv_heads, head_dim);
+    out.keys.push_back(k);
+    out.values.push_back(v);
+    h = h + a->o_proj(gqa_attention(q, k, v, mask, nullptr));
+    h = h + layer->mlp(layer->post_attention_layernorm(h));
+  }
+  out.hidden = norm(h);
+  const auto N = static_cast<std::int64_t>(kinds.size());
+  std::vector<float> w(N);
+  for (std::int64_t i = 0; i < N; ++i) w[i] = kinds[i] != TokenKind::kPadding;
+  auto wt = torch::tensor(w).view({1, N, 1});
+  out.pooled = (out.hidden * wt).sum(1) / wt.sum().clamp_min(1.0);
+  return out;
+}
+
 torch::Tensor time_embedding(const torch::Tensor& t, std::int64_t width, double min_period, double max_period) {
   auto frac = torch::linspace(0.0, 1.0, width / 2, torch::kDouble);
   auto period = min_period * torch::pow(torch::tensor(max_period / min_period, torch::kDouble), frac);

@@ -15,6 +15,8 @@
 #include <utility>
 #include <vector>
 
+#include "guard/core/kv_cache.h"  // TokenKind
+
 namespace guard {
 namespace common {
 
@@ -92,6 +94,21 @@ torch::Tensor gqa_attention(const torch::Tensor& q, const torch::Tensor& k, cons
 std::pair<torch::Tensor, torch::Tensor> rope_tables(const torch::Tensor& positions, std::int64_t head_dim, double base);
 // Applies rotate-half RoPE with precomputed tables to x (..., S, D).
 torch::Tensor rope_apply(const torch::Tensor& x, const torch::Tensor& cos, const torch::Tensor& sin);
+
+// RoPE position ids of a prefix: the count of valid (non-padding) positions
+// before each one (a padding position repeats its predecessor's id).
+torch::Tensor valid_position_ids(const std::vector<TokenKind>& kinds);
+
+// The prefix pass of a decoder stack (the VLM's text layers): every layer's
+// post-RoPE keys and values (B, Hkv, N, D) as the cache, the final norm's
+// hidden state (B, N, W) and its mean over the valid positions (B, W).
+struct PrefixPass {
+  std::vector<torch::Tensor> keys, values;
+  torch::Tensor hidden, pooled;
+};
+PrefixPass prefix_pass(std::vector<DecoderLayer>& layers, RmsNorm& norm, torch::Tensor h, const torch::Tensor& mask,
+                       const std::pair<torch::Tensor, torch::Tensor>& rope, std::int64_t n_heads, std::int64_t n_kv_heads,
+                       std::int64_t head_dim, const std::vector<TokenKind>& kinds);
 
 // The sinusoidal time embedding (B, W) of t (B): frac = linspace(0, 1, W/2),
 // period = min (max/min)^frac, [sin(2 pi t / period), cos(2 pi t / period)];

@@ -151,15 +151,7 @@ at::Tensor Pi0Prefix::attention_mask(const std::vector<TokenKind>& kinds) {
   return v.unsqueeze(1) & v.unsqueeze(0);
 }
 
-at::Tensor Pi0Prefix::position_ids(const std::vector<TokenKind>& kinds) {
-  std::vector<std::int64_t> pos(kinds.size());
-  std::int64_t c = 0;
-  for (std::size_t i = 0; i < kinds.size(); ++i) {
-    c += kinds[i] != TokenKind::kPadding;
-    pos[i] = c - 1;
-  }
-  return torch::tensor(pos, torch::kLong);
-}
+at::Tensor Pi0Prefix::position_ids(const std::vector<TokenKind>& kinds) { return common::valid_position_ids(kinds); }
 
 Pi0PrefixOutput Pi0Prefix::run(const Pi0PrefixEmbedding& e) {
   const auto& g = impl_->config.text;
@@ -170,27 +162,15 @@ Pi0PrefixOutput Pi0Prefix::run(const Pi0PrefixEmbedding& e) {
                                 ", expected [B, " + std::to_string(N) + ", " + std::to_string(g.width) + "]");
   auto mask = attention_mask(e.kinds);
   auto tables = common::rope_tables(position_ids(e.kinds), g.head_dim, g.rope_base);
+  auto& stack = impl_->root->text->stack;
+  auto pass = common::prefix_pass(stack->typed, stack->norm, e.embeddings.to(torch::kFloat), mask, tables, g.n_heads,
+                                  g.n_kv_heads, g.head_dim, e.kinds);
   Pi0PrefixOutput out;
   out.cache.kinds = e.kinds;
-  auto& stack = impl_->root->text->stack;
-  auto h = e.embeddings.to(torch::kFloat);
-  for (auto& layer : stack->typed) {
-    auto& a = layer->self_attn;
-    auto x = layer->input_layernorm(h);
-    auto q = common::rope_apply(common::split_heads(a->q_proj(x), g.n_heads, g.head_dim), tables.first, tables.second);
-    auto k = common::rope_apply(common::split_heads(a->k_proj(x), g.n_kv_heads, g.head_dim), tables.first,
-                                tables.second);  // (B, Hkv, N, D) post-RoPE
-    auto v = common::split_heads(a->v_proj(x), g.n_kv_heads, g.head_dim);
-    out.cache.keys.push_back(k);
-    out.cache.values.push_back(v);
-    h = h + a->o_proj(common::gqa_attention(q, k, v, mask, nullptr));
-    h = h + layer->mlp(layer->post_attention_layernorm(h));
-  }
-  out.hidden = stack->norm(h);
-  std::vector<float> w(N);
-  for (std::int64_t i = 0; i < N; ++i) w[i] = e.kinds[i] != TokenKind::kPadding;
-  auto wt = torch::tensor(w).view({1, N, 1});
-  out.pooled = (out.hidden * wt).sum(1) / wt.sum().clamp_min(1.0);
+  out.cache.keys = std::move(pass.keys);
+  out.cache.values = std::move(pass.values);
+  out.hidden = pass.hidden;
+  out.pooled = pass.pooled;
   return out;
 }
 

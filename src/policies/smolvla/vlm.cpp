@@ -293,15 +293,7 @@ at::Tensor VlmPrefix::attention_mask(const std::vector<TokenKind>& kinds) {
   return pair_valid & blocked.logical_not();
 }
 
-at::Tensor VlmPrefix::position_ids(const std::vector<TokenKind>& kinds) {
-  std::vector<std::int64_t> pos(kinds.size());
-  std::int64_t c = 0;
-  for (std::size_t i = 0; i < kinds.size(); ++i) {
-    c += kinds[i] != TokenKind::kPadding;
-    pos[i] = c - 1;
-  }
-  return torch::tensor(pos, torch::kLong);
-}
+at::Tensor VlmPrefix::position_ids(const std::vector<TokenKind>& kinds) { return common::valid_position_ids(kinds); }
 
 PrefixOutput VlmPrefix::run(const PrefixEmbedding& e) {
   const auto& tc = impl_->config.text;
@@ -309,31 +301,17 @@ PrefixOutput VlmPrefix::run(const PrefixEmbedding& e) {
   if (e.embeddings.dim() != 3 || e.embeddings.size(1) != N || e.embeddings.size(2) != tc.width)
     throw std::invalid_argument("smolvla prefix: embeddings have shape " + shape_str(e.embeddings) + ", expected [B, " +
                                 std::to_string(N) + ", " + std::to_string(tc.width) + "]");
-  const auto B = e.embeddings.size(0);
   auto mask = attention_mask(e.kinds);
   auto tables = detail::rope_tables(position_ids(e.kinds), tc.head_dim, tc.rope_base);
+  auto& tm = impl_->root->vlm->text_model;
+  auto pass = common::prefix_pass(tm->typed, tm->norm, e.embeddings, mask, tables, tc.n_heads, tc.n_kv_heads, tc.head_dim,
+                                  e.kinds);
   PrefixOutput out;
   out.cache.kinds = e.kinds;
-  auto& tm = impl_->root->vlm->text_model;
-  auto h = e.embeddings;
-  for (auto& layer : tm->typed) {
-    auto& a = layer->self_attn;
-    auto x = layer->input_layernorm(h);
-    auto q = detail::rope_apply(detail::split_heads(a->q_proj(x), tc.n_heads, tc.head_dim), tables.first, tables.second);
-    auto k = detail::rope_apply(detail::split_heads(a->k_proj(x), tc.n_kv_heads, tc.head_dim), tables.first,
-                                tables.second);                             // (B, Hkv, N, D) post-RoPE
-    auto v = detail::split_heads(a->v_proj(x), tc.n_kv_heads, tc.head_dim);
-    out.cache.keys.push_back(k);
-    out.cache.values.push_back(v);
-    h = h + a->o_proj(detail::gqa_attention(q, k, v, mask, nullptr));
-    h = h + layer->mlp(layer->post_attention_layernorm(h));
-  }
-  out.hidden = tm->norm(h);
-  std::vector<float> w(N);
-  for (std::int64_t i = 0; i < N; ++i) w[i] = e.kinds[i] != TokenKind::kPadding;
-  auto wt = torch::tensor(w).view({1, N, 1});
-  out.pooled = (out.hidden * wt).sum(1) / wt.sum().clamp_min(1.0);
-  (void)B;
+  out.cache.keys = std::move(pass.keys);
+  out.cache.values = std::move(pass.values);
+  out.hidden = pass.hidden;
+  out.pooled = pass.pooled;
   return out;
 }
 
