@@ -53,6 +53,9 @@ add_library(guard_spm_shim SHARED pi0/spm_shim.cpp)
 target_include_directories(guard_spm_shim PRIVATE ${GUARD_SENTENCEPIECE_INCLUDE} ${PROJECT_SOURCE_DIR}/src)
 target_link_libraries(guard_spm_shim PRIVATE ${GUARD_SENTENCEPIECE_TRAIN_LIB} ${GUARD_SENTENCEPIECE_LIB})
 add_dependencies(guard_policies guard_spm_shim)
+# cmake --install puts the shim beside the static libraries; an installed consumer loads it from there.
+include(GNUInstallDirs)
+install(TARGETS guard_spm_shim LIBRARY DESTINATION ${CMAKE_INSTALL_LIBDIR})
 set_source_files_properties(pi0/tokenizer.cpp PROPERTIES
-  COMPILE_DEFINITIONS "GUARD_SPM_SHIM_PATH=\"$<TARGET_FILE:guard_spm_shim>\"")
+  COMPILE_DEFINITIONS "GUARD_SPM_SHIM_PATH=\"$<TARGET_FILE:guard_spm_shim>\";GUARD_SPM_SHIM_INSTALLED=\"${CMAKE_INSTALL_FULL_LIBDIR}/$<TARGET_FILE_NAME:guard_spm_shim>\"")
 target_link_libraries(guard_policies PRIVATE ${CMAKE_DL_LIBS})

@@ -5,11 +5,16 @@
 #include <cstdlib>
 #include <mutex>
 #include <stdexcept>
+#include <string>
+#include <vector>
 
 #include "policies/pi0/spm_shim.h"
 
 #ifndef GUARD_SPM_SHIM_PATH
 #define GUARD_SPM_SHIM_PATH "libguard_spm_shim.so"
+#endif
+#ifndef GUARD_SPM_SHIM_INSTALLED
+#define GUARD_SPM_SHIM_INSTALLED "libguard_spm_shim.so"
 #endif
 
 namespace guard {
@@ -17,7 +22,8 @@ namespace pi0 {
 
 namespace {
 
-// The shim's functions, loaded once (GUARD_SPM_SHIM overrides the built path).
+// The shim's functions, loaded once: from GUARD_SPM_SHIM if set, else from the build tree,
+// else from where `cmake --install` puts it, else by name (the loader's search path).
 struct Shim {
   guard_spm_load_fn load = nullptr;
   guard_spm_free_fn free = nullptr;
@@ -32,13 +38,23 @@ const Shim& shim() {
   static std::once_flag once;
   std::call_once(once, [] {
     const char* env = std::getenv("GUARD_SPM_SHIM");
-    const std::string path = env && *env ? env : GUARD_SPM_SHIM_PATH;
-    // RTLD_DEEPBIND: sentencepiece binds to its own protobuf copy, not libtorch's libprotobuf.
-    void* h = dlopen(path.c_str(), RTLD_NOW | RTLD_LOCAL | RTLD_DEEPBIND);
-    if (!h) {
+    std::vector<std::string> candidates;
+    if (env && *env) candidates = {env};
+    else candidates = {GUARD_SPM_SHIM_PATH, GUARD_SPM_SHIM_INSTALLED, "libguard_spm_shim.so"};
+    void* h = nullptr;
+    std::string path, tried;
+    for (const auto& c : candidates) {
+      // RTLD_DEEPBIND: sentencepiece binds to its own protobuf copy, not libtorch's libprotobuf.
+      h = dlopen(c.c_str(), RTLD_NOW | RTLD_LOCAL | RTLD_DEEPBIND);
+      if (h) {
+        path = c;
+        break;
+      }
       const char* e = dlerror();
-      error = "pi0 tokenizer: cannot load the sentencepiece shim " + path + " (" + (e ? e : "unknown error") +
-              "; set GUARD_SPM_SHIM to libguard_spm_shim.so)";
+      tried += (tried.empty() ? "" : "; ") + c + ": " + (e ? e : "unknown error");
+    }
+    if (!h) {
+      error = "pi0 tokenizer: cannot load the sentencepiece shim (" + tried + "); set GUARD_SPM_SHIM to its path";
       return;
     }
     s.load = reinterpret_cast<guard_spm_load_fn>(dlsym(h, "guard_spm_load"));
