@@ -113,17 +113,19 @@ torch::Tensor valid_position_ids(const std::vector<TokenKind>& kinds) {
 }
 
 PrefixPass prefix_pass(std::vector<DecoderLayer>& layers, RmsNorm& norm, torch::Tensor h, const torch::Tensor& mask,
-                       const std::pair<torch::Tensor, torch::Tensor>& rope, std::int64_t n_heads, std::int64_t n_kv_heads,
-                       std::int64_t head_dim, const std::vector<TokenKind>& kinds) {
+                       double rope_base, std::int64_t n_heads, std::int64_t n_kv_heads, std::int64_t head_dim,
+                       const std::vector<TokenKind>& kinds) {
+  const auto rope = rope_tables(valid_position_ids(kinds), head_dim, rope_base);
   PrefixPass out;
+  out.cache.kinds = kinds;
   for (auto& layer : layers) {
     auto& a = layer->self_attn;
     auto x = layer->input_layernorm(h);
     auto q = rope_apply(split_heads(a->q_proj(x), n_heads, head_dim), rope.first, rope.second);
     auto k = rope_apply(split_heads(a->k_proj(x), n_kv_heads, head_dim), rope.first, rope.second);  // post-RoPE
     auto v = split_heads(a->v_proj(x), n_kv_heads, head_dim);
-    out.keys.push_back(k);
-    out.values.push_back(v);
+    out.cache.keys.push_back(k);
+    out.cache.values.push_back(v);
     h = h + a->o_proj(gqa_attention(q, k, v, mask, nullptr));
     h = h + layer->mlp(layer->post_attention_layernorm(h));
   }

@@ -99,16 +99,17 @@ torch::Tensor rope_apply(const torch::Tensor& x, const torch::Tensor& cos, const
 // before each one (a padding position repeats its predecessor's id).
 torch::Tensor valid_position_ids(const std::vector<TokenKind>& kinds);
 
-// The prefix pass of a decoder stack (the VLM's text layers): every layer's
-// post-RoPE keys and values (B, Hkv, N, D) as the cache, the final norm's
-// hidden state (B, N, W) and its mean over the valid positions (B, W).
+// The prefix pass of a decoder stack (the VLM's text layers) over embeddings h
+// (B, N, W) with RoPE at valid_position_ids(kinds): every layer's post-RoPE
+// keys and values (B, Hkv, N, D) as the cache (labelled with kinds), the final
+// norm's hidden state (B, N, W) and its mean over the valid positions (B, W).
 struct PrefixPass {
-  std::vector<torch::Tensor> keys, values;
+  KVCache cache;
   torch::Tensor hidden, pooled;
 };
 PrefixPass prefix_pass(std::vector<DecoderLayer>& layers, RmsNorm& norm, torch::Tensor h, const torch::Tensor& mask,
-                       const std::pair<torch::Tensor, torch::Tensor>& rope, std::int64_t n_heads, std::int64_t n_kv_heads,
-                       std::int64_t head_dim, const std::vector<TokenKind>& kinds);
+                       double rope_base, std::int64_t n_heads, std::int64_t n_kv_heads, std::int64_t head_dim,
+                       const std::vector<TokenKind>& kinds);
 
 // The sinusoidal time embedding (B, W) of t (B): frac = linspace(0, 1, W/2),
 // period = min (max/min)^frac, [sin(2 pi t / period), cos(2 pi t / period)];

@@ -160,15 +160,11 @@ Pi0PrefixOutput Pi0Prefix::run(const Pi0PrefixEmbedding& e) {
     throw std::invalid_argument("pi0 prefix: embeddings have shape " +
                                 (e.embeddings.defined() ? shape_str(e.embeddings.sizes()) : std::string("undefined")) +
                                 ", expected [B, " + std::to_string(N) + ", " + std::to_string(g.width) + "]");
-  auto mask = attention_mask(e.kinds);
-  auto tables = common::rope_tables(position_ids(e.kinds), g.head_dim, g.rope_base);
   auto& stack = impl_->root->text->stack;
-  auto pass = common::prefix_pass(stack->typed, stack->norm, e.embeddings.to(torch::kFloat), mask, tables, g.n_heads,
-                                  g.n_kv_heads, g.head_dim, e.kinds);
+  auto pass = common::prefix_pass(stack->typed, stack->norm, e.embeddings.to(torch::kFloat), attention_mask(e.kinds),
+                                  g.rope_base, g.n_heads, g.n_kv_heads, g.head_dim, e.kinds);
   Pi0PrefixOutput out;
-  out.cache.kinds = e.kinds;
-  out.cache.keys = std::move(pass.keys);
-  out.cache.values = std::move(pass.values);
+  out.cache = std::move(pass.cache);
   out.hidden = pass.hidden;
   out.pooled = pass.pooled;
   return out;

@@ -301,15 +301,11 @@ PrefixOutput VlmPrefix::run(const PrefixEmbedding& e) {
   if (e.embeddings.dim() != 3 || e.embeddings.size(1) != N || e.embeddings.size(2) != tc.width)
     throw std::invalid_argument("smolvla prefix: embeddings have shape " + shape_str(e.embeddings) + ", expected [B, " +
                                 std::to_string(N) + ", " + std::to_string(tc.width) + "]");
-  auto mask = attention_mask(e.kinds);
-  auto tables = detail::rope_tables(position_ids(e.kinds), tc.head_dim, tc.rope_base);
   auto& tm = impl_->root->vlm->text_model;
-  auto pass = common::prefix_pass(tm->typed, tm->norm, e.embeddings, mask, tables, tc.n_heads, tc.n_kv_heads, tc.head_dim,
-                                  e.kinds);
+  auto pass = common::prefix_pass(tm->typed, tm->norm, e.embeddings, attention_mask(e.kinds), tc.rope_base, tc.n_heads,
+                                  tc.n_kv_heads, tc.head_dim, e.kinds);
   PrefixOutput out;
-  out.cache.kinds = e.kinds;
-  out.cache.keys = std::move(pass.keys);
-  out.cache.values = std::move(pass.values);
+  out.cache = std::move(pass.cache);
   out.hidden = pass.hidden;
   out.pooled = pass.pooled;
   return out;
