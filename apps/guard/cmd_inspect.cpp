@@ -29,27 +29,39 @@ std::string folder_type(const std::string& dir) {
   return j.is_object() && j.contains("type") && j["type"].is_string() ? j["type"].get<std::string>() : "";
 }
 
+// Parameters of a safetensors header: the total, tensors per dtype, parameters per part
+// (part_of(key) names a key's part).
+struct ParameterCounts {
+  std::int64_t total = 0;
+  std::map<std::string, std::int64_t> dtypes, by_part;
+};
+template <class Header, class PartOf>
+ParameterCounts count_parameters(const Header& header, PartOf part_of) {
+  ParameterCounts c;
+  for (const auto& kv : header) {
+    std::int64_t n = 1;
+    for (auto d : kv.second.shape) n *= d;
+    c.total += n;
+    ++c.dtypes[kv.second.dtype];
+    c.by_part[part_of(kv.first)] += n;
+  }
+  return c;
+}
+
 // A Pi0 folder: config from config.json + tensor shapes, parameters by part,
 // the cache layout (no state position: Pi0's state is in the expert's suffix), FLOPs.
 void run_pi0(const Options& o) {
   using namespace guard::pi0;
   const Pi0Config c = read_pi0_config(o.dir);
   const auto header = guard::io::read_safetensors_header(o.dir + "/model.safetensors");
-  std::map<std::string, std::int64_t> dtypes, by_part;
-  std::int64_t n_params = 0;
-  for (const auto& kv : header) {
-    std::int64_t n = 1;
-    for (auto d : kv.second.shape) n *= d;
-    n_params += n;
-    ++dtypes[kv.second.dtype];
-    const std::string& k = kv.first;
-    const std::string part = k.find("vision_tower") != std::string::npos           ? "vision"
-                             : k.find("multi_modal_projector") != std::string::npos ? "projector"
-                             : k.find("paligemma.") != std::string::npos            ? "text"
-                             : k.find("gemma_expert") != std::string::npos          ? "expert"
-                                                                                    : "heads";
-    by_part[part] += n;
-  }
+  const auto counts = count_parameters(header, [](const std::string& k) -> std::string {
+    return k.find("vision_tower") != std::string::npos           ? "vision"
+           : k.find("multi_modal_projector") != std::string::npos ? "projector"
+           : k.find("paligemma.") != std::string::npos            ? "text"
+           : k.find("gemma_expert") != std::string::npos          ? "expert"
+                                                                  : "heads";
+  });
+  const auto& [n_params, dtypes, by_part] = counts;
   const auto T = c.vision.n_patches(), L0 = c.n_cameras * T;
   nlohmann::json layout = nlohmann::json::array();
   for (std::int64_t cam = 0; cam < c.n_cameras; ++cam)
@@ -136,22 +148,14 @@ void run(const Options& o) {
   const SmolVLAConfig c = read_smolvla_config(o.dir);
   std::map<std::string, std::string> meta;
   const auto header = guard::io::read_safetensors_header(o.dir + "/model.safetensors", &meta);
-  std::map<std::string, std::int64_t> dtypes;
-  std::map<std::string, std::int64_t> params_by_part;
-  std::int64_t n_params = 0;
-  for (const auto& kv : header) {
-    std::int64_t n = 1;
-    for (auto d : kv.second.shape) n *= d;
-    n_params += n;
-    ++dtypes[kv.second.dtype];
-    const std::string& k = kv.first;
-    const std::string part = k.find("vision_model") != std::string::npos ? "vision"
-                             : k.find("connector") != std::string::npos  ? "connector"
-                             : k.find("text_model") != std::string::npos ? "text"
-                             : k.find("lm_expert") != std::string::npos  ? "expert"
-                                                                         : "heads";
-    params_by_part[part] += n;
-  }
+  const auto counts = count_parameters(header, [](const std::string& k) -> std::string {
+    return k.find("vision_model") != std::string::npos ? "vision"
+           : k.find("connector") != std::string::npos  ? "connector"
+           : k.find("text_model") != std::string::npos ? "text"
+           : k.find("lm_expert") != std::string::npos  ? "expert"
+                                                       : "heads";
+  });
+  const auto& [n_params, dtypes, params_by_part] = counts;
   const auto T = c.prefix.vision.tokens_per_camera();
   nlohmann::json layout = nlohmann::json::array();
   for (std::int64_t cam = 0; cam < c.prefix.n_cameras; ++cam)
