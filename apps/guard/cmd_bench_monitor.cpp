@@ -36,22 +36,23 @@ struct Options {
   std::uint64_t seed = 0;
 };
 
-// n synthetic GUARD-like episodes of T steps (F = 7), calibration flags at t in [2, 6].
-guard::EpisodeSet synthetic(int n, int T, std::uint64_t seed) {
+// n synthetic GUARD-like rollouts of T steps (the "guard" stream, F = 7), calibration flags at t in [2, 6].
+guard::RolloutSet synthetic(int n, int T, std::uint64_t seed) {
   std::mt19937_64 rng(seed);
   std::normal_distribution<float> g(0.f, 1.f);
-  guard::EpisodeSet s;
+  guard::RolloutSet s;
   for (int i = 0; i < n; ++i) {
-    guard::Episode e;
-    e.id = "bench" + std::to_string(i);
-    e.n_features = 7;
+    guard::RolloutFeatures r;
+    r.id = "bench" + std::to_string(i);
+    guard::FeatureStream& x = r.streams[guard::streams::kGuard];
+    x.step_shape = {7};
     for (int t = 0; t < T; ++t) {
       const float S = 1.f + 0.1f * g(rng), E = 2.f + 0.1f * g(rng);
       for (float v : {S, 1.f + 0.1f * g(rng), E, S / E, 0.7f + 0.02f * g(rng), (t >= 2 && t <= 6) ? 1.f : 0.f, 0.f})
-        e.x.push_back(v);
+        x.data.push_back(v);
     }
-    guard::calibration_from_feature(e, 5);
-    s.episodes.push_back(std::move(e));
+    guard::calibration_from_feature(r, guard::streams::kGuard, 5);
+    s.rollouts.push_back(std::move(r));
   }
   return s;
 }
@@ -62,10 +63,11 @@ nlohmann::json bench_one(const guard::ClassifierConfig& mc, int window, const Op
   std::vector<std::size_t> idx(cal.size());
   std::iota(idx.begin(), idx.end(), 0);
   guard::Classifier clf(mc, o.seed);
-  const auto norm = guard::FeatureNormalizer::fit(cal, idx);
+  const std::string stream = guard::streams::kGuard;
+  const auto norm = guard::FeatureNormalizer::fit(cal, idx, stream);
   std::vector<guard::ScoreCurve> curves;
-  for (const auto& e : cal.episodes)
-    curves.push_back({guard::dense_scores(clf, norm, window, e).q, guard::post_calibration_start(e)});
+  for (const auto& r : cal.rollouts)
+    curves.push_back({guard::dense_scores(clf, norm, window, r, stream).q, guard::post_calibration_start(r.calib)});
   guard::WindowConfig wc;
   wc.length = window;
   const guard::Detector det(clf, norm, wc, guard::FeatureLayout{}, guard::FunctionalConformalBand::fit(curves, {}),
@@ -76,11 +78,12 @@ nlohmann::json bench_one(const guard::ClassifierConfig& mc, int window, const Op
   std::vector<double> ms;
   ms.reserve(static_cast<std::size_t>(o.episodes * o.steps));
   std::size_t alarms = 0;
-  for (const auto& e : run.episodes) {
+  for (const auto& r : run.rollouts) {
+    const guard::FeatureStream& x = r.stream(stream);  // (T, 7)
     mon.reset();
-    for (std::size_t t = 0; t < e.length(); ++t) {
+    for (std::size_t t = 0; t < x.length(); ++t) {
       const auto a = std::chrono::steady_clock::now();
-      const auto out = mon.step(e.step(t));
+      const auto out = mon.step(x.step(t));
       const auto b = std::chrono::steady_clock::now();
       alarms += out.alarm;
       if (t >= static_cast<std::size_t>(window)) ms.push_back(std::chrono::duration<double, std::milli>(b - a).count());

@@ -49,7 +49,7 @@ struct Options {
   std::string out = "rollouts.h5";
   bool resume = false;
   std::string shard = "0/1";
-  int samples = 16;
+  int samples = guard::rollout::RolloutConfig{}.n_samples;
   bool frames = false;
   bool nominal = false;
   bool harder = false;

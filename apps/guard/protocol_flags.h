@@ -20,6 +20,7 @@ struct ProtocolFlags {
   int min_monitored = 3;
   int jobs = 2;     // splits fitted side by side (same numbers as 1)
   int threads = 1;  // libtorch threads per job
+  int optimizer_steps = -1;  // -1: the command's budget (guard demo and --quick: EvalConfig::kQuickOptimizerSteps; else none)
 
   void add_to(CLI::App* cmd) {
     cmd->add_option("--splits", splits, "Task-held-out splits (distinct held-out task sets)")->check(guard_cli::Positive)->capture_default_str();
@@ -35,6 +36,11 @@ struct ProtocolFlags {
         ->check(guard_cli::Positive)->capture_default_str();
     cmd->add_option("--eval-threads", threads, "libtorch threads of every fit in the comparison (results depend on it; recorded)")
         ->check(guard_cli::Positive)->capture_default_str();
+    cmd->add_option("--optimizer-steps", optimizer_steps,
+                    "Optimiser steps per configuration of every learned method, GUARD included (0: no cap, each method's own "
+                    "epochs; default: " + std::to_string(guard::eval::EvalConfig::kQuickOptimizerSteps) +
+                        " in guard demo and with --quick, else no cap)")
+        ->check(guard_cli::NonNegative);
     cmd->add_option("--min-monitored", min_monitored, "Tasks monitored for fewer chunk steps after the calibration window are left out")
         ->check(guard_cli::Positive)->capture_default_str();
   }
@@ -47,6 +53,7 @@ struct ProtocolFlags {
     c.min_monitored = min_monitored;
     c.threads = threads;
     c.jobs = jobs;
+    if (optimizer_steps >= 0) c.optimizer_steps = optimizer_steps;
   }
 };
 

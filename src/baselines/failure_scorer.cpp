@@ -180,6 +180,10 @@ std::vector<std::string> scorer_methods() {
 
 std::vector<std::string> reference_methods() { return {"chance", "length"}; }
 
+bool is_learned(const std::string& method) {
+  return method == "safe_mlp" || method == "safe_lstm" || method == "logpzo" || method == "fiper";
+}
+
 
 std::unique_ptr<FailureScorer> make_scorer(const std::string& method, const nlohmann::json& config) {
   if (method == "safe_mlp" || method == "safe_lstm") {

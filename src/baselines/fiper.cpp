@@ -60,6 +60,7 @@ std::vector<std::string> FiperConfig::problems() const {
   if (!(weight_decay >= 0.0)) p.push_back("weight_decay must be >= 0");
   if (batch_size < 1) p.push_back("batch_size must be >= 1");
   if (max_epochs < 1) p.push_back("max_epochs must be >= 1");
+  if (max_steps < 0) p.push_back("max_steps must be >= 0 (0: no cap)");
   if (patience < 1) p.push_back("patience must be >= 1");
   if (!(val_fraction >= 0.0 && val_fraction < 1.0)) p.push_back("val_fraction must be in [0, 1)");
   if (!(cell_fraction > 0.0)) p.push_back("cell_fraction must be > 0");
@@ -73,7 +74,8 @@ nlohmann::json to_json(const FiperConfig& c) {
           {"target_hidden", c.target_hidden},       {"predictor_hidden", c.predictor_hidden},
           {"rnd_out", c.rnd_out},                   {"lr", c.lr},
           {"weight_decay", c.weight_decay},         {"batch_size", c.batch_size},
-          {"max_epochs", c.max_epochs},             {"patience", c.patience},
+          {"max_epochs", c.max_epochs},             {"max_steps", c.max_steps},
+          {"patience", c.patience},
           {"val_fraction", c.val_fraction},         {"standardize", c.standardize},
           {"cell_fraction", c.cell_fraction},       {"window", c.window},
           {"quantile", c.quantile},                 {"seed", c.seed}};
@@ -90,6 +92,7 @@ FiperConfig fiper_config_from_json(const nlohmann::json& j, FiperConfig c) {
   rd.get("weight_decay", c.weight_decay);
   rd.get("batch_size", c.batch_size);
   rd.get("max_epochs", c.max_epochs);
+  rd.get("max_steps", c.max_steps);
   rd.get("patience", c.patience);
   rd.get("val_fraction", c.val_fraction);
   rd.get("standardize", c.standardize);
@@ -193,11 +196,16 @@ void FiperScorer::fit(const RolloutSet& set, const std::vector<std::size_t>& tra
   double best = std::numeric_limits<double>::infinity();
   int since = 0;
   std::map<std::string, io::StTensor> best_state;
-  for (int e = 0; e < cfg_.max_epochs; ++e) {
-    const double lr = cfg_.lr * 0.5 * (1.0 + std::cos(M_PI * e / cfg_.max_epochs));  // cosine decay
+  // an optimiser-step cap shortens the run, and the cosine decay to the epochs it allows
+  const int64_t per_epoch = (n_tr + cfg_.batch_size - 1) / cfg_.batch_size;
+  const int epochs = cfg_.max_steps > 0 && per_epoch > 0
+                         ? static_cast<int>(std::min<int64_t>(cfg_.max_epochs, (cfg_.max_steps + per_epoch - 1) / per_epoch))
+                         : cfg_.max_epochs;
+  for (int e = 0; e < epochs && !(cfg_.max_steps > 0 && steps_ >= cfg_.max_steps); ++e) {
+    const double lr = cfg_.lr * 0.5 * (1.0 + std::cos(M_PI * e / epochs));  // cosine decay
     for (auto& grp : opt.param_groups()) static_cast<torch::optim::AdamWOptions&>(grp.options()).lr(lr);
     auto perm = torch::randperm(n_tr, gen_t, torch::kLong);
-    for (int64_t b = 0; b < n_tr; b += cfg_.batch_size) {
+    for (int64_t b = 0; b < n_tr && !(cfg_.max_steps > 0 && steps_ >= cfg_.max_steps); b += cfg_.batch_size) {
       auto idx = perm.narrow(0, b, std::min<int64_t>(cfg_.batch_size, n_tr - b));
       auto pred = predictor_->net->forward(Xtr.index_select(0, idx));
       auto loss = (pred - Ytr.index_select(0, idx)).pow(2).sum(1).mean();

@@ -20,7 +20,9 @@ nlohmann::json grid_axes(const std::string& method) {
   if (method == "pca_kmeans")
     return {{"pca_dim", J::array({32, 64, 128})}, {"clusters", J::array({16, 32, 64})},
             {"cumulative", J::array({false, true})}};
-  if (method == "logpzo") return {{"cumulative", J::array({false, true})}};
+  // LogpZO has no published grid beyond the cumulative option; its 3 seeds make the search
+  // as wide as the others' (the protocol's equal budget of configurations).
+  if (method == "logpzo") return {{"cumulative", J::array({false, true})}, {"seed", J::array({0, 1, 2})}};
   // no published grid: a small documented one (docs/baselines.md)
   if (method == "fiper") return {{"window", J::array({1, 5, 10})}, {"quantile", J::array({0.9, 0.95, 0.99})}};
   if (method == "stac" || method == "stac_single")

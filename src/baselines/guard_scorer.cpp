@@ -36,6 +36,7 @@ nlohmann::json to_json(const GuardScorerConfig& c) {
           {"batch_size", c.train.batch_size},
           {"grad_clip", c.train.grad_clip},
           {"max_epochs", c.train.max_epochs},
+          {"max_steps", c.train.max_steps},
           {"patience", c.train.patience},
           {"val_fraction", c.train.val_fraction},
           {"window", c.train.window.length},
@@ -71,6 +72,7 @@ GuardScorerConfig guard_config_from_json(const nlohmann::json& j, GuardScorerCon
   rd.get("batch_size", c.train.batch_size);
   rd.get("grad_clip", c.train.grad_clip);
   rd.get("max_epochs", c.train.max_epochs);
+  rd.get("max_steps", c.train.max_steps);
   rd.get("patience", c.train.patience);
   rd.get("val_fraction", c.train.val_fraction);
   rd.get("window", c.train.window.length);
@@ -119,37 +121,13 @@ std::int64_t GuardScorer::optimizer_steps() const {
   return trained_ ? static_cast<std::int64_t>(trained_->history.optimizer_steps) : 0;
 }
 
-Episode GuardScorer::to_episode(const RolloutFeatures& r) const {
-  const auto& s = r.stream(cfg_.stream);
-  if (s.step_shape.size() != 1)
-    throw std::invalid_argument("guard: rollout " + r.id + ": stream \"" + cfg_.stream + "\" must be (T, F)");
-  Episode ep;
-  ep.id = r.id;
-  ep.task_id = r.task_id;
-  ep.failed = r.failed;
-  ep.n_features = static_cast<int>(s.step_shape[0]);
-  ep.x = s.data;
-  if (!r.calib.empty()) ep.calib = r.calib;
-  else if (cfg_.layout.calibration_index >= 0 && cfg_.layout.calibration_index < ep.n_features)
-    calibration_from_feature(ep, cfg_.layout.calibration_index);
-  else ep.calib.assign(ep.length(), 0);
-  if (cfg_.layout.lse_index < 0 && r.lse.size() == ep.length()) ep.lse = r.lse;  // targets of a stream without b
-  return ep;
-}
-
 void GuardScorer::fit(const RolloutSet& set, const std::vector<std::size_t>& train) {
   require_streams(set, train, {cfg_.stream}, "guard");
   det_.reset();
-  EpisodeSet eps;
-  std::vector<std::size_t> idx;
-  for (auto i : train) {
-    eps.episodes.push_back(to_episode(set.rollouts[i]));
-    idx.push_back(idx.size());
-  }
   ClassifierConfig m = cfg_.model;
-  m.n_features = eps.n_features();
+  m.n_features = n_features(set.rollouts[train.front()], cfg_.stream);  // require_streams: one (T, F) shape
   cfg_.model.n_features = m.n_features;
-  trained_ = std::make_shared<TrainedClassifier>(train_classifier(eps, idx, m, cfg_.train));
+  trained_ = std::make_shared<TrainedClassifier>(train_classifier(set, train, cfg_.stream, m, cfg_.train));
 }
 
 void GuardScorer::calibrate(const RolloutSet& set, const std::vector<std::size_t>& calib) {
@@ -162,11 +140,10 @@ void GuardScorer::calibrate(const RolloutSet& set, const std::vector<std::size_t
       ++n_fail;
       continue;
     }
-    const Episode ep = to_episode(r);
     ScoreCurve c;
-    c.q = dense_scores(trained_->model, trained_->normalizer, cfg_.train.window.length, ep).q;
-    c.t0 = post_calibration_start(ep);
-    horizon = std::max(horizon, ep.length());
+    c.q = dense_scores(trained_->model, trained_->normalizer, cfg_.train.window.length, r, cfg_.stream).q;
+    c.t0 = post_calibration_start(r, cfg_.stream, cfg_.layout);
+    horizon = std::max(horizon, feature_matrix(r, cfg_.stream).length());
     curves.push_back(std::move(c));
   }
   auto band = FunctionalConformalBand::fit(curves, cfg_.conformal);
@@ -176,17 +153,17 @@ void GuardScorer::calibrate(const RolloutSet& set, const std::vector<std::size_t
 }
 
 std::vector<double> GuardScorer::step_scores(const RolloutFeatures& r) const {
-  const Episode ep = to_episode(r);
-  if (det_) return det_->dense_scores(ep).q;
+  feature_matrix(r, cfg_.stream);  // names the rollout when the stream is absent or not (T, F)
+  if (det_) return det_->dense_scores(r, cfg_.stream).q;
   if (!trained_) throw std::logic_error("guard: step_scores() before fit()");
-  return dense_scores(trained_->model, trained_->normalizer, cfg_.train.window.length, ep).q;
+  return dense_scores(trained_->model, trained_->normalizer, cfg_.train.window.length, r, cfg_.stream).q;
 }
 
 double GuardScorer::episode_score(const RolloutFeatures& r) const {
-  const Episode ep = to_episode(r);
-  if (det_) return det_->episode_score(ep);
+  feature_matrix(r, cfg_.stream);
+  if (det_) return det_->episode_score(r, cfg_.stream);
   if (!trained_) throw std::logic_error("guard: episode_score() before fit()");
-  return guard::episode_score(trained_->model, trained_->normalizer, cfg_.train.window, ep);
+  return guard::episode_score(trained_->model, trained_->normalizer, cfg_.train.window, r, cfg_.stream);
 }
 
 double GuardScorer::threshold(std::size_t t) const {
@@ -201,7 +178,7 @@ AlarmResult GuardScorer::alarm(const RolloutFeatures& r, std::size_t first) cons
   if (!det_) throw std::logic_error("guard: alarm() before calibrate()");
   // Detector::alarm's rule; steps before `first` (when later than GUARD's own t0) cannot alarm,
   // and the band keeps its time axis.
-  auto curve = det_->score_curve(to_episode(r));
+  auto curve = det_->score_curve(r, cfg_.stream);
   for (std::size_t t = 0; t < first && t < curve.q.size(); ++t) curve.q[t] = -std::numeric_limits<double>::infinity();
   return first_alarm(curve, det_->band(), det_->alpha());
 }

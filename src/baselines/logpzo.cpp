@@ -18,6 +18,7 @@ std::vector<std::string> LogpZOConfig::problems() const {
   if (!(lr > 0.0)) p.push_back("lr must be > 0");
   if (batch_size < 1) p.push_back("batch_size must be >= 1");
   if (epochs < 1) p.push_back("epochs must be >= 1");
+  if (max_steps < 0) p.push_back("max_steps must be >= 0 (0: no cap)");
   if (threshold.rule == ThresholdRule::kMethod) p.push_back("threshold rule \"method\" is not available here");
   return p;
 }
@@ -25,7 +26,7 @@ std::vector<std::string> LogpZOConfig::problems() const {
 nlohmann::json to_json(const LogpZOConfig& c) {
   return {{"stream", c.stream},   {"two_sided", c.two_sided}, {"cumulative", c.cumulative},
           {"standardize", c.standardize}, {"hidden", c.hidden}, {"lr", c.lr},
-          {"batch_size", c.batch_size}, {"epochs", c.epochs}, {"seed", c.seed},
+          {"batch_size", c.batch_size}, {"epochs", c.epochs}, {"max_steps", c.max_steps}, {"seed", c.seed},
           {"threshold", to_json(c.threshold)}};
 }
 
@@ -39,6 +40,7 @@ LogpZOConfig logpzo_config_from_json(const nlohmann::json& j, LogpZOConfig c) {
   rd.get("lr", c.lr);
   rd.get("batch_size", c.batch_size);
   rd.get("epochs", c.epochs);
+  rd.get("max_steps", c.max_steps);
   rd.get("seed", c.seed);
   std::vector<std::string> extra;
   detail::read_threshold(rd, c.threshold, extra);
@@ -108,11 +110,15 @@ void LogpZOScorer::fit(const RolloutSet& set, const std::vector<std::size_t>& tr
     auto X = standardize(detail::rows_tensor(rows[c], n, dim_), mean_, scale_);
     torch::optim::Adam opt(net->net->parameters(), torch::optim::AdamOptions(cfg_.lr));
     double epoch_loss = 0.0;
-    for (int e = 0; e < cfg_.epochs; ++e) {
+    // the configuration's optimiser-step cap is shared by its nets (the success net takes the odd one)
+    const std::int64_t n_nets = cfg_.two_sided ? 2 : 1;
+    const std::int64_t cap = cfg_.max_steps > 0 ? cfg_.max_steps / n_nets + (c < cfg_.max_steps % n_nets ? 1 : 0) : -1;
+    std::int64_t net_steps = 0;
+    for (int e = 0; e < cfg_.epochs && net_steps != cap; ++e) {
       auto perm = torch::randperm(n, gen, torch::kLong);
       double acc = 0.0;
       int nb = 0;
-      for (int64_t b = 0; b < n; b += cfg_.batch_size) {
+      for (int64_t b = 0; b < n && net_steps != cap; b += cfg_.batch_size, ++net_steps) {
         const int64_t m = std::min<int64_t>(cfg_.batch_size, n - b);
         auto x0 = X.index_select(0, perm.narrow(0, b, m));
         auto x1 = torch::randn({m, dim_}, gen);

@@ -65,6 +65,7 @@ std::vector<std::string> SafeConfig::problems() const {
   if (!(lambda >= 0.0)) p.push_back("lambda must be >= 0");
   if (epochs < 1) p.push_back("epochs must be >= 1");
   if (batch_size < 1) p.push_back("batch_size must be >= 1");
+  if (max_steps < 0) p.push_back("max_steps must be >= 0 (0: no cap)");
   if (threshold.rule == ThresholdRule::kMethod) p.push_back("threshold rule \"method\" is not available here");
   return p;
 }
@@ -72,8 +73,8 @@ std::vector<std::string> SafeConfig::problems() const {
 nlohmann::json to_json(const SafeConfig& c) {
   return {{"model", c.model == SafeModel::kMlp ? "mlp" : "lstm"},
           {"stream", c.stream}, {"pooling", to_string(c.pooling)}, {"hidden", c.hidden}, {"lr", c.lr},
-          {"lambda", c.lambda}, {"epochs", c.epochs}, {"batch_size", c.batch_size}, {"seed", c.seed},
-          {"threshold", to_json(c.threshold)}};
+          {"lambda", c.lambda}, {"epochs", c.epochs}, {"batch_size", c.batch_size}, {"max_steps", c.max_steps},
+          {"seed", c.seed}, {"threshold", to_json(c.threshold)}};
 }
 
 SafeConfig safe_config_from_json(const nlohmann::json& j, SafeConfig c) {
@@ -87,6 +88,7 @@ SafeConfig safe_config_from_json(const nlohmann::json& j, SafeConfig c) {
   rd.get("lambda", c.lambda);
   rd.get("epochs", c.epochs);
   rd.get("batch_size", c.batch_size);
+  rd.get("max_steps", c.max_steps);
   rd.get("seed", c.seed);
   std::vector<std::string> extra;
   detail::read_threshold(rd, c.threshold, extra);
@@ -119,6 +121,16 @@ struct SafeNetImpl : torch::nn::Module {
   torch::Tensor forward(const torch::Tensor& x) {
     if (lstm) return head->forward(std::get<0>(rnn->forward(x))).squeeze(-1);
     return head->forward(torch::relu(fc1->forward(x))).squeeze(-1);
+  }
+  // The LSTM over rollouts of lengths `lens` (N,) packed, so every time step runs only the
+  // rollouts still going: the same outputs as forward() on the valid steps (the LSTM is causal),
+  // zeros past each rollout's end, for sum(lens) instead of N * T row-steps. (N, T, D) -> (N, T).
+  torch::Tensor forward_packed(const torch::Tensor& x, const torch::Tensor& lens) {
+    namespace rnn_utils = torch::nn::utils::rnn;
+    auto packed = rnn_utils::pack_padded_sequence(x, lens.clamp_min(1), /*batch_first=*/true, /*enforce_sorted=*/false);
+    auto out = std::get<0>(rnn->forward_with_packed_input(packed));
+    auto padded = std::get<0>(rnn_utils::pad_packed_sequence(out, /*batch_first=*/true, 0.0, x.size(1)));
+    return head->forward(padded).squeeze(-1);
   }
   bool lstm;
   torch::nn::LSTM rnn{nullptr};
@@ -210,26 +222,20 @@ void SafeScorer::fit(const RolloutSet& set, const std::vector<std::size_t>& trai
     if (p.key().find("bias") == std::string::npos) weights.push_back(p.value());
   torch::optim::Adam opt(net->parameters(), torch::optim::AdamOptions(cfg_.lr));
   auto gen = at::detail::createCPUGenerator(cfg_.seed + 1);
-  for (int e = 0; e < cfg_.epochs; ++e) {
+  const auto capped = [&] { return cfg_.max_steps > 0 && steps_ >= cfg_.max_steps; };
+  for (int e = 0; e < cfg_.epochs && !capped(); ++e) {
     auto perm = torch::randperm(N, gen, torch::kLong);
     double acc = 0.0;
     int nb = 0;
-    for (int64_t b = 0; b < N; b += cfg_.batch_size) {
+    for (int64_t b = 0; b < N && !capped(); b += cfg_.batch_size) {
       auto idx = perm.narrow(0, b, std::min<int64_t>(cfg_.batch_size, N - b));
-      // The batch's loss is a sum of per-rollout terms, so it is computed in two buckets of
-      // rollouts sorted by length, each padded only to its own longest: the same loss and
-      // gradient as one padded batch, for ~60 % of the recurrent work (rollouts run 5-75 steps).
+      // The batch's loss is a sum of per-rollout terms. The LSTM runs packed (each time step over
+      // the rollouts still going); the MLP, per step, in two buckets of rollouts sorted by length,
+      // each padded only to its own longest. Both give the loss and gradient of one padded batch
+      // for less work (rollouts run 5-75 steps).
       const auto n_b = idx.size(0);
-      auto by_len = idx.index_select(0, std::get<1>(Lens.index_select(0, idx).sort(c10::optional<bool>(true), /*dim=*/0, /*descending=*/false)));
       torch::Tensor loss = torch::zeros({});
-      for (int64_t k = 0; k < 2; ++k) {
-        const int64_t lo = n_b * k / 2, hi = n_b * (k + 1) / 2;
-        if (hi <= lo) continue;
-        auto sub = by_len.narrow(0, lo, hi - lo);
-        const int64_t Tk = std::max<int64_t>(1, Lens.index_select(0, sub).max().item<int64_t>());
-        auto x = X.index_select(0, sub).narrow(1, 0, Tk), m = M.index_select(0, sub).narrow(1, 0, Tk);
-        auto y = Y.index_select(0, sub), w = Wt.index_select(0, sub);
-        auto p = torch::sigmoid(net->forward(x));  // (n_k, T_k)
+      auto add_terms = [&](const torch::Tensor& p, const torch::Tensor& m, const torch::Tensor& y, const torch::Tensor& w) {
         torch::Tensor per_step;
         if (cfg_.model == SafeModel::kMlp) {
           auto s = (p * m).cumsum(1);
@@ -240,6 +246,22 @@ void SafeScorer::fit(const RolloutSet& set, const std::vector<std::size_t>& trai
         }
         auto seq = (per_step * m).sum(1) / m.sum(1).clamp_min(1.0);
         loss = loss + (w * seq).sum();
+      };
+      if (cfg_.model == SafeModel::kLstm) {
+        auto lens = Lens.index_select(0, idx);
+        const int64_t Tk = std::max<int64_t>(1, lens.max().item<int64_t>());
+        auto x = X.index_select(0, idx).narrow(1, 0, Tk), m = M.index_select(0, idx).narrow(1, 0, Tk);
+        add_terms(torch::sigmoid(net->forward_packed(x, lens)), m, Y.index_select(0, idx), Wt.index_select(0, idx));
+      } else {
+        auto by_len = idx.index_select(0, std::get<1>(Lens.index_select(0, idx).sort(c10::optional<bool>(true), /*dim=*/0, /*descending=*/false)));
+        for (int64_t k = 0; k < 2; ++k) {
+          const int64_t lo = n_b * k / 2, hi = n_b * (k + 1) / 2;
+          if (hi <= lo) continue;
+          auto sub = by_len.narrow(0, lo, hi - lo);
+          const int64_t Tk = std::max<int64_t>(1, Lens.index_select(0, sub).max().item<int64_t>());
+          auto x = X.index_select(0, sub).narrow(1, 0, Tk), m = M.index_select(0, sub).narrow(1, 0, Tk);
+          add_terms(torch::sigmoid(net->forward(x)), m, Y.index_select(0, sub), Wt.index_select(0, sub));
+        }
       }
       loss = loss / static_cast<double>(n_b);
       torch::Tensor l2 = torch::zeros({});
@@ -254,7 +276,7 @@ void SafeScorer::fit(const RolloutSet& set, const std::vector<std::size_t>& trai
     }
     losses_.push_back(acc / nb);
   }
-  net->eval();  // the last epoch's weights are kept (SAFE)
+  net->eval();  // the last step's weights are kept (SAFE)
 }
 
 std::vector<double> SafeScorer::step_scores(const RolloutFeatures& r) const {

@@ -1,11 +1,13 @@
-# guard_core: KV cache, action-head interface, flow sampler, reference heads,
-# and the GUARD probe (paper sections 3.1-3.5, sources in src/probe).
+# guard_core: KV cache, action-head interface, flow sampler, reference heads, the
+# rollout feature streams every scorer reads (rollout_features.cpp), and the GUARD
+# probe (paper sections 3.1-3.5, sources in src/probe).
 add_library(guard_core STATIC
   kv_cache.cpp
   flow_sampler.cpp
   analytic_head.cpp
   timing.cpp
   problems.cpp
+  rollout_features.cpp
   ${PROJECT_SOURCE_DIR}/src/probe/config.cpp
   ${PROJECT_SOURCE_DIR}/src/probe/saliency.cpp
   ${PROJECT_SOURCE_DIR}/src/probe/selection.cpp

@@ -1,7 +1,8 @@
 # guard_detect: from diagnostic streams to alarms (paper 3.6, 4.3, appendix
-# "Functional Conformal Prediction"): episodes, targets, windows, normalisation,
-# classifiers, training, search, dense scores, conformal band, alarms, metrics,
-# the saved Detector and the online MonitorState. Works on any feature dimension F.
+# "Functional Conformal Prediction"): the rollout's feature stream as input
+# (feature_layout), targets, windows, normalisation, classifiers, training, search,
+# dense scores, conformal band, alarms, metrics, the saved Detector and the online
+# MonitorState. Works on any feature dimension F.
 file(GLOB GUARD_DETECT_SOURCES CONFIGURE_DEPENDS ${CMAKE_CURRENT_SOURCE_DIR}/*.cpp)
 add_library(guard_detect STATIC ${GUARD_DETECT_SOURCES})
 add_library(guard::detect ALIAS guard_detect)

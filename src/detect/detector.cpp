@@ -41,21 +41,23 @@ Detector::Detector(Classifier model, FeatureNormalizer normalizer, WindowConfig 
   model_.set_training(false);
 }
 
-DenseScores Detector::dense_scores(const Episode& ep) const {
-  return guard::dense_scores(model_, norm_, window_.length, ep);
+DenseScores Detector::dense_scores(const RolloutFeatures& r, const std::string& stream) const {
+  return guard::dense_scores(model_, norm_, window_.length, r, stream);
 }
 
-ScoreCurve Detector::score_curve(const Episode& ep) const {
+ScoreCurve Detector::score_curve(const RolloutFeatures& r, const std::string& stream) const {
   ScoreCurve c;
-  c.q = dense_scores(ep).q;
-  c.t0 = post_calibration_start(ep);
+  c.q = dense_scores(r, stream).q;
+  c.t0 = post_calibration_start(r, stream, layout_);
   return c;
 }
 
-double Detector::episode_score(const Episode& ep) const { return guard::episode_score(model_, norm_, window_, ep); }
+double Detector::episode_score(const RolloutFeatures& r, const std::string& stream) const {
+  return guard::episode_score(model_, norm_, window_, r, stream);
+}
 
-AlarmResult Detector::alarm(const Episode& ep, double alpha) const {
-  return first_alarm(score_curve(ep), band_, alpha > 0.0 ? alpha : alpha_);
+AlarmResult Detector::alarm(const RolloutFeatures& r, const std::string& stream, double alpha) const {
+  return first_alarm(score_curve(r, stream), band_, alpha > 0.0 ? alpha : alpha_);
 }
 
 namespace {
@@ -202,30 +204,32 @@ Detector Detector::load(const std::string& prefix) {
   }
 }
 
-Detector fit_detector(const EpisodeSet& set, const std::vector<std::size_t>& train_indices,
-                      const std::vector<std::size_t>& calib_indices, const ClassifierConfig& model_cfg,
-                      const TrainConfig& train_cfg, const ConformalConfig& conformal_cfg, double alpha,
-                      const FeatureLayout& layout, DetectorFitReport* report) {
-  const auto lp = layout.problems(set.n_features());
+Detector fit_detector(const RolloutSet& set, const std::vector<std::size_t>& train_indices,
+                      const std::vector<std::size_t>& calib_indices, const std::string& stream,
+                      const ClassifierConfig& model_cfg, const TrainConfig& train_cfg,
+                      const ConformalConfig& conformal_cfg, double alpha, const FeatureLayout& layout,
+                      DetectorFitReport* report) {
+  if (train_indices.empty()) throw std::invalid_argument("fit_detector: empty training split");
+  const auto lp = layout.problems(n_features(set.rollouts.at(train_indices.front()), stream));
   if (!lp.empty()) throw std::invalid_argument("fit_detector: " + lp.front());
   if (calib_indices.empty()) throw std::invalid_argument("fit_detector: empty calibration split");
   TrainConfig tc = train_cfg;
   tc.targets.lse_index = layout.lse_index;
-  TrainedClassifier trained = train_classifier(set, train_indices, model_cfg, tc);
+  TrainedClassifier trained = train_classifier(set, train_indices, stream, model_cfg, tc);
   std::vector<ScoreCurve> curves;
   std::vector<std::size_t> lengths;
   std::size_t failures = 0;
   for (std::size_t i : calib_indices) {
-    const Episode& ep = set.episodes.at(i);
-    if (ep.failed) {
+    const RolloutFeatures& r = set.rollouts.at(i);
+    if (r.failed) {
       ++failures;
       continue;
     }
     ScoreCurve c;
-    c.q = dense_scores(trained.model, trained.normalizer, tc.window.length, ep).q;
-    c.t0 = post_calibration_start(ep);
+    c.q = dense_scores(trained.model, trained.normalizer, tc.window.length, r, stream).q;
+    c.t0 = post_calibration_start(r, stream, layout);
     curves.push_back(std::move(c));
-    lengths.push_back(ep.length());
+    lengths.push_back(feature_matrix(r, stream).length());
   }
   if (curves.size() < 2)
     throw std::invalid_argument("fit_detector: need at least 2 successful calibration rollouts, got " +

@@ -6,28 +6,30 @@
 
 namespace guard {
 
-FeatureNormalizer FeatureNormalizer::fit(const EpisodeSet& set, const std::vector<std::size_t>& indices,
-                                         double min_std) {
+FeatureNormalizer FeatureNormalizer::fit(const RolloutSet& set, const std::vector<std::size_t>& indices,
+                                         const std::string& stream, double min_std) {
   if (indices.empty()) throw std::invalid_argument("normalizer fit: empty training split");
-  const int F = set.n_features();
-  if (F <= 0) throw std::invalid_argument("normalizer fit: episode set has no features");
+  const int F = guard::n_features(set.rollouts.at(indices.front()), stream);
+  if (F <= 0) throw std::invalid_argument("normalizer fit: stream \"" + stream + "\" has no features");
   std::vector<double> sum(F, 0.0), sum2(F, 0.0);
   double n = 0.0;
   // two passes (mean, then centred squares) for accuracy
   for (std::size_t i : indices) {
-    const Episode& ep = set.episodes.at(i);
-    if (ep.n_features != F)
-      throw std::invalid_argument("normalizer fit: episode '" + ep.id + "' has " + std::to_string(ep.n_features) +
+    const RolloutFeatures& r = set.rollouts.at(i);
+    const FeatureStream& x = feature_matrix(r, stream);  // (T, F)
+    if (static_cast<int>(x.step_shape[0]) != F)
+      throw std::invalid_argument("normalizer fit: rollout '" + r.id + "' has " + std::to_string(x.step_shape[0]) +
                                   " features, expected " + std::to_string(F));
-    for (std::size_t t = 0; t < ep.length(); ++t)
+    for (std::size_t t = 0; t < x.length(); ++t)
       for (int f = 0; f < F; ++f) {
-        const float v = ep.at(t, f);
+        const float v = x.step(t)[f];
         if (!std::isfinite(v))
-          throw std::invalid_argument("normalizer fit: episode '" + ep.id + "', field x: non-finite value at t=" +
-                                      std::to_string(t) + ", feature " + std::to_string(f));
+          throw std::invalid_argument("normalizer fit: rollout '" + r.id + "', stream \"" + stream +
+                                      "\": non-finite value at t=" + std::to_string(t) + ", feature " +
+                                      std::to_string(f));
         sum[f] += v;
       }
-    n += static_cast<double>(ep.length());
+    n += static_cast<double>(x.length());
   }
   if (n == 0.0) throw std::invalid_argument("normalizer fit: training split has no steps");
   FeatureNormalizer out;
@@ -35,10 +37,10 @@ FeatureNormalizer FeatureNormalizer::fit(const EpisodeSet& set, const std::vecto
   out.scale.resize(F);
   for (int f = 0; f < F; ++f) sum[f] /= n;
   for (std::size_t i : indices) {
-    const Episode& ep = set.episodes[i];
-    for (std::size_t t = 0; t < ep.length(); ++t)
+    const FeatureStream& x = set.rollouts[i].streams.at(stream);
+    for (std::size_t t = 0; t < x.length(); ++t)
       for (int f = 0; f < F; ++f) {
-        const double d = ep.at(t, f) - sum[f];
+        const double d = x.step(t)[f] - sum[f];
         sum2[f] += d * d;
       }
   }

@@ -10,14 +10,16 @@ namespace guard {
 
 namespace {
 
-// Normalised copy (T, F) of an episode's features; counts non-finite inputs.
-std::vector<float> normalized_features(const FeatureNormalizer& norm, const Episode& ep, int* n_bad) {
-  if (norm.n_features() != ep.n_features)
-    throw std::invalid_argument("score: episode '" + ep.id + "' has " + std::to_string(ep.n_features) +
+// Normalised copy (T, F) of a rollout's feature stream x; counts non-finite inputs.
+std::vector<float> normalized_features(const FeatureNormalizer& norm, const RolloutFeatures& r,
+                                       const FeatureStream& x, int* n_bad) {
+  const int F = static_cast<int>(x.step_shape[0]);
+  if (norm.n_features() != F)
+    throw std::invalid_argument("score: rollout '" + r.id + "' has " + std::to_string(F) +
                                 " features, the normaliser " + std::to_string(norm.n_features()));
-  std::vector<float> z = ep.x;
+  std::vector<float> z = x.data;
   int bad = 0;
-  for (std::size_t t = 0; t < ep.length(); ++t) bad += norm.apply(z.data() + t * static_cast<std::size_t>(ep.n_features));
+  for (std::size_t t = 0; t < x.length(); ++t) bad += norm.apply(z.data() + t * static_cast<std::size_t>(F));
   if (n_bad) *n_bad = bad;
   return z;
 }
@@ -52,18 +54,21 @@ void batched_window_probs(const Classifier& model, const std::vector<float>& z, 
 
 }  // namespace
 
-DenseScores dense_scores(const Classifier& model, const FeatureNormalizer& norm, int window, const Episode& ep) {
+DenseScores dense_scores(const Classifier& model, const FeatureNormalizer& norm, int window, const RolloutFeatures& r,
+                         const std::string& stream) {
   if (window < 1) throw std::invalid_argument("dense_scores: window must be >= 1, got " + std::to_string(window));
+  const FeatureStream& x = feature_matrix(r, stream);  // (T, F)
   DenseScores out;
-  const auto z = normalized_features(norm, ep, &out.n_nonfinite);
-  const std::size_t T = ep.length(), L = static_cast<std::size_t>(window);
+  const auto z = normalized_features(norm, r, x, &out.n_nonfinite);
+  const std::size_t T = x.length(), L = static_cast<std::size_t>(window);
   std::vector<std::pair<std::size_t, std::size_t>> wins(T);
   for (std::size_t t = 0; t < T; ++t) {
     const std::size_t len = std::min(L, t + 1);
     wins[t] = {t + 1 - len, len};
   }
   std::vector<std::vector<float>> probs;
-  batched_window_probs(model, z, ep.n_features, wins, std::min(L, std::max<std::size_t>(T, 1)), probs);
+  batched_window_probs(model, z, static_cast<int>(x.step_shape[0]), wins, std::min(L, std::max<std::size_t>(T, 1)),
+                       probs);
   out.q.resize(T);
   out.p_last.resize(T);
   for (std::size_t t = 0; t < T; ++t) {
@@ -76,13 +81,14 @@ DenseScores dense_scores(const Classifier& model, const FeatureNormalizer& norm,
 }
 
 double episode_score(const Classifier& model, const FeatureNormalizer& norm, const WindowConfig& cfg,
-                     const Episode& ep) {
-  const std::size_t T = ep.length();
-  if (T == 0) throw std::invalid_argument("episode_score: episode '" + ep.id + "' is empty");
+                     const RolloutFeatures& r, const std::string& stream) {
+  const FeatureStream& x = feature_matrix(r, stream);  // (T, F)
+  const std::size_t T = x.length();
+  if (T == 0) throw std::invalid_argument("episode_score: rollout '" + r.id + "' is empty");
   WindowConfig c = cfg;
   c.short_episodes = ShortEpisodeRule::kWholeEpisode;
   const auto refs = sample_windows({T}, c);
-  const auto z = normalized_features(norm, ep, nullptr);
+  const auto z = normalized_features(norm, r, x, nullptr);
   std::vector<std::pair<std::size_t, std::size_t>> wins;
   std::size_t L = 0;
   for (const auto& r : refs) {
@@ -90,7 +96,7 @@ double episode_score(const Classifier& model, const FeatureNormalizer& norm, con
     L = std::max(L, r.length);
   }
   std::vector<std::vector<float>> probs;
-  batched_window_probs(model, z, ep.n_features, wins, L, probs);
+  batched_window_probs(model, z, static_cast<int>(x.step_shape[0]), wins, L, probs);
   double total = 0.0;
   for (const auto& p : probs) {
     double s = 0.0;

@@ -172,13 +172,13 @@ nlohmann::json trial_json(const TrialResult& r) {
 
 }  // namespace
 
-SearchResult hyperparameter_search(const EpisodeSet& set, const std::vector<std::size_t>& train_indices,
-                                   const std::vector<std::size_t>& eval_indices, const SearchSpace& space,
-                                   const SearchConfig& cfg) {
+SearchResult hyperparameter_search(const RolloutSet& set, const std::vector<std::size_t>& train_indices,
+                                   const std::vector<std::size_t>& eval_indices, const std::string& stream,
+                                   const SearchSpace& space, const SearchConfig& cfg) {
   if (train_indices.empty()) throw std::invalid_argument("hyperparameter_search: empty training split");
   if (eval_indices.empty()) throw std::invalid_argument("hyperparameter_search: empty selection split");
   std::vector<int> labels;
-  for (std::size_t i : eval_indices) labels.push_back(set.episodes.at(i).failed ? 1 : 0);
+  for (std::size_t i : eval_indices) labels.push_back(set.rollouts.at(i).failed ? 1 : 0);
   if (std::count(labels.begin(), labels.end(), 1) == 0 || std::count(labels.begin(), labels.end(), 0) == 0)
     throw std::invalid_argument("hyperparameter_search: selection split needs both failures and successes");
   std::ofstream log;
@@ -194,7 +194,7 @@ SearchResult hyperparameter_search(const EpisodeSet& set, const std::vector<std:
     r.best_val_loss = NAN;
     const auto t0 = std::chrono::steady_clock::now();
     try {
-      auto trained = train_classifier(set, train_indices, r.trial.model, r.trial.train);
+      auto trained = train_classifier(set, train_indices, stream, r.trial.model, r.trial.train);
       r.epochs = static_cast<int>(trained.history.train_loss.size());
       r.n_no_lse_failures = trained.history.n_no_lse_failures;
       r.n_short_episodes = trained.history.n_short_episodes;
@@ -202,7 +202,8 @@ SearchResult hyperparameter_search(const EpisodeSet& set, const std::vector<std:
         r.best_val_loss = trained.history.val_loss[static_cast<std::size_t>(trained.history.best_epoch)];
       std::vector<double> scores;
       for (std::size_t i : eval_indices)
-        scores.push_back(episode_score(trained.model, trained.normalizer, r.trial.train.window, set.episodes[i]));
+        scores.push_back(
+            episode_score(trained.model, trained.normalizer, r.trial.train.window, set.rollouts[i], stream));
       r.eval_auc = roc_auc(scores, labels);
     } catch (const std::exception& e) {
       r.error = e.what();

@@ -13,20 +13,21 @@ std::vector<std::string> TargetConfig::problems(int n_features) const {
   return out;
 }
 
-EpisodeTargets from_first_lse(const Episode& ep, const TargetConfig& cfg) {
-  if (cfg.lse_index < -1 || cfg.lse_index >= ep.n_features)
-    throw std::invalid_argument("from_first_lse: episode '" + ep.id + "': lse_index " +
-                                std::to_string(cfg.lse_index) + " outside [-1, " + std::to_string(ep.n_features - 1) +
-                                "]");
-  const std::size_t T = ep.length();
+EpisodeTargets from_first_lse(const RolloutFeatures& r, const std::string& stream, const TargetConfig& cfg) {
+  const FeatureStream& x = feature_matrix(r, stream);  // (T, F)
+  const int F = static_cast<int>(x.step_shape[0]);
+  if (cfg.lse_index < -1 || cfg.lse_index >= F)
+    throw std::invalid_argument("from_first_lse: rollout '" + r.id + "': lse_index " + std::to_string(cfg.lse_index) +
+                                " outside [-1, " + std::to_string(F - 1) + "]");
+  const std::size_t T = x.length();
   EpisodeTargets out;
   out.y.assign(T, 0.0f);
-  if (!ep.failed) return out;
-  // b_t from its feature column, or (a stream without b, e.g. leave-one-out's) from ep.lse,
+  if (!r.failed) return out;
+  // b_t from its feature column, or (a stream without b, e.g. leave-one-out's) from r.lse,
   // so dropping b as an input leaves the targets as they were
-  const bool from_flags = cfg.lse_index < 0 && ep.lse.size() == T;
+  const bool from_flags = cfg.lse_index < 0 && r.lse.size() == T;
   for (std::size_t t = 0; (cfg.lse_index >= 0 || from_flags) && t < T; ++t)
-    if (from_flags ? ep.lse[t] != 0 : ep.at(t, cfg.lse_index) > 0.5f) {
+    if (from_flags ? r.lse[t] != 0 : x.step(t)[cfg.lse_index] > 0.5f) {
       out.t_lse = static_cast<long>(t);
       break;
     }
@@ -49,13 +50,13 @@ EpisodeTargets from_first_lse(const Episode& ep, const TargetConfig& cfg) {
   return out;
 }
 
-SetTargets from_first_lse(const EpisodeSet& set, const TargetConfig& cfg) {
+SetTargets from_first_lse(const RolloutSet& set, const std::string& stream, const TargetConfig& cfg) {
   SetTargets out;
   out.episodes.reserve(set.size());
-  for (const auto& ep : set.episodes) {
-    out.episodes.push_back(from_first_lse(ep, cfg));
+  for (const auto& r : set.rollouts) {
+    out.episodes.push_back(from_first_lse(r, stream, cfg));
     const auto& e = out.episodes.back();
-    out.n_failures += ep.failed ? 1 : 0;
+    out.n_failures += r.failed ? 1 : 0;
     out.n_no_lse_failures += e.no_lse_failure ? 1 : 0;
     out.n_excluded += e.y.empty() ? 1 : 0;
   }

@@ -20,6 +20,7 @@ std::vector<std::string> TrainConfig::problems(int n_features) const {
   if (!(grad_clip >= 0.0)) out.push_back("train: grad_clip must be >= 0 (0 = off), got " + std::to_string(grad_clip));
   if (max_epochs < 1) out.push_back("train: max_epochs must be >= 1, got " + std::to_string(max_epochs));
   if (patience < 1) out.push_back("train: patience must be >= 1, got " + std::to_string(patience));
+  if (max_steps < 0) out.push_back("train: max_steps must be >= 0 (0: no cap), got " + std::to_string(max_steps));
   if (!(val_fraction >= 0.0 && val_fraction < 1.0))
     out.push_back("train: val_fraction must be in [0, 1), got " + std::to_string(val_fraction));
   for (auto& p : window.problems()) out.push_back("train: " + p);
@@ -35,13 +36,14 @@ struct WindowTensors {
   std::size_t n = 0;
 };
 
-WindowTensors build_windows(const EpisodeSet& set, const std::vector<std::size_t>& idx, const SetTargets& tg,
-                            const FeatureNormalizer& norm, const WindowConfig& wc, std::size_t* n_short) {
+WindowTensors build_windows(const RolloutSet& set, const std::string& stream, const std::vector<std::size_t>& idx,
+                            const std::vector<EpisodeTargets>& tg, const FeatureNormalizer& norm,
+                            const WindowConfig& wc, std::size_t* n_short) {
   std::vector<std::size_t> lengths;
   for (std::size_t k = 0; k < idx.size(); ++k)
-    lengths.push_back(tg.episodes[idx[k]].y.empty() ? 0 : set.episodes[idx[k]].length());
+    lengths.push_back(tg[idx[k]].y.empty() ? 0 : set.rollouts[idx[k]].streams.at(stream).length());
   const auto refs = sample_windows(lengths, wc, n_short);
-  const int F = set.n_features();
+  const int F = norm.n_features();
   const int64_t N = static_cast<int64_t>(refs.size()), w = wc.length;
   WindowTensors out;
   out.n = refs.size();
@@ -54,11 +56,11 @@ WindowTensors build_windows(const EpisodeSet& set, const std::vector<std::size_t
   for (int64_t k = 0; k < N; ++k) {
     const auto& r = refs[static_cast<std::size_t>(k)];
     const std::size_t e = idx[r.episode];
-    const Episode& ep = set.episodes[e];
-    const auto& y = tg.episodes[e].y;
+    const FeatureStream& x = set.rollouts[e].streams.at(stream);  // (T, F)
+    const auto& y = tg[e].y;
     for (std::size_t j = 0; j < r.length; ++j) {
       float* dst = xp + (k * w + static_cast<int64_t>(j)) * F;
-      std::copy(ep.step(r.start + j), ep.step(r.start + j) + F, dst);
+      std::copy(x.step(r.start + j), x.step(r.start + j) + F, dst);
       norm.apply(dst);
       yp[k * w + static_cast<int64_t>(j)] = y[r.start + j];
       mp[k * w + static_cast<int64_t>(j)] = 1.0f;
@@ -87,16 +89,18 @@ double eval_loss(const Classifier& model, const WindowTensors& w, int batch) {
 
 }  // namespace
 
-TrainedClassifier train_classifier(const EpisodeSet& set, const std::vector<std::size_t>& train_indices,
-                                   const ClassifierConfig& model_cfg, const TrainConfig& cfg) {
+TrainedClassifier train_classifier(const RolloutSet& set, const std::vector<std::size_t>& train_indices,
+                                   const std::string& stream, const ClassifierConfig& model_cfg,
+                                   const TrainConfig& cfg) {
   const auto t_start = std::chrono::steady_clock::now();
   if (train_indices.empty()) throw std::invalid_argument("train_classifier: empty training split");
-  const int F = set.n_features();
+  if (train_indices.front() >= set.size()) throw std::out_of_range("train_classifier: training index out of range");
+  const int F = n_features(set.rollouts[train_indices.front()], stream);
   auto problems = cfg.problems(F);
   for (auto& p : model_cfg.problems()) problems.push_back(p);
   if (model_cfg.n_features != F)
     problems.push_back("train_classifier: classifier n_features " + std::to_string(model_cfg.n_features) +
-                       " differs from the episodes' F=" + std::to_string(F));
+                       " differs from the stream's F=" + std::to_string(F));
   if (model_cfg.type == ClassifierType::kTransformer && model_cfg.max_len < cfg.window.length)
     problems.push_back("train_classifier: Transformer max_len " + std::to_string(model_cfg.max_len) +
                        " is shorter than the window length " + std::to_string(cfg.window.length));
@@ -108,30 +112,42 @@ TrainedClassifier train_classifier(const EpisodeSet& set, const std::vector<std:
   std::size_t longest = 0;
   for (std::size_t i : train_indices) {
     if (i >= set.size()) throw std::out_of_range("train_classifier: training index out of range");
-    const auto p = set.episodes[i].problems();
+    const auto p = feature_problems(set.rollouts[i], stream);
     if (!p.empty()) throw std::invalid_argument("train_classifier: " + p.front());
-    longest = std::max(longest, set.episodes[i].length());
+    const int Fi = n_features(set.rollouts[i], stream);
+    if (Fi != F)
+      throw std::invalid_argument("train_classifier: rollout '" + set.rollouts[i].id + "', stream \"" + stream +
+                                  "\": expected F=" + std::to_string(F) + " features, got " + std::to_string(Fi));
+    longest = std::max(longest, set.rollouts[i].streams.at(stream).length());
   }
   if (longest < static_cast<std::size_t>(cfg.window.length))
     throw std::invalid_argument("train_classifier: window length w=" + std::to_string(cfg.window.length) +
                                 " is longer than every training episode (longest has " + std::to_string(longest) +
                                 " steps)");
 
-  // split, normaliser (training part only), targets, windows
-  auto [tr, va] = stratified_split(set, train_indices, cfg.val_fraction, cfg.seed);
+  // split (each part in the order of train_indices), normaliser (training part only), targets, windows
+  auto [tr_sorted, va_sorted] = stratified_split(set, train_indices, cfg.val_fraction, cfg.seed);
+  auto in_given_order = [&train_indices](const std::vector<std::size_t>& part) {
+    std::vector<std::size_t> out;
+    for (std::size_t i : train_indices)
+      if (std::binary_search(part.begin(), part.end(), i)) out.push_back(i);
+    return out;
+  };
+  const std::vector<std::size_t> tr = in_given_order(tr_sorted), va = in_given_order(va_sorted);
   if (tr.empty()) throw std::invalid_argument("train_classifier: the training part of the split is empty");
-  FeatureNormalizer norm = FeatureNormalizer::fit(set, tr);
-  const SetTargets tg = from_first_lse(set, cfg.targets);
+  FeatureNormalizer norm = FeatureNormalizer::fit(set, tr, stream);
+  std::vector<EpisodeTargets> tg(set.size());  // by rollout index; filled for train_indices only
+  for (std::size_t i : train_indices) tg[i] = from_first_lse(set.rollouts[i], stream, cfg.targets);
   TrainHistory hist;
   hist.n_train_episodes = tr.size();
   hist.n_val_episodes = va.size();
   for (std::size_t i : train_indices) {
-    hist.n_no_lse_failures += tg.episodes[i].no_lse_failure ? 1 : 0;
-    hist.n_excluded += tg.episodes[i].y.empty() ? 1 : 0;
+    hist.n_no_lse_failures += tg[i].no_lse_failure ? 1 : 0;
+    hist.n_excluded += tg[i].y.empty() ? 1 : 0;
   }
   std::size_t short_tr = 0, short_va = 0;
-  WindowTensors wtr = build_windows(set, tr, tg, norm, cfg.window, &short_tr);
-  WindowTensors wva = build_windows(set, va, tg, norm, cfg.window, &short_va);
+  WindowTensors wtr = build_windows(set, stream, tr, tg, norm, cfg.window, &short_tr);
+  WindowTensors wva = build_windows(set, stream, va, tg, norm, cfg.window, &short_va);
   hist.n_short_episodes = short_tr + short_va;
   hist.n_train_windows = wtr.n;
   hist.n_val_windows = wva.n;
@@ -149,13 +165,15 @@ TrainedClassifier train_classifier(const EpisodeSet& set, const std::vector<std:
   double best = INFINITY;
   int since_best = 0;
   Classifier best_model = model.clone();
-  for (int epoch = 0; epoch < cfg.max_epochs; ++epoch) {
+  // the optimiser-step cap ends training inside an epoch; that partial epoch is still validated
+  const auto capped = [&] { return cfg.max_steps > 0 && hist.optimizer_steps >= static_cast<std::size_t>(cfg.max_steps); };
+  for (int epoch = 0; epoch < cfg.max_epochs && !capped(); ++epoch) {
     model.set_training(true);
     std::shuffle(order.begin(), order.end(), rng);
     auto perm = torch::from_blob(order.data(), {static_cast<int64_t>(order.size())}, torch::kInt64);
     double sum = 0.0;
     int batches = 0;
-    for (int64_t b0 = 0; b0 < static_cast<int64_t>(wtr.n); b0 += cfg.batch_size) {
+    for (int64_t b0 = 0; b0 < static_cast<int64_t>(wtr.n) && !capped(); b0 += cfg.batch_size) {
       const int64_t b1 = std::min<int64_t>(b0 + cfg.batch_size, static_cast<int64_t>(wtr.n));
       auto ib = perm.slice(0, b0, b1);
       auto x = wtr.x.index_select(0, ib), y = wtr.y.index_select(0, ib), m = wtr.m.index_select(0, ib);

@@ -15,7 +15,7 @@
 #include <stdexcept>
 
 #include "guard/baselines/guard_scorer.h"
-#include "guard/detect/episode.h"
+#include "guard/detect/feature_layout.h"
 #include "guard/detect/metrics.h"
 #include "guard/eval/statistics.h"
 

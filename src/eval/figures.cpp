@@ -93,7 +93,7 @@ std::vector<std::string> render_figures(const json& r, const RolloutDataset& dat
     std::map<int, std::vector<std::array<double, 5>>> aligned;  // relative index -> rows of S, theta, E, B, G
     double e_max = 0, s_max = 0;
     for (const auto& ro : data.set.rollouts) {
-      const auto& g = ro.stream(baselines::streams::kGuard);
+      const auto& g = ro.stream(streams::kGuard);
       const std::size_t T = g.length();
       long lse = -1;
       for (std::size_t t = 0; t < T; ++t) {

@@ -20,7 +20,7 @@
 #include "guard/baselines/grids.h"
 #include "guard/baselines/guard_scorer.h"
 #include "guard/baselines/reference_scorers.h"
-#include "guard/detect/episode.h"
+#include "guard/detect/feature_layout.h"
 #include "guard/detect/metrics.h"
 #include "guard/eval/statistics.h"
 #include "guard/probe/guard_probe.h"
@@ -106,6 +106,7 @@ std::vector<Candidate> candidates_for(const std::string& method, const EvalConfi
   for (std::size_t k = 0; k < n; ++k) {
     json point = grid[(k * grid.size()) / n];  // evenly strided, first point included
     if (cfg.overrides.contains(method)) point.update(cfg.overrides[method]);
+    if (cfg.optimizer_steps > 0 && baselines::is_learned(method)) point["max_steps"] = cfg.optimizer_steps;
     // STAC compares the overlap of consecutive chunks: k = the policy's executed actions per chunk.
     if ((method == "stac" || method == "stac_single") && data_k > 0 && !point.contains("execution_horizon"))
       point["execution_horizon"] = data_k;
@@ -114,8 +115,8 @@ std::vector<Candidate> candidates_for(const std::string& method, const EvalConfi
   return out;
 }
 
-// The training budget of a method's search: configurations x their epoch caps.
-json budget_of(const std::string& method, const std::vector<Candidate>& cands) {
+// The training budget of a method's search: configurations x their optimiser-step and epoch caps.
+json budget_of(const std::string& method, const std::vector<Candidate>& cands, int optimizer_steps) {
   json epochs = json::array();
   for (const auto& c : cands) {
     const auto& d = c.description;
@@ -124,6 +125,8 @@ json budget_of(const std::string& method, const std::vector<Candidate>& cands) {
   }
   json b = {{"configurations", cands.size()}};
   if (!epochs.empty()) b["epochs"] = epochs;
+  if (optimizer_steps > 0 && (method == "guard" || baselines::is_learned(method)))
+    b["optimizer_steps_per_configuration"] = optimizer_steps;
   if (method == "length" || method == "chance") b["note"] = "nothing is learned";
   return b;
 }
@@ -213,7 +216,7 @@ json guard_at_alpha(const baselines::GuardScorer& g, const RolloutSet& set, cons
   std::vector<AlarmResult> alarms;
   std::vector<int> labels;
   for (auto i : idx) {
-    alarms.push_back(g.detector()->alarm(g.to_episode(set.rollouts[i]), alpha));
+    alarms.push_back(g.detector()->alarm(set.rollouts[i], g.settings().stream, alpha));
     labels.push_back(set.rollouts[i].failed ? 1 : 0);
   }
   return detection_json(detection_metrics(alarms, labels), within_task_ba(alarms, set, idx));
@@ -360,6 +363,12 @@ Prepared prepare(const RolloutDataset& data, const EvalConfig& cfg) {
                      {"budget", cfg.budget},
                      {"guard_budget", cfg.guard_budget},
                      {"guard_max_epochs", cfg.guard_train.max_epochs},
+                     {"optimizer_steps", cfg.optimizer_steps},
+                     {"budget_rule", cfg.optimizer_steps > 0
+                                         ? "every learned method (SAFE-MLP/LSTM, LogpZO, FIPER, GUARD): the same configurations "
+                                           "and at most optimizer_steps optimiser steps per configuration (fewer where a method "
+                                           "stops early)"
+                                         : "each method's own epochs (no common optimiser-step cap)"},
                      {"alphas", cfg.alphas},
                      {"overrides", cfg.overrides},
                      {"variant_seeds", cfg.variant_seeds},
@@ -742,6 +751,7 @@ std::vector<baselines::GuardScorerConfig> guard_search_configs(const EvalConfig&
   sc.budget = cfg.guard_budget;
   sc.seed = cfg.splits.seed;
   sc.base = cfg.guard_train;
+  if (cfg.optimizer_steps > 0) sc.base.max_steps = cfg.optimizer_steps;
   std::vector<baselines::GuardScorerConfig> out;
   for (auto i : search_indices(cfg.guard_space, sc))
     out.push_back(guard_config_of(search_trial(cfg.guard_space, i, sc), baselines::streams::kGuard));
@@ -777,6 +787,7 @@ std::vector<std::string> EvalConfig::problems() const {
   for (double a : alpha_sweep)
     if (!(a > 0 && a < 1)) out.push_back("evaluate: alpha_sweep value " + std::to_string(a) + " outside (0, 1)");
   if (budget < 1 || guard_budget < 1) out.push_back("evaluate: budgets must be >= 1");
+  if (optimizer_steps < 0) out.push_back("evaluate: optimizer_steps must be >= 0 (0: no cap)");
   if (variant_seeds < 1) out.push_back("evaluate: variant_seeds must be >= 1");
   if (bootstrap < 0) out.push_back("evaluate: bootstrap must be >= 0");
   if (min_monitored < 1) out.push_back("evaluate: min_monitored must be >= 1");
@@ -785,7 +796,8 @@ std::vector<std::string> EvalConfig::problems() const {
 }
 
 void EvalConfig::use_quick_budget() {
-  guard_train.max_epochs = 20;
+  optimizer_steps = kQuickOptimizerSteps;
+  guard_train.max_epochs = 60;  // GUARD's published cap: the optimiser-step cap binds first
   overrides = {{"safe_lstm", {{"epochs", 100}}}, {"safe_mlp", {{"epochs", 100}}}, {"logpzo", {{"epochs", 50}}},
                {"fiper", {{"max_epochs", 30}, {"target_hidden", {256, 256}}, {"predictor_hidden", {256, 256, 256}}, {"rnd_out", 64}}}};
 }
@@ -1138,7 +1150,7 @@ json run_protocol_impl(const RolloutDataset& data, const EvalConfig& cfg, std::v
       if (run.contains("search"))
         for (const auto& e : run["search"]) steps.back() += e.value("optimizer_steps", std::int64_t{0});
     }
-    json budget = budget_of(method, candidates_for(method, cfg, data.n_action_steps));
+    json budget = budget_of(method, candidates_for(method, cfg, data.n_action_steps), cfg.optimizer_steps);
     const auto [lo, hi] = std::minmax_element(steps.begin(), steps.end());
     budget["optimizer_steps_per_split"] = {
         {"mean", steps.empty() ? 0.0 : std::accumulate(steps.begin(), steps.end(), 0.0) / static_cast<double>(steps.size())},

@@ -16,15 +16,15 @@ std::string drop_feature_stream(int feature) { return std::string("guard/-") + k
 
 namespace {
 
-baselines::FeatureStream stream_of(std::vector<float> data, std::vector<std::int64_t> step_shape) {
-  baselines::FeatureStream s;
+FeatureStream stream_of(std::vector<float> data, std::vector<std::int64_t> step_shape) {
+  FeatureStream s;
   s.step_shape = std::move(step_shape);
   s.data = std::move(data);
   return s;
 }
 
-baselines::FeatureStream features_stream(const std::vector<double>& x, int drop = -1) {
-  baselines::FeatureStream s;
+FeatureStream features_stream(const std::vector<double>& x, int drop = -1) {
+  FeatureStream s;
   const int F = static_cast<int>(kGuardFeatureNames.size());
   s.step_shape = {drop < 0 ? F : F - 1};
   for (std::size_t i = 0; i < x.size(); ++i)
@@ -51,20 +51,20 @@ RolloutDataset read_rollout_dataset(const std::string& path, const DatasetOption
     if (ds.n_action_steps == 0) ds.n_action_steps = r.n_action_steps;
     if (ds.variants.empty())
       for (const auto& v : r.variants) ds.variants.push_back(v.name);
-    baselines::RolloutFeatures rf;
+    RolloutFeatures rf;
     rf.id = name;
     rf.task_id = r.task_id;
     rf.failed = !r.success;
     const auto T = static_cast<std::int64_t>(r.n_chunks);
     (void)T;
     if (options.baselines) {
-      rf.streams[baselines::streams::kEmbedding] = stream_of(r.prefix_embedding, {r.embed_dim});
-      rf.streams[baselines::streams::kPreVelocity] = stream_of(r.pre_velocity, {r.flow_steps, 1, r.expert_width});
+      rf.streams[streams::kEmbedding] = stream_of(r.prefix_embedding, {r.embed_dim});
+      rf.streams[streams::kPreVelocity] = stream_of(r.pre_velocity, {r.flow_steps, 1, r.expert_width});
       if (r.n_samples > 0) {  // --samples 0 records none: FIPER and STAC have nothing to read then
-        rf.streams[baselines::streams::kActionSamples] = stream_of(r.sampled_chunks, {r.n_samples, r.horizon, 4});
-        rf.streams[baselines::streams::kEeSamples] = stream_of(r.sampled_ee, {r.n_samples, r.horizon, 3});
+        rf.streams[streams::kActionSamples] = stream_of(r.sampled_chunks, {r.n_samples, r.horizon, 4});
+        rf.streams[streams::kEeSamples] = stream_of(r.sampled_ee, {r.n_samples, r.horizon, 3});
       }
-      rf.streams[baselines::streams::kExecutedChunk] = stream_of(r.executed_chunk, {r.horizon, 4});
+      rf.streams[streams::kExecutedChunk] = stream_of(r.executed_chunk, {r.horizon, 4});
     }
     const rollout::VariantStream* def = nullptr;
     for (const auto& v : r.variants) {
@@ -73,7 +73,7 @@ RolloutDataset read_rollout_dataset(const std::string& path, const DatasetOption
     }
     if (!def)
       throw io::Hdf5Error(path + ": /data/" + name + "/guard: no variant \"" + options.default_variant + "\"");
-    rf.streams[baselines::streams::kGuard] = features_stream(def->features);
+    rf.streams[streams::kGuard] = features_stream(def->features);
     if (options.leave_one_out_streams)
       for (int j = 0; j < static_cast<int>(kGuardFeatureNames.size()); ++j)
         rf.streams[drop_feature_stream(j)] = features_stream(def->features, j);

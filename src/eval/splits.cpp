@@ -42,7 +42,7 @@ std::vector<std::set<int>> unseen_sets(const std::vector<int>& tasks, const Spli
 
 }  // namespace
 
-std::vector<TaskSplit> make_splits(const baselines::RolloutSet& set, const SplitConfig& cfg) {
+std::vector<TaskSplit> make_splits(const RolloutSet& set, const SplitConfig& cfg) {
   std::set<int> task_set;
   for (const auto& r : set.rollouts) task_set.insert(r.task_id);
   std::vector<int> tasks(task_set.begin(), task_set.end());

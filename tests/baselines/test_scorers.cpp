@@ -368,10 +368,10 @@ TEST(Guard, AdapterMatchesTheDetector) {
   ASSERT_NE(g, nullptr);
   ASSERT_NE(g->detector(), nullptr);
   const auto& r = data().rollouts[90];
-  const auto ep = g->to_episode(r);
-  EXPECT_EQ(g->step_scores(r), g->detector()->dense_scores(ep).q);
-  EXPECT_DOUBLE_EQ(g->episode_score(r), g->detector()->episode_score(ep));
-  EXPECT_EQ(g->alarm(r).t_alarm, g->detector()->alarm(ep).t_alarm);
+  const std::string& s = g->settings().stream;
+  EXPECT_EQ(g->step_scores(r), g->detector()->dense_scores(r, s).q);
+  EXPECT_DOUBLE_EQ(g->episode_score(r), g->detector()->episode_score(r, s));
+  EXPECT_EQ(g->alarm(r).t_alarm, g->detector()->alarm(r, s).t_alarm);
   // wrapping an existing detector gives the same answers
   GuardScorer w(*g->detector());
   EXPECT_EQ(w.step_scores(r), g->step_scores(r));

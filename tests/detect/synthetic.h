@@ -1,28 +1,37 @@
-// Synthetic GUARD-like episode sets for the detector tests: F = 7 features
-// [S, B, E, G, theta, c, b]; failures show a drop in S after a low-sensitivity event.
+// Synthetic GUARD-like rollout sets for the detector tests: the "guard" stream holds
+// F = 7 features [S, B, E, G, theta, c, b]; failures show a drop in S after a
+// low-sensitivity event.
 #pragma once
 
 #include <random>
 #include <string>
 
-#include "guard/detect/episode.h"
+#include "guard/core/rollout_features.h"
+#include "guard/detect/feature_layout.h"
 
 namespace guard::testing {
 
-// n episodes (every other one a failure), lengths in [T_min, T_max], calibration c_t = 1 for
+// The stream the detector tests read.
+inline const std::string kStream = streams::kGuard;
+
+// The (T, 7) feature stream of rollout r.
+inline FeatureStream& features(RolloutFeatures& r) { return r.streams.at(kStream); }
+inline const FeatureStream& features(const RolloutFeatures& r) { return r.streams.at(kStream); }
+
+// n rollouts (every other one a failure), lengths in [T_min, T_max], calibration c_t = 1 for
 // t in [2, 6]; a failure has its first LSE at t_lse in [T/3, 2T/3] after which S drops by `drop`.
-inline EpisodeSet synthetic_set(int n, uint64_t seed, int T_min = 40, int T_max = 60, float drop = 0.5f) {
+inline RolloutSet synthetic_set(int n, uint64_t seed, int T_min = 40, int T_max = 60, float drop = 0.5f) {
   std::mt19937_64 rng(seed);
   std::normal_distribution<float> g(0.f, 1.f);
   std::uniform_int_distribution<int> len(T_min, T_max);
-  EpisodeSet s;
-  s.feature_names = {"S", "B", "E", "G", "theta", "c", "b"};
+  RolloutSet s;
   for (int i = 0; i < n; ++i) {
-    Episode e;
+    RolloutFeatures e;
     e.id = "ep" + std::to_string(i);
     e.task_id = i % 4;
     e.failed = i % 2 == 1;
-    e.n_features = 7;
+    FeatureStream& x = e.streams[kStream];
+    x.step_shape = {7};
     const int T = len(rng);
     std::uniform_int_distribution<int> when(T / 3, 2 * T / 3);
     const int t_lse = e.failed ? when(rng) : T + 1;
@@ -34,10 +43,10 @@ inline EpisodeSet synthetic_set(int n, uint64_t seed, int T_min = 40, int T_max 
       const float theta = 0.7f + 0.02f * g(rng);
       const float c = (t >= 2 && t <= 6) ? 1.f : 0.f;
       const float b = (t == t_lse || (after && S < theta)) ? 1.f : 0.f;
-      for (float v : {S, B, E, S / E, theta, c, b}) e.x.push_back(v);
+      for (float v : {S, B, E, S / E, theta, c, b}) x.data.push_back(v);
     }
-    calibration_from_feature(e, 5);
-    s.episodes.push_back(std::move(e));
+    calibration_from_feature(e, kStream, 5);
+    s.rollouts.push_back(std::move(e));
   }
   return s;
 }

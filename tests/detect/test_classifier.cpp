@@ -53,9 +53,9 @@ ClassifierConfig small_model(ClassifierType type) {
   return m;
 }
 
-double held_out_auc(const TrainedClassifier& tc, const EpisodeSet& test, const WindowConfig& w) {
+double held_out_auc(const TrainedClassifier& tc, const RolloutSet& test, const WindowConfig& w) {
   std::vector<double> s;
-  for (const auto& e : test.episodes) s.push_back(episode_score(tc.model, tc.normalizer, w, e));
+  for (const auto& e : test.rollouts) s.push_back(episode_score(tc.model, tc.normalizer, w, e, testing::kStream));
   return roc_auc(s, test.labels());
 }
 
@@ -88,7 +88,7 @@ TEST(Training, SeparatesLseDropOnHeldOutEpisodes) {
   const auto test = testing::synthetic_set(40, 2);
   for (auto type : {ClassifierType::kGRU, ClassifierType::kTransformer}) {
     const auto cfg = small_train();
-    const auto tc = train_classifier(train, iota(train.size()), small_model(type), cfg);
+    const auto tc = train_classifier(train, iota(train.size()), testing::kStream, small_model(type), cfg);
     const double auc = held_out_auc(tc, test, cfg.window);
     std::printf("%s: held-out AUC %.4f after %zu epochs (%.2f s)\n", to_string(type).c_str(), auc,
                 tc.history.train_loss.size(), tc.history.seconds);
@@ -109,12 +109,13 @@ TEST(Training, NearChanceOnShuffledLabels) {
     auto y = s->labels();
     std::shuffle(y.begin(), y.end(), rng);
     for (std::size_t i = 0; i < s->size(); ++i) {
-      s->episodes[i].failed = y[i] == 1;
-      for (std::size_t t = 0; t < s->episodes[i].length(); ++t) s->episodes[i].x[t * 7 + 6] = 0.f;  // no LSE
+      s->rollouts[i].failed = y[i] == 1;
+      auto& x = testing::features(s->rollouts[i]);
+      for (std::size_t t = 0; t < x.length(); ++t) x.data[t * 7 + 6] = 0.f;  // no LSE
     }
   }
   const auto cfg = small_train();
-  const auto tc = train_classifier(train, iota(train.size()), small_model(ClassifierType::kGRU), cfg);
+  const auto tc = train_classifier(train, iota(train.size()), testing::kStream, small_model(ClassifierType::kGRU), cfg);
   EXPECT_EQ(tc.history.n_no_lse_failures, 30u);  // every failure lacks an LSE: rule applied and counted
   const double auc = held_out_auc(tc, test, cfg.window);
   std::printf("shuffled labels: held-out AUC %.4f\n", auc);
@@ -126,10 +127,10 @@ TEST(Training, SameSeedSameWeightsDifferentSeedDifferent) {
   auto cfg = small_train();
   cfg.max_epochs = 3;
   const auto m = small_model(ClassifierType::kLSTM);
-  const auto a = train_classifier(train, iota(20), m, cfg);
-  const auto b = train_classifier(train, iota(20), m, cfg);
+  const auto a = train_classifier(train, iota(20), testing::kStream, m, cfg);
+  const auto b = train_classifier(train, iota(20), testing::kStream, m, cfg);
   cfg.seed = 2;
-  const auto c = train_classifier(train, iota(20), m, cfg);
+  const auto c = train_classifier(train, iota(20), testing::kStream, m, cfg);
   const auto ta = a.model.named_tensors(), tb = b.model.named_tensors(), tcn = c.model.named_tensors();
   ASSERT_EQ(ta.size(), tb.size());
   bool any_diff = false;
@@ -231,12 +232,12 @@ TEST(Training, FitsInParallelThreadsGiveTheSameWeights) {
     auto m = small_model(type);
     m.layers = 2;
     m.dropout = 0.3;
-    const auto a = train_classifier(train, iota(20), m, cfg);
+    const auto a = train_classifier(train, iota(20), testing::kStream, m, cfg);
     torch::manual_seed(123);
     (void)torch::rand({1000});
     std::vector<std::optional<TrainedClassifier>> out(2);
-    std::thread t1([&] { out[0] = train_classifier(train, iota(20), m, cfg); });
-    std::thread t2([&] { out[1] = train_classifier(train, iota(20), m, cfg); });
+    std::thread t1([&] { out[0] = train_classifier(train, iota(20), testing::kStream, m, cfg); });
+    std::thread t2([&] { out[1] = train_classifier(train, iota(20), testing::kStream, m, cfg); });
     t1.join();
     t2.join();
     const auto ta = a.model.named_tensors();
@@ -255,7 +256,7 @@ TEST(Training, BadInputGivesClearErrors) {
   const auto m = small_model(ClassifierType::kGRU);
   auto expect_msg = [&](const std::vector<std::size_t>& idx, const TrainConfig& cfg, const std::string& part) {
     try {
-      train_classifier(set, idx, m, cfg);
+      train_classifier(set, idx, testing::kStream, m, cfg);
       FAIL() << "expected an error containing " << part;
     } catch (const std::exception& e) {
       EXPECT_NE(std::string(e.what()).find(part), std::string::npos) << e.what();
@@ -268,15 +269,15 @@ TEST(Training, BadInputGivesClearErrors) {
   cfg.batch_size = 0;
   expect_msg(iota(10), cfg, "lr must be");
   expect_msg(iota(10), cfg, "batch_size");
-  set.episodes[3].x[5] = NAN;
-  expect_msg(iota(10), small_train(), "episode 'ep3', field x: non-finite");
+  testing::features(set.rollouts[3]).data[5] = NAN;
+  expect_msg(iota(10), small_train(), "rollout 'ep3', stream \"guard\": non-finite");
   // a short episode (T < w) becomes one whole-episode window, counted
   auto mixed = testing::synthetic_set(12, 8, 20, 30);
-  mixed.episodes[0].x.resize(5 * 7);
-  mixed.episodes[0].calib.resize(5);
+  testing::features(mixed.rollouts[0]).data.resize(5 * 7);
+  mixed.rollouts[0].calib.resize(5);
   auto c2 = small_train(10, 2);
   c2.max_epochs = 1;
-  const auto tc = train_classifier(mixed, iota(12), m, c2);
+  const auto tc = train_classifier(mixed, iota(12), testing::kStream, m, c2);
   EXPECT_EQ(tc.history.n_short_episodes, 1u);
   EXPECT_EQ(tc.history.n_train_windows + tc.history.n_val_windows, 11u * 2u + 1u);
 }
@@ -299,7 +300,7 @@ TEST(Search, LogsEveryTrialAndSelectsTheBestEvalAuc) {
   std::filesystem::create_directories(dir);
   cfg.log_path = (dir / "search.jsonl").string();
   std::filesystem::remove(cfg.log_path);
-  const auto res = hyperparameter_search(set, train, eval, space, cfg);
+  const auto res = hyperparameter_search(set, train, eval, testing::kStream, space, cfg);
   ASSERT_EQ(res.trials.size(), 3u);
   ASSERT_GE(res.best, 0);
   for (const auto& t : res.trials) {

@@ -43,12 +43,13 @@ ClassifierConfig model_cfg(ClassifierType type) {
 
 // A detector over an untrained (seeded) classifier with a band fitted on its own curves:
 // the monitor/offline equivalence does not depend on training.
-Detector untrained_detector(ClassifierType type, const EpisodeSet& set, int window = 12) {
+Detector untrained_detector(ClassifierType type, const RolloutSet& set, int window = 12) {
   Classifier c(model_cfg(type), 17);
-  const auto norm = FeatureNormalizer::fit(set, iota(set.size()));
+  const auto norm = FeatureNormalizer::fit(set, iota(set.size()), testing::kStream);
   std::vector<ScoreCurve> curves;
-  for (const auto& e : set.episodes)
-    if (!e.failed) curves.push_back({dense_scores(c, norm, window, e).q, post_calibration_start(e)});
+  for (const auto& e : set.rollouts)
+    if (!e.failed)
+      curves.push_back({dense_scores(c, norm, window, e, testing::kStream).q, post_calibration_start(e.calib)});
   WindowConfig w;
   w.length = window;
   w.per_episode = 4;
@@ -60,12 +61,13 @@ TEST(Monitor, StepByStepEqualsOfflineDenseCurve) {
   for (auto type : {ClassifierType::kGRU, ClassifierType::kLSTM, ClassifierType::kTransformer}) {
     const auto det = untrained_detector(type, set);
     MonitorState mon(det);
-    for (const auto& ep : set.episodes) {
-      const auto dense = det.dense_scores(ep);
+    for (const auto& ep : set.rollouts) {
+      const auto dense = det.dense_scores(ep, testing::kStream);
+      const auto& x = testing::features(ep);
       mon.reset();
       double max_err = 0;
-      for (std::size_t t = 0; t < ep.length(); ++t) {
-        const auto o = mon.step(ep.step(t));
+      for (std::size_t t = 0; t < x.length(); ++t) {
+        const auto o = mon.step(x.step(t));
         EXPECT_EQ(o.t, t);
         max_err = std::max({max_err, std::abs(o.q - dense.q[t]), std::abs(o.p - dense.p_last[t])});
       }
@@ -82,17 +84,18 @@ TEST(Monitor, OnlineAlarmsEqualOfflineRuleWithTheTrueHorizon) {
   const auto set = testing::synthetic_set(30, 28, 20, 40);
   int alarms = 0;
   for (double alpha : {0.05, 0.2, 0.5}) {
-    for (const auto& ep : set.episodes) {
+    for (const auto& ep : set.rollouts) {
+      const auto& x = testing::features(ep);
       MonitorOptions o;
-      o.horizon = ep.length();
+      o.horizon = x.length();
       o.alpha = alpha;
       MonitorState mon(det, o);
-      for (std::size_t t = 0; t < ep.length(); ++t) {
-        const auto out = mon.step(ep.step(t));
+      for (std::size_t t = 0; t < x.length(); ++t) {
+        const auto out = mon.step(x.step(t));
         EXPECT_EQ(out.calibrating, ep.calib[t] == 1);
         if (out.calibrating) EXPECT_TRUE(std::isnan(out.threshold));
       }
-      const auto off = det.alarm(ep, alpha);
+      const auto off = det.alarm(ep, testing::kStream, alpha);
       EXPECT_EQ(mon.first_alarm_step() >= 0, off.alarm) << ep.id << " alpha " << alpha;
       if (off.alarm) EXPECT_EQ(mon.first_alarm_step(), static_cast<long>(off.t_alarm));
       alarms += off.alarm;
@@ -105,7 +108,8 @@ TEST(Monitor, NonFiniteFeaturesAreCountedNotFatal) {
   const auto set = testing::synthetic_set(6, 23, 20, 30);
   const auto det = untrained_detector(ClassifierType::kTransformer, set);
   MonitorState mon(det);
-  std::vector<float> x(set.episodes[0].step(0), set.episodes[0].step(0) + 7);
+  const auto& x0 = testing::features(set.rollouts[0]);
+  std::vector<float> x(x0.step(0), x0.step(0) + 7);
   mon.step(x);
   x[0] = NAN;
   x[2] = INFINITY;
@@ -129,14 +133,15 @@ TEST(Monitor, DetectorIsShareableAcrossThreads) {
       MonitorState mon(det);
       for (int rep = 0; rep < 3; ++rep) {
         mon.reset();
-        for (std::size_t t = 0; t < set.episodes[k].length(); ++t) q[k].push_back(mon.step(set.episodes[k].step(t)).q);
+        const auto& x = testing::features(set.rollouts[k]);
+        for (std::size_t t = 0; t < x.length(); ++t) q[k].push_back(mon.step(x.step(t)).q);
       }
     });
   for (auto& t : th) t.join();
   for (int k = 0; k < 4; ++k) {
     MonitorState mon(det);
-    for (std::size_t t = 0; t < set.episodes[k].length(); ++t)
-      EXPECT_EQ(q[k][t], mon.step(set.episodes[k].step(t)).q);
+    const auto& x = testing::features(set.rollouts[k]);
+    for (std::size_t t = 0; t < x.length(); ++t) EXPECT_EQ(q[k][t], mon.step(x.step(t)).q);
   }
 }
 
@@ -150,7 +155,8 @@ TEST(Detector, FitSaveLoadReproducesScoresExactly) {
   tc.window.per_episode = 6;
   DetectorFitReport rep;
   const auto det =
-      fit_detector(set, iota(30), iota(20, 30), model_cfg(ClassifierType::kTransformer), tc, {}, 0.1, {}, &rep);
+      fit_detector(set, iota(30), iota(20, 30), testing::kStream, model_cfg(ClassifierType::kTransformer), tc, {}, 0.1,
+                   {}, &rep);
   EXPECT_EQ(rep.n_calibration_successes, 10u);
   EXPECT_EQ(rep.n_calibration_failures_ignored, 10u);
   const auto prefix = tmp("detector");
@@ -165,10 +171,11 @@ TEST(Detector, FitSaveLoadReproducesScoresExactly) {
   EXPECT_EQ(back.band().sigma(), det.band().sigma());
   EXPECT_EQ(back.band().scores(), det.band().scores());
   for (std::size_t i = 30; i < 50; ++i) {
-    const auto& ep = set.episodes[i];
-    EXPECT_EQ(back.dense_scores(ep).q, det.dense_scores(ep).q) << ep.id;
-    EXPECT_EQ(back.episode_score(ep), det.episode_score(ep));
-    EXPECT_EQ(back.alarm(ep).t_alarm, det.alarm(ep).t_alarm);
+    const auto& ep = set.rollouts[i];
+    const auto& s = testing::kStream;
+    EXPECT_EQ(back.dense_scores(ep, s).q, det.dense_scores(ep, s).q) << ep.id;
+    EXPECT_EQ(back.episode_score(ep, s), det.episode_score(ep, s));
+    EXPECT_EQ(back.alarm(ep, s).t_alarm, det.alarm(ep, s).t_alarm);
   }
   // the weights file is readable by an independent safetensors parser (python json + struct)
   const auto script = tmp("st.py");
@@ -237,15 +244,15 @@ TEST(Detector, FitRejectsTooFewCalibrationSuccesses) {
   tc.window.length = 10;
   try {
     // calibration split {1, 3, 4}: only episode 4 is a success
-    fit_detector(set, iota(10, 10), {1, 3, 4}, model_cfg(ClassifierType::kGRU), tc, {}, 0.1);
+    fit_detector(set, iota(10, 10), {1, 3, 4}, testing::kStream, model_cfg(ClassifierType::kGRU), tc, {}, 0.1);
     FAIL() << "expected an error";
   } catch (const std::invalid_argument& e) {
     EXPECT_NE(std::string(e.what()).find("at least 2 successful"), std::string::npos) << e.what();
   }
-  EXPECT_THROW(fit_detector(set, iota(10), {}, model_cfg(ClassifierType::kGRU), tc, {}, 0.1), std::invalid_argument);
+  EXPECT_THROW(fit_detector(set, iota(10), {}, testing::kStream, model_cfg(ClassifierType::kGRU), tc, {}, 0.1), std::invalid_argument);
   FeatureLayout bad;
   bad.lse_index = 9;
-  EXPECT_THROW(fit_detector(set, iota(10), iota(10, 10), model_cfg(ClassifierType::kGRU), tc, {}, 0.1, bad),
+  EXPECT_THROW(fit_detector(set, iota(10), iota(10, 10), testing::kStream, model_cfg(ClassifierType::kGRU), tc, {}, 0.1, bad),
                std::invalid_argument);
 }
 

@@ -112,32 +112,34 @@ TEST(Deploy, SavedFolderGivesTheSameScoresAndTheMonitorEqualsOffline) {
   guard::eval::DatasetOptions o;
   o.leave_one_out_streams = false;
   const auto data = guard::eval::read_rollout_dataset(deploy_file(), o);
-  const guard::baselines::GuardScorer adapter(back.detector);
+  const std::string stream = guard::streams::kGuard;
   int alarms = 0;
   for (const auto& r : data.set.rollouts) {
-    const guard::Episode ep = adapter.to_episode(r);
-    EXPECT_EQ(back.detector.episode_score(ep), res.bundle->detector.episode_score(ep)) << r.id;
-    const auto offline = back.detector.dense_scores(ep).q;
-    const auto off_alarm = back.detector.alarm(ep);
+    const guard::FeatureStream& x = guard::feature_matrix(r, stream);  // (T, 7)
+    const std::vector<std::uint8_t> calib = guard::calibration_flags(r, stream, back.detector.layout());
+    EXPECT_EQ(back.detector.episode_score(r, stream), res.bundle->detector.episode_score(r, stream)) << r.id;
+    const auto offline = back.detector.dense_scores(r, stream).q;
+    const auto off_alarm = back.detector.alarm(r, stream);
     // the online monitor fed the recorded probe steps, with the episode's true length
     guard::MonitorOptions mo;
-    mo.horizon = ep.length();
+    mo.horizon = x.length();
     guard::Monitor monitor(back, mo);
     monitor.reset(0);
     long first = -1;
-    for (std::size_t t = 0; t < ep.length(); ++t) {
+    for (std::size_t t = 0; t < x.length(); ++t) {
+      const float* f = x.step(t);
       guard::ProbeStep ps;
-      ps.S = ep.at(t, 0);
-      ps.B = ep.at(t, 1);
-      ps.E = ep.at(t, 2);
-      ps.G = ep.at(t, 3);
-      ps.theta = ep.at(t, 4);
-      ps.c = static_cast<int>(ep.at(t, 5));
-      ps.b = static_cast<int>(ep.at(t, 6));
+      ps.S = f[0];
+      ps.B = f[1];
+      ps.E = f[2];
+      ps.G = f[3];
+      ps.theta = f[4];
+      ps.c = static_cast<int>(f[5]);
+      ps.b = static_cast<int>(f[6]);
       const guard::MonitorStep s = monitor.observe(ps);
       EXPECT_EQ(s.t, t);
       EXPECT_NEAR(s.q, offline[t], 1e-6) << r.id << " t " << t;
-      EXPECT_EQ(s.calibrating, ep.calib[t] == 1);
+      EXPECT_EQ(s.calibrating, calib[t] == 1);
       if (s.alarm && first < 0) first = static_cast<long>(t);
     }
     EXPECT_EQ(first >= 0, off_alarm.alarm) << r.id;

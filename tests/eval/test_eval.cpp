@@ -429,11 +429,9 @@ TEST(Protocol, LeaveOneOutWithoutBKeepsTheTargets) {
     minus_b.layout.lse_index = -1;
     minus_b.layout.calibration_index = guard::kGuardFeatureC;
     minus_b.train.targets.lse_index = -1;
-    const auto ef = guard::baselines::GuardScorer(full).to_episode(r);
-    const auto eb = guard::baselines::GuardScorer(minus_b).to_episode(r);
-    EXPECT_EQ(eb.n_features, 6);
-    const auto tf = guard::from_first_lse(ef, full.train.targets);
-    const auto tb = guard::from_first_lse(eb, minus_b.train.targets);
+    EXPECT_EQ(guard::n_features(r, minus_b.stream), 6);
+    const auto tf = guard::from_first_lse(r, full.stream, full.train.targets);
+    const auto tb = guard::from_first_lse(r, minus_b.stream, minus_b.train.targets);
     EXPECT_EQ(tb.y, tf.y) << r.id;
     EXPECT_EQ(tb.t_lse, tf.t_lse) << r.id;
     checked += tf.t_lse >= 0;

@@ -379,41 +379,42 @@ TEST_F(RolloutTest, KilledAtEveryWriteOfAnEpisodeResumesToTheSameFile) {
 
 namespace {
 
-// The recorded default-variant stream of a record as a detect-area Episode.
-guard::Episode episode_of(const EpisodeRecord& r) {
-  guard::Episode ep;
-  ep.id = guard::rollout::episode_group_name(r.global_index);
-  ep.task_id = r.task_id;
-  ep.failed = !r.success;
-  ep.n_features = 7;
+// The recorded default-variant stream of a record as a rollout with the "guard" stream (T, 7).
+guard::RolloutFeatures rollout_of(const EpisodeRecord& r) {
+  guard::RolloutFeatures ro;
+  ro.id = guard::rollout::episode_group_name(r.global_index);
+  ro.task_id = r.task_id;
+  ro.failed = !r.success;
   const auto& f = r.variants.front().features;
-  ep.x.assign(f.begin(), f.end());
-  for (int t = 0; t < r.n_chunks; ++t) ep.calib.push_back(f[static_cast<std::size_t>(t) * 7 + 5] > 0.5 ? 1 : 0);
-  return ep;
+  guard::FeatureStream& x = ro.streams[guard::streams::kGuard];
+  x.step_shape = {7};
+  x.data.assign(f.begin(), f.end());
+  for (int t = 0; t < r.n_chunks; ++t) ro.calib.push_back(f[static_cast<std::size_t>(t) * 7 + 5] > 0.5 ? 1 : 0);
+  return ro;
 }
 
 // A detector over an untrained (seeded) classifier for the tiny policy's streams, with its
 // band fitted on `curves` (the recorded episodes' own curves, or zeros: an alarm at once).
 std::shared_ptr<guard::DetectorBundle> tiny_detector(const std::vector<EpisodeRecord>& recs, bool alarm_at_once) {
-  guard::EpisodeSet set;
-  for (const auto& r : recs) set.episodes.push_back(episode_of(r));
+  guard::RolloutSet set;
+  for (const auto& r : recs) set.rollouts.push_back(rollout_of(r));
   guard::ClassifierConfig mc;
   mc.type = guard::ClassifierType::kGRU;
   mc.n_features = 7;
   mc.hidden = 8;
   mc.layers = 1;
   guard::Classifier c(mc, 5);
-  std::vector<std::size_t> all(set.episodes.size());
+  std::vector<std::size_t> all(set.size());
   std::iota(all.begin(), all.end(), 0);
-  const auto norm = guard::FeatureNormalizer::fit(set, all);
+  const auto norm = guard::FeatureNormalizer::fit(set, all, guard::streams::kGuard);
   guard::WindowConfig w;
   w.length = 4;
   w.per_episode = 2;
   std::vector<guard::ScoreCurve> curves;
-  for (const auto& ep : set.episodes) {
-    auto q = guard::dense_scores(c, norm, w.length, ep).q;
+  for (const auto& ro : set.rollouts) {
+    auto q = guard::dense_scores(c, norm, w.length, ro, guard::streams::kGuard).q;
     if (alarm_at_once) std::fill(q.begin(), q.end(), 0.0);
-    curves.push_back({q, guard::post_calibration_start(ep)});
+    curves.push_back({q, guard::post_calibration_start(ro.calib)});
   }
   guard::Detector det(c, norm, w, guard::FeatureLayout{}, guard::FunctionalConformalBand::fit(curves, {}), 0.2, 30);
   guard::ProbeConfig pc = tiny_config().probe;  // the default variant's settings as run_episode gives them
@@ -440,7 +441,7 @@ TEST_F(RolloutTest, OnlineAlarmsAreRecordedAndEqualTheOfflineScores) {
     const auto& r = recs[i];
     expect_same(plain[i], r);
     ASSERT_EQ(r.monitor_q.size(), static_cast<std::size_t>(r.n_chunks));
-    const auto offline = cfg.detector->detector.dense_scores(episode_of(r)).q;
+    const auto offline = cfg.detector->detector.dense_scores(rollout_of(r), guard::streams::kGuard).q;
     for (int t = 0; t < r.n_chunks; ++t) {
       const auto k = static_cast<std::size_t>(t);
       EXPECT_NEAR(r.monitor_q[k], offline[k], 1e-6) << r.global_index << " t " << t;

@@ -21,12 +21,19 @@
 #include <string>
 #include <vector>
 
-#include "guard/baselines/rollout_features.h"
 #include "guard/baselines/thresholds.h"
+#include "guard/core/rollout_features.h"
 #include "guard/detect/alarm.h"
 #include "guard/io/safetensors.h"
 
 namespace guard::baselines {
+
+// The rollout type every scorer reads (guard/core/rollout_features.h), under its old names too.
+using guard::FeatureStream;
+using guard::require_streams;
+using guard::RolloutFeatures;
+using guard::RolloutSet;
+namespace streams = guard::streams;
 
 // Which online threshold a method calibrates.
 enum class ThresholdRule {
@@ -120,6 +127,9 @@ std::vector<std::string> scorer_methods();
 // The reference rows that know only time or nothing ("chance", "length"; reference_scorers.h),
 // which make_scorer also builds.
 std::vector<std::string> reference_methods();
+// True for the baselines that train by optimiser steps (safe_mlp, safe_lstm, logpzo, fiper):
+// the ones the protocol's common optimiser-step budget applies to (besides GUARD).
+bool is_learned(const std::string& method);
 // A new, unfitted scorer of `method` with `config` merged over its defaults.
 // Throws std::invalid_argument naming the method and every problem (unknown key, bad value).
 std::unique_ptr<FailureScorer> make_scorer(const std::string& method, const nlohmann::json& config = nlohmann::json::object());

@@ -44,6 +44,7 @@ struct FiperConfig {
   double weight_decay = 1e-5;   // AdamW
   int batch_size = 256;
   int max_epochs = 100;         // cosine decay horizon and cap
+  int max_steps = 0;            // optimiser steps cap (0: none); shortens the decay horizon to fit
   int patience = 10;            // early stopping on validation successes
   double val_fraction = 0.1;    // successful training rollouts held out for early stopping
   bool standardize = true;      // z-score embeddings with training statistics (chosen)

@@ -1,7 +1,8 @@
 // GUARD's own detector (guard/detect) behind the FailureScorer interface, so the
-// evaluation scores it exactly like the competitors. It reads the "guard" stream
-// (T, F) of [S, B, E, G, theta, c, b] and the rollout's calib flags (or the layout's
-// calibration feature when calib is empty). fit() trains the temporal classifier;
+// evaluation scores it exactly like the competitors. The detect functions read the
+// rollouts as they are: the (T, F) stream `stream` (default "guard", [S, B, E, G, theta,
+// c, b]) and the rollout's calib flags (or the layout's calibration feature when calib
+// is empty, guard::calibration_flags); nothing is converted. fit() trains the temporal classifier;
 // calibrate() fits GUARD's functional conformal band on the successful calibration
 // rollouts and assembles a guard::Detector. Step scores are the dense causal q(t),
 // the episode score is GUARD's Q (mean over the (w, n) windows), the alarm is GUARD's rule.
@@ -47,8 +48,6 @@ class GuardScorer : public FailureScorer {
   const GuardScorerConfig& settings() const { return cfg_; }
   // The assembled detector (null before calibrate()).
   const Detector* detector() const { return det_.get(); }
-  // The rollout as a detect-area Episode (x = the guard stream, calib flags).
-  Episode to_episode(const RolloutFeatures& r) const;
 
   std::string method() const override { return "guard"; }
   nlohmann::json config() const override { return to_json(cfg_); }

@@ -28,6 +28,7 @@ struct LogpZOConfig {
   double lr = 1e-4;           // Adam
   int batch_size = 128;
   int epochs = 200;
+  int max_steps = 0;          // optimiser steps cap of the configuration, shared by its nets (0: none)
   std::uint64_t seed = 0;     // init, noise, t and shuffling
   ThresholdConfig threshold;  // FAIL-Detect band
 

@@ -41,6 +41,7 @@ struct SafeConfig {
   double lambda = 1e-2;      // L2 weight on non-bias weights; grid {1e-3, 1e-2, 1e-1, 1}
   int epochs = 1000;         // published 1000 (may be capped for budget; the last epoch is kept)
   int batch_size = 512;      // rollouts per mini-batch
+  int max_steps = 0;         // optimiser steps cap (0: none); the protocol's equal budget
   std::uint64_t seed = 0;    // init and shuffling (published: 3 seeds)
   ThresholdConfig threshold; // FAIL-Detect band (SAFE's functional CP)
 

@@ -10,7 +10,7 @@
 #include "guard/detect/alarm.h"
 #include "guard/detect/classifier.h"
 #include "guard/detect/conformal.h"
-#include "guard/detect/episode.h"
+#include "guard/detect/feature_layout.h"
 #include "guard/detect/normalization.h"
 #include "guard/detect/scoring.h"
 #include "guard/detect/training.h"
@@ -43,14 +43,16 @@ class Detector {
   // F.
   int n_features() const { return norm_.n_features(); }
 
+  // Offline scoring of a rollout whose (T, F) features are the stream `stream`
+  // (the layout's c_t and b_t columns are those of that stream).
   // Dense causal scores q(t), t = 0..T-1.
-  DenseScores dense_scores(const Episode& ep) const;
-  // The dense curve with t^0 from the episode's calibration flags.
-  ScoreCurve score_curve(const Episode& ep) const;
+  DenseScores dense_scores(const RolloutFeatures& r, const std::string& stream) const;
+  // The dense curve with t^0 from the rollout's calibration flags (calibration_flags with layout()).
+  ScoreCurve score_curve(const RolloutFeatures& r, const std::string& stream) const;
   // Threshold-free episode score Q (mean over the (w, n) windows).
-  double episode_score(const Episode& ep) const;
-  // The alarm rule at level alpha (default: alpha()) with the episode's true length.
-  AlarmResult alarm(const Episode& ep, double alpha = -1.0) const;
+  double episode_score(const RolloutFeatures& r, const std::string& stream) const;
+  // The alarm rule at level alpha (default: alpha()) with the rollout's true length.
+  AlarmResult alarm(const RolloutFeatures& r, const std::string& stream, double alpha = -1.0) const;
 
   // Writes <prefix>.safetensors (F32 weights, guard/io/safetensors.h) and <prefix>.json; throws naming the file.
   void save(const std::string& prefix) const;
@@ -74,12 +76,13 @@ struct DetectorFitReport {
   std::size_t n_calibration_failures_ignored = 0;  // failed rollouts in calib_indices (not used)
 };
 
-// Trains the classifier on train_indices (targets use layout.lse_index), scores the successful
-// episodes among calib_indices densely and fits the band on them. Throws on an empty split or
-// fewer than 2 successful calibration rollouts.
-Detector fit_detector(const EpisodeSet& set, const std::vector<std::size_t>& train_indices,
-                      const std::vector<std::size_t>& calib_indices, const ClassifierConfig& model_cfg,
-                      const TrainConfig& train_cfg, const ConformalConfig& conformal_cfg, double alpha,
-                      const FeatureLayout& layout = {}, DetectorFitReport* report = nullptr);
+// Trains the classifier on the stream `stream` of train_indices (targets use layout.lse_index),
+// scores the successful rollouts among calib_indices densely and fits the band on them. Throws on
+// an empty split or fewer than 2 successful calibration rollouts.
+Detector fit_detector(const RolloutSet& set, const std::vector<std::size_t>& train_indices,
+                      const std::vector<std::size_t>& calib_indices, const std::string& stream,
+                      const ClassifierConfig& model_cfg, const TrainConfig& train_cfg,
+                      const ConformalConfig& conformal_cfg, double alpha, const FeatureLayout& layout = {},
+                      DetectorFitReport* report = nullptr);
 
 }  // namespace guard

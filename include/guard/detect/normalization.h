@@ -5,7 +5,7 @@
 #include <string>
 #include <vector>
 
-#include "guard/detect/episode.h"
+#include "guard/detect/feature_layout.h"
 
 namespace guard {
 
@@ -16,11 +16,11 @@ struct FeatureNormalizer {
 
   // Number of features (0 = not fitted).
   int n_features() const { return static_cast<int>(mean.size()); }
-  // Fits mean and population std over every step of the given episodes (double accumulation);
-  // features with std < min_std (constant, e.g. flags never set) get scale 1. Throws on
-  // an empty selection or non-finite values, naming the episode.
-  static FeatureNormalizer fit(const EpisodeSet& set, const std::vector<std::size_t>& indices,
-                               double min_std = 1e-6);
+  // Fits mean and population std over every step of the (T, F) stream `stream` of the given
+  // rollouts (double accumulation); features with std < min_std (constant, e.g. flags never set)
+  // get scale 1. Throws on an empty selection, differing F or non-finite values, naming the rollout.
+  static FeatureNormalizer fit(const RolloutSet& set, const std::vector<std::size_t>& indices,
+                               const std::string& stream, double min_std = 1e-6);
   // The identity normaliser for F features.
   static FeatureNormalizer identity(int n_features);
   // Normalises F values in place; non-finite inputs become 0 (the training mean).

@@ -1,12 +1,13 @@
-// Scores of a classifier on an episode: the dense causal curve q(t) with
+// Scores of a classifier on a rollout's (T, F) feature stream: the dense causal curve q(t) with
 // L_t = min(L, t+1) (appendix eq. for q_i(t)) and the threshold-free episode score
 // Q = mean of q_mean over the sampled (w, n) windows (paper section 4.3).
 #pragma once
 
+#include <string>
 #include <vector>
 
 #include "guard/detect/classifier.h"
-#include "guard/detect/episode.h"
+#include "guard/detect/feature_layout.h"
 #include "guard/detect/normalization.h"
 #include "guard/detect/windows.h"
 
@@ -19,12 +20,14 @@ struct DenseScores {
   int n_nonfinite = 0;         // non-finite features replaced by the training mean
 };
 
-// Evaluates every causal window [t - L_t + 1, t], t = 0..T-1, in batches (no history beyond L).
-DenseScores dense_scores(const Classifier& model, const FeatureNormalizer& norm, int window, const Episode& ep);
+// Evaluates every causal window [t - L_t + 1, t], t = 0..T-1, of r's stream `stream` in batches
+// (no history beyond L).
+DenseScores dense_scores(const Classifier& model, const FeatureNormalizer& norm, int window, const RolloutFeatures& r,
+                         const std::string& stream);
 
-// Q = (1/W) sum_w q_mean^{(w)} over the windows sample_windows() draws for this episode with
-// cfg (an episode shorter than w is scored on its whole length, whatever the short rule).
+// Q = (1/W) sum_w q_mean^{(w)} over the windows sample_windows() draws for this rollout with
+// cfg (a rollout shorter than w is scored on its whole length, whatever the short rule).
 double episode_score(const Classifier& model, const FeatureNormalizer& norm, const WindowConfig& cfg,
-                     const Episode& ep);
+                     const RolloutFeatures& r, const std::string& stream);
 
 }  // namespace guard

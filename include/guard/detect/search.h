@@ -11,7 +11,7 @@
 #include <vector>
 
 #include "guard/detect/classifier.h"
-#include "guard/detect/episode.h"
+#include "guard/detect/feature_layout.h"
 #include "guard/detect/training.h"
 
 namespace guard {
@@ -61,7 +61,7 @@ struct SearchConfig {
   uint64_t seed = 0;        // random subset and per-trial training seeds
   std::string log_path;     // JSON-lines log (one object per trial; appended); empty = none
   TrainConfig base;         // settings not searched (epochs, patience, val split, targets, short rule)
-  int n_features = 7;       // F of the episodes
+  int n_features = 7;       // F of the feature stream
 };
 
 // Result of one trial.
@@ -88,9 +88,10 @@ SearchTrial search_trial(const SearchSpace& space, std::size_t i, const SearchCo
 // The flat indices the search visits (grid: strided; random: distinct, seeded).
 std::vector<std::size_t> search_indices(const SearchSpace& space, const SearchConfig& cfg);
 
-// Runs the search: trains on train_indices, selects on eval_indices (both classes needed).
-SearchResult hyperparameter_search(const EpisodeSet& set, const std::vector<std::size_t>& train_indices,
-                                   const std::vector<std::size_t>& eval_indices, const SearchSpace& space,
-                                   const SearchConfig& cfg);
+// Runs the search on the (T, F) stream `stream`: trains on train_indices, selects on eval_indices
+// (both classes needed).
+SearchResult hyperparameter_search(const RolloutSet& set, const std::vector<std::size_t>& train_indices,
+                                   const std::vector<std::size_t>& eval_indices, const std::string& stream,
+                                   const SearchSpace& space, const SearchConfig& cfg);
 
 }  // namespace guard

@@ -7,7 +7,7 @@
 #include <string>
 #include <vector>
 
-#include "guard/detect/episode.h"
+#include "guard/detect/feature_layout.h"
 
 namespace guard {
 
@@ -21,7 +21,7 @@ enum class NoLseRule {
 // Options of from_first_lse.
 struct TargetConfig {
   int lse_index = 6;                         // feature index of b_t in x_t (GUARD layout default);
-                                             // -1: the stream has no b_t column: b_t comes from the episode's
+                                             // -1: the stream has no b_t column: b_t comes from the rollout's
                                              // lse flags, and without them every failure takes the no-LSE rule
   NoLseRule no_lse = NoLseRule::kAllPositive;  // rule for failures with no LSE (counted)
 
@@ -36,20 +36,20 @@ struct EpisodeTargets {
   bool no_lse_failure = false;  // failure without any LSE (rule applied)
 };
 
-// from_first_lse targets: success -> all 0; failure -> 0 before t_LSE = min{t: b_t = 1},
-// 1 from t_LSE on; a failure with no LSE follows cfg.no_lse.
-EpisodeTargets from_first_lse(const Episode& ep, const TargetConfig& cfg);
+// from_first_lse targets of rollout r's (T, F) stream `stream`: success -> all 0; failure -> 0
+// before t_LSE = min{t: b_t = 1}, 1 from t_LSE on; a failure with no LSE follows cfg.no_lse.
+EpisodeTargets from_first_lse(const RolloutFeatures& r, const std::string& stream, const TargetConfig& cfg);
 
 // Targets for a whole set, plus how many failures had no LSE.
 struct SetTargets {
-  std::vector<EpisodeTargets> episodes;  // one per episode, in order
+  std::vector<EpisodeTargets> episodes;  // one per rollout, in order
   std::size_t n_failures = 0;            // failed episodes
   std::size_t n_no_lse_failures = 0;     // failed episodes where the no-LSE rule applied
   std::size_t n_excluded = 0;            // episodes with empty targets (kExclude)
 };
 
-// from_first_lse for every episode of `set`.
-SetTargets from_first_lse(const EpisodeSet& set, const TargetConfig& cfg);
+// from_first_lse for every rollout of `set`.
+SetTargets from_first_lse(const RolloutSet& set, const std::string& stream, const TargetConfig& cfg);
 
 // Parses "all_positive" | "last_step" | "exclude" (throws naming the accepted values).
 NoLseRule parse_no_lse_rule(const std::string& name);

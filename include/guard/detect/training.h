@@ -1,6 +1,6 @@
 // Training of the window classifier: from_first_lse targets on (w, n) windows,
 // masked BCE, AdamW with weight decay, optional gradient clipping, mini-batches,
-// early stopping on a stratified validation split of the training episodes.
+// early stopping on a stratified validation split of the training rollouts.
 #pragma once
 
 #include <cstddef>
@@ -9,7 +9,7 @@
 #include <vector>
 
 #include "guard/detect/classifier.h"
-#include "guard/detect/episode.h"
+#include "guard/detect/feature_layout.h"
 #include "guard/detect/normalization.h"
 #include "guard/detect/targets.h"
 #include "guard/detect/windows.h"
@@ -24,7 +24,8 @@ struct TrainConfig {
   double grad_clip = 0.0;       // max global gradient norm; 0 = clipping off
   int max_epochs = 60;          // upper bound on epochs
   int patience = 8;             // epochs without validation improvement before stopping
-  double val_fraction = 0.2;    // share of training episodes (per label) held out for early stopping; 0 = none
+  int max_steps = 0;            // optimiser steps cap (0: none); the evaluation's equal budget across methods
+  double val_fraction = 0.2;    // share of training rollouts (per label) held out for early stopping; 0 = none
   uint64_t seed = 0;            // seeds initialisation, split, shuffling and dropout
   WindowConfig window;          // (w, n) training windows; w is also the detector's window L
   TargetConfig targets;         // from_first_lse options
@@ -50,16 +51,18 @@ struct TrainHistory {
 // A trained classifier with the normaliser fitted on its training split.
 struct TrainedClassifier {
   Classifier model;              // in eval mode
-  FeatureNormalizer normalizer;  // fitted on the training episodes (not validation)
+  FeatureNormalizer normalizer;  // fitted on the training rollouts (not validation)
   TrainHistory history;          // losses and counts
 };
 
-// Trains on the episodes set.episodes[train_indices]. Initial weights come from cfg.seed,
+// Trains on the (T, F) stream `stream` of the rollouts set.rollouts[train_indices] (in that
+// order; each needs the stream, see feature_problems). Initial weights come from cfg.seed,
 // dropout masks from the model's own generator seeded with cfg.seed + 1, split and shuffling
 // from generators seeded from cfg.seed (never libtorch's global generator while training),
 // so the same inputs, seed and thread count give bit-identical weights, in any thread. Throws on an empty split,
-// invalid settings, non-finite features, or a window longer than every training episode.
-TrainedClassifier train_classifier(const EpisodeSet& set, const std::vector<std::size_t>& train_indices,
-                                   const ClassifierConfig& model_cfg, const TrainConfig& cfg);
+// invalid settings, non-finite features, or a window longer than every training rollout.
+TrainedClassifier train_classifier(const RolloutSet& set, const std::vector<std::size_t>& train_indices,
+                                   const std::string& stream, const ClassifierConfig& model_cfg,
+                                   const TrainConfig& cfg);
 
 }  // namespace guard

@@ -37,6 +37,11 @@ struct EvalConfig {
   SplitConfig splits;
   std::vector<std::string> methods;        // make_scorer names; empty = the references and every method
   std::size_t budget = 6;                  // configurations tried per baseline (strided subset of its grid)
+  // Optimiser steps per configuration of every learned method (SAFE-MLP/LSTM, LogpZO, FIPER and
+  // GUARD): each trains until this many parameter updates or its own stop (GUARD's and FIPER's
+  // early stopping), so every learned search has the same budget of configurations x steps. 0: no
+  // cap (each method's own epochs). Recorded in results.json.
+  int optimizer_steps = 0;
   // Keys merged into every grid point of a method, e.g. {"safe_lstm": {"epochs": 100}}
   // to cap training for a budget (recorded in results.json).
   nlohmann::json overrides = nlohmann::json::object();
@@ -66,9 +71,12 @@ struct EvalConfig {
 
   // Every problem (unknown method, empty lists, alphas outside (0, 1), ...).
   std::vector<std::string> problems() const;
-  // Caps training for a short run (GUARD 20 epochs, SAFE 100, LogpZO 50, FIPER 30 with
-  // networks of width 256/64); the caps land in results.json under protocol.overrides.
+  // The budget of `guard demo` (reduced and --full): kQuickOptimizerSteps optimiser steps per
+  // configuration for every learned method, epoch caps that do not bind before it (GUARD 60,
+  // SAFE 100, LogpZO 50, FIPER 30) and FIPER's networks at width 256/64; the settings land in
+  // results.json under protocol.optimizer_steps and protocol.overrides.
   void use_quick_budget();
+  static constexpr int kQuickOptimizerSteps = 50;
 };
 
 // GUARD's candidate settings of one search (a seeded subset of guard_space within

@@ -1,12 +1,12 @@
 // Reads a monitored-rollout file (guard rollout, docs/rollout.md) into the
-// streams every detector consumes: one baselines::RolloutSet whose rollouts
+// streams every detector consumes: one RolloutSet whose rollouts
 // carry the baselines' inputs and GUARD's stream of every probe variant.
 #pragma once
 
 #include <string>
 #include <vector>
 
-#include "guard/baselines/rollout_features.h"
+#include "guard/core/rollout_features.h"
 
 namespace guard::eval {
 
@@ -16,7 +16,7 @@ std::string variant_stream(const std::string& variant);
 std::string drop_feature_stream(int feature);
 
 struct RolloutDataset {
-  baselines::RolloutSet set;           // in file order; streams::kGuard = the default variant
+  RolloutSet set;           // in file order; streams::kGuard = the default variant
   std::vector<std::string> variants;   // recorded variant names (file order)
   std::vector<std::string> task_names; // by task id (registry index), "" where unseen in the file
   std::string default_variant;         // the variant behind streams::kGuard

@@ -10,7 +10,7 @@
 #include <cstdint>
 #include <vector>
 
-#include "guard/baselines/rollout_features.h"
+#include "guard/core/rollout_features.h"
 
 namespace guard::eval {
 
@@ -39,6 +39,6 @@ struct SplitConfig {
 // to selection (each part at least 1 when n >= 3), the rest to seen-test.
 // Throws when there are not more tasks than n_unseen, when the fractions leave
 // no seen-test share, or when more distinct splits are asked for than exist.
-std::vector<TaskSplit> make_splits(const baselines::RolloutSet& set, const SplitConfig& config);
+std::vector<TaskSplit> make_splits(const RolloutSet& set, const SplitConfig& config);
 
 }  // namespace guard::eval

@@ -56,7 +56,9 @@ struct RolloutConfig {
   double horizon_scale = 1.0;
   ProbeConfig probe;                      // shared settings of every variant (rho/selection overridden)
   std::vector<ProbeVariant> variants = default_variants();
-  int n_samples = 16;                     // B extra chunks per step for FIPER/STAC (0 = none)
+  // B extra chunks per step for FIPER/STAC (0 = none): 10, as SAFE evaluates STAC (STAC's own
+  // paper used 32-256). Their sampling is the largest stage of a rollout (16 took ~40 %).
+  int n_samples = 10;
   bool record_frames = false;             // store both camera frames of every chunk step
   // Online monitoring (guard rollout --detector): the detector reads the stream of the
   // variant whose probe settings equal its own, and every chunk step records q_t, tau_t

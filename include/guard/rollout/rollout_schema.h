@@ -6,7 +6,7 @@
 // which evaluation methods it can feed). `guard check-rollouts FILE` prints it.
 //
 // It checks what the reader really needs (rollout::read_episode,
-// eval::read_rollout_dataset, baselines::RolloutSet::validate): the root
+// eval::read_rollout_dataset, RolloutSet::validate): the root
 // attributes, every complete episode's attributes and datasets with their
 // dtype, rank and shape against the episode's n_chunks, values the streams
 // may not hold (non-finite features and baseline inputs, token kinds outside

@@ -13,7 +13,7 @@
 #include <string>
 #include <vector>
 
-#include "guard/baselines/rollout_features.h"
+#include "guard/core/rollout_features.h"
 
 namespace guard::baselines {
 

@@ -1,5 +1,9 @@
-// Per-step inputs of the competing failure detectors: one rollout is a set of
-// named streams, each a (T, ...) array with one row per chunk-generation step t.
+// Per-step inputs of every failure detector, GUARD's own and the competitors': one
+// rollout is a set of named streams, each a (T, ...) array with one row per
+// chunk-generation step t, with its label, task and GUARD's calibration flags.
+// The rollout file is read into this type (guard/eval/rollout_dataset.h) and every
+// scorer reads it as it is: GUARD's detector (guard/detect) reads its (T, F)
+// feature matrix from a named stream, the baselines (guard/baselines) theirs.
 //
 // Stream names and per-step shapes (letters: D embedding width, K flow steps,
 // H chunk horizon, W expert width, B sampled chunks, A action dims, F GUARD features):
@@ -10,7 +14,7 @@
 //   "action_samples"  (T, B, H, A)  B chunks sampled from the same observation, independent noise
 //   "ee_samples"      (T, B, H, 3)  end-effector positions of those B chunks
 //   "executed_chunk"  (T, H, A)     the chunk actually sent to the robot
-//   "guard"           (T, F)        GUARD's stream [S, B, E, G, theta, c, b] (for the adapter)
+//   "guard"           (T, F)        GUARD's stream [S, B, E, G, theta, c, b] (guard/detect)
 // A method reads only the streams it needs (FailureScorer::required_streams()).
 // Storage of these streams on disk is the rollout area's job.
 #pragma once
@@ -19,9 +23,10 @@
 #include <cstdint>
 #include <map>
 #include <string>
+#include <utility>
 #include <vector>
 
-namespace guard::baselines {
+namespace guard {
 
 // Standard stream names (see the table above).
 namespace streams {
@@ -85,11 +90,20 @@ struct RolloutSet {
   std::vector<std::size_t> all_indices() const;
   // Indices among `indices` whose label is failed == want_failed.
   std::vector<std::size_t> with_label(const std::vector<std::size_t>& indices, bool want_failed) const;
+  // Indices of the rollouts whose task id is in `tasks`.
+  std::vector<std::size_t> indices_of_tasks(const std::vector<int>& tasks) const;
+  // The sub-set with the given indices (in that order); throws std::out_of_range on a bad index.
+  RolloutSet subset(const std::vector<std::size_t>& indices) const;
 };
+
+// Splits `indices` into (first, second) with `second_fraction` of each label in the
+// second part (stratified, seeded; at least one of each label on each side when possible).
+std::pair<std::vector<std::size_t>, std::vector<std::size_t>> stratified_split(
+    const RolloutSet& set, const std::vector<std::size_t>& indices, double second_fraction, std::uint64_t seed);
 
 // Throws std::invalid_argument unless every rollout in `indices` has the streams `names`
 // with one common step shape; `who` (the method name) prefixes the message.
 void require_streams(const RolloutSet& set, const std::vector<std::size_t>& indices,
                      const std::vector<std::string>& names, const std::string& who);
 
-}  // namespace guard::baselines
+}  // namespace guard

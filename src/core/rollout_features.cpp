@@ -1,12 +1,14 @@
-// Rollout feature streams: sizes, validation and prefixes.
-#include "guard/baselines/rollout_features.h"
+// Rollout feature streams: sizes, validation, prefixes, subsets and splits.
+#include "guard/core/rollout_features.h"
 
+#include <algorithm>
 #include <cmath>
+#include <random>
 #include <set>
 #include <sstream>
 #include <stdexcept>
 
-namespace guard::baselines {
+namespace guard {
 
 namespace {
 std::string shape_str(const std::vector<std::int64_t>& s) {
@@ -142,6 +144,50 @@ std::vector<std::size_t> RolloutSet::with_label(const std::vector<std::size_t>& 
   return out;
 }
 
+std::vector<std::size_t> RolloutSet::indices_of_tasks(const std::vector<int>& tasks) const {
+  std::vector<std::size_t> out;
+  for (std::size_t i = 0; i < rollouts.size(); ++i)
+    if (std::find(tasks.begin(), tasks.end(), rollouts[i].task_id) != tasks.end()) out.push_back(i);
+  return out;
+}
+
+RolloutSet RolloutSet::subset(const std::vector<std::size_t>& indices) const {
+  RolloutSet out;
+  out.rollouts.reserve(indices.size());
+  for (std::size_t i : indices) {
+    if (i >= rollouts.size())
+      throw std::out_of_range("rollout set subset: index " + std::to_string(i) + " >= size " +
+                              std::to_string(rollouts.size()));
+    out.rollouts.push_back(rollouts[i]);
+  }
+  return out;
+}
+
+std::pair<std::vector<std::size_t>, std::vector<std::size_t>> stratified_split(
+    const RolloutSet& set, const std::vector<std::size_t>& indices, double second_fraction, std::uint64_t seed) {
+  if (!(second_fraction >= 0.0 && second_fraction < 1.0))
+    throw std::invalid_argument("stratified_split: second_fraction must be in [0, 1), got " +
+                                std::to_string(second_fraction));
+  std::mt19937_64 rng(seed);
+  std::vector<std::size_t> first, second;
+  for (int label = 0; label <= 1; ++label) {
+    std::vector<std::size_t> group;
+    for (std::size_t i : indices) {
+      if (i >= set.size()) throw std::out_of_range("stratified_split: index out of range");
+      if (static_cast<int>(set.rollouts[i].failed) == label) group.push_back(i);
+    }
+    std::shuffle(group.begin(), group.end(), rng);
+    std::size_t n2 = static_cast<std::size_t>(std::llround(second_fraction * static_cast<double>(group.size())));
+    if (second_fraction > 0.0 && n2 == 0 && group.size() >= 2) n2 = 1;
+    if (n2 >= group.size() && group.size() >= 2) n2 = group.size() - 1;
+    second.insert(second.end(), group.begin(), group.begin() + static_cast<std::ptrdiff_t>(n2));
+    first.insert(first.end(), group.begin() + static_cast<std::ptrdiff_t>(n2), group.end());
+  }
+  std::sort(first.begin(), first.end());
+  std::sort(second.begin(), second.end());
+  return {first, second};
+}
+
 void require_streams(const RolloutSet& set, const std::vector<std::size_t>& indices,
                      const std::vector<std::string>& names, const std::string& who) {
   if (indices.empty()) throw std::invalid_argument(who + ": empty rollout selection");
@@ -164,4 +210,4 @@ void require_streams(const RolloutSet& set, const std::vector<std::size_t>& indi
   }
 }
 
-}  // namespace guard::baselines
+}  // namespace guard
