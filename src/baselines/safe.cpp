@@ -3,6 +3,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <limits>
 #include <random>
 #include <stdexcept>
 
@@ -122,16 +123,6 @@ struct SafeNetImpl : torch::nn::Module {
     if (lstm) return head->forward(std::get<0>(rnn->forward(x))).squeeze(-1);
     return head->forward(torch::relu(fc1->forward(x))).squeeze(-1);
   }
-  // The LSTM over rollouts of lengths `lens` (N,) packed, so every time step runs only the
-  // rollouts still going: the same outputs as forward() on the valid steps (the LSTM is causal),
-  // zeros past each rollout's end, for sum(lens) instead of N * T row-steps. (N, T, D) -> (N, T).
-  torch::Tensor forward_packed(const torch::Tensor& x, const torch::Tensor& lens) {
-    namespace rnn_utils = torch::nn::utils::rnn;
-    auto packed = rnn_utils::pack_padded_sequence(x, lens.clamp_min(1), /*batch_first=*/true, /*enforce_sorted=*/false);
-    auto out = std::get<0>(rnn->forward_with_packed_input(packed));
-    auto padded = std::get<0>(rnn_utils::pad_packed_sequence(out, /*batch_first=*/true, 0.0, x.size(1)));
-    return head->forward(padded).squeeze(-1);
-  }
   bool lstm;
   torch::nn::LSTM rnn{nullptr};
   torch::nn::Linear fc1{nullptr}, head{nullptr};
@@ -143,6 +134,39 @@ struct SafeNetBox {
 };
 
 }  // namespace detail
+
+std::vector<std::pair<int64_t, int64_t>> length_groups(const std::vector<int64_t>& sorted_lengths, int64_t step_overhead_rows,
+                                                       int max_groups) {
+  // cost(i, j) of a group [i, j): (j - i + overhead) * len[j - 1] row-steps; best[g][j] over g groups
+  const auto n = static_cast<int64_t>(sorted_lengths.size());
+  if (n == 0) return {};
+  for (int64_t i = 1; i < n; ++i)
+    if (sorted_lengths[static_cast<std::size_t>(i)] < sorted_lengths[static_cast<std::size_t>(i - 1)])
+      throw std::invalid_argument("length_groups: lengths must be sorted ascending");
+  const int G = std::max(1, std::min<int>(max_groups, static_cast<int>(n)));
+  const double inf = std::numeric_limits<double>::infinity();
+  auto len = [&](int64_t j) { return static_cast<double>(std::max<int64_t>(1, sorted_lengths[static_cast<std::size_t>(j)])); };
+  std::vector<std::vector<double>> best(G + 1, std::vector<double>(n + 1, inf));
+  std::vector<std::vector<int64_t>> cut(G + 1, std::vector<int64_t>(n + 1, 0));
+  best[0][0] = 0.0;
+  for (int g = 1; g <= G; ++g)
+    for (int64_t j = 1; j <= n; ++j)
+      for (int64_t i = g - 1; i < j; ++i) {
+        if (best[g - 1][i] == inf) continue;
+        const double c = best[g - 1][i] + static_cast<double>(j - i + step_overhead_rows) * len(j - 1);
+        if (c < best[g][j]) best[g][j] = c, cut[g][j] = i;
+      }
+  int g_best = 1;
+  for (int g = 2; g <= G; ++g)
+    if (best[g][n] < best[g_best][n]) g_best = g;
+  std::vector<std::pair<int64_t, int64_t>> out;
+  for (int64_t j = n, g = g_best; g > 0; --g) {
+    out.emplace_back(cut[g][j], j);
+    j = cut[g][j];
+  }
+  std::reverse(out.begin(), out.end());
+  return out;
+}
 
 SafeScorer::SafeScorer(const SafeConfig& cfg) : cfg_(cfg) { detail::throw_problems(method(), cfg_.problems()); }
 
@@ -229,39 +253,30 @@ void SafeScorer::fit(const RolloutSet& set, const std::vector<std::size_t>& trai
     int nb = 0;
     for (int64_t b = 0; b < N && !capped(); b += cfg_.batch_size) {
       auto idx = perm.narrow(0, b, std::min<int64_t>(cfg_.batch_size, N - b));
-      // The batch's loss is a sum of per-rollout terms. The LSTM runs packed (each time step over
-      // the rollouts still going); the MLP, per step, in two buckets of rollouts sorted by length,
-      // each padded only to its own longest. Both give the loss and gradient of one padded batch
-      // for less work (rollouts run 5-75 steps).
+      // The batch's loss is a sum of per-rollout terms, so it is computed over groups of rollouts
+      // of similar length, each padded only to its own longest (length_groups): the loss and
+      // gradient of one padded batch for ~60 % of its recurrent work (rollouts run 5-75 steps).
       const auto n_b = idx.size(0);
       torch::Tensor loss = torch::zeros({});
-      auto add_terms = [&](const torch::Tensor& p, const torch::Tensor& m, const torch::Tensor& y, const torch::Tensor& w) {
+      auto by_len = idx.index_select(0, std::get<1>(Lens.index_select(0, idx).sort(c10::optional<bool>(true), /*dim=*/0, /*descending=*/false)));
+      const auto sorted_lens = Lens.index_select(0, by_len).contiguous();
+      const std::vector<int64_t> lens_v(sorted_lens.data_ptr<int64_t>(), sorted_lens.data_ptr<int64_t>() + n_b);
+      for (const auto& [lo, hi] : length_groups(lens_v, cfg_.model == SafeModel::kLstm ? kLstmStepOverheadRows : 0)) {
+        auto sub = by_len.narrow(0, lo, hi - lo);
+        const int64_t Tk = std::max<int64_t>(1, lens_v[static_cast<std::size_t>(hi - 1)]);
+        auto x = X.index_select(0, sub).narrow(1, 0, Tk), m = M.index_select(0, sub).narrow(1, 0, Tk);
+        auto y = Y.index_select(0, sub), w = Wt.index_select(0, sub);
+        auto p = torch::sigmoid(net->forward(x));  // (n_k, T_k)
         torch::Tensor per_step;
         if (cfg_.model == SafeModel::kMlp) {
-          auto s = (p * m).cumsum(1);
-          per_step = s * (1.0 - 2.0 * y).unsqueeze(1);  // +s on successes, -s on failures
+          auto cs = (p * m).cumsum(1);
+          per_step = cs * (1.0 - 2.0 * y).unsqueeze(1);  // +s on successes, -s on failures
         } else {
           per_step = torch::binary_cross_entropy(p.clamp(1e-7, 1.0 - 1e-7), y.unsqueeze(1).expand_as(p),
                                                  {}, at::Reduction::None);
         }
         auto seq = (per_step * m).sum(1) / m.sum(1).clamp_min(1.0);
         loss = loss + (w * seq).sum();
-      };
-      if (cfg_.model == SafeModel::kLstm) {
-        auto lens = Lens.index_select(0, idx);
-        const int64_t Tk = std::max<int64_t>(1, lens.max().item<int64_t>());
-        auto x = X.index_select(0, idx).narrow(1, 0, Tk), m = M.index_select(0, idx).narrow(1, 0, Tk);
-        add_terms(torch::sigmoid(net->forward_packed(x, lens)), m, Y.index_select(0, idx), Wt.index_select(0, idx));
-      } else {
-        auto by_len = idx.index_select(0, std::get<1>(Lens.index_select(0, idx).sort(c10::optional<bool>(true), /*dim=*/0, /*descending=*/false)));
-        for (int64_t k = 0; k < 2; ++k) {
-          const int64_t lo = n_b * k / 2, hi = n_b * (k + 1) / 2;
-          if (hi <= lo) continue;
-          auto sub = by_len.narrow(0, lo, hi - lo);
-          const int64_t Tk = std::max<int64_t>(1, Lens.index_select(0, sub).max().item<int64_t>());
-          auto x = X.index_select(0, sub).narrow(1, 0, Tk), m = M.index_select(0, sub).narrow(1, 0, Tk);
-          add_terms(torch::sigmoid(net->forward(x)), m, Y.index_select(0, sub), Wt.index_select(0, sub));
-        }
       }
       loss = loss / static_cast<double>(n_b);
       torch::Tensor l2 = torch::zeros({});

@@ -311,9 +311,14 @@ std::string render_settings(const json& r) {
      << " unseen tasks each (listed in results.json); seen tasks' episodes " << pct(p.value("train_fraction", 0.0))
      << " % train / " << pct(p.value("selection_fraction", 0.0)) << " % selection / the rest seen-test, stratified by task and outcome.\n";
   os << "- Selection: " << p.value("selection", std::string()) << ".\n";
+  const int step_cap = p.value("optimizer_steps", 0);
   os << "- Search budget: " << p.value("budget", 0) << " configurations per baseline, " << p.value("guard_budget", 0)
-     << " for GUARD (GUARD's epochs capped at " << p.value("guard_max_epochs", 0) << "); caps: " << p.value("overrides", json::object()).dump()
-     << "; per method in results.json (methods.*.budget).\n";
+     << " for GUARD (fewer where a method's grid is smaller)";
+  if (step_cap > 0)
+    os << "; every learned method (SAFE-MLP/LSTM, LogpZO, FIPER, GUARD) trains each configuration for at most "
+       << step_cap << " optimiser steps, the same for all";
+  os << "; epoch caps (GUARD " << p.value("guard_max_epochs", 0) << ", others " << p.value("overrides", json::object()).dump()
+     << ")" << (step_cap > 0 ? ", which the step cap reaches first" : "") << "; per method in results.json (methods.*.budget).\n";
   if (r.contains("methods")) {
     std::ostringstream steps;
     for (auto it = r["methods"].begin(); it != r["methods"].end(); ++it) {
@@ -324,8 +329,10 @@ std::string render_settings(const json& r) {
     if (!steps.str().empty())
       os << "- Optimiser steps spent per split (all configurations, mean over splits; early stopping ends some "
             "fits sooner): "
-         << steps.str() << ". The methods differ in what a step costs (batch and network size) and in how many "
-            "they get: the caps are per method, not one common number.\n";
+         << steps.str() << ". A step costs what each method's batch and network make it cost"
+         << (step_cap > 0 ? "; the step cap is the same for every learned method (GUARD and FIPER stop earlier when their validation "
+                            "loss stops improving).\n"
+                          : "; without a common step cap the methods also differ in how many they get.\n");
   }
   os << "- Horizon: " << (r.contains("horizons") ? r["horizons"].value("rule", std::string()) : std::string("whole episodes")) << ".\n";
   os << "- Variants (Table 2, saliency target, leave-one-out): each split's chosen GUARD configuration refit with "

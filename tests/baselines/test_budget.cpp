@@ -6,6 +6,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <random>
 
 #include "guard/baselines/failure_scorer.h"
 #include "guard/baselines/safe.h"
@@ -127,4 +128,43 @@ TEST(Safe, TrainingLossOnRaggedRolloutsEqualsThePerRolloutForward) {
     want /= N;
     EXPECT_NEAR(s.loss_history()[0], want, 1e-5 * (1.0 + std::abs(want))) << (lstm ? "lstm" : "mlp");
   }
+}
+
+// The length groups are the cheapest split: a closed form, and exhaustive search on small cases.
+TEST(Safe, LengthGroupsAreTheCheapestSplit) {
+  const std::vector<std::int64_t> two = {1, 1, 1, 10, 10, 10};
+  const auto g = length_groups(two, 0, 6);
+  ASSERT_EQ(g.size(), 2u);  // 3 * 1 + 3 * 10 = 33 row-steps, against 60 for one group
+  EXPECT_EQ(g[0], std::make_pair(std::int64_t{0}, std::int64_t{3}));
+  EXPECT_EQ(g[1], std::make_pair(std::int64_t{3}, std::int64_t{6}));
+  EXPECT_EQ(length_groups(two, 100, 6).size(), 1u);  // a step overhead of 100 rows: one group
+  std::mt19937 rng(3);
+  for (int trial = 0; trial < 200; ++trial) {
+    const int n = 1 + static_cast<int>(rng() % 8), overhead = static_cast<int>(rng() % 5), G = 1 + static_cast<int>(rng() % 4);
+    std::vector<std::int64_t> len(n);
+    for (auto& v : len) v = 1 + static_cast<std::int64_t>(rng() % 20);
+    std::sort(len.begin(), len.end());
+    auto cost = [&](const std::vector<std::pair<std::int64_t, std::int64_t>>& groups) {
+      double c = 0;
+      for (const auto& [a, b] : groups) c += static_cast<double>(b - a + overhead) * static_cast<double>(len[b - 1]);
+      return c;
+    };
+    const auto got = length_groups(len, overhead, G);
+    ASSERT_LE(got.size(), static_cast<std::size_t>(G));
+    ASSERT_EQ(got.front().first, 0);
+    ASSERT_EQ(got.back().second, n);
+    for (std::size_t k = 1; k < got.size(); ++k) ASSERT_EQ(got[k].first, got[k - 1].second);
+    double best = 1e300;  // every split into <= G consecutive groups (bit mask of cut points)
+    for (int mask = 0; mask < (1 << (n - 1)); ++mask) {
+      if (__builtin_popcount(static_cast<unsigned>(mask)) + 1 > G) continue;
+      std::vector<std::pair<std::int64_t, std::int64_t>> groups;
+      std::int64_t start = 0;
+      for (int i = 1; i < n; ++i)
+        if (mask & (1 << (i - 1))) groups.emplace_back(start, i), start = i;
+      groups.emplace_back(start, n);
+      best = std::min(best, cost(groups));
+    }
+    EXPECT_DOUBLE_EQ(cost(got), best) << "trial " << trial;
+  }
+  EXPECT_THROW(length_groups({3, 2}, 0, 2), std::invalid_argument);
 }

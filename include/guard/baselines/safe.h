@@ -12,6 +12,7 @@
 #include <cstdint>
 #include <memory>
 #include <string>
+#include <utility>
 #include <vector>
 
 #include "guard/baselines/failure_scorer.h"
@@ -52,6 +53,16 @@ struct SafeConfig {
 nlohmann::json to_json(const SafeConfig& c);
 // Parses over `base`; throws listing unknown keys and bad values.
 SafeConfig safe_config_from_json(const nlohmann::json& j, SafeConfig base);
+
+// Groups of rollouts for SAFE's padded training batches: `sorted_lengths` ascending, split into
+// at most `max_groups` consecutive groups [begin, end) minimising the padded work
+// sum over groups of (size + step_overhead_rows) * longest, where step_overhead_rows prices the
+// fixed cost of one more recurrent step in rows. Exact (dynamic programming).
+std::vector<std::pair<std::int64_t, std::int64_t>> length_groups(const std::vector<std::int64_t>& sorted_lengths,
+                                                                 std::int64_t step_overhead_rows, int max_groups = 6);
+// The LSTM's fixed cost of one more time step, in rows (chosen: ~30 autograd ops of ~10 us
+// per step against ~2 ms of hidden-256 GEMMs for ~90 rows).
+inline constexpr std::int64_t kLstmStepOverheadRows = 16;
 
 namespace detail {
 struct SafeNetBox;  // libtorch module (src/baselines)
