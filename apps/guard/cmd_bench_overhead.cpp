@@ -33,7 +33,7 @@
 #include "guard/detect/detector_bundle.h"
 #include "guard/rollout/loop_timing.h"
 #include "guard/rollout/rollout_config.h"
-#include "guard/rollout/smolvla_loop_policy.h"
+#include "guard/rollout/loop_policy_loader.h"
 #include "guard/sim/tasks.h"
 
 namespace {
@@ -81,7 +81,7 @@ std::unique_ptr<guard::DetectorBundle> timing_detector(const guard::ProbeConfig&
 
 void run_loop(const Options& o) {
   at::set_num_threads(o.threads > 0 ? o.threads : 1);
-  auto policy = guard::rollout::SmolVlaLoopPolicy::load(o.loop_policy, guard::rollout::kTabletopNActionSteps);
+  auto policy = guard::rollout::load_loop_policy(o.loop_policy, guard::rollout::kTabletopNActionSteps);
   guard::rollout::RolloutConfig cfg;
   cfg.tasks = guard::sim::resolve_task_list(o.loop_tasks);
   cfg.episodes_per_task = (o.loop_episodes + static_cast<int>(cfg.tasks.size()) - 1) / static_cast<int>(cfg.tasks.size());

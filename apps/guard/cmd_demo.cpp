@@ -28,7 +28,11 @@
 #include "guard/eval/saliency_overlay.h"
 #include "guard/io/hdf5.h"
 #include "guard/io/record_store.h"
+#include "guard/policies/pi0/flops.h"
+#include "guard/policies/pi0/overhead.h"
 #include "guard/policies/smolvla/overhead.h"
+#include "guard/rollout/loop_policy_loader.h"
+#include "guard/rollout/pi0_loop_policy.h"
 #include "guard/rollout/runner.h"
 #include "guard/rollout/smolvla_loop_policy.h"
 #include "guard/sim/tasks.h"
@@ -80,9 +84,32 @@ nlohmann::json measure_overhead(guard::smolvla::SmolVLA& model, const Options& o
           {"threads", at::get_num_threads()}};
 }
 
+// The same for a Pi0 folder: its own dimensions measured, the real Pi0 analytic.
+nlohmann::json measure_overhead_pi0(guard::pi0::Pi0& model, const Options& o) {
+  torch::NoGradGuard no_grad;
+  const auto& cfg = model.config();
+  const auto inputs = guard::pi0::random_pi0_inputs(cfg, cfg.tokenizer_max_length / 2, o.seed + 11);
+  nlohmann::json runs = nlohmann::json::array();
+  for (int s : {0, 1}) {
+    guard::ProbeConfig pc;
+    pc.saliency_steps = s;
+    runs.push_back(guard::smolvla::timing_to_json(guard::pi0::time_pi0_generation(model, inputs, pc, o.overhead_reps, o.seed + 12), s));
+  }
+  const auto base = guard::pi0::Pi0Config::pi0_base(3);
+  return {{"policy", "the policy"},
+          {"parameters", model.parameter_count()},
+          {"runs", runs},
+          {"reference_flops",
+           {{"Pi0-base dims, all steps", guard::smolvla::flops_to_json(guard::pi0::pi0_flops(base))},
+            {"Pi0-base dims, last step only", guard::smolvla::flops_to_json(guard::pi0::pi0_flops(base, -1, 1))}}},
+          {"reps", o.overhead_reps},
+          {"blas", guard::active_blas()},
+          {"threads", at::get_num_threads()}};
+}
+
 // One failed and one successful episode (the same task when possible), framed by replay.
-std::vector<guard::eval::OverlayEpisode> overlay_episodes(const std::string& rollouts,
-                                                          guard::rollout::SmolVlaLoopPolicy& policy) {
+// Language positions are labelled with SmolVLA's tokens; Pi0's (sentencepiece ids) show as "#i".
+std::vector<guard::eval::OverlayEpisode> overlay_episodes(const std::string& rollouts, guard::rollout::LoopPolicy& policy) {
   auto f = guard::io::Hdf5File::open(rollouts, guard::io::FileMode::kReadOnly);
   const auto variation = guard::sim::VariationConfig::from_json(f.attr_string("variation"));
   auto data = f.open_group("data");
@@ -110,8 +137,7 @@ std::vector<guard::eval::OverlayEpisode> overlay_episodes(const std::string& rol
   for (const auto& a : all)
     if (!pick[a.success ? 1 : 0]) pick[a.success ? 1 : 0] = &a;
   std::vector<guard::eval::OverlayEpisode> out;
-  const auto& tok = policy.tokenizer();
-  const auto max_len = policy.model().config().tokenizer_max_length;
+  auto* smolvla = dynamic_cast<guard::rollout::SmolVlaLoopPolicy*>(&policy);
   for (const auto* p : pick) {
     if (!p) continue;
     guard::eval::OverlayEpisode e;
@@ -120,9 +146,12 @@ std::vector<guard::eval::OverlayEpisode> overlay_episodes(const std::string& rol
     e.title = std::string(r.success ? "success" : "failure") + " (" + r.task_name + ", episode " +
               std::to_string(r.global_index) + "): " + r.instruction;
     e.frames = guard::rollout::replay_frames(r, variation);
-    const auto ids = tok.encode_task(r.instruction, max_len);
-    for (std::size_t i = 0; i < ids.ids.size(); ++i)
-      if (ids.mask[i]) e.language_tokens.push_back(ids.ids[i] == tok.token_to_id("\n") ? "\\n" : tok.id_to_token(ids.ids[i]));
+    if (smolvla) {
+      const auto& tok = smolvla->tokenizer();
+      const auto ids = tok.encode_task(r.instruction, smolvla->model().config().tokenizer_max_length);
+      for (std::size_t i = 0; i < ids.ids.size(); ++i)
+        if (ids.mask[i]) e.language_tokens.push_back(ids.ids[i] == tok.token_to_id("\n") ? "\\n" : tok.id_to_token(ids.ids[i]));
+    }
     out.push_back(std::move(e));
   }
   return out;
@@ -135,7 +164,7 @@ void run(const Options& o) {
   const int episodes = o.episodes > 0 ? o.episodes : (o.full ? 50 : 20);
   std::fprintf(stderr, "guard demo: %s run, policy %s, %d episodes per task, %d job(s), output %s\n",
                o.full ? "full" : "reduced", o.policy.c_str(), episodes, o.jobs, o.out.c_str());
-  auto policy = guard::rollout::SmolVlaLoopPolicy::load(o.policy, o.n_action_steps);
+  auto policy = guard::rollout::load_loop_policy(o.policy, o.n_action_steps);
 
   // 1. monitored rollouts (resumable)
   stage(1, "monitored rollouts on the evaluation resets");
@@ -158,7 +187,9 @@ void run(const Options& o) {
 
   // 2. overhead on this policy
   stage(2, "GUARD overhead on the shipped policy");
-  const auto overhead = measure_overhead(policy->model(), o);
+  auto* smolvla = dynamic_cast<guard::rollout::SmolVlaLoopPolicy*>(policy.get());
+  const auto overhead = smolvla ? measure_overhead(smolvla->model(), o)
+                                : measure_overhead_pi0(dynamic_cast<guard::rollout::Pi0LoopPolicy&>(*policy).model(), o);
   std::fprintf(stderr, "guard demo: wall-clock ratio %.2fx (saliency through all steps), %.2fx (last step)\n",
                overhead["runs"][0]["ratio"].get<double>(), overhead["runs"][1]["ratio"].get<double>());
 

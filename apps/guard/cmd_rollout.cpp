@@ -18,6 +18,7 @@
 #include "guard/detect/detector_bundle.h"
 #include "guard/policies/smolvla/policy.h"
 #include "guard/policies/smolvla/tokenizer.h"
+#include "guard/rollout/loop_policy_loader.h"
 #include "guard/rollout/policy_eval.h"
 #include "guard/rollout/runner.h"
 #include "guard/rollout/smolvla_loop_policy.h"
@@ -66,8 +67,8 @@ struct Options {
   bool stop_on_alarm = false;
 };
 
-std::unique_ptr<guard::rollout::SmolVlaLoopPolicy> make_policy(const Options& o) {
-  if (!o.policy_dir.empty()) return guard::rollout::SmolVlaLoopPolicy::load(o.policy_dir, o.n_action_steps);
+std::unique_ptr<guard::rollout::LoopPolicy> make_policy(const Options& o) {
+  if (!o.policy_dir.empty()) return guard::rollout::load_loop_policy(o.policy_dir, o.n_action_steps);  // smolvla | pi0
   if (o.random_policy != "tiny") throw std::invalid_argument("give --policy DIR (or --random-policy tiny for a smoke run)");
   auto spec = guard::rollout::tiny_tabletop_spec();
   return std::make_unique<guard::rollout::SmolVlaLoopPolicy>(std::make_unique<guard::smolvla::SmolVLA>(spec.config, o.seed),
@@ -299,7 +300,7 @@ void run_eval_policy(const Options& o, const std::string& out_dir) {
 }
 
 void add_common(CLI::App* cmd, const std::shared_ptr<Options>& o) {
-  cmd->add_option("--policy", o->policy_dir, "Policy checkpoint folder (LeRobot layout with tokenizer.json)");
+  cmd->add_option("--policy", o->policy_dir, "Policy checkpoint folder (LeRobot layout: smolvla with tokenizer.json, or pi0 with tokenizer.model)");
   cmd->add_option("--random-policy", o->random_policy, "tiny: a random-weight tiny SmolVLA (smoke runs)")->check(CLI::IsMember({"tiny"}));
   cmd->add_option("--suite", o->suite, "Benchmark suite");
   cmd->add_option("--tasks", o->tasks, "'all' or comma-separated task ids");

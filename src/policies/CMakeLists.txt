@@ -38,6 +38,7 @@ target_sources(guard_policies PRIVATE
   pi0/policy.cpp
   pi0/checkpoint.cpp
   pi0/tokenizer.cpp
+  pi0/preprocess.cpp
   pi0/flops.cpp
   pi0/overhead.cpp
 )

@@ -14,6 +14,8 @@ add_library(guard_rollout STATIC
   closed_loop.cpp
   merge.cpp
   smolvla_loop_policy.cpp
+  pi0_loop_policy.cpp
+  loop_policy_loader.cpp
   policy_eval.cpp
 )
 add_library(guard::rollout ALIAS guard_rollout)

@@ -18,7 +18,7 @@ LoopOutcome run_closed_loop(LoopPolicy& policy, sim::Env& env, std::uint64_t epi
   auto ms_since = [](Clock::time_point a) { return std::chrono::duration<double, std::milli>(Clock::now() - a).count(); };
   const int K = policy.n_flow_steps();
   const int n_exec = policy.n_action_steps();
-  const auto H = policy.head().chunk_size(), A = policy.head().action_dim();
+  const auto H = policy.chunk_size(), A = policy.action_dim();
   LoopOutcome out;
   auto t_sim = Clock::now();
   sim::Observation obs = env.reset(episode_seed);
@@ -57,7 +57,7 @@ LoopOutcome run_closed_loop(LoopPolicy& policy, sim::Env& env, std::uint64_t epi
     }
     if (!step.chunk.defined()) {
       torch::NoGradGuard ng;
-      step.chunk = sample_flow(policy.head(), enc.cache, step.noise, K);
+      step.chunk = sample_flow(policy.head_for(enc), enc.cache, step.noise, K);
     }
     step.sample_ms = ms_since(t0);
     step.actions = policy.to_env_actions(step.chunk, static_cast<int>(H));

@@ -36,8 +36,8 @@ EmbeddingProbe embedding_probe(LoopPolicy& policy, const EncodedObservation& enc
       }
       g = torch::autograd::grad(outputs, {e}, grad_outputs, false, false, /*allow_unused=*/true)[0];
     } else {
-      auto A = sample_flow(policy.head(), cache, noise, cfg.n_flow_steps, cfg.grad_steps());
-      auto phi = executed_actions(policy.head(), A).flatten().norm();
+      auto A = sample_flow(policy.head_for(enc), cache, noise, cfg.n_flow_steps, cfg.grad_steps());
+      auto phi = executed_actions(policy.head_for(enc), A).flatten().norm();
       g = torch::autograd::grad({phi}, {e}, {}, false, false, /*allow_unused=*/true)[0];
     }
     out.saliency = g.defined() ? g[0].norm(2, -1).nan_to_num(0.0).detach() : torch::zeros({enc.embeddings.size(1)});
@@ -60,7 +60,7 @@ EmbeddingProbe embedding_probe(LoopPolicy& policy, const EncodedObservation& enc
   for (int b : {1, 3}) e4[b].index_copy_(0, iv, mv[0].expand({iv.numel(), -1}));
   for (int b : {2, 3}) e4[b].index_copy_(0, il, ml[0].expand({il.numel(), -1}));
   KVCache cache4 = policy.cache_from_embeddings(e4, kinds);
-  out.responses = counterfactual_probe(policy.head(), cache4, actions, xi, cfg.lambda_p);
+  out.responses = counterfactual_probe(policy.head_for(enc), cache4, actions, xi, cfg.lambda_p);
   return out;
 }
 

@@ -32,7 +32,7 @@ struct SyncGuard : LoopObserver {
   int alarms = 0;
   SyncGuard(LoopPolicy& p, const DetectorBundle& b) : policy(p), monitor(b) {}
   at::Tensor sample(ChunkStep& step) override {
-    const MonitorStep s = monitor.step(policy.head(), step.enc->cache, step.noise);
+    const MonitorStep s = monitor.step(policy.head_for(*step.enc), step.enc->cache, step.noise);
     alarms += s.alarm;
     return s.actions;
   }
@@ -42,6 +42,9 @@ struct SyncGuard : LoopObserver {
 // result is collected before chunk t + 1 is generated.
 struct AsyncGuard : LoopObserver {
   LoopPolicy& policy;
+  // the observation's own head (Pi0), alive until the result is collected; declared before
+  // the monitor so that it outlives a worker still running when the observer goes
+  std::shared_ptr<FlowActionHead> in_flight_head;
   AsyncMonitor monitor;
   bool in_flight = false;
   int alarms = 0;
@@ -49,10 +52,12 @@ struct AsyncGuard : LoopObserver {
   bool before_chunk(int) override {
     if (in_flight) alarms += monitor.result().alarm;
     in_flight = false;
+    in_flight_head.reset();
     return true;
   }
   bool before_execute(ChunkStep& step) override {
-    monitor.submit(policy.head(), step.enc->cache, step.noise);
+    in_flight_head = step.enc->head;
+    monitor.submit(policy.head_for(*step.enc), step.enc->cache, step.noise);
     in_flight = true;
     return true;
   }

@@ -231,7 +231,7 @@ OpenLoopResult open_loop_error(LoopPolicy& policy, const std::string& demos_path
   const auto names = sim::list_demos(demos_path);
   if (names.empty()) throw std::runtime_error(demos_path + ": no complete demos (data/demo_<i> groups)");
   const int K = policy.n_flow_steps(), n_exec = policy.n_action_steps();
-  const auto H = policy.head().chunk_size(), A = policy.head().action_dim();
+  const auto H = policy.chunk_size(), A = policy.action_dim();
   // demos grouped by task (first-appearance order) from the attributes: demos beyond
   // max_demos_per_task are never read
   std::vector<std::string> order;
@@ -259,7 +259,7 @@ OpenLoopResult open_loop_error(LoopPolicy& policy, const std::string& demos_path
         const auto noise = chunk_noise(seed, static_cast<int>(frame_index), H, A);
         auto actions_for = [&](const sim::Observation& obs) {
           const auto enc = policy.encode(obs);
-          return policy.to_env_actions(sample_flow(policy.head(), enc.cache, noise, K), n_exec);
+          return policy.to_env_actions(sample_flow(policy.head_for(enc), enc.cache, noise, K), n_exec);
         };
         const auto actions = actions_for(demo_observation(d, t, d, t));
         std::vector<sim::Action> swapped;

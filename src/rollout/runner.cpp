@@ -192,7 +192,7 @@ EpisodeRecord run_episode(LoopPolicy& policy, const RolloutConfig& config, int g
   }
   const int K = policy.n_flow_steps();
   const int n_exec = policy.n_action_steps();
-  const auto H = policy.head().chunk_size();
+  const auto H = policy.chunk_size();
   r.flow_steps = K;
   r.n_action_steps = n_exec;
   r.horizon = static_cast<int>(H);
@@ -224,7 +224,7 @@ EpisodeRecord run_episode(LoopPolicy& policy, const RolloutConfig& config, int g
     Recorder(LoopPolicy& p, const RolloutConfig& c, sim::Env& e, EpisodeRecord& rec, std::vector<std::unique_ptr<GuardProbe>>& pr,
              Monitor* m, std::size_t mv, int k, int g)
         : policy(p), cfg(c), env(e), r(rec), probes(pr), monitor(m), monitored(mv), K(k), grad_steps(g),
-          H(p.head().chunk_size()), A(p.head().action_dim()) {}
+          H(p.chunk_size()), A(p.action_dim()) {}
 
     at::Tensor sample(ChunkStep& step) override {
       const EncodedObservation& enc = *step.enc;
@@ -239,7 +239,7 @@ EpisodeRecord run_episode(LoopPolicy& policy, const RolloutConfig& config, int g
       }
       auto t0 = Clock::now();
       ProbeWarnings pass_warnings;
-      SaliencyPass pass = saliency_pass(policy.head(), enc.cache, step.noise, K, grad_steps, &pass_warnings);
+      SaliencyPass pass = saliency_pass(policy.head_for(enc), enc.cache, step.noise, K, grad_steps, &pass_warnings);
       sample_ms = ms_since(t0);
 
       // every variant observes the same policy call; the KV-target variants share one batched
@@ -261,7 +261,7 @@ EpisodeRecord run_episode(LoopPolicy& policy, const RolloutConfig& config, int g
           kv_slots.push_back(v);
         }
       }
-      const auto kv_steps = GuardProbe::observe_all(kv_probes, policy.head(), enc.cache, pass);
+      const auto kv_steps = GuardProbe::observe_all(kv_probes, policy.head_for(enc), enc.cache, pass);
       alarm = false;
       for (std::size_t j = 0; j < kv_slots.size(); ++j) {
         append_step(r.variants[kv_slots[j]], kv_steps[j]);
@@ -294,7 +294,7 @@ EpisodeRecord run_episode(LoopPolicy& policy, const RolloutConfig& config, int g
         x[0].copy_(step.noise[0]);
         for (int k = 0; k < K; ++k) {
           auto tt = torch::full({Bp}, flow_step_time(k, K));
-          HeadFeatures hf = policy.head_features(x, tt, enc.cache);  // one cache for the Bp chunks
+          HeadFeatures hf = policy.head_features(x, tt, enc);  // one cache (and state) for the Bp chunks
           auto pv = hf.pre_velocity[0].mean(0).to(torch::kFloat).contiguous();  // (W)
           if (step.t == 0 && k == 0) r.expert_width = static_cast<int>(pv.numel());
           r.pre_velocity.insert(r.pre_velocity.end(), pv.data_ptr<float>(), pv.data_ptr<float>() + pv.numel());

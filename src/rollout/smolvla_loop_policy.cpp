@@ -10,6 +10,7 @@
 #include "guard/policies/smolvla/checkpoint.h"
 #include "guard/policies/smolvla/preprocess.h"
 #include "guard/sim/tasks.h"
+#include "rollout/policy_digest.h"
 
 namespace guard::rollout {
 
@@ -47,50 +48,15 @@ std::unique_ptr<SmolVlaLoopPolicy> SmolVlaLoopPolicy::load(const std::string& di
                                              n_action_steps);
 }
 
-namespace {
-
-struct Fnv64 {
-  std::uint64_t h = 1469598103934665603ull;
-  void bytes(const void* p, std::size_t n) {
-    const auto* b = static_cast<const unsigned char*>(p);
-    for (std::size_t i = 0; i < n; ++i) h = (h ^ b[i]) * 1099511628211ull;
-  }
-  void text(const std::string& s) {
-    bytes(s.data(), s.size());
-    bytes("\0", 1);
-  }
-  template <class T>
-  void value(T v) { bytes(&v, sizeof v); }
-};
-
-}  // namespace
-
 std::string SmolVlaLoopPolicy::identity() {
   std::call_once(identity_once_, [this] {
-    torch::NoGradGuard ng;
-    Fnv64 f;
-    for (const auto& [name, p] : model_->named_parameters()) {
-      f.text(name);
-      for (auto d : p.sizes()) f.value<std::int64_t>(d);
-      const at::Tensor c = p.detach().to(torch::kFloat32).contiguous().cpu();
-      f.bytes(c.data_ptr(), static_cast<std::size_t>(c.numel()) * sizeof(float));
-    }
-    const auto& norm = model_->normalizer();
-    for (const auto& [feature, st] : norm.features) {
-      f.text(feature);
-      f.text(smolvla::norm_mode_name(st.mode));
-      for (const auto& [stat, v] : st.stats) {
-        f.text(stat);
-        f.bytes(v.data(), v.size() * sizeof(float));
-      }
-    }
-    f.value<double>(norm.eps);
+    digest::Fnv64 f;
+    digest::parameters(f, model_->named_parameters());
+    digest::normalizer(f, model_->normalizer());
     f.value<std::int64_t>(n_action_steps_);
     for (const auto& t : sim::tabletop_tasks())
       for (auto id : tokenizer_.encode(t.instruction)) f.value<std::int64_t>(id);
-    char hex[17];
-    std::snprintf(hex, sizeof hex, "%016llx", static_cast<unsigned long long>(f.h));
-    identity_ = std::string("smolvla-") + hex;
+    identity_ = f.tag("smolvla");
   });
   return identity_;
 }
@@ -130,9 +96,9 @@ KVCache SmolVlaLoopPolicy::cache_from_embeddings(const at::Tensor& embeddings, c
   return model_->prefix().run(e).cache;
 }
 
-HeadFeatures SmolVlaLoopPolicy::head_features(const at::Tensor& x_t, const at::Tensor& t, const KVCache& cache) {
+HeadFeatures SmolVlaLoopPolicy::head_features(const at::Tensor& x_t, const at::Tensor& t, const EncodedObservation& enc) {
   torch::NoGradGuard ng;
-  auto out = model_->expert().forward(x_t, t, cache, nullptr);
+  auto out = model_->expert().forward(x_t, t, enc.cache, nullptr);
   return {out.velocity, out.pre_velocity};
 }
 

@@ -24,3 +24,4 @@ target_compile_definitions(test_pi0_checkpoint PRIVATE GUARD_CLI_PATH="$<TARGET_
 add_dependencies(test_pi0_checkpoint guard_cli)
 policies_test(test_pi0_flops SOURCES pi0/test_flops.cpp LIBS guard::policies LABELS unit)
 policies_test(test_pi0_tokenizer SOURCES pi0/test_tokenizer.cpp LIBS guard::policies LABELS unit)
+policies_test(test_pi0_preprocess SOURCES pi0/test_preprocess.cpp LIBS guard::policies LABELS unit)

@@ -81,8 +81,8 @@ class TinyLoopPolicy : public rollout::LoopPolicy {
   }
   bool supports_embedding_target() const override { return true; }
   FlowActionHead& head() override { return *expert_; }
-  rollout::HeadFeatures head_features(const at::Tensor& x, const at::Tensor& t, const KVCache& cache) override {
-    auto out = expert_->forward(x, t, cache, nullptr);
+  rollout::HeadFeatures head_features(const at::Tensor& x, const at::Tensor& t, const rollout::EncodedObservation& enc) override {
+    auto out = expert_->forward(x, t, enc.cache, nullptr);
     return {out.velocity, out.pre_velocity};
   }
   std::vector<sim::Action> to_env_actions(const at::Tensor& chunk, int n) override {

@@ -1,13 +1,22 @@
 // What the closed loop needs from a frozen VLA policy: encode an observation
 // into the prefix KV cache (with modality labels), the flow action head that
 // reads it, the features the baselines consume, and the conversion of a chunk
-// into simulator actions. SmolVLA implements it (smolvla_loop_policy.h); the
-// tests use small doubles.
+// into simulator actions. SmolVLA (smolvla_loop_policy.h) and Pi0
+// (pi0_loop_policy.h) implement it, load_loop_policy (loop_policy_loader.h)
+// picks one for a folder; the tests use small doubles.
+//
+// The head of one observation: SmolVLA's expert reads only the cache (the
+// state is a prefix token), so one head serves every observation. Pi0's
+// expert also reads the state (the first suffix token), so its encode()
+// returns the head bound to that observation's state in
+// EncodedObservation::head. Code holding an encoded observation asks
+// head_for(enc), which is right for both and for any thread.
 #pragma once
 
 #include <ATen/core/Tensor.h>
 
 #include <cstdint>
+#include <memory>
 #include <string>
 #include <vector>
 
@@ -22,6 +31,10 @@ struct EncodedObservation {
   KVCache cache;          // batch 1, every layer (1, H_kv, N, D), labelled positions
   at::Tensor pooled;      // (1, E) pooled prefix hidden state: the baselines' observation embedding
   at::Tensor embeddings;  // (1, N, E) token embeddings entering the VLM (embedding target); may be undefined
+  // The head bound to this observation, where the head reads more than the cache (Pi0: the
+  // state, in the expert's suffix); null where LoopPolicy::head() serves every observation.
+  // Shared, so that a probe in flight on another thread keeps it alive.
+  std::shared_ptr<FlowActionHead> head;
 };
 
 // The expert's outputs at one flow step, with the baselines' features.
@@ -43,11 +56,19 @@ class LoopPolicy {
   // True when encode() fills embeddings and cache_from_embeddings works.
   virtual bool supports_embedding_target() const = 0;
 
-  // The flow action head reading the cache (frozen).
+  // The flow action head reading the cache (frozen). A policy whose head depends on the
+  // observation beyond the cache returns the one bound by the calling thread's last
+  // encode() (Pi0LoopPolicy); prefer head_for(enc).
   virtual FlowActionHead& head() = 0;
-  // velocity and pre-velocity features at (x_t, t) under cache (no autograd); a cache of
-  // batch 1 is shared by every row of x_t.
-  virtual HeadFeatures head_features(const at::Tensor& x_t, const at::Tensor& t, const KVCache& cache) = 0;
+  // The head of an encoded observation: enc.head when set, else head().
+  FlowActionHead& head_for(const EncodedObservation& enc) { return enc.head ? *enc.head : head(); }
+  // The chunk length H and padded action width A of the head's chunks (1, H, A), known
+  // before any observation is encoded.
+  virtual std::int64_t chunk_size() { return head().chunk_size(); }
+  virtual std::int64_t action_dim() { return head().action_dim(); }
+  // velocity and pre-velocity features at (x_t, t) under enc's cache and head (no autograd);
+  // the batch-1 cache (and Pi0's state) is shared by every row of x_t.
+  virtual HeadFeatures head_features(const at::Tensor& x_t, const at::Tensor& t, const EncodedObservation& enc) = 0;
 
   // Simulator actions of the first n of a chunk (1, H, A) in the policy's
   // (normalised, padded) action space: unnormalised, unpadded, clipped to [-1, 1].

@@ -27,7 +27,7 @@ class SmolVlaLoopPolicy : public LoopPolicy {
   KVCache cache_from_embeddings(const at::Tensor& embeddings, const std::vector<TokenKind>& kinds) override;
   bool supports_embedding_target() const override { return true; }
   FlowActionHead& head() override { return model_->expert(); }
-  HeadFeatures head_features(const at::Tensor& x_t, const at::Tensor& t, const KVCache& cache) override;
+  HeadFeatures head_features(const at::Tensor& x_t, const at::Tensor& t, const EncodedObservation& enc) override;
   std::vector<sim::Action> to_env_actions(const at::Tensor& chunk, int n) override;
   int n_action_steps() const override { return n_action_steps_; }
   int n_flow_steps() const override { return static_cast<int>(model_->config().num_steps); }
