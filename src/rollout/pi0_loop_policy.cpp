@@ -11,6 +11,7 @@
 #include "guard/policies/pi0/preprocess.h"
 #include "guard/sim/tasks.h"
 #include "rollout/policy_digest.h"
+#include "rollout/env_actions.h"
 
 namespace guard::rollout {
 
@@ -158,12 +159,7 @@ HeadFeatures Pi0LoopPolicy::head_features(const at::Tensor& x_t, const at::Tenso
 
 std::vector<sim::Action> Pi0LoopPolicy::to_env_actions(const at::Tensor& chunk, int n) {
   torch::NoGradGuard ng;
-  auto a = model_->unnormalize_actions(chunk)[0].narrow(1, 0, 4).clamp(-1.0, 1.0).to(torch::kFloat).contiguous();
-  std::vector<sim::Action> out;
-  const float* p = a.data_ptr<float>();
-  for (std::int64_t i = 0; i < std::min<std::int64_t>(n, a.size(0)); ++i)
-    out.push_back({p[4 * i], p[4 * i + 1], p[4 * i + 2], p[4 * i + 3]});
-  return out;
+  return detail::env_actions(model_->unnormalize_actions(chunk), n);
 }
 
 }  // namespace guard::rollout
