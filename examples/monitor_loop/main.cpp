@@ -8,7 +8,7 @@
 // "episode: task T, N chunk steps, success S, first alarm at t (or none)".
 #include <guard/monitor.h>
 #include <guard/rollout/runner.h>
-#include <guard/rollout/smolvla_loop_policy.h>
+#include <guard/rollout/loop_policy_loader.h>
 #include <guard/sim/env.h>
 
 #include <cmath>
@@ -28,7 +28,7 @@ int main(int argc, char** argv) {
 
     // fixed for the run: the detector and the policy (executing the detector's actions per chunk)
     const guard::DetectorBundle bundle = guard::load_detector_bundle(argv[2]);
-    auto policy = guard::rollout::SmolVlaLoopPolicy::load(argv[1], bundle.n_action_steps);
+    auto policy = guard::rollout::load_loop_policy(argv[1], bundle.n_action_steps);  // SmolVLA or Pi0 folder
     if (policy->n_flow_steps() != bundle.probe.n_flow_steps) {
       std::fprintf(stderr, "monitor_loop: the detector was fitted with K = %d flow steps, the policy has %d\n",
                    bundle.probe.n_flow_steps, policy->n_flow_steps());
@@ -45,13 +45,13 @@ int main(int argc, char** argv) {
     monitor.reset(episode_seed);
     guard::sim::Observation obs = env.reset(episode_seed);
 
-    const auto H = policy->head().chunk_size(), A = policy->head().action_dim();
+    const auto H = policy->chunk_size(), A = policy->action_dim();
     long first_alarm = -1;
     int t = 0;
     while (!env.done()) {
       const guard::rollout::EncodedObservation enc = policy->encode(obs);
       const guard::MonitorStep s =
-          monitor.step(policy->head(), enc.cache, guard::rollout::chunk_noise(episode_seed, t, H, A));
+          monitor.step(policy->head_for(enc), enc.cache, guard::rollout::chunk_noise(episode_seed, t, H, A));
       std::printf("t %3d  q %.4f  tau %s  %s\n", t, s.q, std::isnan(s.tau) ? "  (calibrating)" : std::to_string(s.tau).c_str(),
                   s.alarm ? "ALARM" : "");
       if (s.alarm && first_alarm < 0) first_alarm = t;
