@@ -201,11 +201,12 @@ void FiperScorer::fit(const RolloutSet& set, const std::vector<std::size_t>& tra
   const int epochs = cfg_.max_steps > 0 && per_epoch > 0
                          ? static_cast<int>(std::min<int64_t>(cfg_.max_epochs, (cfg_.max_steps + per_epoch - 1) / per_epoch))
                          : cfg_.max_epochs;
-  for (int e = 0; e < epochs && !(cfg_.max_steps > 0 && steps_ >= cfg_.max_steps); ++e) {
+  const auto capped = [&] { return cfg_.max_steps > 0 && steps_ >= cfg_.max_steps; };
+  for (int e = 0; e < epochs && !capped(); ++e) {
     const double lr = cfg_.lr * 0.5 * (1.0 + std::cos(M_PI * e / epochs));  // cosine decay
     for (auto& grp : opt.param_groups()) static_cast<torch::optim::AdamWOptions&>(grp.options()).lr(lr);
     auto perm = torch::randperm(n_tr, gen_t, torch::kLong);
-    for (int64_t b = 0; b < n_tr && !(cfg_.max_steps > 0 && steps_ >= cfg_.max_steps); b += cfg_.batch_size) {
+    for (int64_t b = 0; b < n_tr && !capped(); b += cfg_.batch_size) {
       auto idx = perm.narrow(0, b, std::min<int64_t>(cfg_.batch_size, n_tr - b));
       auto pred = predictor_->net->forward(Xtr.index_select(0, idx));
       auto loss = (pred - Ytr.index_select(0, idx)).pow(2).sum(1).mean();
