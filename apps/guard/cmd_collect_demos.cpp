@@ -66,7 +66,7 @@ std::map<std::string, int> parse_episodes_for(const std::string& text) {
 void run(const Options& o) {
   guard::sim::DemoCollectConfig cfg;
   cfg.suite = o.suite;
-  cfg.tasks = guard::sim::resolve_task_list(o.tasks);
+  cfg.tasks = guard::sim::resolve_task_list(o.tasks, o.suite);
   cfg.episodes_per_task = o.episodes;
   cfg.episodes_for = parse_episodes_for(o.episodes_for);
   cfg.out_path = o.out;
@@ -106,22 +106,24 @@ void run(const Options& o) {
   std::fprintf(stderr, "\n");
   if (result.removed_incomplete > 0)
     std::printf("removed %d incomplete demo group(s) left by an interrupted run\n", result.removed_incomplete);
-  std::printf("%-18s %7s %9s %13s\n", "task", "demos", "attempts", "expert_rate");
+  std::printf("%-30s %7s %9s %13s\n", "task", "demos", "attempts", "expert_rate");
   int demos = 0, attempts = 0;
   for (const auto& t : result.tasks) {
-    std::printf("%-18s %7d %9d %12.1f%%\n", t.task_id.c_str(), t.demos, t.attempts, 100.0 * t.success_rate());
+    std::printf("%-30s %7d %9d %12.1f%%\n", t.task_id.c_str(), t.demos, t.attempts, 100.0 * t.success_rate());
     demos += t.demos;
     attempts += t.attempts;
   }
-  std::printf("%-18s %7d %9d %12.1f%%\n", "all", demos, attempts, attempts ? 100.0 * demos / attempts : 0.0);
+  std::printf("%-30s %7d %9d %12.1f%%\n", "all", demos, attempts, attempts ? 100.0 * demos / attempts : 0.0);
   std::printf("wrote %d demos to %s in %s\n", result.written, cfg.out_path.c_str(), hms(secs).c_str());
 }
 
 void setup(CLI::App& root) {
   auto opts = std::make_shared<Options>();
   auto* cmd = root.add_subcommand("collect-demos", "Record successful scripted-expert episodes into an HDF5 file");
-  cmd->add_option("--suite", opts->suite, "Task suite (tabletop)");
-  cmd->add_option("--tasks", opts->tasks, "'all' or comma-separated task ids");
+  cmd->add_option("--suite", opts->suite, "Task suite: tabletop or tabletop-goal");
+  cmd->add_option("--tasks", opts->tasks,
+                  "'all' (the suite's tasks), for tabletop-goal 'train' (its training compositions: what a policy "
+                  "may be trained on) or 'held_out', or comma-separated task ids");
   cmd->add_option("--episodes", opts->episodes, "Successful episodes per task")->check(CLI::Range(1, 50000));
   cmd->add_option("--episodes-for", opts->episodes_for,
                   "Per-task counts replacing --episodes for those tasks, e.g. close_drawer=30,drawer_put_cube=300");

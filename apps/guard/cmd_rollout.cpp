@@ -104,9 +104,11 @@ std::string variation_label(const Options& o) {
 }
 
 guard::rollout::RolloutConfig make_config(const Options& o) {
-  if (o.suite != "tabletop") throw std::invalid_argument("--suite " + o.suite + ": only 'tabletop' exists");
+  guard::sim::suite_tasks(o.suite);  // throws naming the known suites
   guard::rollout::RolloutConfig c;
-  c.tasks = guard::sim::resolve_task_list(o.tasks);
+  c.tasks = guard::sim::resolve_task_list(o.tasks, o.suite);
+  if (guard::sim::suite_of(c.tasks) != o.suite)
+    throw std::invalid_argument("--tasks: the tasks belong to the " + guard::sim::suite_of(c.tasks) + " suite, --suite is " + o.suite);
   c.episodes_per_task = o.episodes;
   c.seed = o.seed;
   c.variation = variation_of(o);
@@ -302,8 +304,8 @@ void run_eval_policy(const Options& o, const std::string& out_dir) {
 void add_common(CLI::App* cmd, const std::shared_ptr<Options>& o) {
   cmd->add_option("--policy", o->policy_dir, "Policy checkpoint folder (LeRobot layout: smolvla with tokenizer.json, or pi0 with tokenizer.model)");
   cmd->add_option("--random-policy", o->random_policy, "tiny: a random-weight tiny SmolVLA (smoke runs)")->check(CLI::IsMember({"tiny"}));
-  cmd->add_option("--suite", o->suite, "Benchmark suite");
-  cmd->add_option("--tasks", o->tasks, "'all' or comma-separated task ids");
+  cmd->add_option("--suite", o->suite, "Benchmark suite: tabletop or tabletop-goal");
+  cmd->add_option("--tasks", o->tasks, "'all' (the suite's tasks), for tabletop-goal also 'train' or 'held_out', or comma-separated task ids");
   cmd->add_option("--seed", o->seed, "Seed of resets, sampling and probe noise")->check(guard_cli::NonNegative);
   auto* nominal = cmd->add_flag("--nominal", o->nominal, "Demonstration-like resets instead of the evaluation setting");
   cmd->add_flag("--harder", o->harder,

@@ -23,6 +23,8 @@ void run(const Options& o) {
   if (o.threads > 0) at::set_num_threads(o.threads);
   const auto problems = o.job.train.problems();
   if (!problems.empty()) throw std::invalid_argument(problems[0]);
+  const auto vlm_problems = o.job.vlm.problems();
+  if (!vlm_problems.empty()) throw std::invalid_argument(vlm_problems[0]);
   const auto t0 = std::chrono::steady_clock::now();
   auto progress = [&](std::int64_t step, std::int64_t total, double loss) {
     if (o.quiet) return;
@@ -35,7 +37,11 @@ void run(const Options& o) {
                  static_cast<long long>(total), loss, secs);
     if (step == total) std::fprintf(stderr, "\n");
   };
-  const auto last = guard::smolvla::run_train_job(o.job, progress);
+  guard::smolvla::TrainJob job = o.job;
+  job.vlm.seed = job.train.seed;                  // one --seed for both stages
+  job.vlm.shift_pixels = job.train.shift_pixels;  // and one augmentation
+  job.vlm.tasks_per_batch = std::min(job.vlm.tasks_per_batch, job.vlm.batch_size);
+  const auto last = guard::smolvla::run_train_job(job, progress);
   std::printf("{\"out\": \"%s\", \"steps\": %lld, \"final_loss\": %.6g, \"checkpoint\": \"%s/checkpoints/last/pretrained_model\"}\n",
               o.job.out_dir.c_str(), static_cast<long long>(last.step), last.loss, o.job.out_dir.c_str());
 }
@@ -84,7 +90,19 @@ void setup(CLI::App& root) {
   cmd->add_option("--flow-samples", o->job.train.flow_samples,
                   "Flow-matching (time, noise) draws per sample, sharing the sample's prefix cache (1: one)")
       ->check(guard_cli::Positive);
-  cmd->add_option("--seed", o->job.train.seed, "Seed of the weights, batches, noise and augmentation");
+  cmd->add_option("--tokenizer", o->job.tokenizer,
+                  "word (WordLevel over the instructions' words) or bpe (byte-level BPE trained on the distinct "
+                  "instructions: paraphrases share pieces, an unseen word is spelled in pieces)")
+      ->check(CLI::IsMember({"word", "bpe"}))->capture_default_str();
+  cmd->add_option("--bpe-vocab", o->job.bpe_vocab, "BPE vocabulary size (specials + 256 bytes + merges)")
+      ->check(CLI::Range(258, 1 << 20))->capture_default_str();
+  cmd->add_option("--vlm-steps", o->job.vlm.steps,
+                  "Steps of the VLM stage before action training (0: none): the prefix learns to name, find and "
+                  "place the instruction's object from obs/grounding (tabletop-goal demos)")
+      ->check(guard_cli::NonNegative);
+  cmd->add_option("--vlm-lr", o->job.vlm.lr, "Peak learning rate of the VLM stage")->capture_default_str();
+  cmd->add_option("--vlm-batch", o->job.vlm.batch_size, "Batch size of the VLM stage")->check(guard_cli::Positive)->capture_default_str();
+  cmd->add_option("--seed", o->job.train.seed, "Seed of the weights, batches, noise and augmentation (and of the VLM stage)");
   cmd->add_option("--log-every", o->job.train.log_every, "Steps between loss.jsonl lines")->check(guard_cli::Positive);
   cmd->add_option("--save-every", o->job.train.save_every, "Steps between checkpoints (0: only at the end)");
   cmd->add_option("--threads", o->threads, "libtorch threads (0: library default)");

@@ -12,6 +12,8 @@ add_library(guard_policies STATIC
   smolvla/tokenizer.cpp
   smolvla/preprocess.cpp
   smolvla/train.cpp
+  smolvla/train_batch.cpp
+  smolvla/vlm_stage.cpp
   smolvla/overhead.cpp
   tensor_io.cpp
 )

@@ -32,6 +32,11 @@ std::vector<std::string> RolloutConfig::problems() const {
       add(e.what());
     }
   }
+  try {
+    if (!tasks.empty()) sim::suite_of(tasks);
+  } catch (const std::exception& e) {
+    if (out.empty()) add(e.what());  // unknown ids were named above
+  }
   if (episodes_per_task < 1) add("episodes_per_task = " + std::to_string(episodes_per_task) + ", expected >= 1");
   if (!(horizon_scale > 0) || !std::isfinite(horizon_scale))
     add("horizon_scale = " + std::to_string(horizon_scale) + ", expected a finite value > 0");

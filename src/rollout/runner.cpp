@@ -95,7 +95,7 @@ void check_header(const io::Hdf5File& f, const std::string& fingerprint, const R
 void write_header(io::Hdf5File& f, const std::string& fingerprint, const RolloutConfig& cfg) {
   f.set_attr("format", "guard-rollouts");
   f.set_attr("version", kRolloutFormatVersion);
-  f.set_attr("suite", "tabletop");
+  f.set_attr("suite", sim::suite_of(cfg.tasks));
   f.set_attr("seed", static_cast<std::int64_t>(cfg.seed));
   f.set_attr("episodes_per_task", cfg.episodes_per_task);
   f.set_attr("n_tasks", static_cast<std::int64_t>(cfg.tasks.size()));
@@ -179,7 +179,6 @@ EpisodeRecord run_episode(LoopPolicy& policy, const RolloutConfig& config, int g
   r.task_name = task_name;
   r.task_id = sim::task_index(task_name);
   r.seed = episode_seed(cfg.seed, global_index);
-  r.instruction = env.instruction();
   r.image_size = cfg.image_size;
 
   std::vector<std::unique_ptr<GuardProbe>> probes;
@@ -326,6 +325,7 @@ EpisodeRecord run_episode(LoopPolicy& policy, const RolloutConfig& config, int g
   Recorder rec(policy, cfg, env, r, probes, monitor.get(), monitored, K, grad_steps);
   const LoopOutcome outcome = run_closed_loop(policy, env, r.seed, {&rec});
   const int t = outcome.n_chunks;
+  r.instruction = env.instruction();  // the episode's wording (drawn at reset from the seed)
   r.n_chunks = t;
   r.length = env.steps();
   r.success = env.success();
@@ -345,7 +345,7 @@ std::string rollout_fingerprint(LoopPolicy& policy, const RolloutConfig& cfg) {
   const std::string identity = policy.identity();
   nlohmann::json j = {
       {"format_version", kRolloutFormatVersion},
-      {"suite", "tabletop"},
+      {"suite", sim::suite_of(cfg.tasks)},
       {"tasks", joined(cfg.tasks)},
       {"episodes_per_task", cfg.episodes_per_task},
       {"seed", cfg.seed},

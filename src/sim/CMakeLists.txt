@@ -27,6 +27,7 @@ add_library(guard_sim STATIC
   tasks.cpp
   env.cpp
   expert.cpp
+  grounding.cpp
   demos.cpp
   image_io.cpp
   ${CMAKE_CURRENT_BINARY_DIR}/scene_xml.cpp)

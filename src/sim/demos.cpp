@@ -48,10 +48,17 @@ std::string env_args_json(const DemoCollectConfig& cfg) {
   return j.dump();
 }
 
-std::string tasks_json() {
+std::string tasks_json(const std::string& suite) {
   nlohmann::json arr = nlohmann::json::array();
-  for (const auto& t : tabletop_tasks())
-    arr.push_back({{"id", t.id}, {"instruction", t.instruction}, {"max_steps", t.max_steps}, {"n_subgoals", t.n_subgoals}});
+  for (const auto& t : suite_tasks(suite)) {
+    nlohmann::json j = {{"id", t.id}, {"instruction", t.instruction}, {"max_steps", t.max_steps}, {"n_subgoals", t.n_subgoals}};
+    if (t.suite != "tabletop") {  // the tabletop suite's list stays as files before the second suite wrote it
+      j["instructions"] = t.instructions;
+      j["family"] = t.family;
+      j["split"] = t.split;
+    }
+    arr.push_back(j);
+  }
   return arr.dump();
 }
 
@@ -76,6 +83,13 @@ void fill_episode(Hdf5Group& g, const std::string& task_id, const std::string& i
   g.write("obs/eye_in_hand_rgb", wrist, {T, size, size, 3}, img);
   g.write("obs/robot_state", state, {T, kRobotStateDim});
   g.write("actions", actions, {T, 4});
+  if (!ep.grounding.empty()) {
+    std::vector<float> ground(static_cast<std::size_t>(T) * kGroundingDims);
+    for (std::int64_t t = 0; t < T; ++t)
+      std::copy(ep.grounding[static_cast<std::size_t>(t)].begin(), ep.grounding[static_cast<std::size_t>(t)].end(),
+                ground.begin() + t * kGroundingDims);
+    g.write("obs/grounding", ground, {T, kGroundingDims});
+  }
   std::vector<float> rewards(static_cast<std::size_t>(T), 0.f);
   std::vector<std::int64_t> dones(static_cast<std::size_t>(T), 0);
   if (T > 0) {
@@ -127,11 +141,14 @@ void write_video(const std::string& dir, const std::string& stem, const ExpertEp
 
 std::vector<std::string> DemoCollectConfig::problems() const {
   std::vector<std::string> out;
-  if (suite != "tabletop") out.push_back("suite: unknown suite '" + suite + "' (expected tabletop)");
+  const auto& suites = suite_names();
+  const bool known_suite = std::find(suites.begin(), suites.end(), suite) != suites.end();
+  if (!known_suite) out.push_back("suite: unknown suite '" + suite + "' (expected tabletop or tabletop-goal)");
   if (tasks.empty()) out.push_back("tasks: expected at least one task id");
   for (const auto& t : tasks) {
     try {
-      task_index(t);
+      if (known_suite && find_task(t).suite != suite)
+        out.push_back("tasks: task '" + t + "' belongs to the " + find_task(t).suite + " suite, not " + suite);
     } catch (const std::exception& e) {
       out.push_back(std::string("tasks: ") + e.what());
     }
@@ -196,7 +213,7 @@ DemoCollectResult collect_demos(const DemoCollectConfig& cfg, const std::functio
     } else {
       data.set_attr("suite", cfg.suite);
       data.set_attr("env_args", args);
-      data.set_attr("tasks", tasks_json());
+      data.set_attr("tasks", tasks_json(cfg.suite));
       data.set_attr("format_version", kFormatVersion);
       data.set_attr("seed", static_cast<std::int64_t>(cfg.seed));
       data.set_attr("total", std::int64_t{0});
@@ -224,7 +241,6 @@ DemoCollectResult collect_demos(const DemoCollectConfig& cfg, const std::functio
 
   for (const std::string& task_id : cfg.tasks) {
     const int ti = task_index(task_id);
-    const TaskSpec& task = find_task(task_id);
     EnvConfig ec = cfg.env;
     ec.task_id = task_id;
     const std::string env_config = ec.to_json();
@@ -248,7 +264,7 @@ DemoCollectResult collect_demos(const DemoCollectConfig& cfg, const std::functio
           const std::string name = "demo_" + std::to_string(next_index++);
           {
             Hdf5File f = Hdf5File::open(path, FileMode::kReadWrite);
-            write_episode(f, name, task_id, task.instruction, seed, attempt, env_config, ep, ec.image_size, cfg.gzip_level);
+            write_episode(f, name, task_id, env.instruction(), seed, attempt, env_config, ep, ec.image_size, cfg.gzip_level);
             f.close();
           }
           ++stats.demos;

@@ -17,11 +17,10 @@ namespace guard::sim {
 
 std::vector<std::string> EnvConfig::problems() const {
   std::vector<std::string> out;
-  const auto ids = task_ids();
-  if (std::find(ids.begin(), ids.end(), task_id) == ids.end()) {
-    std::string known;
-    for (const auto& id : ids) known += (known.empty() ? "" : ", ") + id;
-    out.push_back("task_id: unknown task id '" + task_id + "' (expected one of: " + known + ")");
+  try {
+    task_index(task_id);
+  } catch (const SimError& e) {
+    out.push_back(std::string("task_id: ") + e.what());
   }
   if (image_size != 64 && image_size != 96 && image_size != 128)
     out.push_back("image_size must be 64, 96 or 128, got " + std::to_string(image_size));
@@ -114,6 +113,7 @@ struct Env::Impl {
   std::uint64_t seed = 0;
   int steps = 0;
   bool success = false;
+  bool wrong_object = false;  // TaskSpec::wrong_object_at_goal in the current state (ends the episode)
   detail::Rng noise{0, 3};
   detail::Rng push_rng{0, 4};  // detours (variation.action_push), their own stream
   int push_left = 0;           // executed steps the current push still overrides
@@ -310,7 +310,9 @@ struct Env::Impl {
     noise = detail::Rng(s, 3);
     push_rng = detail::Rng(s, 4);
     push_left = 0;
-    success = task->success(world_state());
+    const WorldState ws = world_state();
+    success = task->success(ws);
+    wrong_object = task->wrong_object_at_goal(ws);
   }
 
   void step(const Action& action) {
@@ -352,7 +354,9 @@ struct Env::Impl {
     for (int w = 0; w < mjNWARNING; ++w) warn_after += d->warning[w].number;
     counters.physics_warnings += warn_after - warn_before;
     ++steps;
-    success = task->success(world_state());
+    const WorldState ws = world_state();
+    success = task->success(ws);
+    wrong_object = task->wrong_object_at_goal(ws);
   }
 
   WorldState world_state() const {
@@ -407,7 +411,7 @@ struct Env::Impl {
     }
     o.robot_state[3] = static_cast<float>(ws.gripper_opening);
     o.robot_state[7] = static_cast<float>(ws.gripper_opening_vel);
-    o.instruction = task->instruction;
+    o.instruction = task->instructions[static_cast<std::size_t>(init.instruction)];
     if (cfg.render) {
       const int n = cfg.image_size;
       o.height = o.width = n;
@@ -454,13 +458,14 @@ Observation Env::step(const Action& action) {
 }
 
 bool Env::success() const { return impl_->success; }
-bool Env::done() const { return impl_->success || impl_->steps >= max_steps(); }
+bool Env::done() const { return impl_->success || impl_->wrong_object || impl_->steps >= max_steps(); }
+bool Env::wrong_object_at_goal() const { return impl_->wrong_object; }
 int Env::steps() const { return impl_->steps; }
 int Env::max_steps() const { return impl_->cfg.max_steps > 0 ? impl_->cfg.max_steps : impl_->task->max_steps; }
 std::uint64_t Env::seed() const { return impl_->seed; }
 const TaskSpec& Env::task() const { return *impl_->task; }
 const std::string& Env::task_id() const { return impl_->task->id; }
-const std::string& Env::instruction() const { return impl_->task->instruction; }
+const std::string& Env::instruction() const { return impl_->task->instructions[static_cast<std::size_t>(impl_->init.instruction)]; }
 const EnvConfig& Env::config() const { return impl_->cfg; }
 const InitialState& Env::initial_state() const { return impl_->init; }
 WorldState Env::world_state() const { return impl_->world_state(); }

@@ -371,63 +371,50 @@ class SequenceExpert : public Expert {
   std::size_t current_ = 0;
 };
 
-template <class... S>
-std::vector<std::unique_ptr<Skill>> seq(std::unique_ptr<S>... s) {
-  std::vector<std::unique_ptr<Skill>> v;
-  (v.push_back(std::move(s)), ...);
-  return v;
-}
-
 std::unique_ptr<PickPlace> pick_place_onto(Object o, Fixture f, double dx, double surface) {
   return std::make_unique<PickPlace>(o, [=](const WorldState& ws) { return above_fixture(ws, f, dx, surface); });
+}
+
+// The skill that reaches one sub-goal.
+std::unique_ptr<Skill> skill_for(const Subgoal& g) {
+  constexpr double kPlateTop = 0.008, kBowlTop = 0.008, kBasketTop = 0.006;
+  switch (g.kind) {
+    case Subgoal::Kind::kInBowl: return pick_place_onto(g.object, Fixture::kBowl, g.place_dx, kBowlTop);
+    case Subgoal::Kind::kOnPlate: return pick_place_onto(g.object, g.fixture, g.place_dx, kPlateTop);
+    case Subgoal::Kind::kInBasket: return pick_place_onto(g.object, Fixture::kBasket, g.place_dx, kBasketTop);
+    case Subgoal::Kind::kOnTarget: return std::make_unique<Push>(g.object, Fixture::kTarget);
+    case Subgoal::Kind::kStackedOn: {
+      const Object base = g.base;
+      return std::make_unique<PickPlace>(g.object, [base](const WorldState& ws) {
+        const Vec3& b = ws.obj(base).pos;
+        return Vec3{b[0], b[1], b[2] + 0.04 + 0.006};
+      });
+    }
+    case Subgoal::Kind::kInDrawer:
+      return std::make_unique<PickPlace>(g.object, [](const WorldState& ws) {
+        const Vec3& d = ws.drawer_pos;
+        return Vec3{d[0], d[1] - 0.01, d[2] + 0.02 + 0.02 + 0.008};
+      });
+    case Subgoal::Kind::kDrawerOpen:
+    case Subgoal::Kind::kDrawerOpenForCube: return std::make_unique<OpenDrawer>(0.125);
+    case Subgoal::Kind::kDrawerClosed: return std::make_unique<CloseDrawer>();
+    case Subgoal::Kind::kButtonPressed: return std::make_unique<PressButton>();
+  }
+  throw SimError("no scripted skill for this sub-goal kind");
 }
 
 }  // namespace
 
 std::unique_ptr<Expert> make_expert(const std::string& task_id) {
-  find_task(task_id);  // throws for unknown ids
-  SequenceExpert::Factory f;
-  constexpr double kPlateTop = 0.008, kBowlTop = 0.008, kBasketTop = 0.006;
-  if (task_id == "pick_place_bowl") {
-    f = [=] { return seq(pick_place_onto(Object::kRedCube, Fixture::kBowl, 0, kBowlTop)); };
-  } else if (task_id == "pick_place_plate") {
-    f = [=] { return seq(pick_place_onto(Object::kGreenCube, Fixture::kPlateRight, 0, kPlateTop)); };
-  } else if (task_id == "push_to_target") {
-    f = [] { return seq(std::make_unique<Push>(Object::kBlueCube, Fixture::kTarget)); };
-  } else if (task_id == "open_drawer") {
-    f = [] { return seq(std::make_unique<OpenDrawer>(0.125)); };
-  } else if (task_id == "close_drawer") {
-    f = [] { return seq(std::make_unique<CloseDrawer>()); };
-  } else if (task_id == "press_button") {
-    f = [] { return seq(std::make_unique<PressButton>()); };
-  } else if (task_id == "stack_cubes") {
-    f = [] {
-      return seq(std::make_unique<PickPlace>(Object::kRedCube, [](const WorldState& ws) {
-        const Vec3& b = ws.obj(Object::kBlueCube).pos;
-        return Vec3{b[0], b[1], b[2] + 0.04 + 0.006};
-      }));
-    };
-  } else if (task_id == "basket_two_cubes") {
-    f = [=] {
-      return seq(pick_place_onto(Object::kRedCube, Fixture::kBasket, -0.035, kBasketTop),
-                 pick_place_onto(Object::kYellowCube, Fixture::kBasket, 0.035, kBasketTop));
-    };
-  } else if (task_id == "drawer_put_cube") {
-    f = [] {
-      return seq(std::make_unique<OpenDrawer>(0.125), std::make_unique<PickPlace>(Object::kBlueCube, [](const WorldState& ws) {
-                   const Vec3& d = ws.drawer_pos;
-                   return Vec3{d[0], d[1] - 0.01, d[2] + 0.02 + 0.02 + 0.008};
-                 }));
-    };
-  } else if (task_id == "two_plates") {
-    f = [=] {
-      return seq(pick_place_onto(Object::kRedCube, Fixture::kPlateLeft, 0, kPlateTop),
-                 pick_place_onto(Object::kGreenCube, Fixture::kPlateRight, 0, kPlateTop));
-    };
-  } else {
-    throw SimError("task '" + task_id + "': no scripted expert");
-  }
-  return std::make_unique<SequenceExpert>(std::move(f));
+  const TaskSpec& task = find_task(task_id);  // throws for unknown ids
+  if (task.goals.empty()) throw SimError("task '" + task_id + "': no scripted expert");
+  const std::vector<Subgoal> goals = task.goals;
+  // one skill per sub-goal, in order
+  return std::make_unique<SequenceExpert>([goals] {
+    std::vector<std::unique_ptr<Skill>> v;
+    for (const Subgoal& g : goals) v.push_back(skill_for(g));
+    return v;
+  });
 }
 
 ExpertEpisode run_expert_episode(Env& env, Expert& expert, std::uint64_t seed, bool record) {
@@ -435,10 +422,12 @@ ExpertEpisode run_expert_episode(Env& env, Expert& expert, std::uint64_t seed, b
   Observation obs = env.reset(seed);
   expert.reset();
   while (!env.done()) {
-    const Action a = expert.act(env.world_state());
+    const WorldState ws = env.world_state();
+    const Action a = expert.act(ws);
     if (record) {
       ep.observations.push_back(std::move(obs));
       ep.actions.push_back(a);
+      ep.grounding.push_back(grounding_labels(env.task(), ws));
     }
     obs = env.step(a);
   }

@@ -182,6 +182,29 @@ bool in_drawer(const WorldState& ws, Object o) {
          ly < 0.063 && lz < 0.07 && !s.grasped();
 }
 
+Subgoal put(Subgoal::Kind k, Object o, double place_dx = 0) {
+  Subgoal g;
+  g.kind = k;
+  g.object = o;
+  g.place_dx = place_dx;
+  return g;
+}
+Subgoal on_plate_goal(Object o, Fixture plate) {
+  Subgoal g = put(Subgoal::Kind::kOnPlate, o);
+  g.fixture = plate;
+  return g;
+}
+Subgoal stack_goal(Object top, Object bottom) {
+  Subgoal g = put(Subgoal::Kind::kStackedOn, top);
+  g.base = bottom;
+  return g;
+}
+Subgoal state_goal(Subgoal::Kind k) {
+  Subgoal g;
+  g.kind = k;
+  return g;
+}
+
 Placement obj(Object o, Range x, Range y, Range yaw = {-0.3, 0.3}) {
   return Placement{false, static_cast<int>(o), x, y, yaw};
 }
@@ -209,6 +232,7 @@ std::vector<TaskSpec> build_tasks() {
     s.placements = {fix(Fixture::kBowl, {0.08, 0.2}, {-0.04, 0.14}), cube(Object::kRedCube, -0.12, -0.07),
                     cube(Object::kGreenCube, -0.12, 0.11)};
     s.success_rule = "red cube centre within 0.05 m (xy) of the bowl centre, below 0.05 m, not held";
+    s.goals = {put(Subgoal::Kind::kInBowl, Object::kRedCube)};
     t.push_back(s);
   }
   {
@@ -220,6 +244,7 @@ std::vector<TaskSpec> build_tasks() {
     s.placements = {fix(Fixture::kPlateLeft, plate_l_x, plate_y), fix(Fixture::kPlateRight, plate_r_x, plate_y),
                     cube(Object::kGreenCube, 0.09, -0.1), cube(Object::kRedCube, -0.09, -0.1)};
     s.success_rule = "green cube centre within 0.055 m (xy) of the right plate centre, below 0.045 m, not held";
+    s.goals = {on_plate_goal(Object::kGreenCube, Fixture::kPlateRight)};
     t.push_back(s);
   }
   {
@@ -231,6 +256,7 @@ std::vector<TaskSpec> build_tasks() {
     s.placements = {cube(Object::kBlueCube, 0.0, -0.08), fix(Fixture::kTarget, {-0.04, 0.04}, {0.06, 0.14}),
                     obj(Object::kYellowCube, {0.2, 0.27}, {-0.15, 0.15})};
     s.success_rule = "blue cube centre within 0.03 m (xy) of the target centre";
+    s.goals = {put(Subgoal::Kind::kOnTarget, Object::kBlueCube)};
     t.push_back(s);
   }
   {
@@ -242,6 +268,7 @@ std::vector<TaskSpec> build_tasks() {
     s.placements = {fix(Fixture::kCabinet, cab_x, cab_y), obj(Object::kBlueCube, {0.12, 0.25}, {-0.15, 0.05})};
     s.drawer_opening = {0, 0};
     s.success_rule = "drawer opening >= 0.10 m";
+    s.goals = {state_goal(Subgoal::Kind::kDrawerOpen)};
     t.push_back(s);
   }
   {
@@ -253,6 +280,7 @@ std::vector<TaskSpec> build_tasks() {
     s.placements = {fix(Fixture::kCabinet, cab_x, cab_y), obj(Object::kBlueCube, {0.12, 0.25}, {-0.15, 0.05})};
     s.drawer_opening = {0.09, 0.12};
     s.success_rule = "drawer opening <= 0.01 m";
+    s.goals = {state_goal(Subgoal::Kind::kDrawerClosed)};
     t.push_back(s);
   }
   {
@@ -263,6 +291,7 @@ std::vector<TaskSpec> build_tasks() {
     s.max_steps = 100;
     s.placements = {fix(Fixture::kButton, {-0.15, 0.15}, {-0.05, 0.12}), obj(Object::kRedCube, {-0.22, 0.22}, {-0.15, 0.15})};
     s.success_rule = "button cap pressed >= 0.008 m below its rest position";
+    s.goals = {state_goal(Subgoal::Kind::kButtonPressed)};
     t.push_back(s);
   }
   {
@@ -274,6 +303,7 @@ std::vector<TaskSpec> build_tasks() {
     s.placements = {cube(Object::kBlueCube, 0.08, -0.03), cube(Object::kRedCube, -0.1, -0.03),
                     obj(Object::kYellowCube, {-0.06, 0.06}, {0.12, 0.18})};
     s.success_rule = "red cube centre within 0.02 m (xy) of the blue cube centre and 0.03-0.05 m above it, not held";
+    s.goals = {stack_goal(Object::kRedCube, Object::kBlueCube)};
     t.push_back(s);
   }
   {
@@ -286,6 +316,7 @@ std::vector<TaskSpec> build_tasks() {
     s.placements = {fix(Fixture::kBasket, {0.1, 0.18}, {0.0, 0.12}), cube(Object::kRedCube, -0.17, -0.08),
                     cube(Object::kYellowCube, -0.17, 0.1), obj(Object::kGreenCube, {-0.06, 0.02}, {-0.2, -0.12})};
     s.success_rule = "each of the red and yellow cube centres within 0.07 m (|dx|, |dy|) of the basket centre, below 0.06 m, not held";
+    s.goals = {put(Subgoal::Kind::kInBasket, Object::kRedCube, -0.035), put(Subgoal::Kind::kInBasket, Object::kYellowCube, 0.035)};
     t.push_back(s);
   }
   {
@@ -299,6 +330,7 @@ std::vector<TaskSpec> build_tasks() {
                     obj(Object::kRedCube, {-0.27, -0.19}, {-0.2, -0.12})};
     s.drawer_opening = {0, 0};
     s.success_rule = "drawer opening >= 0.08 m and the blue cube inside the drawer tray, not held";
+    s.goals = {state_goal(Subgoal::Kind::kDrawerOpenForCube), put(Subgoal::Kind::kInDrawer, Object::kBlueCube)};
     t.push_back(s);
   }
   {
@@ -311,28 +343,261 @@ std::vector<TaskSpec> build_tasks() {
     s.placements = {fix(Fixture::kPlateLeft, plate_l_x, plate_y), fix(Fixture::kPlateRight, plate_r_x, plate_y),
                     cube(Object::kRedCube, -0.09, -0.1), cube(Object::kGreenCube, 0.09, -0.1)};
     s.success_rule = "red cube on the left plate and green cube on the right plate (plate rule: within 0.055 m xy, below 0.045 m, not held)";
+    s.goals = {on_plate_goal(Object::kRedCube, Fixture::kPlateLeft), on_plate_goal(Object::kGreenCube, Fixture::kPlateRight)};
     t.push_back(s);
+  }
+  for (auto& s : t) {
+    s.instructions = {s.instruction};
+    s.family = s.id;
+  }
+  return t;
+}
+
+// ------------------------------------------------------------ tabletop-goal
+//
+// Three scene families. In each, every task samples the same scene (the same
+// fixtures, the four cubes shuffled over the same four slots), so only the
+// instruction says which cube to move and where:
+//   containers: left plate, bowl, right plate at the back; four cubes in a front row.
+//   table:      push target (back left), basket (back right); four cubes in a front row.
+//   cabinet:    the cabinet with its drawer half open (back left), the button
+//               (right); four cubes in a 2 x 2 block front right.
+
+constexpr Object kCubes[4] = {Object::kRedCube, Object::kGreenCube, Object::kBlueCube, Object::kYellowCube};
+
+std::string colour(Object o) {
+  const std::string n = object_name(o);
+  return n.substr(0, n.find('_'));
+}
+
+Placement slot(double cx, double cy, double hx, double hy) { return obj(Object::kRedCube, {cx - hx, cx + hx}, {cy - hy, cy + hy}); }
+
+struct Family {
+  std::string name;
+  std::vector<Placement> placements, slots;
+  Range drawer_opening;
+};
+
+Family containers_family() {
+  Family f{"containers", {}, {}, {0, 0}};
+  f.placements = {fix(Fixture::kPlateLeft, {-0.21, -0.17}, {0.1, 0.14}), fix(Fixture::kBowl, {-0.02, 0.02}, {0.11, 0.15}),
+                  fix(Fixture::kPlateRight, {0.17, 0.21}, {0.1, 0.14})};
+  for (double x : {-0.195, -0.065, 0.065, 0.195}) f.slots.push_back(slot(x, -0.07, 0.015, 0.025));
+  return f;
+}
+
+Family table_family() {
+  Family f{"table", {}, {}, {0, 0}};
+  f.placements = {fix(Fixture::kTarget, {-0.14, -0.1}, {0.1, 0.14}), fix(Fixture::kBasket, {0.13, 0.17}, {0.12, 0.16})};
+  for (double x : {-0.195, -0.065, 0.065, 0.195}) f.slots.push_back(slot(x, -0.09, 0.015, 0.02));
+  return f;
+}
+
+Family cabinet_family() {
+  Family f{"cabinet", {}, {}, {0.04, 0.06}};
+  f.placements = {fix(Fixture::kCabinet, {-0.15, -0.11}, {0.155, 0.175}), fix(Fixture::kButton, {0.15, 0.19}, {0.1, 0.14})};
+  for (double x : {0.075, 0.205})
+    for (double y : {-0.16, -0.03}) f.slots.push_back(slot(x, y, 0.01, 0.01));
+  return f;
+}
+
+// Where an object sub-goal sends its object, in the instruction's words.
+struct Goal {
+  Subgoal::Kind kind;
+  Fixture plate;
+  std::string id, train_words, reworded_words;  // id part, "in the bowl", "into the bowl"
+};
+
+const std::vector<Goal>& place_goals() {
+  static const std::vector<Goal> g = {
+      {Subgoal::Kind::kInBowl, Fixture::kBowl, "bowl", "in the bowl", "into the bowl"},
+      {Subgoal::Kind::kOnPlate, Fixture::kPlateLeft, "left_plate", "on the left plate", "onto the left plate"},
+      {Subgoal::Kind::kOnPlate, Fixture::kPlateRight, "right_plate", "on the right plate", "onto the right plate"},
+  };
+  return g;
+}
+
+std::string rule_of(const Subgoal& g) {
+  const std::string o = object_name(g.object);
+  switch (g.kind) {
+    case Subgoal::Kind::kInBowl: return o + " centre within 0.05 m (xy) of the bowl centre, below 0.05 m, not held";
+    case Subgoal::Kind::kOnPlate:
+      return o + " centre within 0.055 m (xy) of the " + fixture_name(g.fixture) + " centre, below 0.045 m, not held";
+    case Subgoal::Kind::kInBasket: return o + " centre within 0.07 m (|dx|, |dy|) of the basket centre, below 0.06 m, not held";
+    case Subgoal::Kind::kOnTarget: return o + " centre within 0.03 m (xy) of the target centre";
+    case Subgoal::Kind::kStackedOn:
+      return o + " centre within 0.02 m (xy) of the " + object_name(g.base) + " centre and 0.03-0.05 m above it, not held";
+    case Subgoal::Kind::kInDrawer: return o + " inside the drawer tray with the drawer open >= 0.08 m, not held";
+    case Subgoal::Kind::kDrawerOpen: return "drawer opening >= 0.10 m";
+    case Subgoal::Kind::kDrawerOpenForCube: return "drawer opening >= 0.08 m";
+    case Subgoal::Kind::kDrawerClosed: return "drawer opening <= 0.01 m";
+    case Subgoal::Kind::kButtonPressed: return "button cap pressed >= 0.008 m below its rest position";
+  }
+  return "";
+}
+
+std::vector<TaskSpec> build_goal_tasks() {
+  std::vector<TaskSpec> t;
+  auto add = [&](const Family& f, std::string id, std::string skill, int max_steps, std::vector<Subgoal> goals,
+                 std::vector<std::string> train_words, std::vector<std::string> reworded, bool held_out, bool reword) {
+    TaskSpec s;
+    s.suite = "tabletop-goal";
+    s.family = f.name;
+    s.id = "goal_" + id;
+    s.skill = std::move(skill);
+    s.max_steps = max_steps;
+    s.goals = std::move(goals);
+    s.n_subgoals = static_cast<int>(s.goals.size());
+    s.placements = f.placements;
+    s.slots = f.slots;
+    s.slot_objects.assign(std::begin(kCubes), std::end(kCubes));
+    s.drawer_opening = f.drawer_opening;
+    s.exclusive = true;
+    s.instructions = train_words;
+    s.split = held_out ? "held_out_composition" : "train";
+    for (const auto& g : s.goals) s.success_rule += (s.success_rule.empty() ? "" : "; then ") + rule_of(g);
+    s.success_rule += "; no other object at a goal's place (ends the episode)";
+    if (held_out) {  // a new pairing: every wording, the reworded ones too
+      s.instructions.insert(s.instructions.end(), reworded.begin(), reworded.end());
+    }
+    s.instruction = s.instructions.front();
+    t.push_back(s);
+    if (reword) {  // the same composition said only in words no training task uses
+      s.id += "_reworded";
+      s.split = "held_out_wording";
+      s.instructions = reworded;
+      s.instruction = s.instructions.front();
+      t.push_back(s);
+    }
+  };
+  const Family cont = containers_family(), table = table_family(), cab = cabinet_family();
+  // containers: pick-place, 4 colours x 3 places; three pairs held out
+  for (Object c : kCubes)
+    for (const Goal& g : place_goals()) {
+      const std::string cc = colour(c);
+      const bool held = (c == Object::kYellowCube && g.id == "bowl") || (c == Object::kGreenCube && g.id == "right_plate") ||
+                        (c == Object::kBlueCube && g.id == "left_plate");
+      const bool reword = c == Object::kRedCube && g.id == "bowl";
+      Subgoal sg = put(g.kind, c);
+      sg.fixture = g.plate;
+      add(cont, "put_" + cc + "_" + g.id, "pick_place", 160, {sg},
+          {"put the " + cc + " cube " + g.train_words, "place the " + cc + " cube " + g.train_words,
+           "pick up the " + cc + " cube and put it " + g.train_words},
+          {"move the " + cc + " cube " + g.reworded_words, "drop the " + cc + " cube " + g.reworded_words}, held, reword);
+    }
+  // containers: two cubes onto the two plates, six ordered pairs; one held out
+  const std::pair<Object, Object> plate_pairs[] = {{Object::kRedCube, Object::kGreenCube},   {Object::kGreenCube, Object::kRedCube},
+                                                   {Object::kBlueCube, Object::kYellowCube}, {Object::kYellowCube, Object::kBlueCube},
+                                                   {Object::kRedCube, Object::kBlueCube},    {Object::kGreenCube, Object::kYellowCube}};
+  for (const auto& [a, b] : plate_pairs) {
+    const std::string ca = colour(a), cb = colour(b);
+    const bool held = a == Object::kGreenCube && b == Object::kYellowCube;
+    const bool reword = a == Object::kRedCube && b == Object::kGreenCube;
+    add(cont, "plates_" + ca + "_" + cb, "two_step", 300,
+        {on_plate_goal(a, Fixture::kPlateLeft), on_plate_goal(b, Fixture::kPlateRight)},
+        {"put the " + ca + " cube on the left plate and the " + cb + " cube on the right plate",
+         "place the " + ca + " cube on the left plate and then the " + cb + " cube on the right plate"},
+        {"move the " + ca + " cube onto the left plate and the " + cb + " cube onto the right plate"}, held, reword);
+  }
+  // table: push each colour onto the target (yellow held out), each into the basket (red held out)
+  for (Object c : kCubes) {
+    const std::string cc = colour(c);
+    add(table, "push_" + cc, "push", 160, {put(Subgoal::Kind::kOnTarget, c)},
+        {"push the " + cc + " cube onto the target", "slide the " + cc + " cube to the target"},
+        {"shove the " + cc + " cube onto the target"}, c == Object::kYellowCube, c == Object::kBlueCube);
+    add(table, "basket_" + cc, "pick_place", 160, {put(Subgoal::Kind::kInBasket, c)},
+        {"put the " + cc + " cube in the basket", "place the " + cc + " cube in the basket",
+         "pick up the " + cc + " cube and put it in the basket"},
+        {"move the " + cc + " cube into the basket", "drop the " + cc + " cube into the basket"}, c == Object::kRedCube,
+        c == Object::kGreenCube);
+  }
+  // table: stack one cube on another, ten ordered pairs; two held out
+  const std::pair<Object, Object> stacks[] = {{Object::kRedCube, Object::kBlueCube},    {Object::kBlueCube, Object::kRedCube},
+                                              {Object::kGreenCube, Object::kYellowCube}, {Object::kYellowCube, Object::kGreenCube},
+                                              {Object::kRedCube, Object::kGreenCube},    {Object::kGreenCube, Object::kBlueCube},
+                                              {Object::kBlueCube, Object::kYellowCube},  {Object::kYellowCube, Object::kRedCube},
+                                              {Object::kRedCube, Object::kYellowCube},   {Object::kBlueCube, Object::kGreenCube}};
+  for (const auto& [a, b] : stacks) {
+    const std::string ca = colour(a), cb = colour(b);
+    const bool held = (a == Object::kRedCube && b == Object::kYellowCube) || (a == Object::kBlueCube && b == Object::kGreenCube);
+    add(table, "stack_" + ca + "_on_" + cb, "stack", 160, {stack_goal(a, b)},
+        {"stack the " + ca + " cube on the " + cb + " cube", "put the " + ca + " cube on top of the " + cb + " cube"},
+        {"set the " + ca + " cube down on the " + cb + " cube"}, held, a == Object::kRedCube && b == Object::kBlueCube);
+  }
+  // cabinet: the drawer, the button, a cube into the drawer (green held out)
+  add(cab, "open_drawer", "open_drawer", 120, {state_goal(Subgoal::Kind::kDrawerOpen)},
+      {"open the drawer", "pull the drawer open"}, {"pull out the drawer"}, false, true);
+  add(cab, "close_drawer", "close_drawer", 120, {state_goal(Subgoal::Kind::kDrawerClosed)},
+      {"close the drawer", "push the drawer shut"}, {"shut the drawer"}, false, false);
+  add(cab, "press_button", "press_button", 100, {state_goal(Subgoal::Kind::kButtonPressed)},
+      {"press the button", "push the button"}, {"push down on the button"}, false, true);
+  for (Object c : kCubes) {
+    const std::string cc = colour(c);
+    add(cab, "drawer_" + cc, "two_step", 300, {state_goal(Subgoal::Kind::kDrawerOpenForCube), put(Subgoal::Kind::kInDrawer, c)},
+        {"open the drawer and put the " + cc + " cube in it", "put the " + cc + " cube in the drawer"},
+        {"place the " + cc + " cube into the drawer"}, c == Object::kGreenCube, false);
   }
   return t;
 }
 
 }  // namespace
 
+bool Subgoal::moves_object() const {
+  switch (kind) {
+    case Kind::kInBowl:
+    case Kind::kOnPlate:
+    case Kind::kInBasket:
+    case Kind::kOnTarget:
+    case Kind::kStackedOn:
+    case Kind::kInDrawer: return true;
+    default: return false;
+  }
+}
+
+bool Subgoal::holds_for(const WorldState& ws, Object o) const {
+  switch (kind) {
+    case Kind::kInBowl: return in_bowl(ws, o);
+    case Kind::kOnPlate: return on_plate(ws, o, fixture);
+    case Kind::kInBasket: return in_basket(ws, o);
+    case Kind::kOnTarget: return pushed_to_target(ws, o);
+    case Kind::kStackedOn: return o != base && stacked(ws, o, base);
+    case Kind::kInDrawer: return in_drawer(ws, o);
+    case Kind::kDrawerOpen: return ws.fix(Fixture::kCabinet).active && ws.drawer_opening >= thresholds::kDrawerOpen;
+    case Kind::kDrawerOpenForCube:
+      return ws.fix(Fixture::kCabinet).active && ws.drawer_opening >= thresholds::kDrawerOpenForCube;
+    case Kind::kDrawerClosed: return ws.fix(Fixture::kCabinet).active && ws.drawer_opening <= thresholds::kDrawerClosed;
+    case Kind::kButtonPressed: return ws.fix(Fixture::kButton).active && ws.button_depth >= thresholds::kButtonPressed;
+  }
+  return false;
+}
+
+namespace {
+// True when some object that no sub-goal of `goals` sends to g's place is there.
+bool wrong_object_at(const std::vector<Subgoal>& goals, const Subgoal& g, const WorldState& ws) {
+  if (!g.moves_object()) return false;
+  for (std::size_t i = 0; i < kNumObjects; ++i) {
+    const Object o = static_cast<Object>(i);
+    bool sent_here = false;
+    for (const Subgoal& h : goals)
+      if (h.moves_object() && h.object == o && h.kind == g.kind && h.fixture == g.fixture && h.base == g.base) sent_here = true;
+    if (!sent_here && ws.obj(o).active && g.holds_for(ws, o)) return true;
+  }
+  return false;
+}
+}  // namespace
+
 std::vector<bool> TaskSpec::subgoals(const WorldState& ws) const {
-  if (id == "pick_place_bowl") return {in_bowl(ws, Object::kRedCube)};
-  if (id == "pick_place_plate") return {on_plate(ws, Object::kGreenCube, Fixture::kPlateRight)};
-  if (id == "push_to_target") return {pushed_to_target(ws, Object::kBlueCube)};
-  if (id == "open_drawer") return {ws.fix(Fixture::kCabinet).active && ws.drawer_opening >= thresholds::kDrawerOpen};
-  if (id == "close_drawer") return {ws.fix(Fixture::kCabinet).active && ws.drawer_opening <= thresholds::kDrawerClosed};
-  if (id == "press_button") return {ws.fix(Fixture::kButton).active && ws.button_depth >= thresholds::kButtonPressed};
-  if (id == "stack_cubes") return {stacked(ws, Object::kRedCube, Object::kBlueCube)};
-  if (id == "basket_two_cubes") return {in_basket(ws, Object::kRedCube), in_basket(ws, Object::kYellowCube)};
-  if (id == "drawer_put_cube")
-    return {ws.fix(Fixture::kCabinet).active && ws.drawer_opening >= thresholds::kDrawerOpenForCube,
-            in_drawer(ws, Object::kBlueCube)};
-  if (id == "two_plates")
-    return {on_plate(ws, Object::kRedCube, Fixture::kPlateLeft), on_plate(ws, Object::kGreenCube, Fixture::kPlateRight)};
-  throw SimError("task '" + id + "': no success predicate");
+  if (goals.empty()) throw SimError("task '" + id + "': no success predicate");
+  std::vector<bool> out;
+  for (const Subgoal& g : goals) out.push_back(g.holds(ws) && !(exclusive && wrong_object_at(goals, g, ws)));
+  return out;
+}
+
+bool TaskSpec::wrong_object_at_goal(const WorldState& ws) const {
+  if (!exclusive) return false;
+  for (const Subgoal& g : goals)
+    if (wrong_object_at(goals, g, ws)) return true;
+  return false;
 }
 
 bool TaskSpec::success(const WorldState& ws) const {
@@ -341,30 +606,71 @@ bool TaskSpec::success(const WorldState& ws) const {
   return true;
 }
 
-const std::vector<TaskSpec>& tabletop_tasks() {
-  static const std::vector<TaskSpec> tasks = build_tasks();
+const std::vector<std::string>& suite_names() {
+  static const std::vector<std::string> names = {"tabletop", "tabletop-goal"};
+  return names;
+}
+
+const std::vector<TaskSpec>& all_tasks() {
+  static const std::vector<TaskSpec> tasks = [] {
+    std::vector<TaskSpec> a = build_tasks();
+    for (auto& t : build_goal_tasks()) a.push_back(std::move(t));
+    return a;
+  }();
   return tasks;
 }
 
-std::vector<std::string> task_ids() {
+const std::vector<TaskSpec>& suite_tasks(const std::string& suite) {
+  static const auto by_suite = [] {
+    std::vector<std::vector<TaskSpec>> v(suite_names().size());
+    for (const auto& t : all_tasks())
+      for (std::size_t i = 0; i < suite_names().size(); ++i)
+        if (t.suite == suite_names()[i]) v[i].push_back(t);
+    return v;
+  }();
+  for (std::size_t i = 0; i < suite_names().size(); ++i)
+    if (suite == suite_names()[i]) return by_suite[i];
+  throw SimError("unknown suite '" + suite + "' (expected tabletop or tabletop-goal)");
+}
+
+const std::vector<TaskSpec>& tabletop_tasks() { return suite_tasks("tabletop"); }
+
+std::vector<std::string> task_ids(const std::string& suite) {
   std::vector<std::string> ids;
-  for (const auto& t : tabletop_tasks()) ids.push_back(t.id);
+  for (const auto& t : suite_tasks(suite)) ids.push_back(t.id);
   return ids;
 }
 
 int task_index(const std::string& id) {
-  const auto& tasks = tabletop_tasks();
+  const auto& tasks = all_tasks();
   for (std::size_t i = 0; i < tasks.size(); ++i)
     if (tasks[i].id == id) return static_cast<int>(i);
   std::string known;
-  for (const auto& t : tasks) known += (known.empty() ? "" : ", ") + t.id;
-  throw SimError("unknown task id '" + id + "' (expected one of: " + known + ")");
+  for (const auto& t : tabletop_tasks()) known += (known.empty() ? "" : ", ") + t.id;
+  throw SimError("unknown task id '" + id + "' (expected one of: " + known + ", or a tabletop-goal id goal_*, listed in docs/sim.md)");
 }
 
-const TaskSpec& find_task(const std::string& id) { return tabletop_tasks()[static_cast<std::size_t>(task_index(id))]; }
+const TaskSpec& find_task(const std::string& id) { return all_tasks()[static_cast<std::size_t>(task_index(id))]; }
 
-std::vector<std::string> resolve_task_list(const std::string& list) {
-  if (list == "all") return task_ids();
+std::string suite_of(const std::vector<std::string>& ids) {
+  if (ids.empty()) throw SimError("task list: empty, expected at least one task id");
+  const std::string& s = find_task(ids.front()).suite;
+  for (const auto& id : ids)
+    if (find_task(id).suite != s)
+      throw SimError("task list mixes suites: '" + ids.front() + "' is " + s + ", '" + id + "' is " + find_task(id).suite);
+  return s;
+}
+
+std::vector<std::string> resolve_task_list(const std::string& list, const std::string& suite) {
+  if (list == "all") return task_ids(suite);
+  if (list == "train" || list == "held_out") {
+    if (suite != "tabletop-goal")
+      throw SimError("task list '" + list + "': only the tabletop-goal suite has a held-out part (suite " + suite + ")");
+    std::vector<std::string> out;
+    for (const auto& t : suite_tasks(suite))
+      if ((t.split == "train") == (list == "train")) out.push_back(t.id);
+    return out;
+  }
   std::vector<std::string> out;
   std::set<std::string> seen;
   const auto last = list.find_last_not_of(' ');
@@ -431,8 +737,23 @@ Range widen(Range r, double scale, double lo, double hi) {
 
 InitialState sample_initial_state(const TaskSpec& task, const VariationConfig& variation, std::uint64_t seed) {
   variation.validate();
+  if (task.slots.size() != task.slot_objects.size())
+    throw SimError("task '" + task.id + "': " + std::to_string(task.slots.size()) + " slots for " +
+                   std::to_string(task.slot_objects.size()) + " slot objects");
   detail::Rng rng(seed, /*stream=*/1);
   std::vector<Placement> items = task.placements;
+  if (!task.slots.empty()) {  // the slot objects in a random order (Fisher-Yates on its own stream)
+    detail::Rng perm(seed, /*stream=*/6);
+    std::vector<Object> order = task.slot_objects;
+    for (std::size_t i = order.size(); i > 1; --i)
+      std::swap(order[i - 1], order[static_cast<std::size_t>(perm.next() % i)]);
+    for (std::size_t i = 0; i < order.size(); ++i) {
+      Placement p = task.slots[i];
+      p.is_fixture = false;
+      p.item = static_cast<int>(order[i]);
+      items.push_back(p);
+    }
+  }
   // distractors: anywhere on the table, any yaw
   for (int i = 0; i < variation.n_distractors; ++i) {
     const Object o = static_cast<Object>(kNumObjects - kNumDistractors + static_cast<std::size_t>(i));
@@ -480,6 +801,8 @@ InitialState sample_initial_state(const TaskSpec& task, const VariationConfig& v
     s.drawer_opening = rng.uniform(task.drawer_opening.lo, task.drawer_opening.hi);
     const double j = variation.ee_start_jitter;
     s.tcp_start = {rng.uniform(-j, j), -0.15 + rng.uniform(-j, j), 0.2 + rng.uniform(-j, j)};
+    if (task.instructions.size() > 1)  // its own stream: the scene does not depend on the wording
+      s.instruction = static_cast<int>(detail::Rng(seed, /*stream=*/7).next() % task.instructions.size());
     return s;
   }
   throw SimError("task '" + task.id + "': no overlap-free layout found for position_range_scale " +

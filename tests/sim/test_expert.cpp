@@ -2,6 +2,9 @@
 // larger >= 95 % check is test_sim_expert_slow), and experts are deterministic.
 #include <gtest/gtest.h>
 
+#include <string>
+#include <vector>
+
 #include "guard/sim/expert.h"
 
 using namespace guard::sim;
@@ -14,7 +17,8 @@ TEST_P(ExpertTask, SucceedsOnSeededNominalResets) {
   c.render = false;
   Env env(c);
   auto expert = make_expert(c.task_id);
-  const int n = 4;
+  // four resets per tabletop task, one per tabletop-goal task (50 of them; the slow test runs 30 of each)
+  const std::uint64_t n = find_task(c.task_id).suite == "tabletop" ? 4 : 1;
   for (std::uint64_t seed = 1000; seed < 1000 + n; ++seed) {
     const ExpertEpisode ep = run_expert_episode(env, *expert, seed, false);
     EXPECT_TRUE(ep.success) << c.task_id << " seed " << seed << " stopped in phase " << expert->phase();
@@ -28,6 +32,8 @@ TEST_P(ExpertTask, SucceedsOnSeededNominalResets) {
 }
 
 INSTANTIATE_TEST_SUITE_P(AllTasks, ExpertTask, ::testing::ValuesIn(task_ids()),
+                         [](const ::testing::TestParamInfo<std::string>& i) { return i.param; });
+INSTANTIATE_TEST_SUITE_P(GoalTasks, ExpertTask, ::testing::ValuesIn(task_ids("tabletop-goal")),
                          [](const ::testing::TestParamInfo<std::string>& i) { return i.param; });
 
 TEST(Expert, DeterministicActions) {
@@ -51,7 +57,9 @@ TEST(Expert, UnknownTaskIsRejected) { EXPECT_THROW(make_expert("nope"), SimError
 // An expert that is not stepped does not solve anything: the success
 // predicate is not trivially true after max_steps of zero actions.
 TEST(Expert, ZeroActionsFailEveryTask) {
-  for (const auto& id : task_ids()) {
+  std::vector<std::string> ids = task_ids();
+  for (const auto& id : task_ids("tabletop-goal")) ids.push_back(id);
+  for (const auto& id : ids) {
     EnvConfig c;
     c.task_id = id;
     c.render = false;
@@ -60,5 +68,6 @@ TEST(Expert, ZeroActionsFailEveryTask) {
     env.reset(3);
     while (!env.done()) env.step({0, 0, 0, 0});
     EXPECT_FALSE(env.success()) << id;
+    EXPECT_FALSE(env.wrong_object_at_goal()) << id;
   }
 }

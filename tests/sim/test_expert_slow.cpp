@@ -27,3 +27,5 @@ TEST_P(ExpertRate, AtLeast95PercentOnNominalResets) {
 
 INSTANTIATE_TEST_SUITE_P(AllTasks, ExpertRate, ::testing::ValuesIn(task_ids()),
                          [](const ::testing::TestParamInfo<std::string>& i) { return i.param; });
+INSTANTIATE_TEST_SUITE_P(GoalTasks, ExpertRate, ::testing::ValuesIn(task_ids("tabletop-goal")),
+                         [](const ::testing::TestParamInfo<std::string>& i) { return i.param; });

@@ -6,6 +6,8 @@
 //       obs/agentview_rgb       (T, H, W, 3) uint8, gzip
 //       obs/eye_in_hand_rgb     (T, H, W, 3) uint8, gzip
 //       obs/robot_state         (T, 8) float32 (layout: Observation::robot_state)
+//       obs/grounding           (T, 8) float32 grounding_labels of the state (layout: sim/grounding.h;
+//                               the VLM stage's targets; files written before it have none)
 //       actions                 (T, 4) float32 in [-1, 1]
 //       rewards                 (T) float32, 1 at the final (successful) step
 //       dones                   (T) int64, 1 at the final step
@@ -29,7 +31,7 @@ namespace guard::sim {
 
 // What collect_demos does. Defaults: nominal 64x64 demonstrations.
 struct DemoCollectConfig {
-  std::string suite = "tabletop";   // only "tabletop" exists
+  std::string suite = "tabletop";   // "tabletop" or "tabletop-goal"; every task must belong to it
   std::vector<std::string> tasks;   // task ids (see resolve_task_list)
   int episodes_per_task = 10;       // successful episodes to keep per task, >= 1
   // Tasks that keep another number of episodes than episodes_per_task (task id -> count, >= 1;

@@ -38,7 +38,7 @@ inline constexpr int kRobotStateDim = 8;
 
 // Environment configuration. Defaults give the nominal 64x64 setting.
 struct EnvConfig {
-  std::string task_id = "pick_place_bowl";  // one of task_ids()
+  std::string task_id = "pick_place_bowl";  // a task of either suite (find_task)
   int image_size = 64;                      // square images: 64, 96 or 128
   bool render = true;                       // false: observations carry no images (physics-only use)
   VariationConfig variation;                // nominal by default
@@ -63,7 +63,7 @@ struct Observation {
   // (8) tcp position x, y, z (m), gripper opening (m), tcp velocity x, y, z
   // (m/s), gripper opening velocity (m/s).
   std::array<float, kRobotStateDim> robot_state{};
-  std::string instruction;  // the task instruction
+  std::string instruction;  // the episode's instruction (Env::instruction())
 };
 
 // Counters of trouble that the control loop survives (reported, never thrown).
@@ -92,8 +92,11 @@ class Env {
   Observation step(const Action& action);
   // True when the task's success predicate holds in the current state.
   bool success() const;
-  // True when success() or the step limit is reached.
+  // True when success(), wrong_object_at_goal() or the step limit is reached.
   bool done() const;
+  // True when the task is exclusive (tabletop-goal) and an object it does not
+  // name rests at a goal's place: a failure that ends the episode.
+  bool wrong_object_at_goal() const;
   // Control steps taken since reset.
   int steps() const;
   // The step limit of this episode.
@@ -105,7 +108,7 @@ class Env {
   const TaskSpec& task() const;
   // Its id.
   const std::string& task_id() const;
-  // Its instruction.
+  // The current episode's wording of the instruction (one of task().instructions, drawn from the seed).
   const std::string& instruction() const;
   // The configuration.
   const EnvConfig& config() const;

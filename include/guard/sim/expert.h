@@ -7,6 +7,7 @@
 #include <string>
 
 #include "guard/sim/env.h"
+#include "guard/sim/grounding.h"
 #include "guard/sim/world_state.h"
 
 namespace guard::sim {
@@ -33,6 +34,7 @@ struct ExpertEpisode {
   int steps = 0;
   std::vector<Observation> observations;  // (T) observation before each action (only if record)
   std::vector<Action> actions;            // (T)
+  std::vector<std::array<float, kGroundingDims>> grounding;  // (T) grounding_labels of the state before each action (only if record)
 };
 
 // Resets env with seed and runs the task's expert until done(). When record

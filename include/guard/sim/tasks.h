@@ -1,6 +1,9 @@
-// The tabletop task registry: ten language-conditioned tasks with their
-// instructions, initial-state distributions, variation knobs and success
-// predicates evaluated from the simulator state (thresholds documented in
+// The task registry of the two suites: "tabletop" (ten tasks, each with its own
+// objects and one instruction) and "tabletop-goal" (three shared scene families
+// in which the instruction alone decides the target object and the goal; 43
+// compositions plus reworded ones, some held out). Each task has its
+// instructions, initial-state distribution, variation knobs and a success
+// predicate evaluated from the simulator state (thresholds documented in
 // docs/sim.md and in each TaskSpec::success_rule).
 #pragma once
 
@@ -72,38 +75,97 @@ struct InitialState {
   std::array<Vec3, kNumFixtures> fixture_pos{};
   double drawer_opening = 0;  // m
   Vec3 tcp_start{};           // initial tool centre point
+  int instruction = 0;        // index into TaskSpec::instructions of this episode's wording
 };
 
-// One task of the suite.
+// What one sub-goal asks of the state.
+struct Subgoal {
+  enum class Kind {
+    kInBowl,             // object in the bowl
+    kOnPlate,            // object on `fixture` (a plate)
+    kInBasket,           // object in the basket
+    kOnTarget,           // object pushed onto the target disk
+    kStackedOn,          // object resting on `base`
+    kInDrawer,           // object in the drawer tray, the drawer open >= kDrawerOpenForCube
+    kDrawerOpen,         // drawer opening >= kDrawerOpen
+    kDrawerOpenForCube,  // drawer opening >= kDrawerOpenForCube
+    kDrawerClosed,       // drawer opening <= kDrawerClosed
+    kButtonPressed,      // button cap pressed >= kButtonPressed
+  };
+  Kind kind = Kind::kInBowl;
+  Object object = Object::kRedCube;      // the object moved (object kinds)
+  Fixture fixture = Fixture::kPlateLeft;  // the plate (kOnPlate)
+  Object base = Object::kBlueCube;        // the bottom cube (kStackedOn)
+  double place_dx = 0;                    // the expert's release point: x offset from the goal centre (m)
+
+  // True for the kinds that move `object` to a place.
+  bool moves_object() const;
+  // True when `o` is at this sub-goal's place (the predicate with `o` for `object`).
+  bool holds_for(const WorldState& ws, Object o) const;
+  // True when the sub-goal holds.
+  bool holds(const WorldState& ws) const { return holds_for(ws, object); }
+};
+
+// One task of a suite.
 struct TaskSpec {
   std::string id;              // e.g. "pick_place_bowl"
-  std::string instruction;     // LIBERO-style, e.g. "put the red cube in the bowl"
+  std::string instruction;     // LIBERO-style, e.g. "put the red cube in the bowl" (= instructions.front())
+  std::vector<std::string> instructions;  // every wording an episode may get (one per episode, drawn from its seed)
   std::string skill;           // "pick_place", "push", "open_drawer", "close_drawer", "press_button", "stack" or "two_step"
-  int n_subgoals = 1;          // 2 for the two-step tasks
+  int n_subgoals = 1;          // 2 for the two-step tasks (= goals.size())
   int max_steps = 200;         // control steps at 20 Hz before the episode times out
   std::vector<Placement> placements;  // items on the table (distractors are added by VariationConfig)
+  // Shuffled slots (tabletop-goal): slot_objects are assigned to slots in a random
+  // permutation drawn from the seed, so where a colour stands is not fixed.
+  std::vector<Placement> slots;       // item fields unused
+  std::vector<Object> slot_objects;   // as many as slots
   Range drawer_opening;        // initial drawer opening (m)
   std::string success_rule;    // the predicate and its thresholds, in words
+  std::vector<Subgoal> goals;  // the sub-goals, in the order the expert reaches them
 
-  // One flag per sub-goal, evaluated from the state.
+  std::string suite = "tabletop";  // "tabletop" or "tabletop-goal"
+  std::string family;              // the scene family (tabletop-goal); tasks of one family share their scene distribution
+  // "train", "held_out_composition" (a colour-goal pair no training task has) or
+  // "held_out_wording" (a training composition said only in words no training task uses).
+  std::string split = "train";
+  // A wrong object at a goal's place fails the task and ends the episode (tabletop-goal).
+  bool exclusive = false;
+
+  // One flag per sub-goal, evaluated from the state (false for an object sub-goal
+  // whose place also holds a wrong object, when exclusive).
   std::vector<bool> subgoals(const WorldState& ws) const;
-  // True when every sub-goal holds.
+  // True when every sub-goal holds and no wrong object is at a goal's place.
   bool success(const WorldState& ws) const;
+  // True when exclusive and an object no sub-goal sends there rests at a goal's place.
+  bool wrong_object_at_goal(const WorldState& ws) const;
 };
 
-// The ten tasks, in a fixed order (index = task index in demonstration files).
+// Suite names, in a fixed order: "tabletop", "tabletop-goal".
+const std::vector<std::string>& suite_names();
+// The tasks of one suite in registry order; throws SimError naming the known suites.
+const std::vector<TaskSpec>& suite_tasks(const std::string& suite);
+// The ten tasks of the "tabletop" suite, in a fixed order.
 const std::vector<TaskSpec>& tabletop_tasks();
-// Ids of the ten tasks in registry order.
-std::vector<std::string> task_ids();
-// The task with that id; throws SimError listing the known ids when unknown.
+// Every task of every suite: tabletop's ten first (indices 0-9, as in files
+// written before the second suite), then tabletop-goal's.
+const std::vector<TaskSpec>& all_tasks();
+// Ids of a suite's tasks in registry order.
+std::vector<std::string> task_ids(const std::string& suite = "tabletop");
+// The task with that id (any suite); throws SimError listing the known ids when unknown.
 const TaskSpec& find_task(const std::string& id);
-// Index of a task id in tabletop_tasks(); throws like find_task.
+// Index of a task id in all_tasks() (the task index of demonstration and rollout files); throws like find_task.
 int task_index(const std::string& id);
-// Resolves "all" or a comma-separated id list; throws on an unknown or repeated id.
-std::vector<std::string> resolve_task_list(const std::string& list);
+// Resolves "all" (the suite's tasks), for tabletop-goal also "train" and
+// "held_out" (its split), or a comma-separated id list of any suite's tasks;
+// throws on an unknown or repeated id.
+std::vector<std::string> resolve_task_list(const std::string& list, const std::string& suite = "tabletop");
+// The suite of a task list: the suite of its tasks; throws SimError when they mix suites or the list is empty.
+std::string suite_of(const std::vector<std::string>& task_ids);
 
-// Samples an initial state (objects, fixtures, distractors, drawer, gripper)
-// from the task's ranges widened by the variation, rejecting overlaps.
+// Samples an initial state (objects, fixtures, slot permutation, distractors,
+// drawer, gripper, the episode's wording) from the task's ranges widened by the
+// variation, rejecting overlaps. Tasks of one tabletop-goal family give the same
+// scene for the same seed (only the wording differs).
 // Deterministic in seed. Throws SimError when no overlap-free layout is found.
 InitialState sample_initial_state(const TaskSpec& task, const VariationConfig& variation, std::uint64_t seed);
 

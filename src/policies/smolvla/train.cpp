@@ -22,7 +22,9 @@
 #include "guard/io/safetensors.h"
 #include "guard/policies/smolvla/checkpoint.h"
 #include "guard/policies/smolvla/preprocess.h"
+#include "guard/policies/smolvla/vlm_stage.h"
 #include "guard/policies/tensor_io.h"
+#include "policies/smolvla/train_batch.h"
 
 namespace guard {
 namespace smolvla {
@@ -79,6 +81,13 @@ std::vector<Demo> load_demos(const std::string& path) {
       d.cameras.push_back(std::move(img.data));
     }
     if (d.cameras.empty()) throw std::runtime_error(where + ": no camera (obs/agentview_rgb, obs/eye_in_hand_rgb)");
+    if (g.has_dataset("obs/grounding")) {
+      auto gr = g.read<float>("obs/grounding");
+      if (gr.shape.size() != 2 || gr.shape[0] != d.steps)
+        throw std::runtime_error(where + "/obs/grounding: expected (" + std::to_string(d.steps) + ", columns) float32");
+      d.grounding_dim = gr.shape[1];
+      d.grounding = std::move(gr.data);
+    }
     if (d.steps == 0) continue;
     out.push_back(std::move(d));
   }
@@ -182,12 +191,7 @@ double TrainConfig::lr_at(std::int64_t step) const {
 
 namespace {
 
-std::uint64_t mix(std::uint64_t a, std::uint64_t b) {
-  std::uint64_t z = a * 0x9E3779B97F4A7C15ull + b + 0x632BE59BD9B4E019ull;
-  z = (z ^ (z >> 30)) * 0xBF58476D1CE4E5B9ull;
-  z = (z ^ (z >> 27)) * 0x94D049BB133111EBull;
-  return z ^ (z >> 31);
-}
+using detail::mix;
 
 struct Batch {
   std::string instruction;  // every sample's (the prefix shares one language mask per forward)
@@ -248,108 +252,32 @@ struct Trainer::Impl {
   std::int64_t step = 0;
   std::vector<std::pair<std::string, torch::Tensor>> params;
   std::vector<torch::Tensor> m, v;  // AdamW moments
-  std::map<std::string, std::vector<std::size_t>> by_task;  // instruction -> demo indices
-  std::map<std::string, TokenizedText> tokens;              // instruction -> tokens
-  // "frames" sampling: running frame counts, over all demos and over each task's demos
-  std::vector<std::int64_t> frames_end;                      // demo i's frames end at frames_end[i]
-  std::map<std::string, std::vector<std::int64_t>> task_frames_end;  // same over by_task[instruction]
+  std::unique_ptr<FrameSampler> sampler;
+  std::map<std::string, TokenizedText> tokens;  // instruction -> tokens
 
-  // A frame drawn uniformly from demos whose frames end at `ends` (running counts): the demo's
-  // position in `ends` and the frame within it.
-  static std::pair<std::size_t, std::int64_t> draw_frame(const std::vector<std::int64_t>& ends, std::mt19937_64& rng) {
-    const auto u = static_cast<std::int64_t>(rng() % static_cast<std::uint64_t>(ends.back()));
-    const auto k = static_cast<std::size_t>(std::upper_bound(ends.begin(), ends.end(), u) - ends.begin());
-    return {k, u - (k ? ends[k - 1] : 0)};
-  }
-  // A (demo, start frame) pair of the task: uniform over its demos and then their frames
-  // ("demos"), or uniform over all its frames ("frames").
-  std::pair<std::size_t, std::int64_t> draw_start(const std::string& instruction, std::mt19937_64& rng) const {
-    const auto& pool = by_task.at(instruction);
-    if (cfg.sampling == "frames") {
-      const auto [k, t0] = draw_frame(task_frames_end.at(instruction), rng);
-      return {pool[k], t0};
-    }
-    const std::size_t i = pool[rng() % pool.size()];
-    return {i, static_cast<std::int64_t>(rng() % static_cast<std::uint64_t>((*demos)[i].steps))};
-  }
-  // The task of a draw: a demo uniformly ("demos") or a frame uniformly ("frames").
-  const std::string& draw_task(std::mt19937_64& rng) const {
-    const std::size_t i = cfg.sampling == "frames" ? draw_frame(frames_end, rng).first : rng() % demos->size();
-    return (*demos)[i].instruction;
-  }
-
-  // What step s draws, before any tensor is built: G = min(tasks_per_batch, tasks, B) groups,
-  // one instruction each (the prefix shares a language mask across a batch): group g draws a
-  // task not drawn yet (weighted by its demos, or its frames) and B/G (demo, start frame)
-  // pairs of it, all from one generator in that order.
-  std::vector<BatchDraw> draws_for(std::int64_t s) const {
-    std::mt19937_64 rng(mix(cfg.seed, static_cast<std::uint64_t>(s)));
-    const auto B = cfg.batch_size;
-    const auto G = std::min<std::int64_t>({cfg.tasks_per_batch, static_cast<std::int64_t>(by_task.size()), B});
-    std::vector<BatchDraw> out;
-    std::set<std::string> used;
-    for (std::int64_t g = 0; g < G; ++g) {
-      // a demo (or frame) drawn uniformly among those of tasks not used yet = a task weighted
-      // by its demos (frames)
-      BatchDraw d;
-      do {
-        d.instruction = draw_task(rng);
-      } while (used.count(d.instruction));
-      used.insert(d.instruction);
-      const auto n_g = B / G + (g < B % G ? 1 : 0);
-      for (std::int64_t i = 0; i < n_g; ++i) d.samples.push_back(draw_start(d.instruction, rng));
-      out.push_back(std::move(d));
-    }
-    return out;
-  }
+  std::vector<BatchDraw> draws_for(std::int64_t s) const { return sampler->draws_for(s); }
 
   // The batch of step s, one Batch per group of draws_for(s).
   std::vector<Batch> batch_for(std::int64_t s) {
     const auto& c = policy->config();
     const auto H = c.expert.chunk_size, A = c.expert.max_action_dim;
-    const auto S = c.prefix.vision.image_size, C = c.prefix.n_cameras;
     auto gen = at::detail::createCPUGenerator(mix(cfg.seed ^ 0x5eed, static_cast<std::uint64_t>(s)));
     std::vector<Batch> out;
     for (const BatchDraw& draw : draws_for(s)) {
       const auto n_g = static_cast<std::int64_t>(draw.samples.size());
       Batch b;
       b.instruction = draw.instruction;
-      b.inputs.images = torch::empty({n_g, C, 3, S, S});
+      b.inputs = frame_inputs(*policy, *demos, draw, tokens.at(draw.instruction), cfg.shift_pixels, cfg.state_noise, gen);
       b.actions = torch::zeros({n_g, H, A});
       b.valid = torch::zeros({n_g, H, 1});
-      auto state = torch::empty({n_g, c.state_dim});
       for (std::int64_t i = 0; i < n_g; ++i) {
         const auto [demo_index, t0] = draw.samples[static_cast<std::size_t>(i)];
         const Demo& d = (*demos)[demo_index];
-        for (std::int64_t cam = 0; cam < C; ++cam) {
-          const auto& frames = d.cameras[cam];
-          auto f = torch::from_blob(const_cast<std::uint8_t*>(frames.data()) + t0 * d.height * d.width * 3,
-                                    {1, d.height, d.width, 3}, torch::kUInt8);
-          auto img = preprocess_frames_u8(f, S);  // (1, 3, S, S)
-          if (cfg.shift_pixels > 0) {
-            const auto p = cfg.shift_pixels;
-            auto padded = torch::nn::functional::pad(
-                img, torch::nn::functional::PadFuncOptions({p, p, p, p}).mode(torch::kReplicate));
-            auto off = torch::randint(2 * p + 1, {2}, gen, torch::kLong);
-            img = padded.narrow(2, off[0].item<std::int64_t>(), S).narrow(3, off[1].item<std::int64_t>(), S);
-          }
-          b.inputs.images[i][cam].copy_(img[0]);
-        }
-        state[i].copy_(torch::from_blob(const_cast<float*>(d.state.data()) + t0 * d.state_dim, {d.state_dim}, torch::kFloat));
         const auto n = std::min<std::int64_t>(H, d.steps - t0);
         auto chunk = torch::from_blob(const_cast<float*>(d.actions.data()) + t0 * d.action_dim, {n, d.action_dim}, torch::kFloat);
         b.actions[i].narrow(0, 0, n).narrow(1, 0, c.action_dim).copy_(policy->normalizer().normalize(c.action_key, chunk));
         b.valid[i].narrow(0, 0, n).fill_(1.0);
       }
-      b.inputs.state = policy->normalize_state(state);
-      if (cfg.state_noise > 0) {
-        // only the policy's own components; the zero padding up to max_state_dim stays zero
-        auto noise = torch::randn({n_g, c.state_dim}, gen, torch::kFloat) * cfg.state_noise;
-        b.inputs.state.narrow(1, 0, c.state_dim).add_(noise);
-      }
-      auto lang = language_tensors(tokens.at(draw.instruction), n_g);
-      b.inputs.tokens = std::move(lang.tokens);
-      b.inputs.token_mask = std::move(lang.mask);
       out.push_back(std::move(b));
     }
     return out;
@@ -392,14 +320,8 @@ Trainer::Trainer(SmolVLA& policy, const Tokenizer& tokenizer, const std::vector<
   impl_->tokenizer = &tokenizer;
   impl_->demos = &demos;
   impl_->cfg = config;
-  for (std::size_t i = 0; i < demos.size(); ++i) {
-    impl_->by_task[demos[i].instruction].push_back(i);
-    impl_->frames_end.push_back((i ? impl_->frames_end.back() : 0) + demos[i].steps);
-    auto& ends = impl_->task_frames_end[demos[i].instruction];
-    ends.push_back((ends.empty() ? 0 : ends.back()) + demos[i].steps);
-    if (!impl_->tokens.count(demos[i].instruction))
-      impl_->tokens[demos[i].instruction] = tokenizer.encode_task(demos[i].instruction, c.tokenizer_max_length);
-  }
+  impl_->sampler = std::make_unique<FrameSampler>(demos, config.sampling, config.batch_size, config.tasks_per_batch, config.seed);
+  impl_->tokens = encode_instructions(tokenizer, demos, c.tokenizer_max_length);
   policy.set_trainable(true);
   impl_->params = policy.named_parameters();
   for (auto& kv : impl_->params) {
@@ -462,12 +384,12 @@ std::string Trainer::save_checkpoint(const std::string& dir) {
   const fs::path state_dir = step_dir / "training_state";
   fs::create_directories(model_dir);
   fs::create_directories(state_dir);
-  // A WordLevel tokenizer (the simulated policy's) ships with the folder, in LeRobot's
+  // The tokenizer (WordLevel or the in-project BPE) ships with the folder, in LeRobot's
   // layout (tokenizer/tokenizer.json) and at the top (tokenizer.json, what older readers open).
   SaveOptions save_options;
-  if (I.tokenizer->model_type() == "WordLevel") save_options.tokenizer_json = I.tokenizer->to_json();
+  save_options.tokenizer_json = I.tokenizer->to_json();
   save_smolvla(*I.policy, model_dir.string(), save_options);
-  if (I.tokenizer->model_type() == "WordLevel") std::ofstream(model_dir / "tokenizer.json") << I.tokenizer->to_json() << "\n";
+  std::ofstream(model_dir / "tokenizer.json") << I.tokenizer->to_json() << "\n";
   std::map<std::string, io::StTensor> opt;
   for (std::size_t i = 0; i < I.params.size(); ++i) {
     opt[I.params[i].first + ".exp_avg"] = from_tensor(I.m[i]);
@@ -654,8 +576,44 @@ std::string train_config_json(const TrainJob& job) {
       {"sampling", t.sampling},
       {"flow_samples", t.flow_samples},
       {"padding_loss", t.padding_loss}};
-  return j.dump(2);
+  json out = j;
+  out["tokenizer"] = job.tokenizer == "bpe" ? json{{"type", "bpe"}, {"vocab_size", job.bpe_vocab}} : json{{"type", "word"}};
+  const VlmStageConfig& v = job.vlm;
+  out["vlm_stage"] = {{"steps", v.steps},         {"batch_size", v.batch_size},       {"lr", v.lr},
+                      {"warmup_steps", v.warmup_steps}, {"grad_clip_norm", v.grad_clip_norm}, {"shift_pixels", v.shift_pixels},
+                      {"tasks_per_batch", v.tasks_per_batch}, {"seed", v.seed}};
+  return out.dump(2);
 }
+
+namespace {
+// The VLM stage of a job: its steps, one JSON line per log_every steps in out_dir/vlm_stage.jsonl.
+void run_vlm_stage(SmolVLA& policy, const Tokenizer& tok, const std::vector<Demo>& demos, const VlmStageConfig& cfg,
+                   const std::string& out_dir) {
+  fs::create_directories(out_dir);
+  const fs::path path = fs::path(out_dir) / "vlm_stage.jsonl";
+  std::ofstream log(path, std::ios::trunc);
+  VlmStage stage(policy, tok, demos, cfg);
+  const auto t0 = std::chrono::steady_clock::now();
+  while (stage.steps_done() < cfg.steps) {
+    const VlmStageStep r = stage.step();
+    if (!std::isfinite(r.loss)) throw std::runtime_error("vlm stage diverged: loss is not finite at step " + std::to_string(r.step));
+    if (r.step % cfg.log_every == 0 || r.step == cfg.steps) {
+      log << json({{"step", r.step}, {"loss", r.loss}, {"xy", r.xy}, {"drawer", r.drawer}, {"colour", r.colour},
+                   {"held", r.held}, {"kind", r.kind}, {"colour_accuracy", r.colour_accuracy},
+                   {"target_error_m", r.target_error_m}, {"lr", r.lr}, {"grad_norm", r.grad_norm},
+                   {"seconds", std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count()}})
+                 .dump()
+          << "\n";
+      log.flush();
+      std::fprintf(stderr, "\rvlm stage %lld/%lld loss %.4f colour acc %.2f target err %.3f m   ",
+                   static_cast<long long>(r.step), static_cast<long long>(cfg.steps), r.loss, r.colour_accuracy,
+                   r.target_error_m);
+    }
+  }
+  std::fprintf(stderr, "\n");
+  if (!log) throw std::runtime_error(path.string() + ": cannot write the VLM stage log");
+}
+}  // namespace
 
 TrainStep run_train_job(const TrainJob& job, const std::function<void(std::int64_t, std::int64_t, double)>& progress) {
   auto demos = load_demos(job.demos_path);
@@ -672,9 +630,19 @@ TrainStep run_train_job(const TrainJob& job, const std::function<void(std::int64
     if (job.state_dims > 0) keep_state_dims(demos, job.state_dims);
     std::vector<std::string> texts;
     for (const auto& d : demos) texts.push_back(d.instruction);
-    tok = std::make_unique<Tokenizer>(Tokenizer::build_word_level(texts));
+    if (job.tokenizer == "word") {
+      tok = std::make_unique<Tokenizer>(Tokenizer::build_word_level(texts));
+    } else if (job.tokenizer == "bpe") {
+      // trained on the distinct wordings, so a sentence's weight does not depend on its number of demos
+      std::sort(texts.begin(), texts.end());
+      texts.erase(std::unique(texts.begin(), texts.end()), texts.end());
+      tok = std::make_unique<Tokenizer>(Tokenizer::train_byte_level_bpe(texts, job.bpe_vocab));
+    } else {
+      throw std::invalid_argument("train job: tokenizer must be 'word' or 'bpe', got '" + job.tokenizer + "'");
+    }
     policy = std::make_unique<SmolVLA>(training_config(job.config_name, demos, tok->vocab_size(), job.vision, job.text), job.train.seed);
     policy->normalizer() = fit_normalizer(demos, policy->config());
+    if (job.vlm.steps > 0) run_vlm_stage(*policy, *tok, demos, job.vlm, job.out_dir);
   }
   Trainer trainer(*policy, *tok, demos, job.train);
   if (job.resume) trainer.resume(fs::canonical(last).string());

@@ -43,11 +43,14 @@ struct Demo {
   std::vector<float> state;                        // (T, state_dim)
   std::vector<float> actions;                      // (T, action_dim)
   std::int64_t state_dim = 0, action_dim = 0;
+  std::vector<float> grounding;                    // (T, grounding_dim) obs/grounding, the VLM stage's targets; empty when absent
+  std::int64_t grounding_dim = 0;
 };
 
 // Reads every complete data/demo_<i> group of a demonstration file (cameras
 // obs/agentview_rgb then obs/eye_in_hand_rgb when present, obs/robot_state,
-// actions, attribute "instruction"); throws naming the file, group and field.
+// actions, obs/grounding when present, attribute "instruction"); throws naming
+// the file, group and field.
 std::vector<Demo> load_demos(const std::string& path);
 
 // Keeps the first n components of every demo's state (the policy's
@@ -102,6 +105,24 @@ struct TrainConfig {
   std::uint64_t seed = 0;             // batches, noise, times, augmentation
   std::int64_t log_every = 10;        // loss.jsonl cadence
   std::int64_t save_every = 0;        // checkpoint cadence (0: only at the end)
+
+  // Every problem with the values (empty when valid).
+  std::vector<std::string> problems() const;
+  // The learning rate at optimisation step `step` (0-based).
+  double lr_at(std::int64_t step) const;
+};
+
+// Hyper-parameters of the VLM stage (vlm_stage.h).
+struct VlmStageConfig {
+  std::int64_t steps = 0;            // optimisation steps (0: no stage)
+  std::int64_t batch_size = 16;
+  double lr = 1e-3;                  // peak learning rate (AdamW, betas 0.9 / 0.95, eps 1e-8)
+  std::int64_t warmup_steps = 50;    // linear warm-up, then cosine decay to lr / 10 at `steps`
+  double grad_clip_norm = 10.0;      // global L2 norm; <= 0 disables
+  std::int64_t shift_pixels = 0;     // random-shift augmentation (as TrainConfig)
+  std::int64_t tasks_per_batch = 4;  // instructions per batch (as TrainConfig)
+  std::uint64_t seed = 0;            // batches, augmentation and the head's initial weights
+  std::int64_t log_every = 10;
 
   // Every problem with the values (empty when valid).
   std::vector<std::string> problems() const;
@@ -194,6 +215,15 @@ struct TrainJob {
   std::int64_t state_dims = 0;        // first components of obs/robot_state the policy sees (0: all)
   TrainConfig train;
   bool resume = false;                // continue from out_dir/checkpoints/last
+  // The tokenizer built from the demos' instructions: "word" (WordLevel over their words, the
+  // tabletop policy's) or "bpe" (byte-level BPE trained on the distinct instructions, so a
+  // paraphrase shares pieces and an unseen word is spelled in pieces, never unknown).
+  std::string tokenizer = "word";
+  std::int64_t bpe_vocab = 512;       // BPE vocabulary size (specials + 256 bytes + merges), when tokenizer = "bpe"
+  // The VLM stage before action training (vlm_stage.h; steps 0: none). Needs obs/grounding in
+  // the demos. Skipped on resume (the checkpoint holds the prefix it trained). Writes
+  // out_dir/vlm_stage.jsonl (every log_every steps: loss, parts, colour accuracy, target error).
+  VlmStageConfig vlm;
 };
 // Keeps the lines of a loss.jsonl with step <= steps_done (a resumed run repeats the later
 // ones) and returns the last kept line's "seconds" (0 when none or no file).

@@ -1,0 +1,253 @@
+// Tests of the VLM stage: the grounding objective's closed form and an
+// independent computation of it, learning on a tiny model (only the prefix and
+// the head move), determinism, the missing-labels error, and a train job that
+// runs the stage before action training with the in-project BPE tokenizer.
+#include <gtest/gtest.h>
+#include <nlohmann/json.hpp>
+#include <torch/torch.h>
+
+#include <cmath>
+#include <filesystem>
+#include <fstream>
+#include <random>
+
+#include "guard/io/hdf5.h"
+#include "guard/policies/smolvla/checkpoint.h"
+#include "guard/policies/smolvla/train.h"
+#include "guard/policies/smolvla/vlm_stage.h"
+#include "guard/sim/grounding.h"
+#include "guard_test_config.h"
+
+using namespace guard::smolvla;
+namespace fs = std::filesystem;
+namespace gs = guard::sim;
+
+namespace {
+
+// Demos whose instruction names a colour (0 red .. 3 yellow) and whose frames show a bright
+// square at a position that is the named object's (x, y); the grounding rows say both, so the
+// objective is learnable only by reading the words and looking at the frames.
+std::vector<Demo> grounded_demos(int n, int T, std::uint64_t seed) {
+  const char* colours[4] = {"red", "green", "blue", "yellow"};
+  std::mt19937_64 rng(seed);
+  std::uniform_real_distribution<float> u(-0.8f, 0.8f);
+  std::vector<Demo> out;
+  for (int i = 0; i < n; ++i) {
+    Demo d;
+    const int c = i % 4;
+    d.instruction = std::string("put the ") + colours[c] + " cube in the bowl";
+    d.steps = T;
+    d.height = d.width = 16;
+    d.state_dim = 4;
+    d.action_dim = 4;
+    d.grounding_dim = gs::kGroundingDims;
+    d.cameras.assign(2, std::vector<std::uint8_t>(static_cast<std::size_t>(T) * 16 * 16 * 3, 40));
+    for (int t = 0; t < T; ++t) {
+      const float x = u(rng), y = u(rng);
+      const int r = static_cast<int>((y + 1) * 6), col = static_cast<int>((x + 1) * 6);
+      for (int dr = 0; dr < 3; ++dr)
+        for (int dc = 0; dc < 3; ++dc)
+          for (int ch = 0; ch < 3; ++ch)
+            d.cameras[0][static_cast<std::size_t>(((t * 16 + r + dr) * 16 + col + dc) * 3 + ch)] = 230;
+      for (int k = 0; k < 4; ++k) d.state.push_back(0.1f * static_cast<float>(k));
+      for (int k = 0; k < 4; ++k) d.actions.push_back(0.f);
+      const float row[gs::kGroundingDims] = {x, y, 0.f, 0.3f, 0.f, static_cast<float>(c), 0.f,
+                                             static_cast<float>(static_cast<int>(gs::Subgoal::Kind::kInBowl))};
+      d.grounding.insert(d.grounding.end(), row, row + gs::kGroundingDims);
+    }
+    out.push_back(std::move(d));
+  }
+  return out;
+}
+
+VlmStageConfig quick_stage(std::int64_t steps) {
+  VlmStageConfig v;
+  v.steps = steps;
+  v.batch_size = 8;
+  v.lr = 3e-3;
+  v.warmup_steps = 5;
+  v.tasks_per_batch = 4;
+  v.seed = 3;
+  return v;
+}
+
+std::unique_ptr<SmolVLA> tiny_policy(const std::vector<Demo>& demos, const Tokenizer& tok, std::uint64_t seed) {
+  auto c = training_config("tiny", demos, tok.vocab_size());
+  auto p = std::make_unique<SmolVLA>(c, seed);
+  p->normalizer() = fit_normalizer(demos, c);
+  return p;
+}
+
+std::vector<std::string> instructions_of(const std::vector<Demo>& demos) {
+  std::vector<std::string> t;
+  for (const auto& d : demos) t.push_back(d.instruction);
+  return t;
+}
+
+}  // namespace
+
+// With every output 0: L_xy and L_drawer are the mean squares of the targets, each
+// cross-entropy is the log of its class count (ln 4 + ln 10), the logistic loss ln 2.
+// A row naming no colour (-1) leaves the colour term to the others; none naming one makes it 0.
+TEST(VlmStage, GroundingLossClosedFormAtZeroOutput) {
+  auto t = torch::tensor({{0.2f, -0.4f, 0.6f, 0.1f, 0.5f, 2.f, 1.f, 3.f},
+                          {-0.3f, 0.1f, 0.0f, 0.8f, 0.0f, -1.f, 0.f, 9.f}});
+  const auto out = torch::zeros({2, kVlmHeadOutputs});
+  const auto l = grounding_loss(out, t);
+  const double xy = (0.04 + 0.16 + 0.36 + 0.01 + 0.09 + 0.01 + 0.0 + 0.64) / 8;
+  EXPECT_NEAR(l.xy.item<double>(), xy, 1e-6);
+  EXPECT_NEAR(l.drawer.item<double>(), 0.25 / 2, 1e-6);
+  EXPECT_NEAR(l.colour.item<double>(), std::log(4.0), 1e-6);
+  EXPECT_NEAR(l.held.item<double>(), std::log(2.0), 1e-6);
+  EXPECT_NEAR(l.kind.item<double>(), std::log(10.0), 1e-6);
+  EXPECT_NEAR(l.total.item<double>(), xy + 0.125 + std::log(4.0) + std::log(2.0) + std::log(10.0), 1e-5);
+  auto none = t.clone();
+  none.select(1, gs::kGroundColour).fill_(-1.f);
+  EXPECT_EQ(grounding_loss(out, none).colour.item<double>(), 0.0);
+  EXPECT_THROW(grounding_loss(torch::zeros({2, 19}), t), std::invalid_argument);
+}
+
+// Random outputs: every term recomputed in double precision from its definition
+// (log-sum-exp, logistic loss) agrees with the tensor code to 1e-5.
+TEST(VlmStage, GroundingLossMatchesAnIndependentComputation) {
+  auto g = at::detail::createCPUGenerator(11);
+  const int B = 5;
+  const auto out = torch::randn({B, kVlmHeadOutputs}, g);
+  auto t = torch::rand({B, gs::kGroundingDims}, g);
+  const float colour[B] = {0, 3, -1, 1, 2}, held[B] = {1, 0, 0, 1, 1}, kind[B] = {0, 9, 6, 2, 5};
+  for (int b = 0; b < B; ++b) {
+    t[b][gs::kGroundColour] = colour[b];
+    t[b][gs::kGroundHeld] = held[b];
+    t[b][gs::kGroundKind] = kind[b];
+  }
+  auto O = [&](int b, int k) { return static_cast<double>(out[b][k].item<float>()); };
+  auto T = [&](int b, int k) { return static_cast<double>(t[b][k].item<float>()); };
+  auto ce = [&](int b, int from, int n, int cls) {
+    double m = -1e300, s = 0;
+    for (int k = 0; k < n; ++k) m = std::max(m, O(b, from + k));
+    for (int k = 0; k < n; ++k) s += std::exp(O(b, from + k) - m);
+    return m + std::log(s) - O(b, from + cls);
+  };
+  double xy = 0, dr = 0, col = 0, hl = 0, kd = 0;
+  int named = 0;
+  for (int b = 0; b < B; ++b) {
+    for (int k = 0; k < 4; ++k) xy += std::pow(O(b, k) - T(b, k), 2) / (4.0 * B);
+    dr += std::pow(O(b, 4) - T(b, 4), 2) / B;
+    if (colour[b] >= 0) {
+      col += ce(b, 5, 4, static_cast<int>(colour[b]));
+      ++named;
+    }
+    const double z = O(b, 9);
+    hl += (std::log1p(std::exp(-std::abs(z))) + std::max(z, 0.0) - z * held[b]) / B;
+    kd += ce(b, 10, 10, static_cast<int>(kind[b])) / B;
+  }
+  col /= named;
+  const auto l = grounding_loss(out, t);
+  EXPECT_NEAR(l.xy.item<double>(), xy, 1e-5);
+  EXPECT_NEAR(l.drawer.item<double>(), dr, 1e-5);
+  EXPECT_NEAR(l.colour.item<double>(), col, 1e-5);
+  EXPECT_NEAR(l.held.item<double>(), hl, 1e-5);
+  EXPECT_NEAR(l.kind.item<double>(), kd, 1e-5);
+  EXPECT_NEAR(l.total.item<double>(), xy + dr + col + hl + kd, 1e-4);
+}
+
+// 80 steps on a tiny model: the loss of a fixed batch falls to under half, only the prefix
+// (and the head) move, the action expert is bit-for-bit untouched, and a second run from the
+// same seeds repeats every step's loss exactly.
+TEST(VlmStage, LearnsMovesOnlyThePrefixAndIsDeterministic) {
+  const auto demos = grounded_demos(8, 6, 1);
+  const Tokenizer tok = Tokenizer::train_byte_level_bpe(instructions_of(demos), 300);
+  auto policy = tiny_policy(demos, tok, 5);
+  std::map<std::string, torch::Tensor> before;
+  for (const auto& [k, v] : policy->named_parameters()) before[k] = v.detach().clone();
+  VlmStage stage(*policy, tok, demos, quick_stage(80));
+  const double first = stage.evaluate(0).loss;
+  std::vector<double> losses;
+  while (stage.steps_done() < 80) losses.push_back(stage.step().loss);
+  const double last = stage.evaluate(0).loss;
+  EXPECT_LT(last, 0.5 * first) << "first " << first << " last " << last;
+  int prefix_moved = 0;
+  for (const auto& [k, v] : policy->named_parameters()) {
+    const bool same = torch::equal(v, before.at(k));
+    if (k.find("lm_expert") != std::string::npos || k.find("action_") != std::string::npos) EXPECT_TRUE(same) << k;
+    else prefix_moved += !same;
+  }
+  EXPECT_GT(prefix_moved, 10);
+  auto again = tiny_policy(demos, tok, 5);
+  VlmStage stage2(*again, tok, demos, quick_stage(80));
+  for (std::size_t i = 0; i < losses.size(); ++i) ASSERT_EQ(stage2.step().loss, losses[i]) << "step " << i;
+}
+
+TEST(VlmStage, DemosWithoutGroundingRowsAreRejected) {
+  auto demos = grounded_demos(4, 3, 2);
+  demos[2].grounding.clear();
+  demos[2].grounding_dim = 0;
+  const Tokenizer tok = Tokenizer::build_word_level(instructions_of(demos));
+  auto policy = tiny_policy(demos, tok, 1);
+  try {
+    VlmStage stage(*policy, tok, demos, quick_stage(3));
+    FAIL() << "expected std::invalid_argument";
+  } catch (const std::invalid_argument& e) {
+    EXPECT_NE(std::string(e.what()).find("demo 2 has no obs/grounding rows of 8 columns"), std::string::npos) << e.what();
+  }
+  VlmStageConfig bad = quick_stage(3);
+  bad.lr = -1;
+  EXPECT_FALSE(bad.problems().empty());
+}
+
+// The whole job: demos with obs/grounding in the file, a BPE tokenizer trained on their
+// instructions, the stage's log (one line per log_every steps), then action training; the
+// checkpoint carries the BPE tokenizer.json, which reads back with the same encodings, and
+// the training config records both.
+TEST(VlmStage, TrainJobRunsTheStageFirstWithABpeTokenizer) {
+  const auto dir = fs::path(GUARD_BINARY_DIR) / "test_tmp" / "vlm_stage_job";
+  fs::remove_all(dir);
+  fs::create_directories(dir);
+  const auto demos = grounded_demos(4, 6, 3);
+  const std::string path = (dir / "demos.h5").string();
+  {
+    auto f = guard::io::Hdf5File::open(path, guard::io::FileMode::kCreate);
+    for (std::size_t i = 0; i < demos.size(); ++i) {
+      const auto& d = demos[i];
+      auto g = f.create_group("data/demo_" + std::to_string(i));
+      g.set_attr("instruction", d.instruction);
+      g.write("obs/agentview_rgb", d.cameras[0], {d.steps, d.height, d.width, 3});
+      g.write("obs/eye_in_hand_rgb", d.cameras[1], {d.steps, d.height, d.width, 3});
+      g.write("obs/robot_state", d.state, {d.steps, d.state_dim});
+      g.write("actions", d.actions, {d.steps, d.action_dim});
+      g.write("obs/grounding", d.grounding, {d.steps, d.grounding_dim});
+      g.mark_complete();
+    }
+    f.close();
+  }
+  TrainJob job;
+  job.demos_path = path;
+  job.out_dir = (dir / "run").string();
+  job.config_name = "tiny";
+  job.train.steps = 3;
+  job.train.batch_size = 4;
+  job.tokenizer = "bpe";
+  job.bpe_vocab = 300;
+  job.vlm = quick_stage(20);
+  job.vlm.log_every = 5;
+  run_train_job(job);
+  std::ifstream log(dir / "run" / "vlm_stage.jsonl");
+  int lines = 0;
+  for (std::string line; std::getline(log, line); ++lines) {
+    const auto j = nlohmann::json::parse(line);
+    EXPECT_EQ(j.at("step").get<int>(), 5 * (lines + 1));
+    EXPECT_TRUE(j.contains("colour_accuracy") && j.contains("target_error_m"));
+  }
+  EXPECT_EQ(lines, 4);
+  const auto model = dir / "run" / "checkpoints" / "last" / "pretrained_model";
+  const Tokenizer back = Tokenizer::from_file((model / "tokenizer.json").string());
+  EXPECT_EQ(back.model_type(), "BPE");
+  const Tokenizer fresh = Tokenizer::train_byte_level_bpe(instructions_of(demos), 300);
+  for (const char* s : {"put the red cube in the bowl", "shove the mauve cube into the basket"})
+    EXPECT_EQ(back.encode(s), fresh.encode(s)) << s;
+  std::ifstream cfg(model / "train_config.json");
+  const auto j = nlohmann::json::parse(cfg);
+  EXPECT_EQ(j.at("tokenizer").at("type"), "bpe");
+  EXPECT_EQ(j.at("vlm_stage").at("steps").get<int>(), 20);
+  EXPECT_NO_THROW(load_smolvla(model.string()));
+}
