@@ -44,6 +44,7 @@ struct Options {
   std::string policy_dir;
   std::string random_policy;  // "tiny": random weights, for smoke runs
   std::string suite = "tabletop";
+  bool paired_scenes = false;  // eval-policy only
   std::string tasks = "all";
   int episodes = 50;
   std::uint64_t seed = 0;
@@ -113,6 +114,7 @@ guard::rollout::RolloutConfig make_config(const Options& o) {
   c.seed = o.seed;
   c.variation = variation_of(o);
   c.horizon_scale = o.horizon_scale;
+  c.paired_scenes = o.paired_scenes;
   c.n_samples = o.samples;
   c.record_frames = o.frames;
   c.probe.calib_start = o.calib_start;
@@ -279,6 +281,9 @@ void run_eval_policy(const Options& o, const std::string& out_dir) {
   j["variation"] = variation_label(o);
   j["n_action_steps"] = policy->n_action_steps();
   j["horizon_scale"] = o.horizon_scale;
+  j["paired_scenes"] = o.paired_scenes;
+  const auto grounding = res.grounding_json(o.paired_scenes ? cfg.episodes_per_task : 0);
+  if (!grounding.is_null()) j["grounding"] = grounding;
   j["shard"] = o.shard;
   j["policy_identity"] = policy->identity();
   j["threads"] = at::get_num_threads();  // libtorch threads change floating-point sums, hence episodes
@@ -286,6 +291,7 @@ void run_eval_policy(const Options& o, const std::string& out_dir) {
     std::printf("%s\n", j.dump(2).c_str());
   } else {
     std::printf("%s", res.to_markdown().c_str());
+    if (!grounding.is_null()) std::printf("grounding: %s\n", grounding.dump().c_str());
     std::printf("%d episodes in %.0f s (%s resets, seed %llu)\n", res.episodes, res.wall_s,
                 variation_label(o).c_str(), static_cast<unsigned long long>(o.seed));
   }
@@ -358,6 +364,9 @@ void setup(CLI::App& root) {
                  "Episode step limit as a multiple of each task's own (1: the benchmark's); does the policy succeed "
                  "given more time?")
       ->check(CLI::Range(0.05, 20.0));
+  ev->add_flag("--paired-scenes", eo->paired_scenes,
+               "Episode k of every task on the same reset seed (tabletop-goal: one scene per family, only the "
+               "instruction differs), and the swapped-colour grounding check in success.json");
   auto ol = std::make_shared<OpenLoopOptions>();
   ev->add_option("--demos", ol->demos,
                  "Open-loop check instead: the policy's chunks against the expert's actions on these demonstrations")

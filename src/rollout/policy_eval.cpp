@@ -44,15 +44,25 @@ PlainEpisode run_plain_episode(LoopPolicy& policy, const RolloutConfig& cfg, int
       for (const auto& a : step.actions) e.executed_chunk.insert(e.executed_chunk.end(), a.begin(), a.end());
       return true;
     }
-    void after_action(const sim::Env&) override {
+    void after_action(const sim::Env& env) override {
       if (task.n_subgoals > 1) track();
+      if (e.first_grasped < 0) {
+        const auto ws = env.world_state();
+        for (std::size_t k = 0; k < sim::kNumObjects; ++k)
+          if (ws.objects[k].active && ws.objects[k].grasped()) {
+            e.first_grasped = static_cast<int>(k);
+            break;
+          }
+      }
     }
   } plain(e, task, track);
-  e.n_chunks = run_closed_loop(policy, env, episode_seed(cfg.seed, global_index), {&plain}).n_chunks;
+  e.n_chunks = run_closed_loop(policy, env, reset_seed(cfg, global_index), {&plain}).n_chunks;
   e.subgoals_end = track();
   e.end_state = env.world_state();
   e.length = env.steps();
   e.success = env.success();
+  e.instruction = env.instruction();
+  e.wrong_object = env.wrong_object_at_goal();
   return e;
 }
 
@@ -93,7 +103,7 @@ PolicyEvalResult evaluate_policy(LoopPolicy& policy, const RolloutConfig& cfg,
         }
         ++res.episodes;
         res.successes += e.success;
-        EpisodeOutcome o{ts.task, episode_seed(cfg.seed, e.global_index), e};
+        EpisodeOutcome o{ts.task, reset_seed(cfg, e.global_index), e};
         o.episode.executed_chunk = {};
         res.outcomes.push_back(std::move(o));
         if (on_episode) on_episode(res.episodes, total, res.successes);
@@ -102,6 +112,105 @@ PolicyEvalResult evaluate_policy(LoopPolicy& policy, const RolloutConfig& cfg,
             [](const EpisodeOutcome& a, const EpisodeOutcome& b) { return a.episode.global_index < b.episode.global_index; });
   res.wall_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   return res;
+}
+
+namespace {
+struct SplitTotal {
+  int episodes = 0, successes = 0, wrong_object = 0;
+};
+// Totals per tabletop-goal split (train, held_out_composition, held_out_wording), in that order;
+// empty when no episode is of that suite.
+std::vector<std::pair<std::string, SplitTotal>> split_totals(const std::vector<EpisodeOutcome>& outcomes) {
+  std::vector<std::pair<std::string, SplitTotal>> out = {{"train", {}}, {"held_out_composition", {}}, {"held_out_wording", {}}};
+  bool any = false;
+  for (const auto& o : outcomes) {
+    const auto& t = sim::find_task(o.task);
+    if (t.suite != "tabletop-goal") continue;
+    any = true;
+    for (auto& [name, tot] : out)
+      if (name == t.split) {
+        ++tot.episodes;
+        tot.successes += o.episode.success;
+        tot.wrong_object += o.episode.wrong_object;
+      }
+  }
+  if (!any) return {};
+  std::vector<std::pair<std::string, SplitTotal>> kept;
+  for (auto& p : out)
+    if (p.second.episodes > 0) kept.push_back(p);
+  return kept;
+}
+}  // namespace
+
+namespace {
+// The object a task's instruction names first (its first object sub-goal), -1 when none.
+int named_object(const sim::TaskSpec& t) {
+  for (const auto& g : t.goals)
+    if (g.moves_object()) return static_cast<int>(g.object);
+  return -1;
+}
+// The place key of a task's first object sub-goal (skill, kind, plate, base): tasks that differ
+// only in the colour they name share it.
+std::string place_key(const sim::TaskSpec& t) {
+  for (const auto& g : t.goals)
+    if (g.moves_object())
+      return t.family + "|" + t.skill + "|" + std::to_string(static_cast<int>(g.kind)) + "|" +
+             std::to_string(static_cast<int>(g.fixture)) + "|" + std::to_string(t.goals.size()) +
+             (g.kind == sim::Subgoal::Kind::kStackedOn ? "|" + std::to_string(static_cast<int>(g.base)) : "");
+  return "";
+}
+}  // namespace
+
+nlohmann::json PolicyEvalResult::grounding_json(int episodes_per_task) const {
+  // first grasps of the tabletop-goal episodes whose instruction names a cube
+  struct Acc {
+    int episodes = 0, grasped = 0, named = 0;
+  };
+  std::map<std::string, Acc> by_split;
+  std::map<std::string, std::map<int, std::pair<int, bool>>> by_place_episode;  // key -> (k -> (named, followed))
+  std::map<std::string, std::vector<std::string>> tasks_of_place;
+  bool any = false;
+  for (const auto& o : outcomes) {
+    const auto& t = sim::find_task(o.task);
+    const int named = named_object(t);
+    if (t.suite != "tabletop-goal" || named < 0) continue;
+    any = true;
+    Acc& a = by_split[t.split];
+    ++a.episodes;
+    a.grasped += o.episode.first_grasped >= 0;
+    a.named += o.episode.first_grasped == named;
+  }
+  if (!any) return nlohmann::json();
+  nlohmann::json j;
+  j["first_grasp_is_the_named_cube"] = nlohmann::json::object();
+  for (const auto& [split, a] : by_split)
+    j["first_grasp_is_the_named_cube"][split] = {{"episodes", a.episodes}, {"grasped_any", a.grasped}, {"named", a.named},
+                                                 {"rate_of_grasps", a.grasped ? static_cast<double>(a.named) / a.grasped : 0.0}};
+  j["chance_rate_of_grasps"] = 0.25;  // four cubes on the table (distractors aside)
+  if (episodes_per_task > 0) {
+    // paired scenes: episode k of two tasks that name different cubes for the same place ran on
+    // one scene; how often does the second follow its words when the first followed its own?
+    std::map<std::string, std::map<int, std::vector<std::pair<int, int>>>> scenes;  // place -> k -> (named, grasped)
+    for (const auto& o : outcomes) {
+      const auto& t = sim::find_task(o.task);
+      const int named = named_object(t);
+      if (t.suite != "tabletop-goal" || named < 0) continue;
+      scenes[place_key(t)][o.episode.global_index % episodes_per_task].emplace_back(named, o.episode.first_grasped);
+    }
+    int pairs = 0, both = 0;
+    for (const auto& [place, by_k] : scenes)
+      for (const auto& [k, runs] : by_k)
+        for (std::size_t a = 0; a < runs.size(); ++a)
+          for (std::size_t b = 0; b < runs.size(); ++b)
+            if (a != b && runs[a].first != runs[b].first && runs[a].second == runs[a].first) {
+              ++pairs;
+              both += runs[b].second == runs[b].first;
+            }
+    j["swapped_colour"] = {{"pairs_where_the_first_followed", pairs},
+                           {"second_followed_its_colour", both},
+                           {"rate", pairs ? static_cast<double>(both) / pairs : 0.0}};
+  }
+  return j;
 }
 
 std::string PolicyEvalResult::to_json() const {
@@ -115,6 +224,14 @@ std::string PolicyEvalResult::to_json() const {
                           {"mean_length", t.mean_length},
                           {"subgoals_end", t.subgoal_end},
                           {"subgoals_ever", t.subgoal_ever}});
+  const auto splits = split_totals(outcomes);
+  if (!splits.empty()) {
+    j["splits"] = nlohmann::json::object();
+    for (const auto& [name, t] : splits)
+      j["splits"][name] = {{"episodes", t.episodes}, {"successes", t.successes},
+                           {"success_rate", t.episodes ? static_cast<double>(t.successes) / t.episodes : 0.0},
+                           {"wrong_object", t.wrong_object}};
+  }
   j["overall"] = {{"episodes", episodes}, {"successes", successes}, {"success_rate", rate()}};
   j["wall_s"] = wall_s;
   return j.dump(2);
@@ -151,8 +268,10 @@ std::string PolicyEvalResult::episodes_jsonl() const {
   std::string out;
   for (const auto& o : outcomes) {
     const PlainEpisode& e = o.episode;
-    nlohmann::json j = {{"global_index", e.global_index}, {"task", o.task},         {"seed", o.seed},
-                        {"success", e.success},           {"length", e.length},     {"n_chunks", e.n_chunks},
+    nlohmann::json j = {{"global_index", e.global_index}, {"task", o.task},         {"instruction", e.instruction},
+                        {"seed", o.seed},                 {"success", e.success},   {"wrong_object", e.wrong_object},
+                        {"first_grasped", e.first_grasped >= 0 ? nlohmann::json(sim::object_name(static_cast<sim::Object>(e.first_grasped))) : nlohmann::json()},
+                        {"length", e.length},             {"n_chunks", e.n_chunks},
                         {"subgoals_end", e.subgoals_end}, {"subgoals_ever", e.subgoals_ever},
                         {"end", world_json(e.end_state)}};
     out += j.dump() + "\n";
@@ -173,6 +292,11 @@ std::string PolicyEvalResult::to_markdown() const {
                  std::to_string(t.subgoal_ever[k]) + ")";
     std::snprintf(buf, sizeof buf, "| `%s` | %d/%d | %.0f %% | %.0f | %s |\n", t.task.c_str(), t.successes, t.episodes,
                   100.0 * t.rate(), t.mean_length, goals.c_str());
+    os << buf;
+  }
+  for (const auto& [name, t] : split_totals(outcomes)) {
+    std::snprintf(buf, sizeof buf, "| *%s* | %d/%d | %.0f %% | | wrong object at a goal: %d |\n", name.c_str(), t.successes,
+                  t.episodes, t.episodes ? 100.0 * t.successes / t.episodes : 0.0, t.wrong_object);
     os << buf;
   }
   std::snprintf(buf, sizeof buf, "| **all** | %d/%d | %.0f %% | | |\n", successes, episodes, 100.0 * rate());

@@ -73,4 +73,8 @@ std::uint64_t episode_seed(std::uint64_t seed, int global_index) {
   return mix_seed(seed, static_cast<std::uint64_t>(global_index) + 0x5eed);
 }
 
+std::uint64_t reset_seed(const RolloutConfig& config, int global_index) {
+  return episode_seed(config.seed, config.paired_scenes ? global_index % config.episodes_per_task : global_index);
+}
+
 }  // namespace guard::rollout

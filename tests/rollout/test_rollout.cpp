@@ -1057,3 +1057,47 @@ TEST(SmolVlaLoop, TinyCheckpointRunsTheMonitoredLoop) {
     EXPECT_NE(std::string(e.what()).find("tokenizer.json"), std::string::npos);
   }
 }
+
+// Paired scenes: episode k of every task resets from episode k of the first task's seed.
+// The grounding check on hand-set first grasps: per split the share of grasps that took the
+// named cube; over same-scene pairs naming different cubes for the same place where the first
+// followed its words, how often the second did (hand count in the comments: 6 pairs, 2 both).
+TEST(PolicyEvalGrounding, PairedScenesFirstGraspsAndTheSwappedColourCheck) {
+  guard::rollout::RolloutConfig cfg;
+  cfg.tasks = {"goal_put_red_bowl", "goal_put_green_bowl", "goal_put_yellow_bowl", "goal_open_drawer"};
+  cfg.episodes_per_task = 2;
+  cfg.seed = 4;
+  EXPECT_NE(guard::rollout::reset_seed(cfg, 2), guard::rollout::reset_seed(cfg, 0));
+  cfg.paired_scenes = true;
+  for (int gi = 0; gi < 8; ++gi)
+    EXPECT_EQ(guard::rollout::reset_seed(cfg, gi), guard::rollout::episode_seed(cfg.seed, gi % 2)) << gi;
+  guard::rollout::PolicyEvalResult res;
+  const int grasped[8] = {0, 1, 1, 1, -1, 0, -1, -1};  // red: follows, wrong; green: follows twice; yellow: none, wrong
+  for (int gi = 0; gi < 8; ++gi) {
+    guard::rollout::EpisodeOutcome o;
+    o.task = cfg.tasks[static_cast<std::size_t>(gi / 2)];
+    o.episode.global_index = gi;
+    o.episode.first_grasped = grasped[gi];
+    res.outcomes.push_back(o);
+  }
+  const auto j = res.grounding_json(2);
+  const auto& train = j.at("first_grasp_is_the_named_cube").at("train");
+  EXPECT_EQ(train.at("episodes").get<int>(), 4);  // the drawer task names no cube
+  EXPECT_EQ(train.at("grasped_any").get<int>(), 4);
+  EXPECT_EQ(train.at("named").get<int>(), 3);
+  EXPECT_DOUBLE_EQ(train.at("rate_of_grasps").get<double>(), 0.75);
+  const auto& held = j.at("first_grasp_is_the_named_cube").at("held_out_composition");
+  EXPECT_EQ(held.at("grasped_any").get<int>(), 1);
+  EXPECT_EQ(held.at("named").get<int>(), 0);
+  // k = 0: red and green followed (each sees the other follow, yellow not): 4 pairs, 2 both;
+  // k = 1: only green followed, red and yellow did not: 2 pairs, 0 both
+  EXPECT_EQ(j.at("swapped_colour").at("pairs_where_the_first_followed").get<int>(), 6);
+  EXPECT_EQ(j.at("swapped_colour").at("second_followed_its_colour").get<int>(), 2);
+  EXPECT_NEAR(j.at("swapped_colour").at("rate").get<double>(), 1.0 / 3, 1e-12);
+  EXPECT_FALSE(res.grounding_json(0).contains("swapped_colour"));
+  guard::rollout::PolicyEvalResult old;  // tabletop episodes only: no check
+  guard::rollout::EpisodeOutcome o;
+  o.task = "pick_place_bowl";
+  old.outcomes.push_back(o);
+  EXPECT_TRUE(old.grounding_json(2).is_null());
+}

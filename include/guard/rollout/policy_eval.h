@@ -5,6 +5,8 @@
 // rollout set. Behind `guard eval-policy`; the shipped policy's table.
 #pragma once
 
+#include <nlohmann/json.hpp>
+
 #include <functional>
 #include <string>
 #include <vector>
@@ -27,6 +29,9 @@ struct PlainEpisode {
   std::vector<bool> subgoals_end, subgoals_ever;
   std::vector<float> executed_chunk;  // (n_chunks, H, 4) full chunks, as EpisodeRecord::executed_chunk
   sim::WorldState end_state;          // the world when the episode ended (why it failed)
+  std::string instruction;            // the episode's wording
+  bool wrong_object = false;          // ended with a wrong object at a goal's place (tabletop-goal)
+  int first_grasped = -1;             // the first object held by both fingers (sim::Object), -1: none
 };
 
 // Runs episode `global_index` exactly as run_episode() executes it (same
@@ -58,16 +63,27 @@ struct PolicyEvalResult {
   double rate() const { return episodes ? static_cast<double>(successes) / episodes : 0.0; }
   // {"tasks": [{"task", "episodes", "successes", "success_rate", "mean_length",
   //   "subgoals_end", "subgoals_ever"}],
+  //  "splits": {split: {"episodes", "successes", "success_rate", "wrong_object"}} (tabletop-goal),
   //  "overall": {"episodes", "successes", "success_rate"}, "wall_s"}
   std::string to_json() const;
   // A markdown table: task | success | rate | mean length | sub-goals met at the
-  // end (ever), the last for tasks with more than one sub-goal; then the overall row.
+  // end (ever), the last for tasks with more than one sub-goal; then one row per
+  // split of the tabletop-goal suite present (train, held-out compositions, held-out
+  // wordings) and the overall row.
   std::string to_markdown() const;
-  // One JSON object per line and episode: global_index, task, seed, success, length, n_chunks,
+  // One JSON object per line and episode: global_index, task, instruction, seed, success,
+  // wrong_object, length, n_chunks,
   // subgoals_end / subgoals_ever, and "end": the final world (tcp, gripper_opening,
   // drawer_opening, button_depth, every object on the table with pos and grasped, every
   // fixture with pos), to see how failures end without replaying them.
   std::string episodes_jsonl() const;
+  // The grounding check over the tabletop-goal episodes whose instruction names a cube: per
+  // split, how often the first object held is the named cube (of the episodes that grasped
+  // anything; chance 1/4); with episodes_per_task > 0 (paired scenes: episode k of every task
+  // on one scene), over pairs of tasks naming different cubes for the same place on one scene
+  // where the first followed its words, how often the second followed its own. Null when no
+  // such episode.
+  nlohmann::json grounding_json(int episodes_per_task = 0) const;
 };
 
 // Every episode of this shard (global index % shard_count == shard_index) on

@@ -54,6 +54,10 @@ struct RolloutConfig {
   // 1 = the benchmark's limits. Only eval-policy exposes it (a rollout file
   // does not record it).
   double horizon_scale = 1.0;
+  // Paired scenes (eval-policy only, like horizon_scale): episode k of every task gets the reset
+  // seed (and chunk noise) of episode k of the first task, so tasks of one tabletop-goal family
+  // run on the same scenes and only the instruction differs (the grounding check).
+  bool paired_scenes = false;
   ProbeConfig probe;                      // shared settings of every variant (rho/selection overridden)
   std::vector<ProbeVariant> variants = default_variants();
   // B extra chunks per step for FIPER/STAC (0 = none): 10, as SAFE evaluates STAC (STAC's own
@@ -84,5 +88,8 @@ ProbeConfig variant_probe_config(const RolloutConfig& config, const ProbeVariant
 
 // The seed of episode `global_index` (same in every shard).
 std::uint64_t episode_seed(std::uint64_t seed, int global_index);
+// The reset seed eval-policy uses for episode `global_index`: episode_seed of it, or with
+// paired_scenes of its index within its task.
+std::uint64_t reset_seed(const RolloutConfig& config, int global_index);
 
 }  // namespace guard::rollout
