@@ -353,24 +353,9 @@ TrainStep Trainer::step() {
   for (auto& kv : I.params) kv.second.mutable_grad() = torch::Tensor();
   auto loss = I.loss_for(I.step);
   loss.backward();
-  torch::NoGradGuard ng;
-  double sq = 0;
-  for (auto& kv : I.params)
-    if (kv.second.grad().defined()) sq += kv.second.grad().pow(2).sum().item<double>();
-  const double norm = std::sqrt(sq);
-  const double clip = (cfg.grad_clip_norm > 0 && norm > cfg.grad_clip_norm) ? cfg.grad_clip_norm / (norm + 1e-6) : 1.0;
   const double lr = cfg.lr_at(I.step);
-  const double t = static_cast<double>(I.step + 1);
-  const double bc1 = 1 - std::pow(cfg.beta1, t), bc2 = 1 - std::pow(cfg.beta2, t);
-  for (std::size_t i = 0; i < I.params.size(); ++i) {
-    auto& p = I.params[i].second;
-    if (!p.grad().defined()) continue;
-    auto g = p.grad() * clip;
-    I.m[i].mul_(cfg.beta1).add_(g, 1 - cfg.beta1);
-    I.v[i].mul_(cfg.beta2).addcmul_(g, g, 1 - cfg.beta2);
-    p.mul_(1 - lr * cfg.weight_decay);  // decoupled weight decay
-    p.addcdiv_(I.m[i] / bc1, (I.v[i] / bc2).sqrt_().add_(cfg.adam_eps), -lr);
-  }
+  const double norm = adamw_update(I.params, I.m, I.v, I.step, lr,
+                                   AdamW{cfg.beta1, cfg.beta2, cfg.adam_eps, cfg.weight_decay, cfg.grad_clip_norm});
   ++I.step;
   return {I.step, loss.item<double>(), lr, norm};
 }

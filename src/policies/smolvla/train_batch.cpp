@@ -4,6 +4,7 @@
 #include <torch/torch.h>
 
 #include <algorithm>
+#include <cmath>
 #include <set>
 
 #include "guard/policies/smolvla/preprocess.h"
@@ -67,6 +68,28 @@ std::vector<BatchDraw> FrameSampler::draws_for(std::int64_t s) const {
     out.push_back(std::move(d));
   }
   return out;
+}
+
+double adamw_update(std::vector<std::pair<std::string, at::Tensor>>& params, std::vector<at::Tensor>& m,
+                    std::vector<at::Tensor>& v, std::int64_t step, double lr, const AdamW& opt) {
+  torch::NoGradGuard ng;
+  double sq = 0;
+  for (auto& kv : params)
+    if (kv.second.grad().defined()) sq += kv.second.grad().pow(2).sum().item<double>();
+  const double norm = std::sqrt(sq);
+  const double clip = (opt.grad_clip_norm > 0 && norm > opt.grad_clip_norm) ? opt.grad_clip_norm / (norm + 1e-6) : 1.0;
+  const double t = static_cast<double>(step + 1);
+  const double bc1 = 1 - std::pow(opt.beta1, t), bc2 = 1 - std::pow(opt.beta2, t);
+  for (std::size_t i = 0; i < params.size(); ++i) {
+    auto& p = params[i].second;
+    if (!p.grad().defined()) continue;
+    auto g = p.grad() * clip;
+    m[i].mul_(opt.beta1).add_(g, 1 - opt.beta1);
+    v[i].mul_(opt.beta2).addcmul_(g, g, 1 - opt.beta2);
+    if (opt.weight_decay != 0) p.mul_(1 - lr * opt.weight_decay);  // decoupled weight decay
+    p.addcdiv_(m[i] / bc1, (v[i] / bc2).sqrt_().add_(opt.eps), -lr);
+  }
+  return norm;
 }
 
 std::map<std::string, TokenizedText> encode_instructions(const Tokenizer& tokenizer, const std::vector<Demo>& demos,

@@ -56,6 +56,18 @@ class FrameSampler {
   std::map<std::string, std::vector<std::int64_t>> task_frames_end_;  // same over by_task_[instruction]
 };
 
+// AdamW's settings for adamw_update.
+struct AdamW {
+  double beta1 = 0.9, beta2 = 0.95, eps = 1e-8;
+  double weight_decay = 0;   // decoupled (p -= lr wd p), 0: none
+  double grad_clip_norm = 0; // global L2 norm of the gradients; <= 0: no clipping
+};
+// One optimisation step over params (their .grad() from the last backward; undefined grads are
+// skipped): global-norm clipping, the moment updates in m, v and the bias-corrected step at
+// learning rate lr, `step` being the 0-based count before it. Returns the pre-clipping norm.
+double adamw_update(std::vector<std::pair<std::string, at::Tensor>>& params, std::vector<at::Tensor>& m,
+                    std::vector<at::Tensor>& v, std::int64_t step, double lr, const AdamW& opt);
+
 // The tokens of every instruction of the demos, for the policy's language input.
 std::map<std::string, TokenizedText> encode_instructions(const Tokenizer& tokenizer, const std::vector<Demo>& demos,
                                                          std::int64_t max_length);

@@ -180,24 +180,8 @@ VlmStageStep VlmStage::step() {
   for (auto& kv : I.params) kv.second.mutable_grad() = torch::Tensor();
   auto [l, scores] = I.loss_for(I.step);
   l.total.backward();
-  torch::NoGradGuard ng;
-  double sq = 0;
-  for (auto& kv : I.params)
-    if (kv.second.grad().defined()) sq += kv.second.grad().pow(2).sum().item<double>();
-  const double norm = std::sqrt(sq);
-  const double clip = (cfg.grad_clip_norm > 0 && norm > cfg.grad_clip_norm) ? cfg.grad_clip_norm / (norm + 1e-6) : 1.0;
   const double lr = cfg.lr_at(I.step);
-  const double t = static_cast<double>(I.step + 1);
-  const double beta1 = 0.9, beta2 = 0.95, eps = 1e-8;
-  const double bc1 = 1 - std::pow(beta1, t), bc2 = 1 - std::pow(beta2, t);
-  for (std::size_t i = 0; i < I.params.size(); ++i) {
-    auto& p = I.params[i].second;
-    if (!p.grad().defined()) continue;
-    auto g = p.grad() * clip;
-    I.m[i].mul_(beta1).add_(g, 1 - beta1);
-    I.v[i].mul_(beta2).addcmul_(g, g, 1 - beta2);
-    p.addcdiv_(I.m[i] / bc1, (I.v[i] / bc2).sqrt_().add_(eps), -lr);
-  }
+  const double norm = adamw_update(I.params, I.m, I.v, I.step, lr, AdamW{0.9, 0.95, 1e-8, 0.0, cfg.grad_clip_norm});
   ++I.step;
   VlmStageStep r = Impl::record(I.step, l, scores);
   r.lr = lr;
