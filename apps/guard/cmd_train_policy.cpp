@@ -40,7 +40,6 @@ void run(const Options& o) {
   guard::smolvla::TrainJob job = o.job;
   job.vlm.seed = job.train.seed;                  // one --seed for both stages
   job.vlm.shift_pixels = job.train.shift_pixels;  // and one augmentation
-  job.vlm.tasks_per_batch = std::min(job.vlm.tasks_per_batch, job.vlm.batch_size);
   const auto last = guard::smolvla::run_train_job(job, progress);
   std::printf("{\"out\": \"%s\", \"steps\": %lld, \"final_loss\": %.6g, \"checkpoint\": \"%s/checkpoints/last/pretrained_model\"}\n",
               o.job.out_dir.c_str(), static_cast<long long>(last.step), last.loss, o.job.out_dir.c_str());

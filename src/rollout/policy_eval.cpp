@@ -167,8 +167,6 @@ nlohmann::json PolicyEvalResult::grounding_json(int episodes_per_task) const {
     int episodes = 0, grasped = 0, named = 0;
   };
   std::map<std::string, Acc> by_split;
-  std::map<std::string, std::map<int, std::pair<int, bool>>> by_place_episode;  // key -> (k -> (named, followed))
-  std::map<std::string, std::vector<std::string>> tasks_of_place;
   bool any = false;
   for (const auto& o : outcomes) {
     const auto& t = sim::find_task(o.task);
