@@ -49,6 +49,7 @@ using Clock = std::chrono::steady_clock;
 struct Options {
   std::string out = "guard_demo";
   std::string policy = GUARD_DEFAULT_POLICY_DIR;
+  std::string suite = "tabletop";  // benchmark suite (sim/tasks.h); all of its tasks are rolled out
   bool full = false;
   int episodes = 0;  // per task; 0: 20 (reduced) or 50 (full)
   int jobs = 2;
@@ -162,14 +163,14 @@ void run(const Options& o) {
   at::set_num_threads(o.threads);
   guard_cli::require_output_dir(o.out, "--out");
   const int episodes = o.episodes > 0 ? o.episodes : (o.full ? 50 : 20);
-  std::fprintf(stderr, "guard demo: %s run, policy %s, %d episodes per task, %d job(s), output %s\n",
-               o.full ? "full" : "reduced", o.policy.c_str(), episodes, o.jobs, o.out.c_str());
+  std::fprintf(stderr, "guard demo: %s run, policy %s, suite %s, %d episodes per task, %d job(s), output %s\n",
+               o.full ? "full" : "reduced", o.policy.c_str(), o.suite.c_str(), episodes, o.jobs, o.out.c_str());
   auto policy = guard::rollout::load_loop_policy(o.policy, o.n_action_steps);
 
   // 1. monitored rollouts (resumable)
   stage(1, "monitored rollouts on the evaluation resets");
   guard::rollout::RolloutConfig rc;
-  rc.tasks = guard::sim::resolve_task_list("all");
+  rc.tasks = guard::sim::resolve_task_list("all", o.suite);  // throws naming the known suites
   rc.episodes_per_task = episodes;
   rc.seed = o.seed;
   rc.variation = guard::sim::VariationConfig::evaluation();
@@ -211,7 +212,7 @@ void run(const Options& o) {
   auto results = guard::eval::run_protocol(data, ec, &scores);
   guard::eval::write_scores_jsonl((fs::path(o.out) / "scores.jsonl").string(), scores);
   results["overhead"] = overhead;
-  results["demo"] = {{"mode", o.full ? "full" : "reduced"}, {"policy", o.policy}, {"episodes_per_task", episodes},
+  results["demo"] = {{"mode", o.full ? "full" : "reduced"}, {"policy", o.policy}, {"suite", o.suite}, {"episodes_per_task", episodes},
                      {"jobs", o.jobs}, {"seed", o.seed}};
 
   // 4. report first (nothing computed is lost if a figure fails), then the figures
@@ -244,6 +245,8 @@ void setup(CLI::App& root) {
   cmd->add_option("--out", o->out, "Output folder (rollouts.h5, results.json, report.md, figures/); re-running resumes");
   cmd->add_flag("--full", o->full, "Paper-scale run: 50 episodes per task, 6 configurations per method (epochs capped; reduced: 20 and 3)");
   cmd->add_option("--policy", o->policy, "Policy checkpoint folder (default: the shipped policy)");
+  cmd->add_option("--suite", o->suite, "Benchmark suite whose tasks are rolled out: tabletop or tabletop-goal")
+      ->capture_default_str();
   cmd->add_option("--episodes", o->episodes, "Episodes per task (default 20, or 50 with --full)")->check(guard_cli::NonNegative);
   cmd->add_option("--jobs", o->jobs, "Episodes run in parallel")->check(guard_cli::Positive);
   cmd->add_option("--threads", o->threads, "libtorch threads per job");

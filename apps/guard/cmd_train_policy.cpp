@@ -1,6 +1,7 @@
 // guard train-policy --demos FILE --config small --out DIR: trains a SmolVLA
-// policy by flow matching on HDF5 demonstrations and writes LeRobot-layout
-// checkpoints, a JSON-lines loss log and a loss plot (see docs/policies.md).
+// policy (or with --arch pi0 a Pi0 policy, pi0/train.h) by flow matching on
+// HDF5 demonstrations and writes LeRobot-layout checkpoints, a JSON-lines loss
+// log and (SmolVLA) a loss plot (see docs/policies.md, docs/pi0.md).
 #include <ATen/Parallel.h>
 
 #include <chrono>
@@ -9,18 +10,31 @@
 #include <string>
 
 #include "command.h"
+#include "guard/policies/pi0/train.h"
 #include "guard/policies/smolvla/train.h"
 
 namespace {
 
 struct Options {
   guard::smolvla::TrainJob job;
+  std::string arch = "smolvla";
+  std::int64_t spm_vocab = 128;
   int threads = 1;
   bool quiet = false;
+  // The options given on the command line that only one architecture takes (name, given).
+  std::vector<std::pair<std::string, CLI::Option*>> smolvla_only, pi0_only;
 };
 
 void run(const Options& o) {
   if (o.threads > 0) at::set_num_threads(o.threads);
+  // an option the chosen architecture does not take is refused, not ignored
+  for (const auto& [name, opt] : o.arch == "pi0" ? o.smolvla_only : o.pi0_only)
+    if (opt->count() > 0)
+      throw std::invalid_argument("train-policy: " + name + " applies to --arch " + (o.arch == "pi0" ? "smolvla" : "pi0") +
+                                  " only, not to --arch " + o.arch);
+  if (o.arch == "pi0" && o.job.train.freeze != "none")
+    throw std::invalid_argument("train-policy: --freeze " + o.job.train.freeze +
+                                " applies to --arch smolvla only (Pi0 trains every parameter)");
   const auto problems = o.job.train.problems();
   if (!problems.empty()) throw std::invalid_argument(problems[0]);
   const auto vlm_problems = o.job.vlm.problems();
@@ -37,6 +51,20 @@ void run(const Options& o) {
                  static_cast<long long>(total), loss, secs);
     if (step == total) std::fprintf(stderr, "\n");
   };
+  if (o.arch == "pi0") {
+    guard::pi0::Pi0TrainJob job;
+    job.demos_path = o.job.demos_path;
+    job.out_dir = o.job.out_dir;
+    job.config_name = o.job.config_name;
+    job.state_dims = o.job.state_dims;
+    job.spm_vocab = o.spm_vocab;
+    job.train = o.job.train;
+    job.resume = o.job.resume;
+    const auto last = guard::pi0::run_train_job(job, progress);
+    std::printf("{\"arch\": \"pi0\", \"out\": \"%s\", \"steps\": %lld, \"final_loss\": %.6g, \"checkpoint\": \"%s/checkpoints/last/pretrained_model\"}\n",
+                o.job.out_dir.c_str(), static_cast<long long>(last.step), last.loss, o.job.out_dir.c_str());
+    return;
+  }
   guard::smolvla::TrainJob job = o.job;
   job.vlm.seed = job.train.seed;                  // one --seed for both stages
   job.vlm.shift_pixels = job.train.shift_pixels;  // and one augmentation
@@ -47,21 +75,23 @@ void run(const Options& o) {
 
 void setup(CLI::App& root) {
   auto o = std::make_shared<Options>();
-  auto* cmd = root.add_subcommand("train-policy", "Train a SmolVLA policy by flow matching on HDF5 demonstrations");
+  auto* cmd = root.add_subcommand("train-policy", "Train a SmolVLA or Pi0 policy by flow matching on HDF5 demonstrations");
+  cmd->add_option("--arch", o->arch, "Policy architecture: smolvla | pi0 (docs/pi0.md, \"Training\")")
+      ->check(CLI::IsMember({"smolvla", "pi0"}))->capture_default_str();
   cmd->add_option("--demos", o->job.demos_path, "HDF5 demonstrations (data/demo_<i>/...)")->required();
   cmd->add_option("--out", o->job.out_dir, "Output folder (checkpoints/, loss.jsonl, loss.png)")->required();
   cmd->add_option("--config", o->job.config_name, "Policy size: small | tiny")->check(CLI::IsMember({"small", "tiny"}));
-  cmd->add_option("--vision-width", o->job.vision.width, "Vision tower width (0: the config's; MLP 2x, a head per 32)")
-      ->check(guard_cli::NonNegative);
-  cmd->add_option("--vision-layers", o->job.vision.n_layers, "Vision tower layers (0: the config's)")->check(guard_cli::NonNegative);
-  cmd->add_option("--pixel-shuffle", o->job.vision.scale_factor,
+  o->smolvla_only.emplace_back("--vision-width", cmd->add_option("--vision-width", o->job.vision.width, "Vision tower width (0: the config's; MLP 2x, a head per 32)")
+      ->check(guard_cli::NonNegative));
+  o->smolvla_only.emplace_back("--vision-layers", cmd->add_option("--vision-layers", o->job.vision.n_layers, "Vision tower layers (0: the config's)")->check(guard_cli::NonNegative));
+  o->smolvla_only.emplace_back("--pixel-shuffle", cmd->add_option("--pixel-shuffle", o->job.vision.scale_factor,
                   "Pixel-shuffle factor (0: the config's; 1: one image token per patch)")
-      ->check(guard_cli::NonNegative);
-  cmd->add_option("--text-width", o->job.text.width,
+      ->check(guard_cli::NonNegative));
+  o->smolvla_only.emplace_back("--text-width", cmd->add_option("--text-width", o->job.text.width,
                   "VLM text width, a multiple of 64 (0: the config's); the expert follows at 0.75x with the same heads")
-      ->check(guard_cli::NonNegative);
-  cmd->add_option("--text-layers", o->job.text.n_layers, "VLM text layers = expert layers (0: the config's)")
-      ->check(guard_cli::NonNegative);
+      ->check(guard_cli::NonNegative));
+  o->smolvla_only.emplace_back("--text-layers", cmd->add_option("--text-layers", o->job.text.n_layers, "VLM text layers = expert layers (0: the config's)")
+      ->check(guard_cli::NonNegative));
   cmd->add_option("--state-dims", o->job.state_dims,
                   "First components of obs/robot_state the policy sees (0: all; 4 = tcp position + gripper opening, "
                   "without the velocities)")
@@ -86,21 +116,33 @@ void setup(CLI::App& root) {
                   "Loss over the zero-padded action dims: balanced (real-dims mean + padding mean), all (LeRobot's "
                   "mean over every dim) or none (real dims only)")
       ->check(CLI::IsMember({"balanced", "all", "none"}))->capture_default_str();
+  cmd->add_option("--freeze", o->job.train.freeze,
+                  "Parameters held fixed in action training: none; vision (the vision tower, LeRobot's "
+                  "freeze_vision_encoder); vlm (vision tower, connector and text layers: only state_proj and the "
+                  "expert train, LeRobot's train_expert_only)")
+      ->check(CLI::IsMember({"none", "vision", "vlm"}))->capture_default_str();
+  o->smolvla_only.emplace_back("--init", cmd->add_option("--init", o->job.init_from,
+                  "Start from a pretrained_model folder's weights and tokenizer (e.g. OUT/vlm_stage/pretrained_model "
+                  "of an earlier run) with a fresh optimizer and schedule"));
   cmd->add_option("--flow-samples", o->job.train.flow_samples,
                   "Flow-matching (time, noise) draws per sample, sharing the sample's prefix cache (1: one)")
       ->check(guard_cli::Positive);
-  cmd->add_option("--tokenizer", o->job.tokenizer,
+  o->smolvla_only.emplace_back("--tokenizer", cmd->add_option("--tokenizer", o->job.tokenizer,
                   "word (WordLevel over the instructions' words) or bpe (byte-level BPE trained on the distinct "
                   "instructions: paraphrases share pieces, an unseen word is spelled in pieces)")
-      ->check(CLI::IsMember({"word", "bpe"}))->capture_default_str();
-  cmd->add_option("--bpe-vocab", o->job.bpe_vocab, "BPE vocabulary size (specials + 256 bytes + merges)")
-      ->check(CLI::Range(258, 1 << 20))->capture_default_str();
-  cmd->add_option("--vlm-steps", o->job.vlm.steps,
+      ->check(CLI::IsMember({"word", "bpe"}))->capture_default_str());
+  o->smolvla_only.emplace_back("--bpe-vocab", cmd->add_option("--bpe-vocab", o->job.bpe_vocab, "BPE vocabulary size (specials + 256 bytes + merges)")
+      ->check(CLI::Range(258, 1 << 20))->capture_default_str());
+  o->smolvla_only.emplace_back("--vlm-steps", cmd->add_option("--vlm-steps", o->job.vlm.steps,
                   "Steps of the VLM stage before action training (0: none): the prefix learns to name, find and "
                   "place the instruction's object from obs/grounding (tabletop-goal demos)")
-      ->check(guard_cli::NonNegative);
-  cmd->add_option("--vlm-lr", o->job.vlm.lr, "Peak learning rate of the VLM stage")->capture_default_str();
-  cmd->add_option("--vlm-batch", o->job.vlm.batch_size, "Batch size of the VLM stage")->check(guard_cli::Positive)->capture_default_str();
+      ->check(guard_cli::NonNegative));
+  o->smolvla_only.emplace_back("--vlm-lr", cmd->add_option("--vlm-lr", o->job.vlm.lr, "Peak learning rate of the VLM stage")->capture_default_str());
+  o->smolvla_only.emplace_back("--vlm-batch", cmd->add_option("--vlm-batch", o->job.vlm.batch_size, "Batch size of the VLM stage")->check(guard_cli::Positive)->capture_default_str());
+  o->pi0_only.emplace_back("--spm-vocab", cmd->add_option("--spm-vocab", o->spm_vocab,
+                                                         "Pi0: sentencepiece vocabulary bound of the tokenizer trained on the "
+                                                         "distinct instructions")
+                                                ->check(CLI::Range(8, 1 << 20))->capture_default_str());
   cmd->add_option("--seed", o->job.train.seed, "Seed of the weights, batches, noise and augmentation (and of the VLM stage)");
   cmd->add_option("--log-every", o->job.train.log_every, "Steps between loss.jsonl lines")->check(guard_cli::Positive);
   cmd->add_option("--save-every", o->job.train.save_every, "Steps between checkpoints (0: only at the end)");

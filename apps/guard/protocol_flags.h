@@ -14,6 +14,7 @@ namespace guard_cli {
 struct ProtocolFlags {
   int splits = 10;
   int unseen_per_split = 3;
+  std::string hold_out = "tasks";
   int variant_seeds = 0;  // 0: the command's default (3; the reduced guard demo 1)
   int bootstrap = 2000;
   std::string horizon = "task_min";
@@ -24,7 +25,12 @@ struct ProtocolFlags {
 
   void add_to(CLI::App* cmd) {
     cmd->add_option("--splits", splits, "Task-held-out splits (distinct held-out task sets)")->check(guard_cli::Positive)->capture_default_str();
-    cmd->add_option("--unseen-per-split", unseen_per_split, "Tasks held out per split")->check(guard_cli::Positive)->capture_default_str();
+    cmd->add_option("--unseen-per-split", unseen_per_split, "Tasks (or, with --hold-out skills, skills) held out per split")
+        ->check(guard_cli::Positive)->capture_default_str();
+    cmd->add_option("--hold-out", hold_out,
+                    "What a split holds out: tasks, or skills (every task of a held-out skill; e.g. --hold-out skills "
+                    "--unseen-per-split 1 --splits 7 is leave-one-skill-out on tabletop-goal)")
+        ->check(CLI::IsMember({"tasks", "skills"}))->capture_default_str();
     cmd->add_option("--variant-seeds", variant_seeds,
                     "Training seeds of every Table 2 / leave-one-out / saliency-target refit (default 3; the reduced guard demo 1)")
         ->check(guard_cli::Positive);
@@ -47,6 +53,7 @@ struct ProtocolFlags {
   void apply(guard::eval::EvalConfig& c, int default_variant_seeds = 3) const {
     c.splits.n_splits = splits;
     c.splits.n_unseen = unseen_per_split;
+    c.hold_out = hold_out;
     c.variant_seeds = variant_seeds > 0 ? variant_seeds : default_variant_seeds;
     c.bootstrap = bootstrap;
     c.horizon = horizon == "episode" ? guard::eval::Horizon::kEpisode : guard::eval::Horizon::kTaskMin;

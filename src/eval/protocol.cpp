@@ -24,6 +24,7 @@
 #include "guard/detect/metrics.h"
 #include "guard/eval/statistics.h"
 #include "guard/probe/guard_probe.h"
+#include "guard/sim/tasks.h"
 
 namespace guard::eval {
 
@@ -352,11 +353,20 @@ Prepared prepare(const RolloutDataset& data, const EvalConfig& cfg) {
                                     : "every episode scored on all its steps (leaks episode length)"}};
   }
   const auto& full = v.full;
-  p.splits = make_splits(full, cfg.splits);
+  SplitConfig split_cfg = cfg.splits;
+  if (cfg.hold_out == "skills") {
+    split_cfg.task_groups.clear();
+    for (const auto& r : full.rollouts)
+      if (!split_cfg.task_groups.count(r.task_id)) split_cfg.task_groups[r.task_id] = sim::find_task(task_name(r.task_id)).skill;
+  } else if (cfg.hold_out != "tasks") {
+    throw std::invalid_argument("evaluate: hold_out must be 'tasks' or 'skills', got '" + cfg.hold_out + "'");
+  }
+  p.splits = make_splits(full, split_cfg);
   const auto& splits = p.splits;
 
   out["protocol"] = {{"n_splits", cfg.splits.n_splits},
                      {"n_unseen", cfg.splits.n_unseen},
+                     {"hold_out", cfg.hold_out},
                      {"train_fraction", cfg.splits.train_fraction},
                      {"selection_fraction", cfg.splits.selection_fraction},
                      {"seed", cfg.splits.seed},

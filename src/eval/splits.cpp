@@ -18,10 +18,10 @@ double choose(int n, int k) {
   return c;
 }
 
-// The held-out task sets of every split (see make_splits).
-std::vector<std::set<int>> unseen_sets(const std::vector<int>& tasks, const SplitConfig& cfg) {
+// The held-out unit sets of every split (see make_splits).
+std::vector<std::set<int>> unseen_sets(const std::vector<int>& units, const SplitConfig& cfg) {
   std::mt19937_64 rng(cfg.seed);
-  std::vector<int> order = tasks;
+  std::vector<int> order = units;
   for (std::size_t i = order.size(); i > 1; --i) std::swap(order[i - 1], order[rng() % i]);
   const int n_blocks = static_cast<int>((order.size() + cfg.n_unseen - 1) / cfg.n_unseen);
   std::vector<std::set<int>> out;
@@ -32,7 +32,7 @@ std::vector<std::set<int>> unseen_sets(const std::vector<int>& tasks, const Spli
     if (fresh(u)) out.push_back(u);
   }
   while (static_cast<int>(out.size()) < cfg.n_splits) {
-    std::vector<int> pick = tasks;
+    std::vector<int> pick = units;
     for (std::size_t i = pick.size(); i > 1; --i) std::swap(pick[i - 1], pick[rng() % i]);
     std::set<int> u(pick.begin(), pick.begin() + cfg.n_unseen);
     if (fresh(u)) out.push_back(u);
@@ -46,19 +46,41 @@ std::vector<TaskSplit> make_splits(const RolloutSet& set, const SplitConfig& cfg
   std::set<int> task_set;
   for (const auto& r : set.rollouts) task_set.insert(r.task_id);
   std::vector<int> tasks(task_set.begin(), task_set.end());
-  const int n_tasks = static_cast<int>(tasks.size());
-  if (cfg.n_splits < 1 || cfg.n_unseen < 1 || n_tasks <= cfg.n_unseen)
-    throw std::invalid_argument("splits: " + std::to_string(tasks.size()) + " tasks cannot hold out " +
-                                std::to_string(cfg.n_unseen) + " per split (need more tasks than held out)");
+  // The units held out: every task alone, or the tasks of each group (groups in name order).
+  std::vector<std::vector<int>> units;
+  if (cfg.task_groups.empty()) {
+    for (int t : tasks) units.push_back({t});
+  } else {
+    std::map<std::string, std::vector<int>> by_group;
+    for (int t : tasks) {
+      const auto it = cfg.task_groups.find(t);
+      if (it == cfg.task_groups.end())
+        throw std::invalid_argument("splits: task " + std::to_string(t) + " has no group in task_groups");
+      by_group[it->second].push_back(t);
+    }
+    for (auto& [name, members] : by_group) units.push_back(members);
+  }
+  const int n_units = static_cast<int>(units.size());
+  const std::string unit_word = cfg.task_groups.empty() ? " tasks" : " task groups";
+  if (cfg.n_splits < 1 || cfg.n_unseen < 1 || n_units <= cfg.n_unseen)
+    throw std::invalid_argument("splits: " + std::to_string(n_units) + unit_word + " cannot hold out " +
+                                std::to_string(cfg.n_unseen) + " per split (need more" + unit_word + " than held out)");
   if (!(cfg.train_fraction > 0 && cfg.selection_fraction > 0 && cfg.train_fraction + cfg.selection_fraction < 1))
     throw std::invalid_argument("splits: train_fraction and selection_fraction must be > 0 and leave a seen-test share (sum < 1), got " +
                                 std::to_string(cfg.train_fraction) + " and " + std::to_string(cfg.selection_fraction));
-  if (static_cast<double>(cfg.n_splits) > choose(n_tasks, cfg.n_unseen))
+  if (static_cast<double>(cfg.n_splits) > choose(n_units, cfg.n_unseen))
     throw std::invalid_argument("splits: " + std::to_string(cfg.n_splits) + " distinct splits asked for, but " +
-                                std::to_string(n_tasks) + " tasks have only " +
-                                std::to_string(static_cast<long long>(choose(n_tasks, cfg.n_unseen))) + " sets of " +
+                                std::to_string(n_units) + unit_word + " have only " +
+                                std::to_string(static_cast<long long>(choose(n_units, cfg.n_unseen))) + " sets of " +
                                 std::to_string(cfg.n_unseen));
-  const auto held_out = unseen_sets(tasks, cfg);
+  std::vector<int> unit_ids(units.size());
+  for (std::size_t u = 0; u < units.size(); ++u) unit_ids[u] = static_cast<int>(u);
+  std::vector<std::set<int>> held_out;
+  for (const auto& picked : unseen_sets(unit_ids, cfg)) {
+    std::set<int> ts;
+    for (int u : picked) ts.insert(units[static_cast<std::size_t>(u)].begin(), units[static_cast<std::size_t>(u)].end());
+    held_out.push_back(ts);
+  }
 
   std::vector<TaskSplit> out;
   for (int s = 0; s < cfg.n_splits; ++s) {

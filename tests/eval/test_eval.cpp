@@ -109,6 +109,64 @@ TEST(Splits, HoldOutWholeTasksAndNeverMixEpisodes) {
   EXPECT_THROW(guard::eval::make_splits(ds.set, sc), std::invalid_argument);
 }
 
+// Whole groups held out (e.g. skills): each split's unseen tasks are exactly the tasks of
+// n_unseen groups, every group is held out once in the first splits, the seen partitions
+// never hold a task of a held-out group. One group per task (names in id order) is the
+// per-task protocol exactly, a second path to the same splits.
+TEST(Splits, HoldOutWholeGroups) {
+  auto ds = guard::eval::read_rollout_dataset(synthetic_file());
+  guard::eval::SplitConfig sc;
+  sc.seed = 3;
+  std::set<int> tasks;
+  for (const auto& r : ds.set.rollouts) tasks.insert(r.task_id);
+  ASSERT_EQ(tasks.size(), 10u);
+  for (int t : tasks) sc.task_groups[t] = "skill_" + std::to_string(t % 4);  // groups of 3, 3, 2, 2 tasks
+  sc.n_unseen = 1;
+  sc.n_splits = 4;
+  const auto splits = guard::eval::make_splits(ds.set, sc);
+  ASSERT_EQ(splits.size(), 4u);
+  std::set<std::string> held;
+  for (const auto& sp : splits) {
+    ASSERT_FALSE(sp.unseen_tasks.empty());
+    const std::string g = sc.task_groups.at(sp.unseen_tasks.front());
+    held.insert(g);
+    std::vector<int> expect;
+    for (int t : tasks)
+      if (sc.task_groups.at(t) == g) expect.push_back(t);
+    EXPECT_EQ(sp.unseen_tasks, expect) << "split " << sp.index;
+    EXPECT_EQ(sp.seen_tasks.size() + sp.unseen_tasks.size(), 10u);
+    for (auto* part : {&sp.train, &sp.selection, &sp.seen_test})
+      for (auto i : *part) EXPECT_NE(sc.task_groups.at(ds.set.rollouts[i].task_id), g);
+    std::size_t n_unseen_eps = 0;
+    for (const auto& r : ds.set.rollouts) n_unseen_eps += sc.task_groups.at(r.task_id) == g ? 1 : 0;
+    EXPECT_EQ(sp.unseen.size(), n_unseen_eps);
+  }
+  EXPECT_EQ(held.size(), 4u);
+  auto bad = sc;
+  bad.n_splits = 5;  // C(4, 1) = 4 distinct held-out sets
+  EXPECT_THROW(guard::eval::make_splits(ds.set, bad), std::invalid_argument);
+  bad = sc;
+  bad.task_groups.erase(*tasks.begin());
+  EXPECT_THROW(guard::eval::make_splits(ds.set, bad), std::invalid_argument);
+
+  guard::eval::SplitConfig per_task;
+  per_task.seed = 3;
+  guard::eval::SplitConfig singletons = per_task;
+  for (int t : tasks) {
+    char name[16];
+    std::snprintf(name, sizeof(name), "t%03d", t);
+    singletons.task_groups[t] = name;
+  }
+  const auto a = guard::eval::make_splits(ds.set, per_task), b = guard::eval::make_splits(ds.set, singletons);
+  ASSERT_EQ(a.size(), b.size());
+  for (std::size_t s = 0; s < a.size(); ++s) {
+    EXPECT_EQ(a[s].unseen_tasks, b[s].unseen_tasks);
+    EXPECT_EQ(a[s].train, b[s].train);
+    EXPECT_EQ(a[s].selection, b[s].selection);
+    EXPECT_EQ(a[s].seen_test, b[s].seen_test);
+  }
+}
+
 TEST(Dataset, StreamsFollowTheRolloutLayout) {
   auto ds = guard::eval::read_rollout_dataset(synthetic_file());
   const auto& r = ds.set.rollouts.front();

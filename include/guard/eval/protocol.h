@@ -35,6 +35,9 @@ enum class Horizon {
 
 struct EvalConfig {
   SplitConfig splits;
+  // What a split holds out: "tasks" (n_unseen tasks) or "skills" (n_unseen whole skills, every
+  // task whose TaskSpec::skill is one of them: a monitor meets a skill it never saw).
+  std::string hold_out = "tasks";
   std::vector<std::string> methods;        // make_scorer names; empty = the references and every method
   std::size_t budget = 6;                  // configurations tried per baseline (strided subset of its grid)
   // Optimiser steps per configuration of every learned method (SAFE-MLP/LSTM, LogpZO, FIPER and

@@ -8,6 +8,8 @@
 
 #include <cstddef>
 #include <cstdint>
+#include <map>
+#include <string>
 #include <vector>
 
 #include "guard/core/rollout_features.h"
@@ -25,20 +27,26 @@ struct TaskSplit {
 
 struct SplitConfig {
   int n_splits = 10;
-  int n_unseen = 3;                // tasks held out per split
+  int n_unseen = 3;                // tasks (or, with task_groups, whole groups) held out per split
   double train_fraction = 0.5;     // of each seen (task, outcome) stratum
   double selection_fraction = 0.25;  // of each stratum; the rest is seen-test
   std::uint64_t seed = 0;
+  // Task id -> group (e.g. the task's skill). Empty: every task is its own unit. Otherwise the
+  // held-out units are whole groups: a split holds out n_unseen groups and every task in them,
+  // so a monitor is tested on a skill none of its training episodes showed. Every task of the
+  // rollouts must have a group.
+  std::map<int, std::string> task_groups;
 };
 
-// The splits. The held-out task sets are distinct: the first ceil(tasks /
-// n_unseen) splits take consecutive blocks of one seeded shuffle of the tasks
-// (wrapping), so every task is held out at least once; further splits draw
-// seeded random sets not used before. Within a (task, outcome) stratum of n
+// The splits. The held-out sets are distinct: the first ceil(units / n_unseen)
+// splits take consecutive blocks of one seeded shuffle of the units (tasks, or the
+// groups of task_groups in name order; wrapping), so every unit is held out at
+// least once; further splits draw seeded random sets not used before. Within a (task, outcome) stratum of n
 // episodes, round(train_fraction n) go to train and round(selection_fraction n)
 // to selection (each part at least 1 when n >= 3), the rest to seen-test.
-// Throws when there are not more tasks than n_unseen, when the fractions leave
-// no seen-test share, or when more distinct splits are asked for than exist.
+// Throws when there are not more units than n_unseen, when the fractions leave
+// no seen-test share, when more distinct splits are asked for than exist, or when
+// task_groups is given and misses a task.
 std::vector<TaskSplit> make_splits(const RolloutSet& set, const SplitConfig& config);
 
 }  // namespace guard::eval

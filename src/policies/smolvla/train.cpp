@@ -111,40 +111,7 @@ void keep_state_dims(std::vector<Demo>& demos, std::int64_t n) {
 }
 
 Normalizer fit_normalizer(const std::vector<Demo>& demos, const SmolVLAConfig& config) {
-  Normalizer n;
-  auto fit = [&](bool state) {
-    std::vector<double> s, s2;
-    double count = 0;
-    for (const auto& d : demos) {
-      const auto dim = state ? d.state_dim : d.action_dim;
-      const auto& v = state ? d.state : d.actions;
-      if (s.empty()) s.assign(dim, 0.0), s2.assign(dim, 0.0);
-      for (std::int64_t t = 0; t < d.steps; ++t)
-        for (std::int64_t k = 0; k < dim; ++k) {
-          const double x = v[t * dim + k];
-          s[k] += x;
-          s2[k] += x * x;
-        }
-      count += static_cast<double>(d.steps);
-    }
-    FeatureStats f;
-    f.mode = NormMode::kMeanStd;
-    for (std::size_t k = 0; k < s.size(); ++k) {
-      const double mean = s[k] / count;
-      const double var = std::max(0.0, s2[k] / count - mean * mean);
-      // A component constant over the demos gets std 1, not 0 (or rounding
-      // noise): dividing by eps alone would blow up any deviation at run time,
-      // and load_smolvla refuses a std <= 0.
-      double sd = std::sqrt(var);
-      if (!(sd > 1e-6 * std::max(1.0, std::abs(mean)))) sd = 1.0;
-      f.stats["mean"].push_back(static_cast<float>(mean));
-      f.stats["std"].push_back(static_cast<float>(sd));
-    }
-    return f;
-  };
-  n.features[config.state_key] = fit(true);
-  n.features[config.action_key] = fit(false);
-  return n;
+  return fit_mean_std(demos, config.state_key, config.action_key);  // train_batch.h, shared with the Pi0 trainer
 }
 
 // ---- config ----
@@ -168,6 +135,8 @@ std::vector<std::string> TrainConfig::problems() const {
   if (sampling != "demos" && sampling != "frames")
     out.push_back("train config: sampling must be 'demos' or 'frames', got '" + sampling + "'");
   if (tasks_per_batch < 1) out.push_back("train config: tasks_per_batch must be >= 1, got " + std::to_string(tasks_per_batch));
+  if (freeze != "none" && freeze != "vision" && freeze != "vlm")
+    out.push_back("train config: freeze must be 'none', 'vision' or 'vlm', got '" + freeze + "'");
   if (log_every <= 0) out.push_back("train config: log_every must be > 0");
   if (save_every < 0) out.push_back("train config: save_every must be >= 0");
   return out;
@@ -216,32 +185,15 @@ at::Tensor padding_weights(std::int64_t a, std::int64_t A, const std::string& mo
   return w;
 }
 
-FlowError flow_matching_error(SmolVLA& policy, const PrefixInputs& inputs, const torch::Tensor& actions_in,
-                              const torch::Tensor& valid_in, std::int64_t M, at::Generator& gen,
+FlowError flow_matching_error(SmolVLA& policy, const PrefixInputs& inputs, const torch::Tensor& actions,
+                              const torch::Tensor& valid, std::int64_t M, at::Generator& gen,
                               const torch::Tensor& dim_weights) {
-  if (M < 1) throw std::invalid_argument("flow_matching_error: flow_samples must be >= 1, got " + std::to_string(M));
-  if (valid_in.dim() != 3 || valid_in.size(2) != 1) {
-    std::ostringstream os;
-    os << "flow_matching_error: valid has shape " << valid_in.sizes() << ", expected (B, H, 1)";
-    throw std::invalid_argument(os.str());
-  }
-  auto actions = M > 1 ? actions_in.repeat({M, 1, 1}) : actions_in;
-  auto valid = M > 1 ? valid_in.repeat({M, 1, 1}) : valid_in;
-  const auto n = actions.size(0);
-  auto noise = torch::randn(actions.sizes(), gen, torch::kFloat);
-  // Beta(1.5, 1) by inversion: CDF x^1.5 -> u^(1/1.5).
-  auto u = torch::rand({n}, gen, torch::kFloat);
-  auto t = torch::pow(u, 1.0 / 1.5) * 0.999 + 0.001;
-  auto tt = t.view({n, 1, 1});
-  auto x_t = tt * noise + (1 - tt) * actions;
-  auto target = noise - actions;
-  const auto cache = policy.encode(inputs).cache.tile_batch(M);
-  auto v = policy.expert().velocity(x_t, t, cache, nullptr);
-  // Every dimension, weighted: with the padding's weight > 0 the zero-padded targets train it
-  // toward 0 (LeRobot/openpi), so the padded inputs at low t look as they did in training.
-  if (dim_weights.dim() != 1 || dim_weights.size(0) != v.size(2))
-    throw std::invalid_argument("flow_matching_error: dim_weights must have " + std::to_string(v.size(2)) + " entries");
-  return {((v - target).pow(2) * valid * dim_weights.view({1, 1, -1})).sum(), valid.sum()};
+  // the draws and the loss are train_batch.h's (shared with the Pi0 trainer); the prefix is
+  // encoded once and its cache tiled over the M draws
+  return flow_matching_terms(actions, valid, M, gen, dim_weights, [&](const torch::Tensor& x_t, const torch::Tensor& t) {
+    const auto cache = policy.encode(inputs).cache.tile_batch(M);
+    return policy.expert().velocity(x_t, t, cache, nullptr);
+  });
 }
 
 struct Trainer::Impl {
@@ -264,20 +216,14 @@ struct Trainer::Impl {
     auto gen = at::detail::createCPUGenerator(mix(cfg.seed ^ 0x5eed, static_cast<std::uint64_t>(s)));
     std::vector<Batch> out;
     for (const BatchDraw& draw : draws_for(s)) {
-      const auto n_g = static_cast<std::int64_t>(draw.samples.size());
       Batch b;
       b.instruction = draw.instruction;
       b.inputs = frame_inputs(*policy, *demos, draw, tokens.at(draw.instruction), cfg.shift_pixels, cfg.state_noise, gen);
-      b.actions = torch::zeros({n_g, H, A});
-      b.valid = torch::zeros({n_g, H, 1});
-      for (std::int64_t i = 0; i < n_g; ++i) {
-        const auto [demo_index, t0] = draw.samples[static_cast<std::size_t>(i)];
-        const Demo& d = (*demos)[demo_index];
-        const auto n = std::min<std::int64_t>(H, d.steps - t0);
-        auto chunk = torch::from_blob(const_cast<float*>(d.actions.data()) + t0 * d.action_dim, {n, d.action_dim}, torch::kFloat);
-        b.actions[i].narrow(0, 0, n).narrow(1, 0, c.action_dim).copy_(policy->normalizer().normalize(c.action_key, chunk));
-        b.valid[i].narrow(0, 0, n).fill_(1.0);
-      }
+      auto chunks = group_action_chunks(*demos, draw, H, A, c.action_dim, [&](const torch::Tensor& chunk) {
+        return policy->normalizer().normalize(c.action_key, chunk);
+      });
+      b.actions = std::move(chunks.actions);
+      b.valid = std::move(chunks.valid);
       out.push_back(std::move(b));
     }
     return out;
@@ -298,6 +244,29 @@ struct Trainer::Impl {
     return err_sum / valid_sum.clamp_min(1.0);
   }
 };
+
+namespace {
+// A pretrained_model folder: the LeRobot layout with the tokenizer (WordLevel or the in-project
+// BPE) in LeRobot's place (tokenizer/tokenizer.json) and at the top (what older readers open).
+void save_model_folder(const SmolVLA& policy, const Tokenizer& tok, const fs::path& model_dir) {
+  fs::create_directories(model_dir);
+  SaveOptions save_options;
+  save_options.tokenizer_json = tok.to_json();
+  save_smolvla(policy, model_dir.string(), save_options);
+  std::ofstream out(model_dir / "tokenizer.json");
+  out << tok.to_json() << "\n";
+  if (!out) throw std::runtime_error((model_dir / "tokenizer.json").string() + ": cannot write the tokenizer");
+}
+}  // namespace
+
+bool frozen_under(const std::string& name, const std::string& mode) {
+  static const std::string vlm = "model.vlm_with_expert.vlm.";
+  static const std::string vision = vlm + "model.vision_model.";
+  if (mode == "none") return false;
+  if (mode == "vision") return name.compare(0, vision.size(), vision) == 0;
+  if (mode == "vlm") return name.compare(0, vlm.size(), vlm) == 0;
+  throw std::invalid_argument("frozen_under: freeze must be 'none', 'vision' or 'vlm', got '" + mode + "'");
+}
 
 Trainer::Trainer(SmolVLA& policy, const Tokenizer& tokenizer, const std::vector<Demo>& demos, const TrainConfig& config)
     : impl_(std::make_unique<Impl>()) {
@@ -323,7 +292,12 @@ Trainer::Trainer(SmolVLA& policy, const Tokenizer& tokenizer, const std::vector<
   impl_->sampler = std::make_unique<FrameSampler>(demos, config.sampling, config.batch_size, config.tasks_per_batch, config.seed);
   impl_->tokens = encode_instructions(tokenizer, demos, c.tokenizer_max_length);
   policy.set_trainable(true);
-  impl_->params = policy.named_parameters();
+  for (auto& kv : policy.named_parameters()) {
+    if (frozen_under(kv.first, config.freeze))
+      kv.second.requires_grad_(false);  // no gradient: autograd skips a frozen vision tower entirely
+    else
+      impl_->params.push_back(kv);
+  }
   for (auto& kv : impl_->params) {
     impl_->m.push_back(torch::zeros_like(kv.second));
     impl_->v.push_back(torch::zeros_like(kv.second));
@@ -367,25 +341,10 @@ std::string Trainer::save_checkpoint(const std::string& dir) {
   const fs::path step_dir = fs::path(dir) / "checkpoints" / name;
   const fs::path model_dir = step_dir / "pretrained_model";
   const fs::path state_dir = step_dir / "training_state";
-  fs::create_directories(model_dir);
   fs::create_directories(state_dir);
-  // The tokenizer (WordLevel or the in-project BPE) ships with the folder, in LeRobot's
-  // layout (tokenizer/tokenizer.json) and at the top (tokenizer.json, what older readers open).
-  SaveOptions save_options;
-  save_options.tokenizer_json = I.tokenizer->to_json();
-  save_smolvla(*I.policy, model_dir.string(), save_options);
-  std::ofstream(model_dir / "tokenizer.json") << I.tokenizer->to_json() << "\n";
-  std::map<std::string, io::StTensor> opt;
-  for (std::size_t i = 0; i < I.params.size(); ++i) {
-    opt[I.params[i].first + ".exp_avg"] = from_tensor(I.m[i]);
-    opt[I.params[i].first + ".exp_avg_sq"] = from_tensor(I.v[i]);
-  }
-  io::write_safetensors((state_dir / "optimizer_state.safetensors").string(), opt, {{"step", std::to_string(I.step)}});
-  std::ofstream(state_dir / "training_step.json") << json({{"step", I.step}, {"seed", I.cfg.seed}}).dump() << "\n";
-  const fs::path last = fs::path(dir) / "checkpoints" / "last";
-  std::error_code ec;
-  fs::remove(last, ec);
-  fs::create_directory_symlink(name, last);
+  save_model_folder(*I.policy, *I.tokenizer, model_dir);
+  write_training_state(state_dir, I.params, I.m, I.v, I.step, I.cfg.seed);  // train_batch.h, shared with the Pi0 trainer
+  point_last_at(dir, name);
   return step_dir.string();
 }
 
@@ -398,17 +357,7 @@ void Trainer::resume(const std::string& step_dir) {
     torch::NoGradGuard ng;
     load_parameters(*I.policy, to_tensors(st));
   }
-  std::ifstream f(state_dir / "training_step.json");
-  if (!f) throw std::runtime_error((state_dir / "training_step.json").string() + ": cannot open the file");
-  const json j = json::parse(f);
-  I.step = j.at("step").get<std::int64_t>();
-  const auto opt = io::read_safetensors((state_dir / "optimizer_state.safetensors").string());
-  for (std::size_t i = 0; i < I.params.size(); ++i) {
-    I.m[i] = to_tensor(opt.at(I.params[i].first + ".exp_avg"));
-    I.v[i] = to_tensor(opt.at(I.params[i].first + ".exp_avg_sq"));
-    if (I.m[i].sizes() != I.params[i].second.sizes())
-      throw std::runtime_error(state_dir.string() + ": optimizer state of '" + I.params[i].first + "' has the wrong shape");
-  }
+  I.step = read_training_state(state_dir, I.params, I.m, I.v);
 }
 
 // ---- job ----
@@ -535,7 +484,11 @@ std::string train_config_json(const TrainJob& job) {
        {{"type", "smolvla"},
         {"config", job.config_name},
         {"vision", {{"width", job.vision.width}, {"n_layers", job.vision.n_layers}, {"scale_factor", job.vision.scale_factor}}},
-        {"text", {{"width", job.text.width}, {"n_layers", job.text.n_layers}}}}},
+        {"text", {{"width", job.text.width}, {"n_layers", job.text.n_layers}}},
+        {"freeze", t.freeze},
+        {"freeze_vision_encoder", t.freeze != "none"},
+        {"train_expert_only", t.freeze == "vlm"},
+        {"init_from", job.init_from}}},
       {"output_dir", job.out_dir},
       {"resume", job.resume},
       {"seed", t.seed},
@@ -597,6 +550,8 @@ void run_vlm_stage(SmolVLA& policy, const Tokenizer& tok, const std::vector<Demo
   }
   std::fprintf(stderr, "\n");
   if (!log) throw std::runtime_error(path.string() + ": cannot write the VLM stage log");
+  // The prefix as the stage left it, expert untouched: a later job can start from it (init_from).
+  save_model_folder(policy, tok, fs::path(out_dir) / "vlm_stage" / "pretrained_model");
 }
 }  // namespace
 
@@ -611,6 +566,19 @@ TrainStep run_train_job(const TrainJob& job, const std::function<void(std::int64
     policy = load_smolvla((last / "pretrained_model").string());
     tok = std::make_unique<Tokenizer>(Tokenizer::from_file((last / "pretrained_model" / "tokenizer.json").string()));
     keep_state_dims(demos, policy->config().state_dim);  // the checkpoint says what it was trained on
+  } else if (!job.init_from.empty()) {
+    const fs::path from(job.init_from);
+    for (const char* f : {"config.json", "model.safetensors", "tokenizer.json"})
+      if (!fs::exists(from / f))
+        throw std::runtime_error((from / f).string() + ": missing, init_from expects a pretrained_model folder");
+    policy = load_smolvla(from.string());
+    tok = std::make_unique<Tokenizer>(Tokenizer::from_file((from / "tokenizer.json").string()));
+    if (job.state_dims > 0 && job.state_dims != policy->config().state_dim)
+      throw std::invalid_argument("train job: state_dims " + std::to_string(job.state_dims) + " but " + from.string() +
+                                  " has state_dim " + std::to_string(policy->config().state_dim));
+    keep_state_dims(demos, policy->config().state_dim);
+    policy->normalizer() = fit_normalizer(demos, policy->config());
+    if (job.vlm.steps > 0) run_vlm_stage(*policy, *tok, demos, job.vlm, job.out_dir);
   } else {
     if (job.state_dims > 0) keep_state_dims(demos, job.state_dims);
     std::vector<std::string> texts;

@@ -9,6 +9,7 @@
 #include <filesystem>
 #include <fstream>
 #include <random>
+#include <map>
 #include <set>
 
 #include "guard/io/hdf5.h"
@@ -414,6 +415,52 @@ TEST(SmolvlaTrain, StateNoisePerturbsOnlyTheState) {
     b.state_noise = bad;
     EXPECT_EQ(b.problems().size(), 1u) << bad;
   }
+}
+
+// LeRobot's switches: "vision" keeps the vision tower bit-exact while the connector, text
+// layers, state_proj and expert move; "vlm" keeps vision, connector and text layers and
+// moves only state_proj and the expert. Freezing changes no batch (same first loss) and
+// the frozen parameters get no gradient.
+TEST(SmolvlaTrain, FreezeKeepsThePrefixPartsFixed) {
+  const std::string vlm = "model.vlm_with_expert.vlm.model.";
+  auto prefix_of = [](const std::string& name, const std::string& p) { return name.compare(0, p.size(), p) == 0; };
+  for (const std::string mode : {"vision", "vlm"}) {
+    TrainSetup a(4);
+    std::map<std::string, torch::Tensor> before;
+    for (const auto& kv : a.policy->named_parameters()) before[kv.first] = kv.second.clone();
+    auto cfg = quick(3);
+    cfg.freeze = mode;
+    Trainer t(*a.policy, a.tok, a.demos, cfg);
+    TrainSetup b(4);
+    EXPECT_EQ(t.loss_of_step(0), Trainer(*b.policy, b.tok, b.demos, quick(3)).loss_of_step(0)) << mode;
+    for (int i = 0; i < 3; ++i) t.step();
+    int fixed = 0, moved = 0;
+    for (const auto& kv : a.policy->named_parameters()) {
+      const bool frozen = mode == "vision" ? prefix_of(kv.first, vlm + "vision_model.") : prefix_of(kv.first, vlm);
+      EXPECT_EQ(frozen_under(kv.first, mode), frozen) << kv.first;
+      const bool same = torch::equal(kv.second, before.at(kv.first));
+      if (frozen) {
+        EXPECT_TRUE(same) << mode << " " << kv.first;
+        EXPECT_FALSE(kv.second.grad().defined()) << mode << " " << kv.first;
+        ++fixed;
+      } else if (!same) {
+        ++moved;
+      }
+      // the parts that must train under either mode
+      if (prefix_of(kv.first, "model.state_proj.") || prefix_of(kv.first, "model.action_out_proj."))
+        EXPECT_FALSE(same) << mode << " " << kv.first;
+      if (mode == "vision" && prefix_of(kv.first, vlm + "text_model.layers.0.self_attn.q_proj"))
+        EXPECT_FALSE(same) << kv.first;
+    }
+    EXPECT_GT(fixed, 4) << mode;
+    EXPECT_GT(moved, 4) << mode;
+  }
+  EXPECT_FALSE(frozen_under("model.vlm_with_expert.vlm.model.text_model.norm.weight", "none"));
+  EXPECT_THROW(frozen_under("x", "prefix"), std::invalid_argument);
+  auto bad = quick(3);
+  bad.freeze = "text";
+  ASSERT_EQ(bad.problems().size(), 1u);
+  EXPECT_NE(bad.problems()[0].find("freeze"), std::string::npos);
 }
 
 TEST(SmolvlaTrain, ResumeContinuesExactly) {

@@ -250,4 +250,53 @@ TEST(VlmStage, TrainJobRunsTheStageFirstWithABpeTokenizer) {
   EXPECT_EQ(j.at("tokenizer").at("type"), "bpe");
   EXPECT_EQ(j.at("vlm_stage").at("steps").get<int>(), 20);
   EXPECT_NO_THROW(load_smolvla(model.string()));
+
+  // The stage's own folder: the prefix as the stage left it. A second job starts from it
+  // (init_from) with the VLM frozen: the prefix stays bit-exact, state_proj and the expert
+  // train, the tokenizer is the folder's, and the first step is the one a Trainer on the
+  // loaded folder takes (a second path: load, fit the normaliser, step).
+  const auto stage_dir = dir / "run" / "vlm_stage" / "pretrained_model";
+  ASSERT_TRUE(fs::exists(stage_dir / "model.safetensors"));
+  const auto stage = load_smolvla(stage_dir.string());
+  TrainJob next;
+  next.demos_path = path;
+  next.out_dir = (dir / "from_stage").string();
+  next.init_from = stage_dir.string();
+  next.config_name = "small";  // ignored: the folder decides
+  next.train.steps = 2;
+  next.train.batch_size = 4;
+  next.train.freeze = "vlm";
+  const auto first = run_train_job(next);
+  const auto trained = load_smolvla((dir / "from_stage" / "checkpoints" / "last" / "pretrained_model").string());
+  const auto ps = stage->named_parameters(), pt = trained->named_parameters();
+  ASSERT_EQ(ps.size(), pt.size());
+  int moved = 0;
+  for (std::size_t i = 0; i < ps.size(); ++i) {
+    const bool same = torch::equal(ps[i].second, pt[i].second);
+    if (ps[i].first.rfind("model.vlm_with_expert.vlm.", 0) == 0)
+      EXPECT_TRUE(same) << ps[i].first;
+    else
+      moved += same ? 0 : 1;
+  }
+  EXPECT_GT(moved, 4);
+  EXPECT_EQ(trained->config().prefix.text.width, stage->config().prefix.text.width);
+  {
+    auto loaded = load_smolvla(stage_dir.string());
+    auto loaded_demos = load_demos(path);
+    keep_state_dims(loaded_demos, loaded->config().state_dim);
+    loaded->normalizer() = fit_normalizer(loaded_demos, loaded->config());
+    const Tokenizer stage_tok = Tokenizer::from_file((stage_dir / "tokenizer.json").string());
+    TrainConfig t = next.train;
+    Trainer trainer(*loaded, stage_tok, loaded_demos, t);
+    trainer.step();
+    const auto second = trainer.step();
+    EXPECT_EQ(second.loss, first.loss);
+  }
+  std::ifstream next_cfg(dir / "from_stage" / "checkpoints" / "last" / "pretrained_model" / "train_config.json");
+  const auto jn = nlohmann::json::parse(next_cfg);
+  EXPECT_EQ(jn.at("policy").at("init_from").get<std::string>(), stage_dir.string());
+  EXPECT_TRUE(jn.at("policy").at("train_expert_only").get<bool>());
+  TrainJob missing = next;
+  missing.init_from = (dir / "nowhere").string();
+  EXPECT_THROW(run_train_job(missing), std::runtime_error);
 }

@@ -102,6 +102,13 @@ struct TrainConfig {
   //               action_dim / max_action_dim of the weight: 4 of 32 here);
   //   "none":     the real dims only (the padding is never trained; policies before this option).
   std::string padding_loss = "balanced";
+  // Which parameters stay fixed (LeRobot's SmolVLA switches):
+  //   "none":   every parameter trains (the tabletop policy's recipe);
+  //   "vision": the vision tower (freeze_vision_encoder; the connector and text layers train);
+  //   "vlm":    vision tower, connector and text layers (train_expert_only, LeRobot's default):
+  //             only state_proj and the action expert train, so a prefix learned by the VLM
+  //             stage keeps what it learned. Frozen parameters get no gradient and no moments.
+  std::string freeze = "none";
   std::uint64_t seed = 0;             // batches, noise, times, augmentation
   std::int64_t log_every = 10;        // loss.jsonl cadence
   std::int64_t save_every = 0;        // checkpoint cadence (0: only at the end)
@@ -148,6 +155,10 @@ FlowError flow_matching_error(SmolVLA& policy, const PrefixInputs& inputs, const
 // dims and 1/(A - a) on the padding, "all" 1/A everywhere, "none" 1/a on the real dims and 0.
 // Throws on an unknown mode.
 at::Tensor padding_weights(std::int64_t action_dim, std::int64_t max_action_dim, const std::string& mode);
+
+// Whether parameter `name` (a SmolVLA checkpoint key) is held fixed under freeze mode `mode`
+// (TrainConfig::freeze). Throws on an unknown mode.
+bool frozen_under(const std::string& name, const std::string& mode);
 
 // One optimisation step's record.
 struct TrainStep {
@@ -215,6 +226,11 @@ struct TrainJob {
   std::int64_t state_dims = 0;        // first components of obs/robot_state the policy sees (0: all)
   TrainConfig train;
   bool resume = false;                // continue from out_dir/checkpoints/last
+  // Start from the weights and tokenizer of a pretrained_model folder (for example a finished
+  // VLM stage, out_dir/vlm_stage/pretrained_model) instead of fresh ones: step 0, fresh
+  // optimizer state, the normaliser fitted on these demos, the folder's state dims.
+  // config_name, vision, text, tokenizer and bpe_vocab are then the folder's, not the job's.
+  std::string init_from;
   // The tokenizer built from the demos' instructions: "word" (WordLevel over their words, the
   // tabletop policy's) or "bpe" (byte-level BPE trained on the distinct instructions, so a
   // paraphrase shares pieces and an unseen word is spelled in pieces, never unknown).
@@ -222,7 +238,8 @@ struct TrainJob {
   std::int64_t bpe_vocab = 512;       // BPE vocabulary size (specials + 256 bytes + merges), when tokenizer = "bpe"
   // The VLM stage before action training (vlm_stage.h; steps 0: none). Needs obs/grounding in
   // the demos. Skipped on resume (the checkpoint holds the prefix it trained). Writes
-  // out_dir/vlm_stage.jsonl (every log_every steps: loss, parts, colour accuracy, target error).
+  // out_dir/vlm_stage.jsonl (every log_every steps: loss, parts, colour accuracy, target error)
+  // and the policy after the stage to out_dir/vlm_stage/pretrained_model (init_from reads it).
   VlmStageConfig vlm;
 };
 // Keeps the lines of a loss.jsonl with step <= steps_done (a resumed run repeats the later
