@@ -6,3 +6,7 @@ set_tests_properties(Cli.BadFlagValuesAreOneLineErrors PROPERTIES LABELS unit TI
 add_test(NAME Cli.CheckRollouts
          COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/check_rollouts.sh $<TARGET_FILE:guard_cli> /usr/bin/python3)
 set_tests_properties(Cli.CheckRollouts PROPERTIES LABELS unit TIMEOUT 120)
+# guard tasks: the suites' tasks as JSON and as a table; an unknown suite is one line.
+add_test(NAME Cli.TasksListing
+         COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/tasks.sh $<TARGET_FILE:guard_cli> /usr/bin/python3)
+set_tests_properties(Cli.TasksListing PROPERTIES LABELS unit TIMEOUT 120)

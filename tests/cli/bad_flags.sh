@@ -38,6 +38,8 @@ expect_error "--overhead $file: not valid JSON" evaluate --rollouts "$file" --ou
 expect_error "--alpha: expected a number in (0, 1), got '1.5'" fit-detector --rollouts "$file" --out "$dir" --alpha 1.5
 expect_error "guard.json: missing" rollout "${common[@]}" --detector "$dir"
 expect_error "--stop-on-alarm requires --detector" rollout "${common[@]}" --stop-on-alarm
+expect_error "--hold-out: bogus not in {tasks,skills}" evaluate --rollouts "$file" --out "$dir" --hold-out bogus
+expect_error "--freeze: text not in {none,vision,vlm}" train-policy --demos "$file" --out "$dir" --freeze text
 # an unknown command names the closest one
 expect_error "unknown command 'rolout' (did you mean 'rollout'?)" rolout --episodes 1
 expect_error "unknown command 'overhed' (did you mean 'overhead'?)" bench overhed

@@ -22,8 +22,21 @@ using nlohmann::json;
 
 namespace {
 
+// This process's scratch folder under the system temp dir, removed when the process exits.
+const std::filesystem::path& scratch_dir() {
+  struct Scratch {
+    std::filesystem::path dir = std::filesystem::temp_directory_path() / ("guard_deploy_test_" + std::to_string(::getpid()));
+    ~Scratch() {
+      std::error_code ec;
+      std::filesystem::remove_all(dir, ec);
+    }
+  };
+  static const Scratch scratch;
+  return scratch.dir;
+}
+
 std::string deploy_dir(const std::string& name) {
-  const auto d = fs::temp_directory_path() / ("guard_deploy_test_" + std::to_string(::getpid())) / name;
+  const auto d = scratch_dir() / name;
   fs::create_directories(d.parent_path());
   return d.string();
 }

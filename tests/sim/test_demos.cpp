@@ -32,8 +32,21 @@ std::size_t thread_count() {
   return n;
 }
 
+// This process's scratch folder under the system temp dir, removed when the process exits.
+const std::filesystem::path& scratch_dir() {
+  struct Scratch {
+    std::filesystem::path dir = std::filesystem::temp_directory_path() / ("guard_test_demos_" + std::to_string(::getpid()));
+    ~Scratch() {
+      std::error_code ec;
+      std::filesystem::remove_all(dir, ec);
+    }
+  };
+  static const Scratch scratch;
+  return scratch.dir;
+}
+
 std::string temp_path(const std::string& name) {
-  const fs::path dir = fs::temp_directory_path() / ("guard_test_demos_" + std::to_string(::getpid()));
+  const fs::path dir = scratch_dir();
   fs::create_directories(dir);
   const fs::path p = dir / name;
   fs::remove_all(p);
