@@ -75,23 +75,30 @@ void run(const Options& o) {
 
 void setup(CLI::App& root) {
   auto o = std::make_shared<Options>();
+  // options one architecture does not take: run() refuses them when given with the other
+  const auto smolvla_only = [o](const std::string& name, CLI::Option* opt) { o->smolvla_only.emplace_back(name, opt); };
+  const auto pi0_only = [o](const std::string& name, CLI::Option* opt) { o->pi0_only.emplace_back(name, opt); };
   auto* cmd = root.add_subcommand("train-policy", "Train a SmolVLA or Pi0 policy by flow matching on HDF5 demonstrations");
   cmd->add_option("--arch", o->arch, "Policy architecture: smolvla | pi0 (docs/pi0.md, \"Training\")")
       ->check(CLI::IsMember({"smolvla", "pi0"}))->capture_default_str();
   cmd->add_option("--demos", o->job.demos_path, "HDF5 demonstrations (data/demo_<i>/...)")->required();
   cmd->add_option("--out", o->job.out_dir, "Output folder (checkpoints/, loss.jsonl, loss.png)")->required();
   cmd->add_option("--config", o->job.config_name, "Policy size: small | tiny")->check(CLI::IsMember({"small", "tiny"}));
-  o->smolvla_only.emplace_back("--vision-width", cmd->add_option("--vision-width", o->job.vision.width, "Vision tower width (0: the config's; MLP 2x, a head per 32)")
-      ->check(guard_cli::NonNegative));
-  o->smolvla_only.emplace_back("--vision-layers", cmd->add_option("--vision-layers", o->job.vision.n_layers, "Vision tower layers (0: the config's)")->check(guard_cli::NonNegative));
-  o->smolvla_only.emplace_back("--pixel-shuffle", cmd->add_option("--pixel-shuffle", o->job.vision.scale_factor,
+  smolvla_only("--vision-width",
+               cmd->add_option("--vision-width", o->job.vision.width, "Vision tower width (0: the config's; MLP 2x, a head per 32)")
+                   ->check(guard_cli::NonNegative));
+  smolvla_only("--vision-layers",
+               cmd->add_option("--vision-layers", o->job.vision.n_layers, "Vision tower layers (0: the config's)")
+                   ->check(guard_cli::NonNegative));
+  smolvla_only("--pixel-shuffle", cmd->add_option("--pixel-shuffle", o->job.vision.scale_factor,
                   "Pixel-shuffle factor (0: the config's; 1: one image token per patch)")
       ->check(guard_cli::NonNegative));
-  o->smolvla_only.emplace_back("--text-width", cmd->add_option("--text-width", o->job.text.width,
+  smolvla_only("--text-width", cmd->add_option("--text-width", o->job.text.width,
                   "VLM text width, a multiple of 64 (0: the config's); the expert follows at 0.75x with the same heads")
       ->check(guard_cli::NonNegative));
-  o->smolvla_only.emplace_back("--text-layers", cmd->add_option("--text-layers", o->job.text.n_layers, "VLM text layers = expert layers (0: the config's)")
-      ->check(guard_cli::NonNegative));
+  smolvla_only("--text-layers",
+               cmd->add_option("--text-layers", o->job.text.n_layers, "VLM text layers = expert layers (0: the config's)")
+                   ->check(guard_cli::NonNegative));
   cmd->add_option("--state-dims", o->job.state_dims,
                   "First components of obs/robot_state the policy sees (0: all; 4 = tcp position + gripper opening, "
                   "without the velocities)")
@@ -121,28 +128,30 @@ void setup(CLI::App& root) {
                   "freeze_vision_encoder); vlm (vision tower, connector and text layers: only state_proj and the "
                   "expert train, LeRobot's train_expert_only)")
       ->check(CLI::IsMember({"none", "vision", "vlm"}))->capture_default_str();
-  o->smolvla_only.emplace_back("--init", cmd->add_option("--init", o->job.init_from,
+  smolvla_only("--init", cmd->add_option("--init", o->job.init_from,
                   "Start from a pretrained_model folder's weights and tokenizer (e.g. OUT/vlm_stage/pretrained_model "
                   "of an earlier run) with a fresh optimizer and schedule"));
   cmd->add_option("--flow-samples", o->job.train.flow_samples,
                   "Flow-matching (time, noise) draws per sample, sharing the sample's prefix cache (1: one)")
       ->check(guard_cli::Positive);
-  o->smolvla_only.emplace_back("--tokenizer", cmd->add_option("--tokenizer", o->job.tokenizer,
+  smolvla_only("--tokenizer", cmd->add_option("--tokenizer", o->job.tokenizer,
                   "word (WordLevel over the instructions' words) or bpe (byte-level BPE trained on the distinct "
                   "instructions: paraphrases share pieces, an unseen word is spelled in pieces)")
       ->check(CLI::IsMember({"word", "bpe"}))->capture_default_str());
-  o->smolvla_only.emplace_back("--bpe-vocab", cmd->add_option("--bpe-vocab", o->job.bpe_vocab, "BPE vocabulary size (specials + 256 bytes + merges)")
-      ->check(CLI::Range(258, 1 << 20))->capture_default_str());
-  o->smolvla_only.emplace_back("--vlm-steps", cmd->add_option("--vlm-steps", o->job.vlm.steps,
+  smolvla_only("--bpe-vocab",
+               cmd->add_option("--bpe-vocab", o->job.bpe_vocab, "BPE vocabulary size (specials + 256 bytes + merges)")
+                   ->check(CLI::Range(258, 1 << 20))->capture_default_str());
+  smolvla_only("--vlm-steps", cmd->add_option("--vlm-steps", o->job.vlm.steps,
                   "Steps of the VLM stage before action training (0: none): the prefix learns to name, find and "
                   "place the instruction's object from obs/grounding (tabletop-goal demos)")
       ->check(guard_cli::NonNegative));
-  o->smolvla_only.emplace_back("--vlm-lr", cmd->add_option("--vlm-lr", o->job.vlm.lr, "Peak learning rate of the VLM stage")->capture_default_str());
-  o->smolvla_only.emplace_back("--vlm-batch", cmd->add_option("--vlm-batch", o->job.vlm.batch_size, "Batch size of the VLM stage")->check(guard_cli::Positive)->capture_default_str());
-  o->pi0_only.emplace_back("--spm-vocab", cmd->add_option("--spm-vocab", o->spm_vocab,
-                                                         "Pi0: sentencepiece vocabulary bound of the tokenizer trained on the "
-                                                         "distinct instructions")
-                                                ->check(CLI::Range(8, 1 << 20))->capture_default_str());
+  smolvla_only("--vlm-lr", cmd->add_option("--vlm-lr", o->job.vlm.lr, "Peak learning rate of the VLM stage")->capture_default_str());
+  smolvla_only("--vlm-batch", cmd->add_option("--vlm-batch", o->job.vlm.batch_size, "Batch size of the VLM stage")
+                                  ->check(guard_cli::Positive)->capture_default_str());
+  pi0_only("--spm-vocab",
+           cmd->add_option("--spm-vocab", o->spm_vocab,
+                           "Pi0: vocabulary bound of the sentencepiece tokenizer trained on the distinct instructions")
+               ->check(CLI::Range(8, 1 << 20))->capture_default_str());
   cmd->add_option("--seed", o->job.train.seed, "Seed of the weights, batches, noise and augmentation (and of the VLM stage)");
   cmd->add_option("--log-every", o->job.train.log_every, "Steps between loss.jsonl lines")->check(guard_cli::Positive);
   cmd->add_option("--save-every", o->job.train.save_every, "Steps between checkpoints (0: only at the end)");

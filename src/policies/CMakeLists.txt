@@ -43,6 +43,7 @@ target_sources(guard_policies PRIVATE
   pi0/preprocess.cpp
   pi0/flops.cpp
   pi0/overhead.cpp
+  pi0/train.cpp
 )
 # Debian's libsentencepiece carries its own copy of protobuf with exported
 # symbols, which clash with the libprotobuf that libtorch loads (a crash in

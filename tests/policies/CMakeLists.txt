@@ -27,3 +27,7 @@ add_dependencies(test_pi0_checkpoint guard_cli)
 policies_test(test_pi0_flops SOURCES pi0/test_flops.cpp LIBS guard::policies LABELS unit)
 policies_test(test_pi0_tokenizer SOURCES pi0/test_tokenizer.cpp LIBS guard::policies LABELS unit)
 policies_test(test_pi0_preprocess SOURCES pi0/test_preprocess.cpp LIBS guard::policies LABELS unit)
+# Pi0 training (also runs `guard train-policy --arch pi0` and loads the folder as the closed loop's policy).
+policies_test(test_pi0_train SOURCES pi0/test_train.cpp LIBS guard_rollout guard::policies ${CMAKE_DL_LIBS} LABELS unit)
+target_compile_definitions(test_pi0_train PRIVATE GUARD_CLI_PATH="$<TARGET_FILE:guard_cli>")
+add_dependencies(test_pi0_train guard_cli)

@@ -3,11 +3,18 @@
 
 #include <torch/torch.h>
 
+#include <nlohmann/json.hpp>
+
 #include <algorithm>
 #include <cmath>
+#include <fstream>
 #include <set>
+#include <sstream>
+#include <stdexcept>
 
+#include "guard/io/safetensors.h"
 #include "guard/policies/smolvla/preprocess.h"
+#include "guard/policies/tensor_io.h"
 
 namespace guard {
 namespace smolvla {
@@ -100,14 +107,10 @@ std::map<std::string, TokenizedText> encode_instructions(const Tokenizer& tokeni
   return out;
 }
 
-PrefixInputs frame_inputs(SmolVLA& policy, const std::vector<Demo>& demos, const BatchDraw& draw,
-                          const TokenizedText& tokens, std::int64_t shift_pixels, double state_noise, at::Generator& gen) {
-  const auto& c = policy.config();
-  const auto S = c.prefix.vision.image_size, C = c.prefix.n_cameras;
+at::Tensor group_images(const std::vector<Demo>& demos, const BatchDraw& draw, std::int64_t C, std::int64_t S,
+                        const FramePreprocess& preprocess, std::int64_t shift_pixels, at::Generator& gen) {
   const auto n_g = static_cast<std::int64_t>(draw.samples.size());
-  PrefixInputs in;
-  in.images = torch::empty({n_g, C, 3, S, S});
-  auto state = torch::empty({n_g, c.state_dim});
+  auto images = torch::empty({n_g, C, 3, S, S});
   for (std::int64_t i = 0; i < n_g; ++i) {
     const auto [demo_index, t0] = draw.samples[static_cast<std::size_t>(i)];
     const Demo& d = demos[demo_index];
@@ -115,7 +118,7 @@ PrefixInputs frame_inputs(SmolVLA& policy, const std::vector<Demo>& demos, const
       const auto& frames = d.cameras[static_cast<std::size_t>(cam)];
       auto f = torch::from_blob(const_cast<std::uint8_t*>(frames.data()) + t0 * d.height * d.width * 3,
                                 {1, d.height, d.width, 3}, torch::kUInt8);
-      auto img = preprocess_frames_u8(f, S);  // (1, 3, S, S)
+      auto img = preprocess(f, S);  // (1, 3, S, S)
       if (shift_pixels > 0) {
         const auto p = shift_pixels;
         auto padded =
@@ -123,16 +126,160 @@ PrefixInputs frame_inputs(SmolVLA& policy, const std::vector<Demo>& demos, const
         auto off = torch::randint(2 * p + 1, {2}, gen, torch::kLong);
         img = padded.narrow(2, off[0].item<std::int64_t>(), S).narrow(3, off[1].item<std::int64_t>(), S);
       }
-      in.images[i][cam].copy_(img[0]);
+      images[i][cam].copy_(img[0]);
     }
+  }
+  return images;
+}
+
+at::Tensor group_states(const std::vector<Demo>& demos, const BatchDraw& draw, std::int64_t state_dim) {
+  const auto n_g = static_cast<std::int64_t>(draw.samples.size());
+  auto state = torch::empty({n_g, state_dim});
+  for (std::int64_t i = 0; i < n_g; ++i) {
+    const auto [demo_index, t0] = draw.samples[static_cast<std::size_t>(i)];
+    const Demo& d = demos[demo_index];
+    if (d.state_dim != state_dim)
+      throw std::invalid_argument("group_states: demo " + std::to_string(demo_index) + " has state_dim " +
+                                  std::to_string(d.state_dim) + ", expected " + std::to_string(state_dim));
     state[i].copy_(torch::from_blob(const_cast<float*>(d.state.data()) + t0 * d.state_dim, {d.state_dim}, torch::kFloat));
   }
-  in.state = policy.normalize_state(state);
-  if (state_noise > 0) {
-    // only the policy's own components; the zero padding up to max_state_dim stays zero
-    auto noise = torch::randn({n_g, c.state_dim}, gen, torch::kFloat) * state_noise;
-    in.state.narrow(1, 0, c.state_dim).add_(noise);
+  return state;
+}
+
+void add_state_noise(at::Tensor& state, std::int64_t state_dim, double sd, at::Generator& gen) {
+  if (!(sd > 0)) return;
+  // only the policy's own components; the zero padding up to max_state_dim stays zero
+  auto noise = torch::randn({state.size(0), state_dim}, gen, torch::kFloat) * sd;
+  state.narrow(1, 0, state_dim).add_(noise);
+}
+
+ActionChunks group_action_chunks(const std::vector<Demo>& demos, const BatchDraw& draw, std::int64_t H, std::int64_t A,
+                                 std::int64_t action_dim, const std::function<at::Tensor(const at::Tensor&)>& normalize) {
+  const auto n_g = static_cast<std::int64_t>(draw.samples.size());
+  ActionChunks out;
+  out.actions = torch::zeros({n_g, H, A});
+  out.valid = torch::zeros({n_g, H, 1});
+  for (std::int64_t i = 0; i < n_g; ++i) {
+    const auto [demo_index, t0] = draw.samples[static_cast<std::size_t>(i)];
+    const Demo& d = demos[demo_index];
+    const auto n = std::min<std::int64_t>(H, d.steps - t0);
+    auto chunk = torch::from_blob(const_cast<float*>(d.actions.data()) + t0 * d.action_dim, {n, d.action_dim}, torch::kFloat);
+    out.actions[i].narrow(0, 0, n).narrow(1, 0, action_dim).copy_(normalize(chunk));
+    out.valid[i].narrow(0, 0, n).fill_(1.0);
   }
+  return out;
+}
+
+FlowError flow_matching_terms(const at::Tensor& actions_in, const at::Tensor& valid_in, std::int64_t M, at::Generator& gen,
+                              const at::Tensor& dim_weights, const VelocityFn& velocity) {
+  if (M < 1) throw std::invalid_argument("flow_matching_error: flow_samples must be >= 1, got " + std::to_string(M));
+  if (valid_in.dim() != 3 || valid_in.size(2) != 1) {
+    std::ostringstream os;
+    os << "flow_matching_error: valid has shape " << valid_in.sizes() << ", expected (B, H, 1)";
+    throw std::invalid_argument(os.str());
+  }
+  auto actions = M > 1 ? actions_in.repeat({M, 1, 1}) : actions_in;
+  auto valid = M > 1 ? valid_in.repeat({M, 1, 1}) : valid_in;
+  const auto n = actions.size(0);
+  auto noise = torch::randn(actions.sizes(), gen, torch::kFloat);
+  // Beta(1.5, 1) by inversion: CDF x^1.5 -> u^(1/1.5).
+  auto u = torch::rand({n}, gen, torch::kFloat);
+  auto t = torch::pow(u, 1.0 / 1.5) * 0.999 + 0.001;
+  auto tt = t.view({n, 1, 1});
+  auto x_t = tt * noise + (1 - tt) * actions;
+  auto target = noise - actions;
+  auto v = velocity(x_t, t);
+  // Every dimension, weighted: with the padding's weight > 0 the zero-padded targets train it
+  // toward 0 (LeRobot/openpi), so the padded inputs at low t look as they did in training.
+  if (dim_weights.dim() != 1 || dim_weights.size(0) != v.size(2))
+    throw std::invalid_argument("flow_matching_error: dim_weights must have " + std::to_string(v.size(2)) + " entries");
+  return {((v - target).pow(2) * valid * dim_weights.view({1, 1, -1})).sum(), valid.sum()};
+}
+
+Normalizer fit_mean_std(const std::vector<Demo>& demos, const std::string& state_key, const std::string& action_key) {
+  Normalizer n;
+  auto fit = [&](bool state) {
+    std::vector<double> s, s2;
+    double count = 0;
+    for (const auto& d : demos) {
+      const auto dim = state ? d.state_dim : d.action_dim;
+      const auto& v = state ? d.state : d.actions;
+      if (s.empty()) s.assign(dim, 0.0), s2.assign(dim, 0.0);
+      for (std::int64_t t = 0; t < d.steps; ++t)
+        for (std::int64_t k = 0; k < dim; ++k) {
+          const double x = v[t * dim + k];
+          s[k] += x;
+          s2[k] += x * x;
+        }
+      count += static_cast<double>(d.steps);
+    }
+    FeatureStats f;
+    f.mode = NormMode::kMeanStd;
+    for (std::size_t k = 0; k < s.size(); ++k) {
+      const double mean = s[k] / count;
+      const double var = std::max(0.0, s2[k] / count - mean * mean);
+      // A component constant over the demos gets std 1, not 0 (or rounding
+      // noise): dividing by eps alone would blow up any deviation at run time,
+      // and the loaders refuse a std <= 0.
+      double sd = std::sqrt(var);
+      if (!(sd > 1e-6 * std::max(1.0, std::abs(mean)))) sd = 1.0;
+      f.stats["mean"].push_back(static_cast<float>(mean));
+      f.stats["std"].push_back(static_cast<float>(sd));
+    }
+    return f;
+  };
+  n.features[state_key] = fit(true);
+  n.features[action_key] = fit(false);
+  return n;
+}
+
+void write_training_state(const std::filesystem::path& state_dir, const std::vector<std::pair<std::string, at::Tensor>>& params,
+                          const std::vector<at::Tensor>& m, const std::vector<at::Tensor>& v, std::int64_t step,
+                          std::uint64_t seed) {
+  std::filesystem::create_directories(state_dir);
+  std::map<std::string, io::StTensor> opt;
+  for (std::size_t i = 0; i < params.size(); ++i) {
+    opt[params[i].first + ".exp_avg"] = from_tensor(m[i]);
+    opt[params[i].first + ".exp_avg_sq"] = from_tensor(v[i]);
+  }
+  io::write_safetensors((state_dir / "optimizer_state.safetensors").string(), opt, {{"step", std::to_string(step)}});
+  std::ofstream(state_dir / "training_step.json") << nlohmann::json({{"step", step}, {"seed", seed}}).dump() << "\n";
+}
+
+std::int64_t read_training_state(const std::filesystem::path& state_dir,
+                                 const std::vector<std::pair<std::string, at::Tensor>>& params, std::vector<at::Tensor>& m,
+                                 std::vector<at::Tensor>& v) {
+  std::ifstream f(state_dir / "training_step.json");
+  if (!f) throw std::runtime_error((state_dir / "training_step.json").string() + ": cannot open the file");
+  const nlohmann::json j = nlohmann::json::parse(f);
+  const auto step = j.at("step").get<std::int64_t>();
+  const auto opt = io::read_safetensors((state_dir / "optimizer_state.safetensors").string());
+  for (std::size_t i = 0; i < params.size(); ++i) {
+    m[i] = to_tensor(opt.at(params[i].first + ".exp_avg"));
+    v[i] = to_tensor(opt.at(params[i].first + ".exp_avg_sq"));
+    if (m[i].sizes() != params[i].second.sizes())
+      throw std::runtime_error(state_dir.string() + ": optimizer state of '" + params[i].first + "' has the wrong shape");
+  }
+  return step;
+}
+
+void point_last_at(const std::string& dir, const std::string& name) {
+  const auto last = std::filesystem::path(dir) / "checkpoints" / "last";
+  std::error_code ec;
+  std::filesystem::remove(last, ec);
+  std::filesystem::create_directory_symlink(name, last);
+}
+
+PrefixInputs frame_inputs(SmolVLA& policy, const std::vector<Demo>& demos, const BatchDraw& draw,
+                          const TokenizedText& tokens, std::int64_t shift_pixels, double state_noise, at::Generator& gen) {
+  const auto& c = policy.config();
+  const auto n_g = static_cast<std::int64_t>(draw.samples.size());
+  PrefixInputs in;
+  in.images = group_images(demos, draw, c.prefix.n_cameras, c.prefix.vision.image_size,
+                           [](const at::Tensor& f, std::int64_t side) { return preprocess_frames_u8(f, side); }, shift_pixels,
+                           gen);
+  in.state = policy.normalize_state(group_states(demos, draw, c.state_dim));
+  add_state_noise(in.state, c.state_dim, state_noise, gen);
   auto lang = language_tensors(tokens, n_g);
   in.tokens = std::move(lang.tokens);
   in.token_mask = std::move(lang.mask);

@@ -1,14 +1,19 @@
-// What the two training stages share (private to guard_policies): the seeded
+// What the training stages share (private to guard_policies): the seeded
 // draw of a step's (demo, frame) pairs grouped by instruction, and the prefix
 // inputs of one group (frames preprocessed with the random-shift augmentation,
 // normalised state with optional noise, the group's language tokens). The
 // action stage (train.cpp) adds the action chunks, the VLM stage
-// (vlm_stage.cpp) the grounding rows.
+// (vlm_stage.cpp) the grounding rows. The policy-neutral pieces (group_images,
+// group_states, add_state_noise, group_action_chunks, flow_matching_terms,
+// fit_mean_std, the training-state files) also serve the Pi0 trainer
+// (pi0/train.cpp), so both trainers draw the same batches and the same loss.
 #pragma once
 
 #include <ATen/core/Generator.h>
 
 #include <cstdint>
+#include <filesystem>
+#include <functional>
 #include <map>
 #include <random>
 #include <string>
@@ -67,6 +72,56 @@ struct AdamW {
 // learning rate lr, `step` being the 0-based count before it. Returns the pre-clipping norm.
 double adamw_update(std::vector<std::pair<std::string, at::Tensor>>& params, std::vector<at::Tensor>& m,
                     std::vector<at::Tensor>& v, std::int64_t step, double lr, const AdamW& opt);
+
+// ---- policy-neutral pieces (SmolVLA and Pi0 trainers) ----
+
+// A camera's preprocessing: uint8 HWC frames (1, h, w, 3) -> (1, 3, side, side) float.
+using FramePreprocess = std::function<at::Tensor(const at::Tensor& frames_u8, std::int64_t side)>;
+// The group's images (n_g, n_cameras, 3, side, side): per sample, per camera, the frame at the
+// sample's start preprocessed, then shifted by up to shift_pixels (replicate padding, two
+// offsets drawn from gen per camera, samples then cameras in order; shift 0 draws nothing).
+at::Tensor group_images(const std::vector<Demo>& demos, const BatchDraw& draw, std::int64_t n_cameras, std::int64_t side,
+                        const FramePreprocess& preprocess, std::int64_t shift_pixels, at::Generator& gen);
+// The raw states (n_g, state_dim) at the group's start frames.
+at::Tensor group_states(const std::vector<Demo>& demos, const BatchDraw& draw, std::int64_t state_dim);
+// Adds N(0, sd^2) drawn from gen to the first state_dim columns of normalised states (n_g, >= state_dim)
+// in place (the zero padding beyond stays zero); sd <= 0 draws nothing.
+void add_state_noise(at::Tensor& state, std::int64_t state_dim, double sd, at::Generator& gen);
+
+// A group's action chunks: actions (n_g, H, A) = the next min(H, T - t0) actions from each
+// sample's start normalised by `normalize` ((n, action_dim) -> (n, action_dim)) in the first
+// action_dim columns, zero elsewhere; valid (n_g, H, 1) 1 on the steps that exist.
+struct ActionChunks {
+  at::Tensor actions, valid;
+};
+ActionChunks group_action_chunks(const std::vector<Demo>& demos, const BatchDraw& draw, std::int64_t H, std::int64_t A,
+                                 std::int64_t action_dim, const std::function<at::Tensor(const at::Tensor&)>& normalize);
+
+// The flow-matching error shared by the trainers (flow_matching_error in train.h is SmolVLA's
+// use of it): actions (B, H, A) and valid (B, H, 1) tiled M times (copy m of sample i at row
+// m B + i), noise (M B, H, A) then u (M B) drawn from gen, t = u^(1/1.5) * 0.999 + 0.001
+// (Beta(1.5, 1)), x_t = t noise + (1 - t) a, target noise - a; velocity(x_t, t) is the
+// policy's (M B, H, A) prediction. Returns sum_{valid steps} sum_d w_d (v - target)_d^2 and
+// the number of valid steps.
+using VelocityFn = std::function<at::Tensor(const at::Tensor& x_t, const at::Tensor& t)>;
+FlowError flow_matching_terms(const at::Tensor& actions, const at::Tensor& valid, std::int64_t flow_samples,
+                              at::Generator& gen, const at::Tensor& dim_weights, const VelocityFn& velocity);
+
+// MEAN_STD statistics of the demos' states under state_key and actions under action_key
+// (a component constant over the demos gets std 1).
+Normalizer fit_mean_std(const std::vector<Demo>& demos, const std::string& state_key, const std::string& action_key);
+
+// A step folder's training_state/: optimizer_state.safetensors (<name>.exp_avg / .exp_avg_sq of
+// every trained parameter, metadata "step") and training_step.json {"step", "seed"}.
+void write_training_state(const std::filesystem::path& state_dir, const std::vector<std::pair<std::string, at::Tensor>>& params,
+                          const std::vector<at::Tensor>& m, const std::vector<at::Tensor>& v, std::int64_t step,
+                          std::uint64_t seed);
+// Reads them back into m and v (shapes checked against params); returns the step.
+std::int64_t read_training_state(const std::filesystem::path& state_dir,
+                                 const std::vector<std::pair<std::string, at::Tensor>>& params, std::vector<at::Tensor>& m,
+                                 std::vector<at::Tensor>& v);
+// Points DIR/checkpoints/last at the step folder `name` (a relative symlink).
+void point_last_at(const std::string& dir, const std::string& name);
 
 // The tokens of every instruction of the demos, for the policy's language input.
 std::map<std::string, TokenizedText> encode_instructions(const Tokenizer& tokenizer, const std::vector<Demo>& demos,
