@@ -8,6 +8,7 @@
 #include <cstdio>
 #include <filesystem>
 #include <map>
+#include <thread>
 
 #include "guard/io/hdf5.h"
 #include "guard/io/record_store.h"
@@ -164,6 +165,7 @@ std::vector<std::string> DemoCollectConfig::problems() const {
   if (out_path.empty()) out.push_back("out: expected an output file path");
   if (gzip_level < -1 || gzip_level > 9) out.push_back("gzip_level: expected -1..9, got " + std::to_string(gzip_level));
   if (video_episodes < 0) out.push_back("video_episodes: expected >= 0, got " + std::to_string(video_episodes));
+  if (!(busy_wait_s >= 0)) out.push_back("busy_wait_s: expected >= 0 seconds, got " + std::to_string(busy_wait_s));
   if (!env.render) out.push_back("env.render: demonstrations need rendered images (render = true)");
   EnvConfig e = env;
   if (!tasks.empty()) e.task_id = tasks.front();
@@ -262,10 +264,20 @@ DemoCollectResult collect_demos(const DemoCollectConfig& cfg, const std::functio
         ExpertEpisode ep = run_expert_episode(env, *expert, seed, /*record=*/true);
         if (ep.success) {
           const std::string name = "demo_" + std::to_string(next_index++);
-          {
-            Hdf5File f = Hdf5File::open(path, FileMode::kReadWrite);
-            write_episode(f, name, task_id, env.instruction(), seed, attempt, env_config, ep, ec.image_size, cfg.gzip_level);
-            f.close();
+          // A reader may hold the file (HDF5's lock): wait for it rather than lose the run.
+          const auto wait_start = std::chrono::steady_clock::now();
+          for (;;) {
+            try {
+              Hdf5File f = Hdf5File::open(path, FileMode::kReadWrite);
+              write_episode(f, name, task_id, env.instruction(), seed, attempt, env_config, ep, ec.image_size, cfg.gzip_level);
+              f.close();
+              break;
+            } catch (const io::Hdf5BusyError&) {
+              if (std::chrono::duration<double>(std::chrono::steady_clock::now() - wait_start).count() >= cfg.busy_wait_s)
+                throw SimError(path + ": held by another process for " + std::to_string(static_cast<int>(cfg.busy_wait_s)) +
+                               " s; " + std::to_string(total_done) + " demos are in it, run again with --resume to go on");
+              std::this_thread::sleep_for(std::chrono::milliseconds(500));
+            }
           }
           ++stats.demos;
           ++total_done;

@@ -11,12 +11,14 @@
 #include <cstdlib>
 #include <filesystem>
 #include <fstream>
+#include <memory>
 #include <thread>
 
 #include "guard/io/hdf5.h"
 #include "guard/sim/demos.h"
 #include "guard/sim/image_io.h"
 #include "guard_test_config.h"
+#include "h5py_holder.h"
 
 using namespace guard::sim;
 namespace fs = std::filesystem;
@@ -221,6 +223,62 @@ TEST(Demos, KilledCollectionResumesToTheSameFile) {
     EXPECT_EQ(x.agentview_rgb, y.agentview_rgb) << name;
     EXPECT_EQ(x.eye_in_hand_rgb, y.eye_in_hand_rgb) << name;
   }
+}
+
+// A reader holding the file while demos are collected (h5py, as a notebook would) costs no
+// demo: the writer waits for it and the file equals a collection alone; held past busy_wait_s,
+// the collection stops with an error naming the file and --resume, the demos written so far
+// kept, and --resume then completes it to the same file.
+TEST(Demos, AReaderHoldingTheFileCostsNoDemo) {
+  if (!guard::testing::have_h5py()) GTEST_SKIP() << "h5py is not installed for " GUARD_SYSTEM_PYTHON;
+  const std::string held = temp_path("held.h5"), alone = temp_path("held_alone.h5"), stuck = temp_path("held_stuck.h5");
+  collect_demos(small_config(alone));
+  std::unique_ptr<guard::testing::H5pyHolder> holder;
+  std::thread releaser;
+  collect_demos(small_config(held), [&](const DemoProgress& p) {
+    if (p.last_success && p.total_demos == 1) {  // held from the first demo on, let go 1.5 s later
+      holder = std::make_unique<guard::testing::H5pyHolder>(held);
+      releaser = std::thread([&] {
+        std::this_thread::sleep_for(std::chrono::milliseconds(1500));
+        holder->release();
+      });
+    }
+  });
+  releaser.join();
+  auto same_files = [&](const std::string& a_path, const std::string& b_path) {
+    const auto a = list_demos(a_path), b = list_demos(b_path);
+    ASSERT_EQ(a, b);
+    ASSERT_EQ(a.size(), 4u);
+    for (const auto& name : a) {
+      const DemoEpisode x = read_demo(a_path, name), y = read_demo(b_path, name);
+      EXPECT_EQ(x.seed, y.seed) << name;
+      EXPECT_EQ(x.actions, y.actions) << name;
+      EXPECT_EQ(x.agentview_rgb, y.agentview_rgb) << name;
+    }
+  };
+  same_files(held, alone);
+
+  auto cfg = small_config(stuck);
+  cfg.busy_wait_s = 1;
+  std::unique_ptr<guard::testing::H5pyHolder> stays;
+  try {
+    collect_demos(cfg, [&](const DemoProgress& p) {
+      if (p.last_success && p.total_demos == 2) stays = std::make_unique<guard::testing::H5pyHolder>(stuck);
+    });
+    ADD_FAILURE() << "expected an error naming the held file";
+  } catch (const SimError& e) {
+    const std::string msg = e.what();
+    EXPECT_NE(msg.find(stuck + ": held by another process for 1 s; 2 demos are in it"), std::string::npos) << msg;
+    EXPECT_NE(msg.find("--resume"), std::string::npos) << msg;
+  }
+  stays.reset();
+  EXPECT_EQ(list_demos(stuck).size(), 2u);
+  cfg.resume = true;
+  EXPECT_EQ(collect_demos(cfg).written, 2);
+  same_files(stuck, alone);
+  auto bad = small_config(stuck);
+  bad.busy_wait_s = -1;
+  EXPECT_FALSE(bad.problems().empty());
 }
 
 // Per-task counts: a task collected with another count than the rest keeps that many demos,

@@ -45,6 +45,10 @@ struct DemoCollectConfig {
   int gzip_level = 4;               // deflate level of the image datasets, 0..9 (-1: none)
   std::string video_dir;            // if set, PNG frames and a contact sheet of some episodes go here
   int video_episodes = 1;           // episodes per task written to video_dir
+  // A reader holding the file (h5py, another guard command) when a demo is to be written: the
+  // writer waits for it, retrying every 0.5 s, up to this long; then the collection stops with
+  // an error naming the file (the demos written so far are kept; --resume continues).
+  double busy_wait_s = 600;
 
   // Lists every problem; empty when valid.
   std::vector<std::string> problems() const;
