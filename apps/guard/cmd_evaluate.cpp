@@ -145,23 +145,62 @@ void run(const Options& o) {
   std::fprintf(stderr, "guard evaluate: wrote %s/results.json and %s/report.md\n", o.out.c_str(), o.out.c_str());
 }
 
-void report(const std::string& results_path, std::string out) {
+nlohmann::json read_results(const std::string& results_path) {
   const nlohmann::json results =
       read_json_file(results_path, results_path, "results.json of guard evaluate or guard demo");
   if (!results.is_object() || !results.contains("methods"))
     throw std::runtime_error(results_path + ": field methods: missing (expected results.json of guard evaluate or guard demo)");
-  if (out.empty()) out = (std::filesystem::path(results_path).parent_path() / "report.md").string();
-  guard_cli::write_text(out, guard::eval::render_report(results));
-  std::printf("%s\n%s", guard::eval::render_table1(results).c_str(), guard::eval::render_online_summary(results).c_str());
-  std::fprintf(stderr, "guard report: wrote %s\n", out.c_str());
+  return results;
+}
+
+struct ReportOptions {
+  std::vector<std::string> results, labels;
+  std::string out;
+};
+
+void report(const ReportOptions& o) {
+  if (o.results.size() == 1) {
+    const auto results = read_results(o.results[0]);
+    const std::string out =
+        o.out.empty() ? (std::filesystem::path(o.results[0]).parent_path() / "report.md").string() : o.out;
+    guard_cli::write_text(out, guard::eval::render_report(results));
+    std::printf("%s\n%s", guard::eval::render_table1(results).c_str(), guard::eval::render_online_summary(results).c_str());
+    std::fprintf(stderr, "guard report: wrote %s\n", out.c_str());
+    return;
+  }
+  // several results: Table 1 with one column block per policy
+  if (o.out.empty()) throw std::invalid_argument("--out: required with more than one --results (the combined Table 1)");
+  if (!o.labels.empty() && o.labels.size() != o.results.size())
+    throw std::invalid_argument("--label: " + std::to_string(o.labels.size()) + " labels for " + std::to_string(o.results.size()) +
+                                " --results (expected one per results file, or none)");
+  std::vector<std::pair<std::string, nlohmann::json>> blocks;
+  for (std::size_t i = 0; i < o.results.size(); ++i) {
+    auto r = read_results(o.results[i]);
+    std::string label = !o.labels.empty() ? o.labels[i]
+                        : r.contains("dataset") && r["dataset"].contains("policy")
+                            ? r["dataset"]["policy"].get<std::string>()
+                            : o.results[i];
+    blocks.emplace_back(label, std::move(r));
+  }
+  std::string md = "# Table 1 by policy\n\n";
+  for (std::size_t i = 0; i < o.results.size(); ++i) md += "- " + blocks[i].first + ": `" + o.results[i] + "`\n";
+  md += "\n" + guard::eval::render_table1_by_policy(blocks);
+  guard_cli::write_text(o.out, md);
+  std::printf("%s", md.c_str());
+  std::fprintf(stderr, "guard report: wrote %s\n", o.out.c_str());
 }
 
 void setup(CLI::App& root) {
-  auto rp = std::make_shared<std::pair<std::string, std::string>>();
-  auto* rc = root.add_subcommand("report", "Render report.md (and print Table 1) again from a results.json; nothing is recomputed");
-  rc->add_option("--results", rp->first, "results.json of guard evaluate or guard demo")->required()->check(CLI::ExistingFile);
-  rc->add_option("--out", rp->second, "Report file (default: report.md beside results.json)");
-  rc->callback([rp] { report(rp->first, rp->second); });
+  auto rp = std::make_shared<ReportOptions>();
+  auto* rc = root.add_subcommand("report",
+                                 "Render report.md (and print Table 1) again from a results.json; with several, Table 1 "
+                                 "with one column block per policy; nothing is recomputed");
+  rc->add_option("--results", rp->results, "results.json of guard evaluate or guard demo (repeat for one block per policy)")
+      ->required()
+      ->check(CLI::ExistingFile);
+  rc->add_option("--label", rp->labels, "Block names, one per --results (default: the policy identity recorded in each)");
+  rc->add_option("--out", rp->out, "Report file (default: report.md beside results.json; required with several --results)");
+  rc->callback([rp] { report(*rp); });
 
   auto o = std::make_shared<Options>();
   auto* cmd = root.add_subcommand("evaluate", "Compare GUARD with the baselines on a rollout file (task-held-out splits)");

@@ -314,6 +314,12 @@ Prepared prepare(const RolloutDataset& data, const EvalConfig& cfg) {
                       {"variants", data.variants},
                       {"default_variant", data.default_variant},
                       {"n_action_steps", data.n_action_steps}};
+    // the policy identity from the run fingerprint (absent in files written before it)
+    if (!data.fingerprint.empty()) {
+      const json fp = json::parse(data.fingerprint, nullptr, false);
+      if (fp.is_object() && fp.contains("policy") && fp["policy"].is_string()) out["dataset"]["policy"] = fp["policy"];
+      if (fp.is_object() && fp.contains("suite") && fp["suite"].is_string()) out["dataset"]["suite"] = fp["suite"];
+    }
   }
 
   // horizons: each task's cut, GUARD's first alarm step, the monitored horizon; short tasks left out
@@ -1104,7 +1110,6 @@ json run_protocol_impl(const RolloutDataset& data, const EvalConfig& cfg, std::v
   const Prepared p = prepare(data, cfg);
   const auto& methods = p.methods;
   json out = p.header;
-  const auto& full = p.v.full;
   const auto& view = p.v.view;
   const auto& splits = p.splits;
   std::map<std::pair<std::string, int>, std::vector<BlockOutcome>> given;

@@ -6,6 +6,7 @@
 #include <map>
 #include <functional>
 #include <sstream>
+#include <stdexcept>
 
 namespace guard::eval {
 
@@ -109,6 +110,79 @@ std::string method_display_name(const std::string& m) {
       {"stac_single", "STAC-single"}, {"guard", "GUARD"}, {"chance", "Chance"}, {"length", "Length (steps so far)"}};
   auto it = names.find(m);
   return it == names.end() ? m : it->second;
+}
+
+std::string render_table1_by_policy(const std::vector<std::pair<std::string, json>>& blocks) {
+  if (blocks.empty()) throw std::invalid_argument("render_table1_by_policy: no results");
+  for (const auto& [label, r] : blocks)
+    if (!r.is_object() || !r.contains("methods"))
+      throw std::invalid_argument(label + ": field methods: missing (expected results.json of guard evaluate or guard demo)");
+  const std::string key = metric_of(blocks.front().second);
+  for (const auto& [label, r] : blocks)
+    if (metric_of(r) != key)
+      throw std::invalid_argument(label + ": headline metric " + metric_of(r) + ", the first block's is " + key);
+  // methods: the first block's order, then any the others add
+  std::vector<std::string> methods;
+  for (const auto& b : blocks)
+    for (const auto& m : method_order(b.second))
+      if (std::find(methods.begin(), methods.end(), m) == methods.end()) methods.push_back(m);
+  // columns: per block seen, unseen, average
+  std::vector<std::vector<std::string>> cols;
+  for (const auto& [label, r] : blocks) {
+    std::vector<double> seen, unseen, avg;
+    std::vector<std::string> ts, tu, ta;
+    for (const auto& m : methods) {
+      const bool has = r["methods"].contains(m);
+      const json j = has ? r["methods"][m] : json::object();
+      const double s = has ? at(j, "/mean/seen/" + key) : std::nan(""), u = has ? at(j, "/mean/unseen/" + key) : std::nan("");
+      const bool ref = is_reference(m);
+      seen.push_back(ref ? std::nan("") : s);
+      unseen.push_back(ref ? std::nan("") : u);
+      avg.push_back(!ref && std::isfinite(s) && std::isfinite(u) ? (s + u) / 2 : std::nan(""));
+      ts.push_back(pct_sd(s, has ? at(j, "/std/seen/" + key) : std::nan("")));
+      tu.push_back(pct_sd(u, has ? at(j, "/std/unseen/" + key) : std::nan("")));
+      ta.push_back(pct(std::isfinite(s) && std::isfinite(u) ? (s + u) / 2 : std::nan("")));
+    }
+    cols.push_back(mark(seen, ts));
+    cols.push_back(mark(unseen, tu));
+    cols.push_back(mark(avg, ta));
+  }
+  const std::string label = key == "within_task_auc" ? "within-task ROC-AUC" : "ROC-AUC";
+  std::ostringstream os;
+  os << "| Method |";
+  for (const auto& b : blocks) os << " " << b.first << ": seen | " << b.first << ": unseen | " << b.first << ": average |";
+  os << "\n|---|";
+  for (std::size_t i = 0; i < blocks.size(); ++i) os << "---|---|---|";
+  os << "\n";
+  for (std::size_t i = 0; i < methods.size(); ++i) {
+    std::string name = method_display_name(methods[i]);
+    if (is_reference(methods[i])) name = "*" + name + "* (reference)";
+    os << "| " << name << " |";
+    for (const auto& c : cols) os << " " << c[i] << " |";
+    os << "\n";
+  }
+  os << "\n" << label << " (%), mean ± standard deviation over each block's task-held-out splits; **best**, "
+     << "<u>second best</u> per column among the detectors (the reference rows are not ranked).\n\n";
+  for (const auto& [name, r] : blocks) {
+    const json d = r.value("dataset", json::object());
+    os << "- **" << name << "**: policy " << d.value("policy", std::string("(not recorded)")) << ", "
+       << d.value("episodes", 0) << " episodes, success " << pct(d.value("success_rate", std::nan(""))) << " %, "
+       << r.value("splits", json::array()).size() << " splits";
+    // GUARD's unseen lead over the best other detector (by unseen mean), with its paired interval
+    std::string best;
+    double best_u = -1;
+    for (const auto& m : method_order(r)) {
+      if (m == "guard" || is_reference(m)) continue;
+      const double u = at(r["methods"][m], "/mean/unseen/" + key);
+      if (std::isfinite(u) && u > best_u) best_u = u, best = m;
+    }
+    const json pd = r.value("paired_differences", json::object());
+    if (!best.empty() && pd.contains(best))
+      os << "; GUARD − " << method_display_name(best) << " (best other detector, unseen): "
+         << diff_text(pd[best]["unseen"][key]) << " points";
+    os << "\n";
+  }
+  return os.str();
 }
 
 std::string render_table1(const json& r) {

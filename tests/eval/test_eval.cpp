@@ -300,6 +300,60 @@ TEST(Protocol, ResultsHaveEveryMethodAndMetricAndTheReportRenders) {
 // while the same runs scored on whole episodes let length alone decide.
 // Reading only GUARD's streams (guard evaluate --methods guard,length,chance) gives the same
 // GUARD streams and calibration flags, no baseline stream, and the same reference rows.
+// Table 1 with one column block per policy, from hand-built results: every cell is the
+// block's mean ± sd in percent, best / second best marked within each column (references not
+// ranked), a method one block lacks shows "—", and each block's line names the policy and
+// GUARD's unseen lead over its best other detector with the paired interval.
+TEST(Report, Table1ByPolicyHasOneColumnBlockPerPolicy) {
+  auto method = [](double seen, double unseen) {
+    return nlohmann::json{{"mean", {{"seen", {{"within_task_auc", seen}}}, {"unseen", {{"within_task_auc", unseen}}}}},
+                          {"std", {{"seen", {{"within_task_auc", 0.01}}}, {"unseen", {{"within_task_auc", 0.02}}}}}};
+  };
+  nlohmann::json a = {{"protocol", {{"metric", "within_task_auc"}}},
+                      {"dataset", {{"policy", "pi0-abc"}, {"episodes", 500}, {"success_rate", 0.4}}},
+                      {"splits", nlohmann::json::array({1, 2, 3})},
+                      {"methods",
+                       {{"chance", method(0.5, 0.5)}, {"guard", method(0.70, 0.65)}, {"knn_cosine", method(0.80, 0.54)},
+                        {"fiper", method(0.60, 0.60)}}}};
+  auto diff = [](double e, double lo, double hi) {
+    nlohmann::json d;
+    d["unseen"]["within_task_auc"] = {{"estimate", e}, {"lo", lo}, {"hi", hi}};
+    return d;
+  };
+  a["paired_differences"]["fiper"] = diff(0.05, 0.01, 0.09);
+  nlohmann::json b = a;
+  b["dataset"]["policy"] = "smolvla-def";
+  b["methods"].erase("fiper");
+  b["methods"]["guard"] = method(0.75, 0.70);
+  b["paired_differences"] = nlohmann::json::object();
+  b["paired_differences"]["knn_cosine"] = diff(0.15, 0.1, 0.2);
+  const std::string t = guard::eval::render_table1_by_policy({{"Pi0", a}, {"SmolVLA", b}});
+  EXPECT_NE(t.find("| Method | Pi0: seen | Pi0: unseen | Pi0: average | SmolVLA: seen | SmolVLA: unseen | SmolVLA: average |"),
+            std::string::npos)
+      << t;
+  // GUARD: Pi0 seen 70 (second after k-NN's 80), unseen 65 (best), average 67.5 (best; k-NN 67.0 second);
+  // SmolVLA: seen 75 second, unseen 70 best, average 72.5 best
+  EXPECT_NE(t.find("| GUARD | <u>70.00 ± 1.00</u> | **65.00 ± 2.00** |"), std::string::npos) << t;
+  EXPECT_NE(t.find("| <u>75.00 ± 1.00</u> | **70.00 ± 2.00** | **72.50** |"), std::string::npos) << t;
+  EXPECT_NE(t.find("| FIPER | 60.00 ± 1.00 | <u>60.00 ± 2.00</u> | 60.00 | — | — | — |"), std::string::npos) << t;
+  EXPECT_NE(t.find("| *Chance* (reference) | 50.00 ± 1.00 | 50.00 ± 2.00 | 50.00 |"), std::string::npos) << t;
+  // Pi0's best other detector on unseen is FIPER (60 > 54), SmolVLA's is k-NN
+  EXPECT_NE(t.find("**Pi0**: policy pi0-abc, 500 episodes, success 40.00 %, 3 splits; GUARD − FIPER (best other detector, "
+                   "unseen): +5.0 [+1.0, +9.0] points"),
+            std::string::npos)
+      << t;
+  EXPECT_NE(t.find("GUARD − Cosine k-NN (best other detector, unseen): +15.0 [+10.0, +20.0] points"), std::string::npos) << t;
+  auto pooled = b;
+  pooled["protocol"]["metric"] = "roc_auc";
+  EXPECT_THROW(guard::eval::render_table1_by_policy({{"Pi0", a}, {"SmolVLA", pooled}}), std::invalid_argument);
+  try {
+    guard::eval::render_table1_by_policy({{"Pi0", a}, {"empty", nlohmann::json::object()}});
+    ADD_FAILURE() << "expected an error";
+  } catch (const std::invalid_argument& e) {
+    EXPECT_NE(std::string(e.what()).find("empty: field methods: missing"), std::string::npos) << e.what();
+  }
+}
+
 TEST(Dataset, GuardOnlyReadLeavesTheBaselinesStreamsOnDisk) {
   guard::eval::DatasetOptions light;
   light.baselines = false;

@@ -3,6 +3,7 @@
 
 #include <nlohmann/json.hpp>
 #include <string>
+#include <utility>
 #include <vector>
 
 namespace guard::eval {
@@ -19,6 +20,13 @@ std::string render_report(const nlohmann::json& results);
 
 // Table 1 alone, as printed by guard evaluate / guard demo.
 std::string render_table1(const nlohmann::json& results);
+// The paper's Table 1 layout over several policies: one row per method, one column block
+// (seen-test, unseen, average of the headline metric, mean ± sd over splits) per policy, best
+// and second best marked within each column, the reference rows unranked, and per block the
+// policy identity, episodes, success rate and GUARD's unseen lead over the best other detector.
+// blocks: (label, results.json) in column order. Throws naming the label when a results object
+// lacks its methods or the blocks use different headline metrics.
+std::string render_table1_by_policy(const std::vector<std::pair<std::string, nlohmann::json>>& blocks);
 // The online-detection summary alone.
 std::string render_online_summary(const nlohmann::json& results);
 // The overhead table (FLOPs per stage, FLOP and wall-clock ratios) from
