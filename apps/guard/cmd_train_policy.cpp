@@ -148,6 +148,12 @@ void setup(CLI::App& root) {
   smolvla_only("--vlm-lr", cmd->add_option("--vlm-lr", o->job.vlm.lr, "Peak learning rate of the VLM stage")->capture_default_str());
   smolvla_only("--vlm-batch", cmd->add_option("--vlm-batch", o->job.vlm.batch_size, "Batch size of the VLM stage")
                                   ->check(guard_cli::Positive)->capture_default_str());
+  smolvla_only("--vlm-head-input",
+               cmd->add_option("--vlm-head-input", o->job.vlm.head_input,
+                               "What the VLM stage's head reads over the language positions: cache_values (the last "
+                               "layer's cached values, what the expert attends to) or hidden (the last layer's output, "
+                               "which no expert layer sees; the runs before this option)")
+                   ->check(CLI::IsMember({"cache_values", "hidden"}))->capture_default_str());
   pi0_only("--spm-vocab",
            cmd->add_option("--spm-vocab", o->spm_vocab,
                            "Pi0: vocabulary bound of the sentencepiece tokenizer trained on the distinct instructions")

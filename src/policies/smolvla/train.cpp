@@ -519,7 +519,7 @@ std::string train_config_json(const TrainJob& job) {
   const VlmStageConfig& v = job.vlm;
   out["vlm_stage"] = {{"steps", v.steps},         {"batch_size", v.batch_size},       {"lr", v.lr},
                       {"warmup_steps", v.warmup_steps}, {"grad_clip_norm", v.grad_clip_norm}, {"shift_pixels", v.shift_pixels},
-                      {"tasks_per_batch", v.tasks_per_batch}, {"seed", v.seed}};
+                      {"tasks_per_batch", v.tasks_per_batch}, {"seed", v.seed}, {"head_input", v.head_input}};
   return out.dump(2);
 }
 

@@ -28,6 +28,8 @@ std::vector<std::string> VlmStageConfig::problems() const {
   if (warmup_steps < 0) out.push_back("vlm stage: warmup_steps must be >= 0, got " + std::to_string(warmup_steps));
   if (shift_pixels < 0) out.push_back("vlm stage: shift_pixels must be >= 0, got " + std::to_string(shift_pixels));
   if (tasks_per_batch < 1) out.push_back("vlm stage: tasks_per_batch must be >= 1, got " + std::to_string(tasks_per_batch));
+  if (head_input != "cache_values" && head_input != "hidden")
+    out.push_back("vlm stage: head_input must be 'cache_values' or 'hidden', got '" + head_input + "'");
   if (log_every < 1) out.push_back("vlm stage: log_every must be >= 1, got " + std::to_string(log_every));
   return out;
 }
@@ -84,7 +86,14 @@ struct VlmStage::Impl {
       const auto n_lang = in.tokens.size(1);
       const auto n_img = po.hidden.size(1) - n_lang - 1;
       const auto mask = in.token_mask.to(torch::kFloat).unsqueeze(2);                 // (B, L, 1)
-      const auto f = (po.hidden.narrow(1, n_img, n_lang) * mask).sum(1) / mask.sum(1).clamp_min(1.0);  // (B, E)
+      torch::Tensor per_position;                                                      // (B, L, F)
+      if (cfg.head_input == "hidden") {
+        per_position = po.hidden.narrow(1, n_img, n_lang);
+      } else {  // the last layer's values (B, H_kv, N, D) -> (B, N, H_kv D)
+        const auto& v = po.cache.values.back();
+        per_position = v.permute({0, 2, 1, 3}).reshape({v.size(0), v.size(2), v.size(1) * v.size(3)}).narrow(1, n_img, n_lang);
+      }
+      const auto f = (per_position * mask).sum(1) / mask.sum(1).clamp_min(1.0);  // (B, F)
       outs.push_back(head->forward(f));
       auto t = torch::empty({static_cast<std::int64_t>(draw.samples.size()), sim::kGroundingDims});
       for (std::size_t i = 0; i < draw.samples.size(); ++i) {
@@ -141,7 +150,8 @@ VlmStage::VlmStage(SmolVLA& policy, const Tokenizer& tokenizer, const std::vecto
   I.sampler = std::make_unique<FrameSampler>(demos, "demos", config.batch_size, config.tasks_per_batch, config.seed);
   I.tokens = encode_instructions(tokenizer, demos, policy.config().tokenizer_max_length);
   // the head's initial weights: PyTorch's Linear default, U(-1/sqrt(E), 1/sqrt(E)), from the stage's seed
-  const auto E = policy.config().prefix.text.width;
+  const auto& text = policy.config().prefix.text;
+  const auto E = config.head_input == "hidden" ? text.width : text.n_kv_heads * text.head_dim;
   I.head = torch::nn::Linear(E, kVlmHeadOutputs);
   {
     torch::NoGradGuard ng;

@@ -178,6 +178,49 @@ TEST(VlmStage, LearnsMovesOnlyThePrefixAndIsDeterministic) {
   for (std::size_t i = 0; i < losses.size(); ++i) ASSERT_EQ(stage2.step().loss, losses[i]) << "step " << i;
 }
 
+// What the head reads decides what the stage can train. On the last layer's cached values
+// (default) the loss cannot depend on that layer's queries, output projection, MLP or the
+// final norm, so they stay bit-exact while its k / v projections move; on the final hidden
+// states (head_input "hidden") they all move. Both learn; the head's width is H_kv x D or E.
+TEST(VlmStage, TheHeadReadsTheCacheOrTheHiddenStates) {
+  const auto demos = grounded_demos(8, 6, 1);
+  const Tokenizer tok = Tokenizer::train_byte_level_bpe(instructions_of(demos), 300);
+  for (const std::string input : {"cache_values", "hidden"}) {
+    auto policy = tiny_policy(demos, tok, 5);
+    const auto& text = policy->config().prefix.text;
+    const std::string last = "text_model.layers." + std::to_string(text.n_layers - 1) + ".";
+    std::map<std::string, torch::Tensor> before;
+    for (const auto& [k, v] : policy->named_parameters()) before[k] = v.detach().clone();
+    auto cfg = quick_stage(60);
+    cfg.head_input = input;
+    VlmStage stage(*policy, tok, demos, cfg);
+    EXPECT_EQ(stage.head_parameters()[0].second.size(1), input == "hidden" ? text.width : text.n_kv_heads * text.head_dim);
+    const double first = stage.evaluate(0).loss;
+    while (stage.steps_done() < 60) stage.step();
+    EXPECT_LT(stage.evaluate(0).loss, 0.6 * first) << input;
+    int checked_fixed = 0, checked_moved = 0;
+    for (const auto& [k, v] : policy->named_parameters()) {
+      const bool same = torch::equal(v, before.at(k));
+      const bool in_last = k.find(last) != std::string::npos;
+      const bool kv = k.find("k_proj") != std::string::npos || k.find("v_proj") != std::string::npos ||
+                      k.find("input_layernorm") != std::string::npos;
+      const bool after_cache = (in_last && !kv) || k.find("text_model.norm.") != std::string::npos;
+      if (after_cache) {
+        EXPECT_EQ(same, input == "cache_values") << input << " " << k;
+        ++checked_fixed;
+      } else if (in_last && k.find("v_proj") != std::string::npos) {
+        EXPECT_FALSE(same) << input << " " << k;
+        ++checked_moved;
+      }
+    }
+    EXPECT_GE(checked_fixed, 5) << input;
+    EXPECT_GE(checked_moved, 1) << input;
+  }
+  VlmStageConfig bad = quick_stage(3);
+  bad.head_input = "pooled";
+  ASSERT_EQ(bad.problems().size(), 1u);
+}
+
 TEST(VlmStage, DemosWithoutGroundingRowsAreRejected) {
   auto demos = grounded_demos(4, 3, 2);
   demos[2].grounding.clear();

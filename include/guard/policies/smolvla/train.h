@@ -130,6 +130,13 @@ struct VlmStageConfig {
   std::int64_t tasks_per_batch = 4;  // instructions per batch (as TrainConfig)
   std::uint64_t seed = 0;            // batches, augmentation and the head's initial weights
   std::int64_t log_every = 10;
+  // What the head reads, masked-mean over the real language positions:
+  //   "cache_values": the last layer's cached values (heads concatenated, H_kv x D), what the
+  //                   action expert's last layer attends to, so what the stage teaches is in
+  //                   the cache the expert reads (default);
+  //   "hidden":       the final text norm of the last layer's output (the runs before this
+  //                   option): computed by the last layer's attention, which no expert layer sees.
+  std::string head_input = "cache_values";
 
   // Every problem with the values (empty when valid).
   std::vector<std::string> problems() const;

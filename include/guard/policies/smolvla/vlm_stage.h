@@ -3,9 +3,11 @@
 // SmolVLA starts from a pretrained SmolVLM rather than from random weights.
 //
 // Data: demonstration frames with their grounding rows (obs/grounding, the
-// simulator's labels of sim/grounding.h). Objective, from the mean f (B, E) of
-// the prefix's final hidden states over the real language positions (so every
-// answer must pass through the words, and the words attend to the images):
+// simulator's labels of sim/grounding.h). Objective, from the mean f (B, F) over
+// the real language positions (so every answer must pass through the words, and
+// the words attend to the images) of what VlmStageConfig::head_input names: the
+// last layer's cached values (F = H_kv x D, default: what the action expert's last
+// layer attends to) or the final hidden states (F = E):
 //   out = W f + b                      (B, kVlmHeadOutputs)
 //   L_xy     = mean over B and 4 columns of (out[0:4] - [target x, y, place x, y])^2
 //   L_drawer = mean over B of (out[4] - drawer)^2
