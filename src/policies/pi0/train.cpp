@@ -364,50 +364,16 @@ smolvla::TrainStep run_train_job(const Pi0TrainJob& job, const std::function<voi
   }
   Pi0Trainer trainer(*policy, *tok, demos, job.train);
   if (job.resume) trainer.resume(fs::canonical(last).string());
-  fs::create_directories(job.out_dir);
-  const fs::path log_path = fs::path(job.out_dir) / "loss.jsonl";
-  // as the SmolVLA job: a resumed run drops the lines written after its checkpoint and goes on with the clock
-  const double seconds_before = job.resume ? smolvla::trim_loss_log(log_path.string(), trainer.steps_done()) : 0.0;
-  std::ofstream log(log_path, job.resume ? std::ios::app : std::ios::trunc);
-  const auto t0 = std::chrono::steady_clock::now();
   Pi0TrainJob recorded = job;
   recorded.state_dims = policy->config().state_dim;
   const std::string config_text = train_config_json(recorded, policy->config());
-  const auto save = [&] {
-    const fs::path file = fs::path(trainer.save_checkpoint(job.out_dir, tok_model)) / "pretrained_model" / "train_config.json";
-    std::ofstream out(file);
-    out << config_text << "\n";
-    if (!out) throw std::runtime_error(file.string() + ": cannot write the training config");
+  smolvla::TrainLoop loop;  // the SmolVLA job's loop: log, checkpoints, resume, loss.png
+  loop.step = [&] { return trainer.step(); };
+  loop.steps_done = [&] { return trainer.steps_done(); };
+  loop.save = [&] {
+    smolvla::write_train_config(fs::path(trainer.save_checkpoint(job.out_dir, tok_model)) / "pretrained_model", config_text);
   };
-  smolvla::TrainStep last_step;
-  while (trainer.steps_done() < job.train.steps) {
-    last_step = trainer.step();
-    if (!std::isfinite(last_step.loss))
-      throw std::runtime_error("training diverged: loss is not finite at step " + std::to_string(last_step.step));
-    const double secs = seconds_before + std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-    if (last_step.step % job.train.log_every == 0 || last_step.step == job.train.steps) {
-      log << json({{"step", last_step.step}, {"loss", last_step.loss}, {"lr", last_step.lr},
-                   {"grad_norm", last_step.grad_norm}, {"seconds", secs}}).dump() << "\n";
-      log.flush();
-    }
-    if (job.train.save_every > 0 && last_step.step % job.train.save_every == 0) save();
-    if (progress) progress(last_step.step, job.train.steps, last_step.loss);
-  }
-  if (last_step.step > 0 || !job.resume) save();
-  if (!log) throw std::runtime_error(log_path.string() + ": cannot write the loss log");
-  if (last_step.step == 0) {
-    // a resumed run that had already finished: no step ran here, so report its last logged one
-    last_step.step = trainer.steps_done();
-    std::ifstream in(log_path);
-    for (std::string line; std::getline(in, line);) {
-      const json r = json::parse(line, nullptr, false);
-      if (!r.is_object() || !r.contains("loss")) continue;
-      last_step.loss = r.value("loss", 0.0);
-      last_step.lr = r.value("lr", 0.0);
-      last_step.grad_norm = r.value("grad_norm", 0.0);
-    }
-  }
-  return last_step;
+  return smolvla::run_training_loop(job.out_dir, job.train, job.resume, loop, progress);
 }
 
 }  // namespace pi0

@@ -599,43 +599,54 @@ TrainStep run_train_job(const TrainJob& job, const std::function<void(std::int64
   }
   Trainer trainer(*policy, *tok, demos, job.train);
   if (job.resume) trainer.resume(fs::canonical(last).string());
-  fs::create_directories(job.out_dir);
-  const fs::path log_path = fs::path(job.out_dir) / "loss.jsonl";
-  // A resumed run continues the log: the lines a killed run wrote after its last checkpoint
-  // are dropped (those steps run again) and the clock goes on from the last kept line.
-  const double seconds_before = job.resume ? trim_loss_log(log_path.string(), trainer.steps_done()) : 0.0;
-  std::ofstream log(log_path, job.resume ? std::ios::app : std::ios::trunc);
-  const auto t0 = std::chrono::steady_clock::now();
   // recorded with the state components the policy sees (a resumed run's checkpoint fixes them,
   // whatever --state-dims says; 0 = all is written as the count)
   TrainJob recorded = job;
   recorded.state_dims = policy->config().state_dim;
   const std::string config_text = train_config_json(recorded);
-  const auto save = [&] {
-    const fs::path file = fs::path(trainer.save_checkpoint(job.out_dir)) / "pretrained_model" / "train_config.json";
-    std::ofstream out(file);
-    out << config_text << "\n";
-    if (!out) throw std::runtime_error(file.string() + ": cannot write the training config");
-  };
+  TrainLoop loop;
+  loop.step = [&] { return trainer.step(); };
+  loop.steps_done = [&] { return trainer.steps_done(); };
+  loop.save = [&] { write_train_config(fs::path(trainer.save_checkpoint(job.out_dir)) / "pretrained_model", config_text); };
+  return run_training_loop(job.out_dir, job.train, job.resume, loop, progress);
+}
+
+void write_train_config(const fs::path& model_dir, const std::string& config_text) {
+  const fs::path file = model_dir / "train_config.json";
+  std::ofstream out(file);
+  out << config_text << "\n";
+  if (!out) throw std::runtime_error(file.string() + ": cannot write the training config");
+}
+
+TrainStep run_training_loop(const std::string& out_dir, const TrainConfig& cfg, bool resume, const TrainLoop& loop,
+                            const std::function<void(std::int64_t, std::int64_t, double)>& progress) {
+  fs::create_directories(out_dir);
+  const fs::path log_path = fs::path(out_dir) / "loss.jsonl";
+  // A resumed run continues the log: the lines a killed run wrote after its last checkpoint
+  // are dropped (those steps run again) and the clock goes on from the last kept line.
+  const double seconds_before = resume ? trim_loss_log(log_path.string(), loop.steps_done()) : 0.0;
+  std::ofstream log(log_path, resume ? std::ios::app : std::ios::trunc);
+  const auto t0 = std::chrono::steady_clock::now();
   TrainStep last_step;
-  while (trainer.steps_done() < job.train.steps) {
-    last_step = trainer.step();
+  while (loop.steps_done() < cfg.steps) {
+    last_step = loop.step();
     if (!std::isfinite(last_step.loss))
       throw std::runtime_error("training diverged: loss is not finite at step " + std::to_string(last_step.step));
     const double secs = seconds_before + std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-    if (last_step.step % job.train.log_every == 0 || last_step.step == job.train.steps) {
+    if (last_step.step % cfg.log_every == 0 || last_step.step == cfg.steps) {
       log << json({{"step", last_step.step}, {"loss", last_step.loss}, {"lr", last_step.lr},
                    {"grad_norm", last_step.grad_norm}, {"seconds", secs}}).dump() << "\n";
       log.flush();
     }
-    if (job.train.save_every > 0 && last_step.step % job.train.save_every == 0) save();
-    if (progress) progress(last_step.step, job.train.steps, last_step.loss);
+    if (cfg.save_every > 0 && last_step.step % cfg.save_every == 0) loop.save();
+    if (progress) progress(last_step.step, cfg.steps, last_step.loss);
   }
-  save();
+  if (last_step.step > 0 || !resume) loop.save();  // a finished run resumed again has nothing new to save
+  if (!log) throw std::runtime_error(log_path.string() + ": cannot write the loss log");
   log.close();
-  if (trainer.steps_done() > 0 && last_step.step == 0) {
+  if (loop.steps_done() > 0 && last_step.step == 0) {
     // a resumed run that had already finished: no step ran here, so report its last logged one
-    last_step.step = trainer.steps_done();
+    last_step.step = loop.steps_done();
     const auto lines = read_loss_log(log_path.string());
     if (!lines.empty()) {
       const json& r = lines.back().second;
@@ -647,13 +658,13 @@ TrainStep run_train_job(const TrainJob& job, const std::function<void(std::int64
   // Plot with gnuplot when it is installed (scripts/setup.sh installs gnuplot-nox).
   if (std::system("command -v gnuplot > /dev/null 2>&1") == 0) {
     // step/loss columns from the whole log (a resumed run appends to it).
-    const fs::path dat = fs::path(job.out_dir) / "loss.dat";
+    const fs::path dat = fs::path(out_dir) / "loss.dat";
     {
       std::ofstream out(dat);
       for (const auto& [line, r] : read_loss_log(log_path.string()))
         if (r.contains("loss")) out << r["step"].get<long long>() << " " << r["loss"].get<double>() << "\n";
     }
-    const fs::path png = fs::path(job.out_dir) / "loss.png";
+    const fs::path png = fs::path(out_dir) / "loss.png";
     const std::string cmd = "gnuplot -e \"set terminal png size 800,500; set output '" + png.string() +
                             "'; set xlabel 'step'; set ylabel 'flow-matching loss'; set logscale y; plot '" +
                             dat.string() + "' using 1:2 with lines title 'loss'\" > /dev/null 2>&1";

@@ -123,6 +123,21 @@ std::int64_t read_training_state(const std::filesystem::path& state_dir,
 // Points DIR/checkpoints/last at the step folder `name` (a relative symlink).
 void point_last_at(const std::string& dir, const std::string& name);
 
+// The loop both training jobs run (smolvla/train.cpp): a resumed run's loss.jsonl trimmed to
+// its checkpoint, steps until cfg.steps, a {"step", "loss", "lr", "grad_norm", "seconds"} line
+// every log_every steps (and the last), save() every save_every steps and at the end (not when
+// a finished run is resumed again), a non-finite loss an error naming the step, a finished
+// resumed run's last logged step returned, and out_dir/loss.png drawn when gnuplot is installed.
+struct TrainLoop {
+  std::function<TrainStep()> step;
+  std::function<std::int64_t()> steps_done;
+  std::function<void()> save;
+};
+TrainStep run_training_loop(const std::string& out_dir, const TrainConfig& cfg, bool resume, const TrainLoop& loop,
+                            const std::function<void(std::int64_t, std::int64_t, double)>& progress);
+// Writes model_dir/train_config.json (the job's settings); throws naming the file.
+void write_train_config(const std::filesystem::path& model_dir, const std::string& config_text);
+
 // The tokens of every instruction of the demos, for the policy's language input.
 std::map<std::string, TokenizedText> encode_instructions(const Tokenizer& tokenizer, const std::vector<Demo>& demos,
                                                          std::int64_t max_length);
