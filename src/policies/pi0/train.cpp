@@ -312,30 +312,8 @@ std::string train_config_json(const Pi0TrainJob& job, const Pi0Config& c) {
         {"parameters", pi0_parameter_count(c).total()}}},
       {"output_dir", job.out_dir},
       {"resume", job.resume},
-      {"seed", t.seed},
-      {"steps", t.steps},
-      {"batch_size", t.batch_size},
-      {"log_freq", t.log_every},
-      {"save_freq", t.save_every},
-      {"optimizer",
-       {{"type", "adamw"},
-        {"lr", t.lr},
-        {"betas", {t.beta1, t.beta2}},
-        {"eps", t.adam_eps},
-        {"weight_decay", t.weight_decay},
-        {"grad_clip_norm", t.grad_clip_norm}}},
-      {"scheduler",
-       {{"type", "cosine_decay_with_warmup"},
-        {"peak_lr", t.lr},
-        {"decay_lr", t.decay_lr},
-        {"num_warmup_steps", t.warmup_steps},
-        {"num_decay_steps", t.decay_steps > 0 ? t.decay_steps : t.steps}}},
-      {"augmentation", {{"shift_pixels", t.shift_pixels}, {"state_noise", t.state_noise}}},
-      {"tasks_per_batch", t.tasks_per_batch},
-      {"sampling", t.sampling},
-      {"flow_samples", t.flow_samples},
-      {"padding_loss", t.padding_loss},
-      {"tokenizer", {{"type", "sentencepiece_unigram"}, {"vocab_bound", job.spm_vocab}, {"vocab_size", c.vocab_size}}}};
+      {"tokenizer", {{"type", "sentencepiece_bpe"}, {"vocab_bound", job.spm_vocab}, {"vocab_size", c.vocab_size}}}};
+  j.update(smolvla::train_config_fields(t));  // optimiser, schedule, batches: the SmolVLA job's fields
   return j.dump(2);
 }
 

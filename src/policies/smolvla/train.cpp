@@ -476,21 +476,8 @@ double trim_loss_log(const std::string& path, std::int64_t steps_done) {
   return seconds;
 }
 
-std::string train_config_json(const TrainJob& job) {
-  const TrainConfig& t = job.train;
-  const json j = {
-      {"dataset", {{"demos", job.demos_path}, {"state_dims", job.state_dims}}},
-      {"policy",
-       {{"type", "smolvla"},
-        {"config", job.config_name},
-        {"vision", {{"width", job.vision.width}, {"n_layers", job.vision.n_layers}, {"scale_factor", job.vision.scale_factor}}},
-        {"text", {{"width", job.text.width}, {"n_layers", job.text.n_layers}}},
-        {"freeze", t.freeze},
-        {"freeze_vision_encoder", t.freeze != "none"},
-        {"train_expert_only", t.freeze == "vlm"},
-        {"init_from", job.init_from}}},
-      {"output_dir", job.out_dir},
-      {"resume", job.resume},
+nlohmann::json train_config_fields(const TrainConfig& t) {
+  return {
       {"seed", t.seed},
       {"steps", t.steps},
       {"batch_size", t.batch_size},
@@ -514,7 +501,25 @@ std::string train_config_json(const TrainJob& job) {
       {"sampling", t.sampling},
       {"flow_samples", t.flow_samples},
       {"padding_loss", t.padding_loss}};
+}
+
+std::string train_config_json(const TrainJob& job) {
+  const TrainConfig& t = job.train;
+  const json j = {
+      {"dataset", {{"demos", job.demos_path}, {"state_dims", job.state_dims}}},
+      {"policy",
+       {{"type", "smolvla"},
+        {"config", job.config_name},
+        {"vision", {{"width", job.vision.width}, {"n_layers", job.vision.n_layers}, {"scale_factor", job.vision.scale_factor}}},
+        {"text", {{"width", job.text.width}, {"n_layers", job.text.n_layers}}},
+        {"freeze", t.freeze},
+        {"freeze_vision_encoder", t.freeze != "none"},
+        {"train_expert_only", t.freeze == "vlm"},
+        {"init_from", job.init_from}}},
+      {"output_dir", job.out_dir},
+      {"resume", job.resume}};
   json out = j;
+  out.update(train_config_fields(t));
   out["tokenizer"] = job.tokenizer == "bpe" ? json{{"type", "bpe"}, {"vocab_size", job.bpe_vocab}} : json{{"type", "word"}};
   const VlmStageConfig& v = job.vlm;
   out["vlm_stage"] = {{"steps", v.steps},         {"batch_size", v.batch_size},       {"lr", v.lr},

@@ -10,6 +10,7 @@
 #pragma once
 
 #include <ATen/core/Generator.h>
+#include <nlohmann/json.hpp>
 
 #include <cstdint>
 #include <filesystem>
@@ -135,6 +136,10 @@ struct TrainLoop {
 };
 TrainStep run_training_loop(const std::string& out_dir, const TrainConfig& cfg, bool resume, const TrainLoop& loop,
                             const std::function<void(std::int64_t, std::int64_t, double)>& progress);
+// The TrainConfig part of train_config.json (LeRobot's fields: seed, steps, batch_size,
+// log / save cadence, optimizer, scheduler; this trainer's augmentation, tasks_per_batch,
+// sampling, flow_samples, padding_loss), shared by the SmolVLA and Pi0 jobs.
+nlohmann::json train_config_fields(const TrainConfig& t);
 // Writes model_dir/train_config.json (the job's settings); throws naming the file.
 void write_train_config(const std::filesystem::path& model_dir, const std::string& config_text);
 

@@ -29,10 +29,13 @@
 #include "guard/policies/tensor_io.h"
 #include "guard/rollout/loop_policy_loader.h"
 #include "guard/rollout/pi0_loop_policy.h"
+#include "policies/train_fixtures.h"
 
 using namespace guard::pi0;
 using guard::smolvla::Demo;
 using guard::smolvla::TrainConfig;
+using guard::testing::write_demo_file;
+const auto quick = guard::testing::quick_train_config;
 namespace fs = std::filesystem;
 
 namespace {
@@ -66,33 +69,6 @@ std::vector<Demo> synthetic_demos(int n, int T, std::uint64_t seed) {
     out.push_back(std::move(d));
   }
   return out;
-}
-
-void write_demo_file(const std::string& path, const std::vector<Demo>& demos) {
-  const char* keys[] = {"obs/agentview_rgb", "obs/eye_in_hand_rgb"};
-  auto f = guard::io::Hdf5File::open(path, guard::io::FileMode::kCreate);
-  for (std::size_t i = 0; i < demos.size(); ++i) {
-    const auto& d = demos[i];
-    auto g = f.create_group("data/demo_" + std::to_string(i));
-    g.set_attr("instruction", d.instruction);
-    for (int cam = 0; cam < 2; ++cam) g.write(keys[cam], d.cameras[static_cast<std::size_t>(cam)], {d.steps, d.height, d.width, 3});
-    g.write("obs/robot_state", d.state, {d.steps, d.state_dim});
-    g.write("actions", d.actions, {d.steps, d.action_dim});
-    g.mark_complete();
-  }
-  f.close();
-}
-
-TrainConfig quick(std::int64_t steps) {
-  TrainConfig t;
-  t.steps = steps;
-  t.batch_size = 4;
-  t.lr = 3e-3;
-  t.warmup_steps = 5;
-  t.decay_lr = 1e-4;
-  t.shift_pixels = 2;
-  t.seed = 9;
-  return t;
 }
 
 // The tokenizer of the two instructions, trained once per test binary.

@@ -17,8 +17,11 @@
 #include "guard/policies/smolvla/preprocess.h"
 #include "guard/policies/smolvla/train.h"
 #include "guard_test_config.h"
+#include "policies/train_fixtures.h"
 
 using namespace guard::smolvla;
+using guard::testing::write_demo_file;
+const auto quick = guard::testing::quick_train_config;
 namespace fs = std::filesystem;
 
 namespace {
@@ -82,35 +85,6 @@ PrefixInputs random_prefix_inputs(const SmolVLAConfig& c, const Tokenizer& tok, 
   in.token_mask = lang.mask;
   in.state = torch::randn({B, c.prefix.max_state_dim}, g);
   return in;
-}
-
-// Writes demos in the simulation layout with their first n_cameras cameras
-// (agentview, then eye-in-hand), each marked complete.
-void write_demo_file(const std::string& path, const std::vector<Demo>& demos, int n_cameras) {
-  const char* keys[] = {"obs/agentview_rgb", "obs/eye_in_hand_rgb"};
-  auto f = guard::io::Hdf5File::open(path, guard::io::FileMode::kCreate);
-  for (std::size_t i = 0; i < demos.size(); ++i) {
-    const auto& d = demos[i];
-    auto g = f.create_group("data/demo_" + std::to_string(i));
-    g.set_attr("instruction", d.instruction);
-    for (int cam = 0; cam < n_cameras; ++cam) g.write(keys[cam], d.cameras[cam], {d.steps, d.height, d.width, 3});
-    g.write("obs/robot_state", d.state, {d.steps, d.state_dim});
-    g.write("actions", d.actions, {d.steps, d.action_dim});
-    g.mark_complete();
-  }
-  f.close();
-}
-
-TrainConfig quick(std::int64_t steps) {
-  TrainConfig t;
-  t.steps = steps;
-  t.batch_size = 4;
-  t.lr = 3e-3;
-  t.warmup_steps = 5;
-  t.decay_lr = 1e-4;
-  t.shift_pixels = 2;
-  t.seed = 9;
-  return t;
 }
 
 // A tiny-config job on two synthetic demos (8 steps, 5-dim state, n_cameras cameras) written to

@@ -17,6 +17,7 @@
 #include "guard/policies/smolvla/vlm_stage.h"
 #include "guard/sim/grounding.h"
 #include "guard_test_config.h"
+#include "policies/train_fixtures.h"
 
 using namespace guard::smolvla;
 namespace fs = std::filesystem;
@@ -248,21 +249,7 @@ TEST(VlmStage, TrainJobRunsTheStageFirstWithABpeTokenizer) {
   fs::create_directories(dir);
   const auto demos = grounded_demos(4, 6, 3);
   const std::string path = (dir / "demos.h5").string();
-  {
-    auto f = guard::io::Hdf5File::open(path, guard::io::FileMode::kCreate);
-    for (std::size_t i = 0; i < demos.size(); ++i) {
-      const auto& d = demos[i];
-      auto g = f.create_group("data/demo_" + std::to_string(i));
-      g.set_attr("instruction", d.instruction);
-      g.write("obs/agentview_rgb", d.cameras[0], {d.steps, d.height, d.width, 3});
-      g.write("obs/eye_in_hand_rgb", d.cameras[1], {d.steps, d.height, d.width, 3});
-      g.write("obs/robot_state", d.state, {d.steps, d.state_dim});
-      g.write("actions", d.actions, {d.steps, d.action_dim});
-      g.write("obs/grounding", d.grounding, {d.steps, d.grounding_dim});
-      g.mark_complete();
-    }
-    f.close();
-  }
+  guard::testing::write_demo_file(path, demos);
   TrainJob job;
   job.demos_path = path;
   job.out_dir = (dir / "run").string();
