@@ -139,9 +139,13 @@ std::string render_table1_by_policy(const std::vector<std::pair<std::string, jso
       seen.push_back(ref ? std::nan("") : s);
       unseen.push_back(ref ? std::nan("") : u);
       avg.push_back(!ref && std::isfinite(s) && std::isfinite(u) ? (s + u) / 2 : std::nan(""));
-      ts.push_back(pct_sd(s, has ? at(j, "/std/seen/" + key) : std::nan("")));
-      tu.push_back(pct_sd(u, has ? at(j, "/std/unseen/" + key) : std::nan("")));
-      ta.push_back(pct(std::isfinite(s) && std::isfinite(u) ? (s + u) / 2 : std::nan("")));
+      // the chance row: its null distribution's mean and 95 % range where computed (as Table 1)
+      const bool null_row = m == "chance" && r.contains("chance_null");
+      ts.push_back(null_row ? null_range_text(r, "seen", key) : pct_sd(s, has ? at(j, "/std/seen/" + key) : std::nan("")));
+      tu.push_back(null_row ? null_range_text(r, "unseen", key) : pct_sd(u, has ? at(j, "/std/unseen/" + key) : std::nan("")));
+      const double ns = null_row ? at(r, "/chance_null/seen/" + key + "/mean") : s,
+                   nu = null_row ? at(r, "/chance_null/unseen/" + key + "/mean") : u;
+      ta.push_back(pct(std::isfinite(ns) && std::isfinite(nu) ? (ns + nu) / 2 : std::nan("")));
     }
     cols.push_back(mark(seen, ts));
     cols.push_back(mark(unseen, tu));
@@ -161,8 +165,9 @@ std::string render_table1_by_policy(const std::vector<std::pair<std::string, jso
     for (const auto& c : cols) os << " " << c[i] << " |";
     os << "\n";
   }
-  os << "\n" << label << " (%), mean ± standard deviation over each block's task-held-out splits; **best**, "
-     << "<u>second best</u> per column among the detectors (the reference rows are not ranked).\n\n";
+  os << "\n" << label << " (%), mean ± standard deviation over each block's task-held-out splits (the chance "
+     << "row: the mean and 95 % range of its know-nothing null where computed); **best**, <u>second best</u> per "
+     << "column among the detectors (the reference rows are not ranked).\n\n";
   for (const auto& [name, r] : blocks) {
     const json d = r.value("dataset", json::object());
     os << "- **" << name << "**: policy " << d.value("policy", std::string("(not recorded)")) << ", "
