@@ -363,7 +363,14 @@ Prepared prepare(const RolloutDataset& data, const EvalConfig& cfg) {
   if (cfg.hold_out == "skills") {
     split_cfg.task_groups.clear();
     for (const auto& r : full.rollouts)
-      if (!split_cfg.task_groups.count(r.task_id)) split_cfg.task_groups[r.task_id] = sim::find_task(task_name(r.task_id)).skill;
+      if (!split_cfg.task_groups.count(r.task_id)) {
+        try {
+          split_cfg.task_groups[r.task_id] = sim::find_task(task_name(r.task_id)).skill;
+        } catch (const std::exception&) {
+          throw std::invalid_argument("evaluate: --hold-out skills needs the benchmark's task names; task '" +
+                                      task_name(r.task_id) + "' of the rollouts is not a task of any suite");
+        }
+      }
   } else if (cfg.hold_out != "tasks") {
     throw std::invalid_argument("evaluate: hold_out must be 'tasks' or 'skills', got '" + cfg.hold_out + "'");
   }

@@ -235,6 +235,12 @@ TEST(Demos, AReaderHoldingTheFileCostsNoDemo) {
   collect_demos(small_config(alone));
   std::unique_ptr<guard::testing::H5pyHolder> holder;
   std::thread releaser;
+  struct JoinAtExit {  // joined on every way out (a throwing collection would otherwise terminate)
+    std::thread& t;
+    ~JoinAtExit() {
+      if (t.joinable()) t.join();
+    }
+  } join_at_exit{releaser};
   collect_demos(small_config(held), [&](const DemoProgress& p) {
     if (p.last_success && p.total_demos == 1) {  // held from the first demo on, let go 1.5 s later
       holder = std::make_unique<guard::testing::H5pyHolder>(held);
@@ -244,6 +250,7 @@ TEST(Demos, AReaderHoldingTheFileCostsNoDemo) {
       });
     }
   });
+  ASSERT_TRUE(releaser.joinable()) << "the holder never started";
   releaser.join();
   auto same_files = [&](const std::string& a_path, const std::string& b_path) {
     const auto a = list_demos(a_path), b = list_demos(b_path);

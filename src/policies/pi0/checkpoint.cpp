@@ -421,7 +421,10 @@ void save_pi0(const Pi0& policy, const std::string& dir, const Pi0SaveOptions& o
 
   std::string tokenizer_name = kPaligemmaTokenizerName;
   if (!o.tokenizer_model.empty()) {
-    fs::copy_file(o.tokenizer_model, root / "tokenizer.model", fs::copy_options::overwrite_existing);
+    // (a finished run saved again: the model may already be this very file)
+    std::error_code same_ec;
+    if (!fs::exists(root / "tokenizer.model") || !fs::equivalent(o.tokenizer_model, root / "tokenizer.model", same_ec))
+      fs::copy_file(o.tokenizer_model, root / "tokenizer.model", fs::copy_options::overwrite_existing);
     tokenizer_name = ".";
   }
   // The normaliser, in the processor layout LeRobot writes (as save_smolvla does).

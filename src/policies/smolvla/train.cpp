@@ -608,6 +608,14 @@ TrainStep run_train_job(const TrainJob& job, const std::function<void(std::int64
   // whatever --state-dims says; 0 = all is written as the count)
   TrainJob recorded = job;
   recorded.state_dims = policy->config().state_dim;
+  if (!job.init_from.empty() && !job.resume) {
+    // the architecture and tokenizer are the folder's, not the job's flags (init_from names it)
+    recorded.config_name = "init_from";
+    recorded.vision = {};
+    recorded.text = {};
+    recorded.tokenizer = tok->model_type() == "BPE" ? "bpe" : "word";
+    recorded.bpe_vocab = tok->vocab_size();
+  }
   const std::string config_text = train_config_json(recorded);
   TrainLoop loop;
   loop.step = [&] { return trainer.step(); };
@@ -646,7 +654,7 @@ TrainStep run_training_loop(const std::string& out_dir, const TrainConfig& cfg, 
     if (cfg.save_every > 0 && last_step.step % cfg.save_every == 0) loop.save();
     if (progress) progress(last_step.step, cfg.steps, last_step.loss);
   }
-  if (last_step.step > 0 || !resume) loop.save();  // a finished run resumed again has nothing new to save
+  loop.save();  // also when a finished run is resumed again (its checkpoint then records the resumed job)
   if (!log) throw std::runtime_error(log_path.string() + ": cannot write the loss log");
   log.close();
   if (loop.steps_done() > 0 && last_step.step == 0) {

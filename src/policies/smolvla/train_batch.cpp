@@ -255,6 +255,9 @@ std::int64_t read_training_state(const std::filesystem::path& state_dir,
   const auto step = j.at("step").get<std::int64_t>();
   const auto opt = io::read_safetensors((state_dir / "optimizer_state.safetensors").string());
   for (std::size_t i = 0; i < params.size(); ++i) {
+    if (!opt.contains(params[i].first + ".exp_avg") || !opt.contains(params[i].first + ".exp_avg_sq"))
+      throw std::runtime_error((state_dir / "optimizer_state.safetensors").string() + ": no optimizer state for '" +
+                               params[i].first + "' (the run froze it: resume with the run's own --freeze)");
     m[i] = to_tensor(opt.at(params[i].first + ".exp_avg"));
     v[i] = to_tensor(opt.at(params[i].first + ".exp_avg_sq"));
     if (m[i].sizes() != params[i].second.sizes())

@@ -126,8 +126,8 @@ void point_last_at(const std::string& dir, const std::string& name);
 
 // The loop both training jobs run (smolvla/train.cpp): a resumed run's loss.jsonl trimmed to
 // its checkpoint, steps until cfg.steps, a {"step", "loss", "lr", "grad_norm", "seconds"} line
-// every log_every steps (and the last), save() every save_every steps and at the end (not when
-// a finished run is resumed again), a non-finite loss an error naming the step, a finished
+// every log_every steps (and the last), save() every save_every steps and at the end (also
+// when a finished run is resumed again), a non-finite loss an error naming the step, a finished
 // resumed run's last logged step returned, and out_dir/loss.png drawn when gnuplot is installed.
 struct TrainLoop {
   std::function<TrainStep()> step;

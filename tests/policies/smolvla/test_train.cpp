@@ -429,6 +429,28 @@ TEST(SmolvlaTrain, FreezeKeepsThePrefixPartsFixed) {
     EXPECT_GT(fixed, 4) << mode;
     EXPECT_GT(moved, 4) << mode;
   }
+  // A frozen run's checkpoint holds moments only for what trained: resuming it unfrozen is a
+  // one-line error naming the file and --freeze, not a half-restored optimizer.
+  {
+    const auto dir = tmp_dir("train_freeze_resume");
+    TrainSetup a(4);
+    auto cfg = quick(2);
+    cfg.freeze = "vlm";
+    Trainer t(*a.policy, a.tok, a.demos, cfg);
+    t.step();
+    const auto step_dir = t.save_checkpoint(dir);
+    TrainSetup b(4);
+    Trainer unfrozen(*b.policy, b.tok, b.demos, quick(2));
+    try {
+      unfrozen.resume(step_dir);
+      ADD_FAILURE() << "expected an error";
+    } catch (const std::runtime_error& e) {
+      const std::string msg = e.what();
+      EXPECT_NE(msg.find("optimizer_state.safetensors: no optimizer state for 'model.vlm_with_expert.vlm."), std::string::npos)
+          << msg;
+      EXPECT_NE(msg.find("--freeze"), std::string::npos) << msg;
+    }
+  }
   EXPECT_FALSE(frozen_under("model.vlm_with_expert.vlm.model.text_model.norm.weight", "none"));
   EXPECT_THROW(frozen_under("x", "prefix"), std::invalid_argument);
   auto bad = quick(3);
