@@ -9,6 +9,7 @@
 
 #include "guard/policies/pi0/checkpoint.h"
 #include "guard/policies/pi0/preprocess.h"
+#include "guard/policies/smolvla/preprocess.h"
 #include "guard/sim/tasks.h"
 #include "rollout/policy_digest.h"
 #include "rollout/env_actions.h"
@@ -97,9 +98,9 @@ pi0::Pi0Inputs Pi0LoopPolicy::inputs(const sim::Observation& obs) const {
   in.images = torch::stack(cams, 1);  // (1, C, 3, S, S)
   const auto L = c.tokenizer_max_length;
   const pi0::Pi0Tokens tokens = tokenizer_.encode(obs.instruction, L);
-  std::vector<std::uint8_t> mask(tokens.mask.begin(), tokens.mask.end());
-  in.tokens = torch::tensor(tokens.ids, torch::kLong).view({1, L});
-  in.token_mask = torch::from_blob(mask.data(), {1, L}, torch::kUInt8).to(torch::kBool);  // copies
+  auto lang = smolvla::language_tensors(tokens.ids, tokens.mask, 1);
+  in.tokens = std::move(lang.tokens);
+  in.token_mask = std::move(lang.mask);
   return in;
 }
 

@@ -12,6 +12,7 @@
 
 #include "guard/baselines/guard_scorer.h"
 #include "guard/eval/deploy.h"
+#include "scratch_dir.h"
 #include "guard/eval/rollout_dataset.h"
 #include "guard/testing/synthetic_rollouts.h"
 #include "guard/io/hdf5.h"
@@ -22,18 +23,7 @@ using nlohmann::json;
 
 namespace {
 
-// This process's scratch folder under the system temp dir, removed when the process exits.
-const std::filesystem::path& scratch_dir() {
-  struct Scratch {
-    std::filesystem::path dir = std::filesystem::temp_directory_path() / ("guard_deploy_test_" + std::to_string(::getpid()));
-    ~Scratch() {
-      std::error_code ec;
-      std::filesystem::remove_all(dir, ec);
-    }
-  };
-  static const Scratch scratch;
-  return scratch.dir;
-}
+const std::filesystem::path& scratch_dir() { return guard::testing::scratch_dir("guard_deploy_test_"); }
 
 std::string deploy_dir(const std::string& name) {
   const auto d = scratch_dir() / name;

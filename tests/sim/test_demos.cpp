@@ -18,6 +18,7 @@
 #include "guard/sim/demos.h"
 #include "guard/sim/image_io.h"
 #include "guard_test_config.h"
+#include "scratch_dir.h"
 #include "h5py_holder.h"
 
 using namespace guard::sim;
@@ -34,18 +35,7 @@ std::size_t thread_count() {
   return n;
 }
 
-// This process's scratch folder under the system temp dir, removed when the process exits.
-const std::filesystem::path& scratch_dir() {
-  struct Scratch {
-    std::filesystem::path dir = std::filesystem::temp_directory_path() / ("guard_test_demos_" + std::to_string(::getpid()));
-    ~Scratch() {
-      std::error_code ec;
-      std::filesystem::remove_all(dir, ec);
-    }
-  };
-  static const Scratch scratch;
-  return scratch.dir;
-}
+const std::filesystem::path& scratch_dir() { return guard::testing::scratch_dir("guard_test_demos_"); }
 
 std::string temp_path(const std::string& name) {
   const fs::path dir = scratch_dir();

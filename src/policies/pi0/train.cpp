@@ -20,6 +20,7 @@
 #include "guard/io/safetensors.h"
 #include "guard/policies/pi0/checkpoint.h"
 #include "guard/policies/pi0/preprocess.h"
+#include "guard/policies/smolvla/preprocess.h"
 #include "guard/policies/tensor_io.h"
 #include "policies/smolvla/train_batch.h"
 
@@ -163,15 +164,9 @@ struct Pi0Trainer::Impl {
       b.state = policy->normalize_state(smolvla::group_states(*demos, draw, c.state_dim));
       smolvla::add_state_noise(b.state, c.state_dim, cfg.state_noise, gen);
       const Pi0Tokens& tok = tokens.at(draw.instruction);
-      const auto L = static_cast<std::int64_t>(tok.ids.size());
-      auto ids = torch::empty({1, L}, torch::kLong);
-      auto mask = torch::empty({1, L}, torch::kBool);
-      for (std::int64_t i = 0; i < L; ++i) {
-        ids[0][i] = tok.ids[static_cast<std::size_t>(i)];
-        mask[0][i] = static_cast<bool>(tok.mask[static_cast<std::size_t>(i)]);
-      }
-      b.inputs.tokens = ids.expand({n_g, L}).contiguous();
-      b.inputs.token_mask = mask.expand({n_g, L}).contiguous();
+      auto lang = smolvla::language_tensors(tok.ids, tok.mask, n_g);
+      b.inputs.tokens = std::move(lang.tokens);
+      b.inputs.token_mask = std::move(lang.mask);
       auto chunks = smolvla::group_action_chunks(*demos, draw, c.chunk_size, c.max_action_dim, c.action_dim,
                                                  [&](const at::Tensor& chunk) {
                                                    return policy->normalizer().normalize(c.action_key, chunk);
@@ -207,17 +202,7 @@ Pi0Trainer::Pi0Trainer(Pi0& policy, const Pi0Tokenizer& tokenizer, const std::ve
     throw std::invalid_argument("pi0 trainer: freeze '" + config.freeze + "' is SmolVLA's (its parts); Pi0 trains every parameter");
   if (demos.empty()) throw std::invalid_argument("pi0 trainer: no demonstrations");
   const auto& c = policy.config();
-  for (std::size_t i = 0; i < demos.size(); ++i) {
-    const auto& d = demos[i];
-    std::ostringstream why;
-    if (static_cast<std::int64_t>(d.cameras.size()) < c.n_cameras)
-      why << d.cameras.size() << " cameras, the policy needs " << c.n_cameras;
-    else if (d.state_dim != c.state_dim)
-      why << "state_dim " << d.state_dim << ", the policy has " << c.state_dim;
-    else if (d.action_dim != c.action_dim)
-      why << "action_dim " << d.action_dim << ", the policy has " << c.action_dim;
-    if (!why.str().empty()) throw std::invalid_argument("pi0 trainer: demo " + std::to_string(i) + " has " + why.str());
-  }
+  smolvla::check_demos_fit(demos, c.n_cameras, c.state_dim, c.action_dim, "pi0 trainer");
   if (tokenizer.vocab_size() > c.vocab_size)
     throw std::invalid_argument("pi0 trainer: the tokenizer has " + std::to_string(tokenizer.vocab_size()) +
                                 " pieces, the model's vocabulary " + std::to_string(c.vocab_size));

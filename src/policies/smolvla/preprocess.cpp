@@ -12,14 +12,18 @@ namespace guard {
 namespace smolvla {
 
 LanguageTensors language_tensors(const TokenizedText& text, std::int64_t batch) {
-  if (text.ids.size() != text.mask.size() || batch < 1)
-    throw std::invalid_argument("smolvla language_tensors: " + std::to_string(text.ids.size()) + " ids with " +
-                                std::to_string(text.mask.size()) + " mask entries for batch " + std::to_string(batch) +
+  return language_tensors(text.ids, text.mask, batch);
+}
+
+LanguageTensors language_tensors(const std::vector<std::int64_t>& ids, const std::vector<bool>& mask, std::int64_t batch) {
+  if (ids.size() != mask.size() || batch < 1)
+    throw std::invalid_argument("smolvla language_tensors: " + std::to_string(ids.size()) + " ids with " +
+                                std::to_string(mask.size()) + " mask entries for batch " + std::to_string(batch) +
                                 " (expected equal lengths and a batch >= 1)");
-  const auto L = static_cast<std::int64_t>(text.ids.size());
-  std::vector<std::uint8_t> mk(text.mask.begin(), text.mask.end());
+  const auto L = static_cast<std::int64_t>(ids.size());
+  std::vector<std::uint8_t> mk(mask.begin(), mask.end());
   LanguageTensors out;
-  out.tokens = torch::tensor(text.ids, torch::kLong).view({1, L}).expand({batch, L}).contiguous();
+  out.tokens = torch::tensor(ids, torch::kLong).view({1, L}).expand({batch, L}).contiguous();
   out.mask = torch::from_blob(mk.data(), {1, L}, torch::kUInt8).to(torch::kBool).expand({batch, L}).contiguous();
   return out;
 }

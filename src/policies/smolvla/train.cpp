@@ -274,17 +274,7 @@ Trainer::Trainer(SmolVLA& policy, const Tokenizer& tokenizer, const std::vector<
   if (!p.empty()) throw std::invalid_argument(p[0]);
   if (demos.empty()) throw std::invalid_argument("trainer: no demonstrations");
   const auto& c = policy.config();
-  for (std::size_t i = 0; i < demos.size(); ++i) {
-    const auto& d = demos[i];
-    std::ostringstream why;
-    if (static_cast<std::int64_t>(d.cameras.size()) < c.prefix.n_cameras)
-      why << d.cameras.size() << " cameras, the policy needs " << c.prefix.n_cameras;
-    else if (d.state_dim != c.state_dim)
-      why << "state_dim " << d.state_dim << ", the policy has " << c.state_dim;
-    else if (d.action_dim != c.action_dim)
-      why << "action_dim " << d.action_dim << ", the policy has " << c.action_dim;
-    if (!why.str().empty()) throw std::invalid_argument("trainer: demo " + std::to_string(i) + " has " + why.str());
-  }
+  check_demos_fit(demos, c.prefix.n_cameras, c.state_dim, c.action_dim, "trainer");
   impl_->policy = &policy;
   impl_->tokenizer = &tokenizer;
   impl_->demos = &demos;

@@ -273,6 +273,21 @@ void point_last_at(const std::string& dir, const std::string& name) {
   std::filesystem::create_directory_symlink(name, last);
 }
 
+void check_demos_fit(const std::vector<Demo>& demos, std::int64_t n_cameras, std::int64_t state_dim,
+                     std::int64_t action_dim, const std::string& who) {
+  for (std::size_t i = 0; i < demos.size(); ++i) {
+    const auto& d = demos[i];
+    std::ostringstream why;
+    if (static_cast<std::int64_t>(d.cameras.size()) < n_cameras)
+      why << d.cameras.size() << " cameras, the policy needs " << n_cameras;
+    else if (d.state_dim != state_dim)
+      why << "state_dim " << d.state_dim << ", the policy has " << state_dim;
+    else if (d.action_dim != action_dim)
+      why << "action_dim " << d.action_dim << ", the policy has " << action_dim;
+    if (!why.str().empty()) throw std::invalid_argument(who + ": demo " + std::to_string(i) + " has " + why.str());
+  }
+}
+
 PrefixInputs frame_inputs(SmolVLA& policy, const std::vector<Demo>& demos, const BatchDraw& draw,
                           const TokenizedText& tokens, std::int64_t shift_pixels, double state_noise, at::Generator& gen) {
   const auto& c = policy.config();

@@ -143,6 +143,11 @@ nlohmann::json train_config_fields(const TrainConfig& t);
 // Writes model_dir/train_config.json (the job's settings); throws naming the file.
 void write_train_config(const std::filesystem::path& model_dir, const std::string& config_text);
 
+// Throws "<who>: demo i has ..." when a demo has fewer than n_cameras cameras or another
+// state or action dimension than the policy (both trainers' check before any work).
+void check_demos_fit(const std::vector<Demo>& demos, std::int64_t n_cameras, std::int64_t state_dim,
+                     std::int64_t action_dim, const std::string& who);
+
 // The tokens of every instruction of the demos, for the policy's language input.
 std::map<std::string, TokenizedText> encode_instructions(const Tokenizer& tokenizer, const std::vector<Demo>& demos,
                                                          std::int64_t max_length);

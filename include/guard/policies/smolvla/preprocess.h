@@ -7,6 +7,7 @@
 #include <ATen/core/Tensor.h>
 
 #include <cstdint>
+#include <vector>
 
 #include "guard/policies/smolvla/tokenizer.h"
 
@@ -26,6 +27,8 @@ struct LanguageTensors {
   at::Tensor tokens, mask;
 };
 LanguageTensors language_tensors(const TokenizedText& text, std::int64_t batch);
+// The same from token ids and their mask (any tokenizer's: Pi0's sentencepiece tokens too).
+LanguageTensors language_tensors(const std::vector<std::int64_t>& ids, const std::vector<bool>& mask, std::int64_t batch);
 
 }  // namespace smolvla
 }  // namespace guard
