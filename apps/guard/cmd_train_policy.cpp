@@ -12,6 +12,7 @@
 #include "command.h"
 #include "guard/policies/pi0/train.h"
 #include "guard/policies/smolvla/train.h"
+#include "guard/sim/tasks.h"
 
 namespace {
 
@@ -24,6 +25,19 @@ struct Options {
   // The options given on the command line that only one architecture takes (name, given).
   std::vector<std::pair<std::string, CLI::Option*>> smolvla_only, pi0_only;
 };
+
+// What the VLM stage's colour swap must leave alone, from the task table: the wordings of
+// tasks that move two named cubes (never renamed) and of held-out tasks (never produced).
+void colour_swap_exclusions(guard::smolvla::VlmStageConfig& vlm) {
+  for (const guard::sim::TaskSpec& task : guard::sim::all_tasks()) {
+    int objects = 0;
+    for (const guard::sim::Subgoal& g : task.goals) objects += g.moves_object() ? 1 : 0;
+    for (const std::string& w : task.instructions) {
+      if (task.split != "train") vlm.swap_never_to.push_back(w);
+      if (objects > 1) vlm.swap_never_from.push_back(w);
+    }
+  }
+}
 
 void run(const Options& o) {
   if (o.threads > 0) at::set_num_threads(o.threads);
@@ -68,6 +82,7 @@ void run(const Options& o) {
   guard::smolvla::TrainJob job = o.job;
   job.vlm.seed = job.train.seed;                  // one --seed for both stages
   job.vlm.shift_pixels = job.train.shift_pixels;  // and one augmentation
+  colour_swap_exclusions(job.vlm);
   const auto last = guard::smolvla::run_train_job(job, progress);
   std::printf("{\"out\": \"%s\", \"steps\": %lld, \"final_loss\": %.6g, \"checkpoint\": \"%s/checkpoints/last/pretrained_model\"}\n",
               o.job.out_dir.c_str(), static_cast<long long>(last.step), last.loss, o.job.out_dir.c_str());
@@ -154,6 +169,12 @@ void setup(CLI::App& root) {
                                "layer's cached values, what the expert attends to) or hidden (the last layer's output, "
                                "which no expert layer sees; the runs before this option)")
                    ->check(CLI::IsMember({"cache_values", "hidden"}))->capture_default_str());
+  smolvla_only("--vlm-colour-swap",
+               cmd->add_option("--vlm-colour-swap", o->job.vlm.colour_swap,
+                               "Probability that a VLM-stage batch group's instruction has its colour words renamed "
+                               "(and its labels with them), so that the stage must find the named cube in the image "
+                               "rather than read it off the gripper (needs demos with the cube columns)")
+                   ->check(CLI::Range(0.0, 1.0))->capture_default_str());
   pi0_only("--spm-vocab",
            cmd->add_option("--spm-vocab", o->spm_vocab,
                            "Pi0: vocabulary bound of the sentencepiece tokenizer trained on the distinct instructions")

@@ -38,6 +38,11 @@ std::array<float, kGroundingDims> grounding_labels(const TaskSpec& task, const W
   row[kGroundColour] = object_goal && colour < 4 ? static_cast<float>(colour) : -1.f;
   row[kGroundHeld] = object_goal && ws.obj(g.object).grasped() ? 1.f : 0.f;
   row[kGroundKind] = static_cast<float>(static_cast<int>(g.kind));
+  for (int c = 0; c < kNumNamedCubes; ++c) {
+    const ObjectState& o = ws.obj(static_cast<Object>(c));
+    row[kGroundCubesX + 2 * c] = o.active ? static_cast<float>(o.pos[0] / kGroundingScale) : 0.f;
+    row[kGroundCubesX + 2 * c + 1] = o.active ? static_cast<float>(o.pos[1] / kGroundingScale) : 0.f;
+  }
   return row;
 }
 

@@ -367,6 +367,17 @@ TEST(GoalSuite, GroundingLabelsFollowTheCurrentSubgoal) {
   EXPECT_EQ(row[kGroundColour], 1.f);
   EXPECT_FLOAT_EQ(row[kGroundPlaceX], static_cast<float>(0.19 / kGroundingScale));
   EXPECT_FLOAT_EQ(row[kGroundTargetX], static_cast<float>(ws.obj(Object::kGreenCube).pos[0] / kGroundingScale));
+  // every named cube's position, whichever the instruction names; the current one's equals the target
+  for (int c = 0; c < kNumNamedCubes; ++c) {
+    EXPECT_FLOAT_EQ(row[kGroundCubesX + 2 * c], static_cast<float>(ws.objects[c].pos[0] / kGroundingScale)) << c;
+    EXPECT_FLOAT_EQ(row[kGroundCubesX + 2 * c + 1], static_cast<float>(ws.objects[c].pos[1] / kGroundingScale)) << c;
+  }
+  EXPECT_EQ(row[kGroundCubesX + 2], row[kGroundTargetX]);
+  EXPECT_EQ(row[kGroundCubesX + 3], row[kGroundTargetY]);
+  ws.objects[3].active = false;  // a parked cube reads (0, 0)
+  row = grounding_labels(rg, ws);
+  EXPECT_EQ(row[kGroundCubesX + 6], 0.f);
+  EXPECT_EQ(row[kGroundCubesX + 7], 0.f);
 
   const TaskSpec& press = find_task("goal_press_button");
   WorldState wb = scene_with({Fixture::kButton, Fixture::kCabinet});

@@ -17,7 +17,8 @@
 
 namespace guard::sim {
 
-// Columns of a grounding row (float32), in this order.
+// Columns of a grounding row (float32), in this order. Files written before the cube
+// columns existed have the first 8 (kGroundCubesX) only.
 enum GroundingColumn : int {
   kGroundTargetX = 0,  // x of the current sub-goal's object (its drawer handle or button for a state sub-goal), / kGroundingScale
   kGroundTargetY,      // its y, / kGroundingScale
@@ -27,10 +28,17 @@ enum GroundingColumn : int {
   kGroundColour,       // colour of the current object: 0 red, 1 green, 2 blue, 3 yellow, -1 none (a state sub-goal)
   kGroundHeld,         // 1 when the current object is held by both fingers, else 0
   kGroundKind,         // the current sub-goal's Subgoal::Kind as a number (0..kNumSubgoalKinds-1)
-  kGroundingDims,
+  kGroundCubesX,       // x, y of every named cube, in colour order (red, green, blue, yellow), / kGroundingScale:
+                       // columns kGroundCubesX + 2 c (x) and + 2 c + 1 (y) of colour c; so a VLM stage can ask
+                       // where any colour is, not only the one the instruction names (0, 0 for a parked cube)
+  kGroundingDims = kGroundCubesX + 8,
 };
 // Metres per unit of the position columns (the table's half width).
 inline constexpr double kGroundingScale = 0.3;
+// Number of named cube colours (the first Object values).
+inline constexpr int kNumNamedCubes = 4;
+// Columns of the labels about the current sub-goal (the rows of files written before the cube columns).
+inline constexpr int kGroundingSubgoalDims = kGroundCubesX;
 // Number of Subgoal::Kind values.
 inline constexpr int kNumSubgoalKinds = 10;
 

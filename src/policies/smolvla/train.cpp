@@ -514,7 +514,8 @@ std::string train_config_json(const TrainJob& job) {
   const VlmStageConfig& v = job.vlm;
   out["vlm_stage"] = {{"steps", v.steps},         {"batch_size", v.batch_size},       {"lr", v.lr},
                       {"warmup_steps", v.warmup_steps}, {"grad_clip_norm", v.grad_clip_norm}, {"shift_pixels", v.shift_pixels},
-                      {"tasks_per_batch", v.tasks_per_batch}, {"seed", v.seed}, {"head_input", v.head_input}};
+                      {"tasks_per_batch", v.tasks_per_batch}, {"seed", v.seed}, {"head_input", v.head_input},
+                      {"colour_swap", v.colour_swap}};
   return out.dump(2);
 }
 
@@ -544,6 +545,15 @@ void run_vlm_stage(SmolVLA& policy, const Tokenizer& tok, const std::vector<Demo
     }
   }
   std::fprintf(stderr, "\n");
+  // Where only the words can say which cube: the first frames (the log's last line).
+  const VlmStageFirstFrames ff = stage.first_frames();
+  log << json({{"first_frames", {{"frames", ff.frames}, {"target_error_m", ff.target_error_m},
+                                 {"centroid_error_m", std::isnan(ff.centroid_error_m) ? json(nullptr) : json(ff.centroid_error_m)},
+                                 {"colour_accuracy", ff.colour_accuracy}}}})
+             .dump()
+      << "\n";
+  std::fprintf(stderr, "vlm stage, first frames (%lld): target error %.3f m (the cubes' centroid: %.3f m), colour accuracy %.2f\n",
+               static_cast<long long>(ff.frames), ff.target_error_m, ff.centroid_error_m, ff.colour_accuracy);
   if (!log) throw std::runtime_error(path.string() + ": cannot write the VLM stage log");
   // The prefix as the stage left it, expert untouched: a later job can start from it (init_from).
   save_model_folder(policy, tok, fs::path(out_dir) / "vlm_stage" / "pretrained_model");

@@ -4,11 +4,14 @@
 #include <ATen/CPUGeneratorImpl.h>
 #include <torch/torch.h>
 
+#include <cctype>
 #include <cmath>
 #include <map>
+#include <set>
 #include <stdexcept>
 
 #include "guard/sim/grounding.h"
+#include "guard/policies/smolvla/preprocess.h"
 #include "policies/smolvla/train_batch.h"
 
 namespace guard {
@@ -17,7 +20,10 @@ namespace smolvla {
 namespace {
 constexpr std::int64_t kPos = 0, kDrawerOut = 4, kColourOut = 5, kHeldOut = 9, kKindOut = 10;
 static_assert(kKindOut + sim::kNumSubgoalKinds == kVlmHeadOutputs, "head layout");
-static_assert(sim::kGroundingDims == 8, "grounding layout");
+static_assert(sim::kGroundingSubgoalDims == 8, "grounding layout");
+const char* const kColourWords[sim::kNumNamedCubes] = {"red", "green", "blue", "yellow"};
+
+bool word_char(char ch) { return std::isalnum(static_cast<unsigned char>(ch)) || ch == '_'; }
 }  // namespace
 
 std::vector<std::string> VlmStageConfig::problems() const {
@@ -31,6 +37,8 @@ std::vector<std::string> VlmStageConfig::problems() const {
   if (head_input != "cache_values" && head_input != "hidden")
     out.push_back("vlm stage: head_input must be 'cache_values' or 'hidden', got '" + head_input + "'");
   if (log_every < 1) out.push_back("vlm stage: log_every must be >= 1, got " + std::to_string(log_every));
+  if (!(colour_swap >= 0 && colour_swap <= 1))
+    out.push_back("vlm stage: colour_swap must be a probability in [0, 1], got " + std::to_string(colour_swap));
   return out;
 }
 
@@ -43,12 +51,19 @@ double VlmStageConfig::lr_at(std::int64_t step) const {
 }
 
 GroundingLoss grounding_loss(const at::Tensor& out, const at::Tensor& targets) {
-  if (out.dim() != 2 || out.size(1) != kVlmHeadOutputs || targets.dim() != 2 || targets.size(1) != sim::kGroundingDims ||
-      targets.size(0) != out.size(0))
-    throw std::invalid_argument("grounding_loss: expected out (B, 20) and targets (B, 8)");
+  if (out.dim() != 2 || out.size(1) != kVlmHeadOutputs || targets.dim() != 2 ||
+      targets.size(1) < sim::kGroundingSubgoalDims || targets.size(0) != out.size(0))
+    throw std::invalid_argument("grounding_loss: expected out (B, 20) and targets (B, >= 8)");
   namespace F = torch::nn::functional;
   GroundingLoss l;
-  l.xy = (out.narrow(1, kPos, 4) - targets.narrow(1, sim::kGroundTargetX, 4)).pow(2).mean();
+  const auto pos_t = targets.narrow(1, sim::kGroundTargetX, 4);
+  const auto known = pos_t.isfinite();  // a place the row cannot say is NaN and left out
+  if (known.all().item<bool>()) {
+    l.xy = (out.narrow(1, kPos, 4) - pos_t).pow(2).mean();
+  } else {
+    l.xy = (out.narrow(1, kPos, 4) - pos_t.nan_to_num(0.0)).pow(2).masked_fill(~known, 0.0).sum() /
+           known.sum().clamp_min(1).to(out.scalar_type());
+  }
   l.drawer = (out.select(1, kDrawerOut) - targets.select(1, sim::kGroundDrawer)).pow(2).mean();
   const auto colour = targets.select(1, sim::kGroundColour).to(torch::kLong);
   const auto named = colour.ge(0);
@@ -64,45 +79,136 @@ GroundingLoss grounding_loss(const at::Tensor& out, const at::Tensor& targets) {
   return l;
 }
 
+std::string permute_colour_words(const std::string& text, const std::array<int, sim::kNumNamedCubes>& to) {
+  std::string out;
+  std::size_t i = 0;
+  while (i < text.size()) {
+    if (!word_char(text[i])) {
+      out += text[i++];
+      continue;
+    }
+    std::size_t j = i;
+    while (j < text.size() && word_char(text[j])) ++j;
+    const std::string word = text.substr(i, j - i);
+    int c = -1;
+    for (int k = 0; k < sim::kNumNamedCubes; ++k)
+      if (word == kColourWords[k]) c = k;
+    out += c >= 0 ? kColourWords[to[static_cast<std::size_t>(c)]] : word;
+    i = j;
+  }
+  return out;
+}
+
+void swap_grounding_row(float* row, const std::array<int, sim::kNumNamedCubes>& to) {
+  const int c = static_cast<int>(row[sim::kGroundColour]);
+  if (c < 0 || c >= sim::kNumNamedCubes) return;  // a drawer / button sub-goal: no cube named
+  const int c2 = to[static_cast<std::size_t>(c)];
+  const float* cubes = row + sim::kGroundCubesX;
+  if (static_cast<int>(row[sim::kGroundKind]) == static_cast<int>(sim::Subgoal::Kind::kStackedOn)) {
+    // the place is the base cube: the one whose position it is, renamed as well
+    int base = -1;
+    for (int k = 0; k < sim::kNumNamedCubes; ++k)
+      if (k != c && cubes[2 * k] == row[sim::kGroundPlaceX] && cubes[2 * k + 1] == row[sim::kGroundPlaceY]) base = k;
+    const float nan = std::nanf("");
+    const int b2 = base >= 0 ? to[static_cast<std::size_t>(base)] : -1;
+    row[sim::kGroundPlaceX] = b2 >= 0 ? cubes[2 * b2] : nan;
+    row[sim::kGroundPlaceY] = b2 >= 0 ? cubes[2 * b2 + 1] : nan;
+  }
+  row[sim::kGroundTargetX] = cubes[2 * c2];
+  row[sim::kGroundTargetY] = cubes[2 * c2 + 1];
+  row[sim::kGroundColour] = static_cast<float>(c2);
+  // the expert holds only the object of the current sub-goal: another cube is not held
+  if (c2 != c) row[sim::kGroundHeld] = 0.f;
+}
+
 struct VlmStage::Impl {
   SmolVLA* policy;
   const std::vector<Demo>* demos;
   VlmStageConfig cfg;
   std::int64_t step = 0;
   std::unique_ptr<FrameSampler> sampler;
-  std::map<std::string, TokenizedText> tokens;
+  std::map<std::string, TokenizedText> tokens;  // the demos' instructions and the renamed ones met so far
+  std::unique_ptr<Tokenizer> tokenizer;
+  std::set<std::string> held_out_wordings;       // never produced by a renaming
+  std::set<std::string> multi_object;            // instructions of tasks that move two named cubes: never renamed
   torch::nn::Linear head{nullptr};
   std::vector<std::pair<std::string, torch::Tensor>> params;  // prefix, then head
   std::vector<torch::Tensor> m, v;
 
   // Loss of step s's batch (all groups pooled: one mean over its rows) and its two scores.
-  std::pair<GroundingLoss, std::pair<double, double>> loss_for(std::int64_t s) {
+  // The head's outputs (B, kVlmHeadOutputs) on prefix inputs.
+  torch::Tensor head_out(const PrefixInputs& in) {
+    const PrefixOutput po = policy->prefix().forward(in);
+    // real language positions of the prefix: [cameras | language | state]
+    const auto n_lang = in.tokens.size(1);
+    const auto n_img = po.hidden.size(1) - n_lang - 1;
+    const auto mask = in.token_mask.to(torch::kFloat).unsqueeze(2);  // (B, L, 1)
+    torch::Tensor per_position;                                       // (B, L, F)
+    if (cfg.head_input == "hidden") {
+      per_position = po.hidden.narrow(1, n_img, n_lang);
+    } else {  // the last layer's values (B, H_kv, N, D) -> (B, N, H_kv D)
+      const auto& v = po.cache.values.back();
+      per_position = v.permute({0, 2, 1, 3}).reshape({v.size(0), v.size(2), v.size(1) * v.size(3)}).narrow(1, n_img, n_lang);
+    }
+    const auto f = (per_position * mask).sum(1) / mask.sum(1).clamp_min(1.0);  // (B, F)
+    return head->forward(f);
+  }
+
+  // One batch group of step s: its prefix inputs, the instruction it reads and its rows.
+  struct Group {
+    PrefixInputs in;
+    std::string text;
+    torch::Tensor targets;  // (n, kGroundingSubgoalDims)
+  };
+
+  // The groups step s sees (deterministic given the seed and s).
+  std::vector<Group> groups_for(std::int64_t s) {
     auto gen = at::detail::createCPUGenerator(detail::mix(cfg.seed ^ 0x7a11, static_cast<std::uint64_t>(s)));
-    std::vector<torch::Tensor> outs, targets;
+    std::vector<Group> out;
     for (const BatchDraw& draw : sampler->draws_for(s)) {
-      const PrefixInputs in = frame_inputs(*policy, *demos, draw, tokens.at(draw.instruction), cfg.shift_pixels, 0.0, gen);
-      const PrefixOutput po = policy->prefix().forward(in);
-      // real language positions of the prefix: [cameras | language | state]
-      const auto n_lang = in.tokens.size(1);
-      const auto n_img = po.hidden.size(1) - n_lang - 1;
-      const auto mask = in.token_mask.to(torch::kFloat).unsqueeze(2);                 // (B, L, 1)
-      torch::Tensor per_position;                                                      // (B, L, F)
-      if (cfg.head_input == "hidden") {
-        per_position = po.hidden.narrow(1, n_img, n_lang);
-      } else {  // the last layer's values (B, H_kv, N, D) -> (B, N, H_kv D)
-        const auto& v = po.cache.values.back();
-        per_position = v.permute({0, 2, 1, 3}).reshape({v.size(0), v.size(2), v.size(1) * v.size(3)}).narrow(1, n_img, n_lang);
+      Group g;
+      g.in = frame_inputs(*policy, *demos, draw, tokens.at(draw.instruction), cfg.shift_pixels, 0.0, gen);
+      g.text = draw.instruction;
+      // The colour swap: the group's instruction with its colour words renamed by a uniform
+      // permutation, and the rows' cube named accordingly (drawn after the frames, so that a
+      // stage without swaps draws what it always drew).
+      std::array<int, sim::kNumNamedCubes> to{0, 1, 2, 3};
+      bool swapped = false;
+      if (cfg.colour_swap > 0 && !multi_object.count(draw.instruction) &&
+          torch::rand({1}, gen).item<double>() < cfg.colour_swap) {
+        const auto perm = torch::randperm(sim::kNumNamedCubes, gen);
+        for (int k = 0; k < sim::kNumNamedCubes; ++k) to[static_cast<std::size_t>(k)] = static_cast<int>(perm[k].item<std::int64_t>());
+        const std::string text = permute_colour_words(draw.instruction, to);
+        if (text != draw.instruction && !held_out_wordings.count(text)) {
+          auto it = tokens.find(text);
+          if (it == tokens.end())
+            it = tokens.emplace(text, tokenizer->encode_task(text, policy->config().tokenizer_max_length)).first;
+          auto lang = language_tensors(it->second, static_cast<std::int64_t>(draw.samples.size()));
+          g.in.tokens = std::move(lang.tokens);
+          g.in.token_mask = std::move(lang.mask);
+          g.text = text;
+          swapped = true;
+        }
       }
-      const auto f = (per_position * mask).sum(1) / mask.sum(1).clamp_min(1.0);  // (B, F)
-      outs.push_back(head->forward(f));
-      auto t = torch::empty({static_cast<std::int64_t>(draw.samples.size()), sim::kGroundingDims});
+      g.targets = torch::empty({static_cast<std::int64_t>(draw.samples.size()), sim::kGroundingSubgoalDims});
       for (std::size_t i = 0; i < draw.samples.size(); ++i) {
         const auto [di, t0] = draw.samples[i];
         const Demo& d = (*demos)[di];
-        t[static_cast<std::int64_t>(i)].copy_(torch::from_blob(const_cast<float*>(d.grounding.data()) + t0 * d.grounding_dim,
-                                                               {d.grounding_dim}, torch::kFloat));
+        std::vector<float> row(d.grounding.begin() + t0 * d.grounding_dim, d.grounding.begin() + (t0 + 1) * d.grounding_dim);
+        if (swapped) swap_grounding_row(row.data(), to);
+        g.targets[static_cast<std::int64_t>(i)].copy_(torch::from_blob(row.data(), {sim::kGroundingSubgoalDims}, torch::kFloat));
       }
-      targets.push_back(t);
+      out.push_back(std::move(g));
+    }
+    return out;
+  }
+
+  // Loss of step s's batch (all groups pooled: one mean over its rows) and its two scores.
+  std::pair<GroundingLoss, std::pair<double, double>> loss_for(std::int64_t s) {
+    std::vector<torch::Tensor> outs, targets;
+    for (const Group& g : groups_for(s)) {
+      outs.push_back(head_out(g.in));
+      targets.push_back(g.targets);
     }
     const auto out = torch::cat(outs), tgt = torch::cat(targets);
     GroundingLoss l = grounding_loss(out, tgt);
@@ -137,18 +243,25 @@ VlmStage::VlmStage(SmolVLA& policy, const Tokenizer& tokenizer, const std::vecto
   const auto p = config.problems();
   if (!p.empty()) throw std::invalid_argument(p[0]);
   if (demos.empty()) throw std::invalid_argument("vlm stage: no demonstrations");
+  // The sub-goal columns suffice without swaps (files from before the cube columns); a swap
+  // needs every cube's position.
+  const std::int64_t need = config.colour_swap > 0 ? sim::kGroundingDims : sim::kGroundingSubgoalDims;
   for (std::size_t i = 0; i < demos.size(); ++i)
-    if (demos[i].grounding_dim != sim::kGroundingDims ||
-        demos[i].grounding.size() != static_cast<std::size_t>(demos[i].steps * sim::kGroundingDims))
+    if (demos[i].grounding_dim < need ||
+        demos[i].grounding.size() != static_cast<std::size_t>(demos[i].steps * demos[i].grounding_dim))
       throw std::invalid_argument("vlm stage: demo " + std::to_string(i) + " has no obs/grounding rows of " +
-                                  std::to_string(sim::kGroundingDims) + " columns (collect the demonstrations with this "
-                                  "version of guard collect-demos)");
+                                  std::to_string(need) + " columns" +
+                                  (config.colour_swap > 0 ? " (the colour swap needs every cube's position)" : "") +
+                                  " (collect the demonstrations with this version of guard collect-demos)");
   auto& I = *impl_;
   I.policy = &policy;
   I.demos = &demos;
   I.cfg = config;
   I.sampler = std::make_unique<FrameSampler>(demos, "demos", config.batch_size, config.tasks_per_batch, config.seed);
   I.tokens = encode_instructions(tokenizer, demos, policy.config().tokenizer_max_length);
+  I.tokenizer = std::make_unique<Tokenizer>(tokenizer);
+  I.held_out_wordings.insert(config.swap_never_to.begin(), config.swap_never_to.end());
+  I.multi_object.insert(config.swap_never_from.begin(), config.swap_never_from.end());
   // the head's initial weights: PyTorch's Linear default, U(-1/sqrt(E), 1/sqrt(E)), from the stage's seed
   const auto& text = policy.config().prefix.text;
   const auto E = config.head_input == "hidden" ? text.width : text.n_kv_heads * text.head_dim;
@@ -176,6 +289,63 @@ std::int64_t VlmStage::steps_done() const { return impl_->step; }
 
 std::vector<std::pair<std::string, at::Tensor>> VlmStage::head_parameters() const {
   return {{"head.weight", impl_->head->weight}, {"head.bias", impl_->head->bias}};
+}
+
+VlmStageBatch VlmStage::batch(std::int64_t s) {
+  torch::NoGradGuard ng;
+  VlmStageBatch b;
+  std::vector<torch::Tensor> t;
+  for (const auto& g : impl_->groups_for(s)) {
+    b.instructions.insert(b.instructions.end(), static_cast<std::size_t>(g.targets.size(0)), g.text);
+    t.push_back(g.targets);
+  }
+  b.targets = torch::cat(t);
+  return b;
+}
+
+VlmStageFirstFrames VlmStage::first_frames(std::int64_t batch) {
+  auto& I = *impl_;
+  torch::NoGradGuard ng;
+  // the demos whose first row names a cube, grouped by instruction (one forward per group)
+  std::map<std::string, std::vector<std::size_t>> by_text;
+  for (std::size_t i = 0; i < I.demos->size(); ++i) {
+    const Demo& d = (*I.demos)[i];
+    if (d.steps > 0 && d.grounding[sim::kGroundColour] >= 0) by_text[d.instruction].push_back(i);
+  }
+  VlmStageFirstFrames r;
+  double err = 0, base = 0;
+  std::int64_t hits = 0, n_base = 0;
+  auto gen = at::detail::createCPUGenerator(0);  // unused: no augmentation here
+  for (const auto& [text, idx] : by_text)
+    for (std::size_t from = 0; from < idx.size(); from += static_cast<std::size_t>(batch)) {
+      BatchDraw draw;
+      draw.instruction = text;
+      for (std::size_t j = from; j < std::min(idx.size(), from + static_cast<std::size_t>(batch)); ++j) draw.samples.emplace_back(idx[j], 0);
+      const auto out = I.head_out(frame_inputs(*I.policy, *I.demos, draw, I.tokens.at(text), 0, 0.0, gen));
+      for (std::size_t j = 0; j < draw.samples.size(); ++j) {
+        const Demo& d = (*I.demos)[draw.samples[j].first];
+        const float* row = d.grounding.data();
+        const auto o = out[static_cast<std::int64_t>(j)];
+        err += std::hypot(o[kPos].item<double>() - row[sim::kGroundTargetX], o[kPos + 1].item<double>() - row[sim::kGroundTargetY]);
+        hits += o.narrow(0, kColourOut, 4).argmax().item<std::int64_t>() == static_cast<std::int64_t>(row[sim::kGroundColour]);
+        if (d.grounding_dim >= sim::kGroundingDims) {  // the centroid of the four cubes: knows the scene, not the word
+          double cx = 0, cy = 0;
+          for (int k = 0; k < sim::kNumNamedCubes; ++k) {
+            cx += row[sim::kGroundCubesX + 2 * k] / sim::kNumNamedCubes;
+            cy += row[sim::kGroundCubesX + 2 * k + 1] / sim::kNumNamedCubes;
+          }
+          base += std::hypot(cx - row[sim::kGroundTargetX], cy - row[sim::kGroundTargetY]);
+          ++n_base;
+        }
+        ++r.frames;
+      }
+    }
+  if (r.frames > 0) {
+    r.target_error_m = err / static_cast<double>(r.frames) * sim::kGroundingScale;
+    r.colour_accuracy = static_cast<double>(hits) / static_cast<double>(r.frames);
+  }
+  r.centroid_error_m = n_base > 0 ? base / static_cast<double>(n_base) * sim::kGroundingScale : std::nan("");
+  return r;
 }
 
 VlmStageStep VlmStage::evaluate(std::int64_t s) {

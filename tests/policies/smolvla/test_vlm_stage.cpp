@@ -239,6 +239,216 @@ TEST(VlmStage, DemosWithoutGroundingRowsAreRejected) {
   EXPECT_FALSE(bad.problems().empty());
 }
 
+// Whole colour words are renamed (punctuation and other words byte for byte, "reddish" and
+// "redo" left alone), two colours consistently, the identity changes nothing.
+TEST(VlmStage, ColourWordsArePermutedAsWholeWords) {
+  EXPECT_EQ(permute_colour_words("put the red cube in the bowl", {1, 0, 2, 3}), "put the green cube in the bowl");
+  EXPECT_EQ(permute_colour_words("stack the red cube on the blue cube", {2, 1, 0, 3}), "stack the blue cube on the red cube");
+  EXPECT_EQ(permute_colour_words("red, then yellow.\n", {3, 2, 1, 0}), "yellow, then red.\n");
+  EXPECT_EQ(permute_colour_words("a reddish redo of bluegreen", {1, 2, 3, 0}), "a reddish redo of bluegreen");
+  EXPECT_EQ(permute_colour_words("open the drawer", {1, 2, 3, 0}), "open the drawer");
+  EXPECT_EQ(permute_colour_words("put the green cube on the left plate", {0, 1, 2, 3}), "put the green cube on the left plate");
+}
+
+namespace {
+// A row (with the cube columns) naming cube `c` at sub-goal `kind`, the cubes at (0.1 k, -0.2 k).
+std::array<float, gs::kGroundingDims> cube_row(int c, gs::Subgoal::Kind kind, float place_x, float place_y, float held) {
+  std::array<float, gs::kGroundingDims> r{};
+  for (int k = 0; k < 4; ++k) {
+    r[gs::kGroundCubesX + 2 * k] = 0.1f * static_cast<float>(k);
+    r[gs::kGroundCubesX + 2 * k + 1] = -0.2f * static_cast<float>(k);
+  }
+  r[gs::kGroundTargetX] = c >= 0 ? r[gs::kGroundCubesX + 2 * c] : 0.7f;
+  r[gs::kGroundTargetY] = c >= 0 ? r[gs::kGroundCubesX + 2 * c + 1] : 0.4f;
+  r[gs::kGroundPlaceX] = place_x;
+  r[gs::kGroundPlaceY] = place_y;
+  r[gs::kGroundDrawer] = 0.25f;
+  r[gs::kGroundColour] = static_cast<float>(c);
+  r[gs::kGroundHeld] = held;
+  r[gs::kGroundKind] = static_cast<float>(static_cast<int>(kind));
+  return r;
+}
+}  // namespace
+
+// The named cube follows the renaming (target from its cube columns, colour, held only when
+// unchanged); a fixture place stays; a stacking base is renamed too (NaN when no cube stands
+// at the place); a drawer row names no cube and stays as it is.
+TEST(VlmStage, SwapRenamesTheNamedCubeAndTheStackingBase) {
+  const std::array<int, 4> to{2, 3, 0, 1};
+  auto r = cube_row(0, gs::Subgoal::Kind::kInBowl, 0.0f, 0.43f, 1.f);
+  swap_grounding_row(r.data(), to);
+  EXPECT_EQ(r[gs::kGroundColour], 2.f);
+  EXPECT_EQ(r[gs::kGroundTargetX], 0.2f);
+  EXPECT_EQ(r[gs::kGroundTargetY], -0.4f);
+  EXPECT_EQ(r[gs::kGroundPlaceX], 0.0f);
+  EXPECT_EQ(r[gs::kGroundPlaceY], 0.43f);
+  EXPECT_EQ(r[gs::kGroundHeld], 0.f);  // the gripper holds red, not blue
+  EXPECT_EQ(r[gs::kGroundDrawer], 0.25f);
+  auto same = cube_row(1, gs::Subgoal::Kind::kInBowl, 0.0f, 0.43f, 1.f);
+  swap_grounding_row(same.data(), {0, 1, 3, 2});  // green stays green: still held
+  EXPECT_EQ(same[gs::kGroundColour], 1.f);
+  EXPECT_EQ(same[gs::kGroundHeld], 1.f);
+  // stack green (1) on yellow (3): green -> yellow's name 3, the base yellow -> 1
+  auto st = cube_row(1, gs::Subgoal::Kind::kStackedOn, 0.3f, -0.6f, 0.f);
+  swap_grounding_row(st.data(), to);
+  EXPECT_EQ(st[gs::kGroundColour], 3.f);
+  EXPECT_EQ(st[gs::kGroundTargetX], 0.3f);
+  EXPECT_EQ(st[gs::kGroundPlaceX], 0.1f);
+  EXPECT_EQ(st[gs::kGroundPlaceY], -0.2f);
+  auto lost = cube_row(1, gs::Subgoal::Kind::kStackedOn, 0.55f, 0.55f, 0.f);
+  swap_grounding_row(lost.data(), to);
+  EXPECT_TRUE(std::isnan(lost[gs::kGroundPlaceX]));
+  EXPECT_TRUE(std::isnan(lost[gs::kGroundPlaceY]));
+  auto drawer = cube_row(-1, gs::Subgoal::Kind::kDrawerOpen, 0.7f, 0.4f, 0.f);
+  const auto before = drawer;
+  swap_grounding_row(drawer.data(), to);
+  EXPECT_EQ(drawer, before);
+}
+
+// A place the row cannot say (NaN) is left out of L_xy's mean: the mean over the known
+// entries; rows wider than 8 (the cube columns) read their first 8.
+TEST(VlmStage, GroundingLossLeavesOutAnUnknownPlace) {
+  const float nan = std::nanf("");
+  auto t = torch::tensor({{0.2f, -0.4f, nan, nan, 0.5f, 2.f, 1.f, 3.f, 9.f, 9.f},
+                          {-0.3f, 0.1f, 0.0f, 0.8f, 0.0f, -1.f, 0.f, 9.f, 9.f, 9.f}});
+  const auto out = torch::zeros({2, kVlmHeadOutputs});
+  const auto l = grounding_loss(out, t);
+  EXPECT_NEAR(l.xy.item<double>(), (0.04 + 0.16 + 0.09 + 0.01 + 0.0 + 0.64) / 6, 1e-6);
+  EXPECT_TRUE(std::isfinite(l.total.item<double>()));
+  EXPECT_NEAR(l.drawer.item<double>(), 0.25 / 2, 1e-6);
+}
+
+namespace {
+// grounded_demos with every frame's cubes at (0.1 k, -0.2 k) in the cube columns and the
+// named cube's target there; colours from `colours` in turn.
+std::vector<Demo> cube_column_demos(const std::vector<int>& colours, int T) {
+  auto demos = grounded_demos(static_cast<int>(colours.size()), T, 4);
+  const char* names[4] = {"red", "green", "blue", "yellow"};
+  for (std::size_t i = 0; i < demos.size(); ++i) {
+    const int c = colours[i];
+    demos[i].instruction = std::string("put the ") + names[c] + " cube in the bowl";
+    for (int t = 0; t < T; ++t) {
+      const auto r = cube_row(c, gs::Subgoal::Kind::kInBowl, 0.f, 0.43f, t == T - 1 ? 1.f : 0.f);
+      std::copy(r.begin(), r.end(), demos[i].grounding.begin() + t * gs::kGroundingDims);
+    }
+  }
+  return demos;
+}
+int named_colour(const std::string& text) {
+  const char* names[4] = {"red", "green", "blue", "yellow"};
+  for (int k = 0; k < 4; ++k)
+    if (text.find(std::string(" ") + names[k] + " ") != std::string::npos) return k;
+  return -1;
+}
+}  // namespace
+
+// With colour_swap = 1 every row asks for the cube its (renamed) instruction names: its colour
+// label and target are that cube's; about 3/4 of the groups are renamed (a uniform permutation
+// keeps the named colour with probability 1/4); a wording in swap_never_to never appears;
+// instructions in swap_never_from are never renamed (the batch equals the stage without swaps);
+// without swaps the batch is the recorded rows. Demos without the cube columns are refused.
+TEST(VlmStage, ColourSwapAsksForTheRenamedCube) {
+  const auto demos = cube_column_demos({0, 2, 3, 0, 2, 3, 0, 2}, 5);  // no green instruction recorded
+  const Tokenizer tok = Tokenizer::train_byte_level_bpe(instructions_of(demos), 300);
+  auto policy = tiny_policy(demos, tok, 5);
+  auto cfg = quick_stage(10);
+  cfg.colour_swap = 1.0;
+  cfg.swap_never_to = {"put the green cube in the bowl"};
+  VlmStage stage(*policy, tok, demos, cfg);
+  int rows = 0, renamed_groups = 0, groups = 0;  // groups: first rows of the plain stage's groups
+  for (std::int64_t s = 0; s < 40; ++s) {
+    const auto b = stage.batch(s);
+    ASSERT_EQ(b.targets.size(1), gs::kGroundingSubgoalDims);
+    for (std::size_t i = 0; i < b.instructions.size(); ++i, ++rows) {
+      const int c = named_colour(b.instructions[i]);
+      ASSERT_GE(c, 0) << b.instructions[i];
+      EXPECT_NE(c, 1) << "a held-out wording was produced";
+      const auto row = b.targets[static_cast<std::int64_t>(i)];
+      EXPECT_EQ(row[gs::kGroundColour].item<float>(), static_cast<float>(c));
+      EXPECT_FLOAT_EQ(row[gs::kGroundTargetX].item<float>(), 0.1f * static_cast<float>(c));
+      EXPECT_FLOAT_EQ(row[gs::kGroundTargetY].item<float>(), -0.2f * static_cast<float>(c));
+    }
+  }
+  // renamed groups: count against a stage without swaps on the same draws
+  VlmStage plain(*policy, tok, demos, quick_stage(10));
+  for (std::int64_t s = 0; s < 40; ++s) {
+    const auto a = stage.batch(s), p = plain.batch(s);
+    ASSERT_EQ(a.instructions.size(), p.instructions.size());
+    for (std::size_t i = 0; i < a.instructions.size(); ++i)
+      if (i == 0 || p.instructions[i] != p.instructions[i - 1]) {
+        ++groups;
+        renamed_groups += a.instructions[i] != p.instructions[i];
+      }
+    // the recorded rows, as written
+    for (std::size_t i = 0; i < p.instructions.size(); ++i)
+      EXPECT_EQ(p.targets[static_cast<std::int64_t>(i)][gs::kGroundColour].item<float>(),
+                static_cast<float>(named_colour(p.instructions[i])));
+  }
+  // the named colour goes to itself, to green (refused: held out) or to one of the two others
+  // with probability 1/4, 1/4, 1/2: half the groups renamed; bounds about 3.5 standard errors
+  const double frac = static_cast<double>(renamed_groups) / groups;
+  EXPECT_GT(groups, 100);
+  EXPECT_GT(frac, 0.5 - 3.5 * std::sqrt(0.25 / groups)) << renamed_groups << " of " << groups;
+  EXPECT_LT(frac, 0.5 + 3.5 * std::sqrt(0.25 / groups)) << renamed_groups << " of " << groups;
+  EXPECT_GT(rows, 300);
+  // never renamed: the batch is the plain stage's
+  auto keep = cfg;
+  keep.swap_never_from = instructions_of(demos);
+  VlmStage kept(*policy, tok, demos, keep);
+  for (std::int64_t s = 0; s < 5; ++s) {
+    const auto a = kept.batch(s), p = plain.batch(s);
+    EXPECT_EQ(a.instructions, p.instructions);
+    EXPECT_TRUE(torch::equal(a.targets, p.targets));
+  }
+  // rows of 8 columns (files from before the cube columns) serve a stage without swaps only
+  auto old = demos;
+  for (auto& d : old) {
+    std::vector<float> g;
+    for (int t = 0; t < d.steps; ++t)
+      g.insert(g.end(), d.grounding.begin() + t * gs::kGroundingDims, d.grounding.begin() + t * gs::kGroundingDims + 8);
+    d.grounding = g;
+    d.grounding_dim = 8;
+  }
+  EXPECT_NO_THROW(VlmStage(*policy, tok, old, quick_stage(3)));
+  try {
+    VlmStage bad(*policy, tok, old, cfg);
+    FAIL() << "expected std::invalid_argument";
+  } catch (const std::invalid_argument& e) {
+    EXPECT_NE(std::string(e.what()).find("has no obs/grounding rows of 16 columns (the colour swap needs every cube's position)"),
+              std::string::npos)
+        << e.what();
+  }
+  auto wrong = quick_stage(3);
+  wrong.colour_swap = 1.5;
+  EXPECT_EQ(wrong.problems().size(), 1u);
+}
+
+// The first-frame check in closed form: with the head's weights and bias at zero every
+// prediction is (0, 0) and colour 0 (ties go to the first), so the error is the mean norm of
+// the first rows' targets, the accuracy the share of red instructions, and the centroid
+// baseline the mean distance from (0.15, -0.3) (the cubes at (0.1 k, -0.2 k)), in metres.
+TEST(VlmStage, FirstFrameCheckInClosedForm) {
+  const std::vector<int> colours{0, 2, 3, 0, 1, 2};
+  const auto demos = cube_column_demos(colours, 4);
+  const Tokenizer tok = Tokenizer::train_byte_level_bpe(instructions_of(demos), 300);
+  auto policy = tiny_policy(demos, tok, 5);
+  VlmStage stage(*policy, tok, demos, quick_stage(3));
+  {
+    torch::NoGradGuard ng;
+    for (auto& [k, p] : stage.head_parameters()) p.zero_();
+  }
+  const auto r = stage.first_frames(4);
+  double err = 0, base = 0;
+  for (int c : colours) {
+    err += std::hypot(0.1 * c, 0.2 * c) * 0.3 / colours.size();
+    base += std::hypot(0.1 * c - 0.15, -0.2 * c + 0.3) * 0.3 / colours.size();
+  }
+  EXPECT_EQ(r.frames, 6);
+  EXPECT_NEAR(r.target_error_m, err, 1e-6);
+  EXPECT_NEAR(r.centroid_error_m, base, 1e-6);
+  EXPECT_NEAR(r.colour_accuracy, 2.0 / 6, 1e-12);
+}
+
 // The whole job: demos with obs/grounding in the file, a BPE tokenizer trained on their
 // instructions, the stage's log (one line per log_every steps), then action training; the
 // checkpoint carries the BPE tokenizer.json, which reads back with the same encodings, and
@@ -263,12 +473,19 @@ TEST(VlmStage, TrainJobRunsTheStageFirstWithABpeTokenizer) {
   run_train_job(job);
   std::ifstream log(dir / "run" / "vlm_stage.jsonl");
   int lines = 0;
+  nlohmann::json last_line;
   for (std::string line; std::getline(log, line); ++lines) {
     const auto j = nlohmann::json::parse(line);
+    if (lines == 4) {
+      last_line = j;
+      continue;
+    }
     EXPECT_EQ(j.at("step").get<int>(), 5 * (lines + 1));
     EXPECT_TRUE(j.contains("colour_accuracy") && j.contains("target_error_m"));
   }
-  EXPECT_EQ(lines, 4);
+  EXPECT_EQ(lines, 5);  // 4 step lines, then the first-frame check
+  EXPECT_EQ(last_line.at("first_frames").at("frames").get<int>(), 4);
+  EXPECT_TRUE(last_line.at("first_frames").at("target_error_m").is_number());
   const auto model = dir / "run" / "checkpoints" / "last" / "pretrained_model";
   const Tokenizer back = Tokenizer::from_file((model / "tokenizer.json").string());
   EXPECT_EQ(back.model_type(), "BPE");

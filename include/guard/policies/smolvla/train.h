@@ -137,6 +137,15 @@ struct VlmStageConfig {
   //   "hidden":       the final text norm of the last layer's output (the runs before this
   //                   option): computed by the last layer's attention, which no expert layer sees.
   std::string head_input = "cache_values";
+  // Probability that a batch group's instruction has its colour words renamed by a uniform
+  // permutation (vlm_stage.h, "The colour swap"), with the rows' named cube renamed to match.
+  // 0: the rows as recorded. Needs the cube columns of sim/grounding.h.
+  double colour_swap = 0.0;
+  // Instructions never renamed (tasks that move two named cubes: their current sub-goal would
+  // not follow the renaming) and renamings never produced (held-out tasks' wordings: they stay
+  // unseen). The command line fills both from the simulator's task table
+  // (colour_swap_exclusions in apps/guard); the policy library does not read the simulator.
+  std::vector<std::string> swap_never_from, swap_never_to;
 
   // Every problem with the values (empty when valid).
   std::vector<std::string> problems() const;

@@ -16,9 +16,21 @@
 //   L_kind   = cross-entropy of out[10:20] against the sub-goal kind
 //   L = L_xy + L_drawer + L_colour + L_held + L_kind
 // The head is dropped afterwards; the action stage starts from the prefix it trained.
+//
+// The colour swap (VlmStageConfig::colour_swap = p): in a demonstration most frames show the
+// gripper at or holding the named cube, so the target position can be read off the gripper
+// (and the state token) without the words; only the first frames need the colour word. With
+// probability p a batch group's instruction has its colour words renamed by a uniform
+// permutation of the four colours (permute_colour_words) and its rows follow
+// (swap_grounding_row): the target becomes the renamed cube, from the rows' cube columns. The
+// question then has the statistics of "where is the <colour> cube" on a scene that does not
+// depend on it. Never renamed: instructions of tasks that move two named cubes (their current
+// sub-goal would not follow the renaming), and a renaming that would produce a held-out
+// task's wording (it stays as recorded).
 #pragma once
 
 #include <ATen/core/Tensor.h>
+#include <array>
 
 #include <cstdint>
 #include <memory>
@@ -44,7 +56,18 @@ struct GroundingLoss {
 };
 // The objective above for head outputs `out` (B, kVlmHeadOutputs) and grounding rows
 // `targets` (B, 8) in the layout of sim/grounding.h.
+// Rows may have more columns (the cube columns); the first 8 are read. A place entry that is
+// NaN (a renamed row that cannot say it) is left out of L_xy's mean.
 GroundingLoss grounding_loss(const at::Tensor& out, const at::Tensor& targets);
+
+// `text` with every whole word "red", "green", "blue", "yellow" (colour c) replaced by the
+// colour word of to[c]; everything else byte for byte.
+std::string permute_colour_words(const std::string& text, const std::array<int, 4>& to);
+// A grounding row (sim/grounding.h layout, with the cube columns) renamed by `to`: the named
+// cube c becomes to[c] (target position from the cube columns, colour, held only when c is
+// unchanged), a stacking base renamed likewise (NaN place when no cube stands there); a row
+// that names no cube is left as it is.
+void swap_grounding_row(float* row, const std::array<int, 4>& to);
 
 // One step's record (the parts as numbers, and two readable scores of the batch).
 struct VlmStageStep {
@@ -52,6 +75,23 @@ struct VlmStageStep {
   double loss = 0, xy = 0, drawer = 0, colour = 0, held = 0, kind = 0, lr = 0, grad_norm = 0;
   double colour_accuracy = 0;  // of the rows that name a colour (before the update)
   double target_error_m = 0;   // RMS distance of the predicted target position (metres, before the update)
+};
+
+// What one step's batch asks: per row, the instruction the prefix reads (renamed or as
+// recorded) and the grounding row it must answer (B, 8), after any colour swap.
+struct VlmStageBatch {
+  std::vector<std::string> instructions;
+  at::Tensor targets;
+};
+
+// The head on the first frame of every demo whose first row names a cube, with its recorded
+// instruction: nothing has moved yet, so the gripper and the state say nothing about which
+// cube is meant and only the words can (mid-episode frames show the gripper at the cube).
+struct VlmStageFirstFrames {
+  std::int64_t frames = 0;
+  double target_error_m = 0;    // mean distance of the predicted target position (metres)
+  double centroid_error_m = 0;  // the same for the centroid of the four cubes (knows the scene, not the word); NaN without cube columns
+  double colour_accuracy = 0;   // of the named colour
 };
 
 // The stage: fixed policy, demos and config; per-run state = step count, head, AdamW moments.
@@ -66,6 +106,10 @@ class VlmStage {
 
   // One optimisation step (deterministic given seed and step count).
   VlmStageStep step();
+  // The instructions and targets of step `s`'s batch (what step() and evaluate() use).
+  VlmStageBatch batch(std::int64_t s);
+  // The first-frame check above, `batch` frames per forward.
+  VlmStageFirstFrames first_frames(std::int64_t batch = 32);
   // The batch loss step `s` would see, without updating.
   VlmStageStep evaluate(std::int64_t s);
   // Steps done so far.
