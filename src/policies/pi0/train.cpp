@@ -142,9 +142,7 @@ struct Pi0Trainer::Impl {
   Pi0* policy = nullptr;
   const std::vector<Demo>* demos = nullptr;
   smolvla::TrainConfig cfg;
-  std::int64_t step = 0;
-  std::vector<std::pair<std::string, torch::Tensor>> params;
-  std::vector<torch::Tensor> m, v;  // AdamW moments
+  smolvla::OptimizerState opt;  // the trained parameters, their AdamW moments, the step count
   std::unique_ptr<smolvla::FrameSampler> sampler;
   std::map<std::string, Pi0Tokens> tokens;  // instruction -> tokens
 
@@ -183,13 +181,10 @@ struct Pi0Trainer::Impl {
     const auto& c = policy->config();
     const auto dim_weights = smolvla::padding_weights(c.action_dim, c.max_action_dim, cfg.padding_loss);
     auto gen = at::detail::createCPUGenerator(mix(cfg.seed ^ 0xf10f, static_cast<std::uint64_t>(s)));
-    torch::Tensor err_sum, valid_sum;
-    for (auto& b : batch_for(s)) {
-      auto [e, w] = flow_matching_error(*policy, b.inputs, b.state, b.actions, b.valid, cfg.flow_samples, gen, dim_weights);
-      err_sum = err_sum.defined() ? err_sum + e : e;
-      valid_sum = valid_sum.defined() ? valid_sum + w : w;
-    }
-    return err_sum / valid_sum.clamp_min(1.0);
+    smolvla::FlowError pooled;
+    for (auto& b : batch_for(s))
+      pooled.add(flow_matching_error(*policy, b.inputs, b.state, b.actions, b.valid, cfg.flow_samples, gen, dim_weights));
+    return pooled.mean();
   }
 };
 
@@ -214,16 +209,12 @@ Pi0Trainer::Pi0Trainer(Pi0& policy, const Pi0Tokenizer& tokenizer, const std::ve
   for (const auto& d : demos)
     if (!impl_->tokens.count(d.instruction)) impl_->tokens[d.instruction] = tokenizer.encode(d.instruction, c.tokenizer_max_length);
   policy.set_trainable(true);
-  impl_->params = policy.named_parameters();
-  for (auto& kv : impl_->params) {
-    impl_->m.push_back(torch::zeros_like(kv.second));
-    impl_->v.push_back(torch::zeros_like(kv.second));
-  }
+  impl_->opt = smolvla::OptimizerState(policy.named_parameters());
 }
 
 Pi0Trainer::~Pi0Trainer() = default;
 
-std::int64_t Pi0Trainer::steps_done() const { return impl_->step; }
+std::int64_t Pi0Trainer::steps_done() const { return impl_->opt.step; }
 
 double Pi0Trainer::loss_of_step(std::int64_t s) {
   torch::NoGradGuard ng;
@@ -237,26 +228,24 @@ std::vector<Pi0Batch> Pi0Trainer::batch(std::int64_t s) const { return impl_->ba
 smolvla::TrainStep Pi0Trainer::step() {
   auto& I = *impl_;
   const auto& cfg = I.cfg;
-  for (auto& kv : I.params) kv.second.mutable_grad() = torch::Tensor();
-  auto loss = I.loss_for(I.step);
-  loss.backward();
-  const double lr = cfg.lr_at(I.step);
-  const double norm = smolvla::adamw_update(I.params, I.m, I.v, I.step, lr,
-                                            smolvla::AdamW{cfg.beta1, cfg.beta2, cfg.adam_eps, cfg.weight_decay, cfg.grad_clip_norm});
-  ++I.step;
-  return {I.step, loss.item<double>(), lr, norm};
+  const std::int64_t s = I.opt.step;
+  auto loss = I.loss_for(s);
+  const double lr = cfg.lr_at(s);
+  const double norm =
+      I.opt.apply(loss, lr, smolvla::AdamW{cfg.beta1, cfg.beta2, cfg.adam_eps, cfg.weight_decay, cfg.grad_clip_norm});
+  return {I.opt.step, loss.item<double>(), lr, norm};
 }
 
 std::string Pi0Trainer::save_checkpoint(const std::string& dir, const std::string& tokenizer_model) {
   auto& I = *impl_;
   char name[32];
-  std::snprintf(name, sizeof(name), "%06lld", static_cast<long long>(I.step));
+  std::snprintf(name, sizeof(name), "%06lld", static_cast<long long>(I.opt.step));
   const fs::path step_dir = fs::path(dir) / "checkpoints" / name;
   Pi0SaveOptions o;
   o.tokenizer_model = tokenizer_model;
   fs::create_directories(step_dir / "pretrained_model");
   save_pi0(*I.policy, (step_dir / "pretrained_model").string(), o);
-  smolvla::write_training_state(step_dir / "training_state", I.params, I.m, I.v, I.step, I.cfg.seed);
+  I.opt.save(step_dir / "training_state", I.cfg.seed);
   smolvla::point_last_at(dir, name);
   return step_dir.string();
 }
@@ -269,7 +258,7 @@ void Pi0Trainer::resume(const std::string& step_dir) {
     torch::NoGradGuard ng;
     load_pi0_parameters(*I.policy, to_tensors(st));
   }
-  I.step = smolvla::read_training_state(sd / "training_state", I.params, I.m, I.v);
+  I.opt.restore(sd / "training_state");
 }
 
 // ---- job ----

@@ -185,6 +185,13 @@ at::Tensor padding_weights(std::int64_t a, std::int64_t A, const std::string& mo
   return w;
 }
 
+void FlowError::add(const FlowError& group) {
+  err_sum = err_sum.defined() ? err_sum + group.err_sum : group.err_sum;
+  valid_sum = valid_sum.defined() ? valid_sum + group.valid_sum : group.valid_sum;
+}
+
+at::Tensor FlowError::mean() const { return err_sum / valid_sum.clamp_min(1.0); }
+
 FlowError flow_matching_error(SmolVLA& policy, const PrefixInputs& inputs, const torch::Tensor& actions,
                               const torch::Tensor& valid, std::int64_t M, at::Generator& gen,
                               const torch::Tensor& dim_weights) {
@@ -201,9 +208,7 @@ struct Trainer::Impl {
   const Tokenizer* tokenizer;
   const std::vector<Demo>* demos;
   TrainConfig cfg;
-  std::int64_t step = 0;
-  std::vector<std::pair<std::string, torch::Tensor>> params;
-  std::vector<torch::Tensor> m, v;  // AdamW moments
+  OptimizerState opt;  // the trained parameters, their AdamW moments, the step count
   std::unique_ptr<FrameSampler> sampler;
   std::map<std::string, TokenizedText> tokens;  // instruction -> tokens
 
@@ -235,13 +240,10 @@ struct Trainer::Impl {
     const auto& c = policy->config();
     const auto dim_weights = padding_weights(c.action_dim, c.expert.max_action_dim, cfg.padding_loss);
     auto gen = at::detail::createCPUGenerator(mix(cfg.seed ^ 0xf10f, static_cast<std::uint64_t>(s)));
-    torch::Tensor err_sum, valid_sum;
-    for (auto& b : batch_for(s)) {
-      auto [e, w] = flow_matching_error(*policy, b.inputs, b.actions, b.valid, cfg.flow_samples, gen, dim_weights);
-      err_sum = err_sum.defined() ? err_sum + e : e;
-      valid_sum = valid_sum.defined() ? valid_sum + w : w;
-    }
-    return err_sum / valid_sum.clamp_min(1.0);
+    FlowError pooled;
+    for (auto& b : batch_for(s))
+      pooled.add(flow_matching_error(*policy, b.inputs, b.actions, b.valid, cfg.flow_samples, gen, dim_weights));
+    return pooled.mean();
   }
 };
 
@@ -282,21 +284,19 @@ Trainer::Trainer(SmolVLA& policy, const Tokenizer& tokenizer, const std::vector<
   impl_->sampler = std::make_unique<FrameSampler>(demos, config.sampling, config.batch_size, config.tasks_per_batch, config.seed);
   impl_->tokens = encode_instructions(tokenizer, demos, c.tokenizer_max_length);
   policy.set_trainable(true);
+  std::vector<std::pair<std::string, torch::Tensor>> trained;
   for (auto& kv : policy.named_parameters()) {
     if (frozen_under(kv.first, config.freeze))
       kv.second.requires_grad_(false);  // no gradient: autograd skips a frozen vision tower entirely
     else
-      impl_->params.push_back(kv);
+      trained.push_back(kv);
   }
-  for (auto& kv : impl_->params) {
-    impl_->m.push_back(torch::zeros_like(kv.second));
-    impl_->v.push_back(torch::zeros_like(kv.second));
-  }
+  impl_->opt = OptimizerState(std::move(trained));
 }
 
 Trainer::~Trainer() = default;
 
-std::int64_t Trainer::steps_done() const { return impl_->step; }
+std::int64_t Trainer::steps_done() const { return impl_->opt.step; }
 
 double Trainer::loss_of_step(std::int64_t s) {
   torch::NoGradGuard ng;
@@ -314,26 +314,23 @@ std::vector<BatchDraw> Trainer::batch_draws(std::int64_t s) const { return impl_
 TrainStep Trainer::step() {
   auto& I = *impl_;
   const auto& cfg = I.cfg;
-  for (auto& kv : I.params) kv.second.mutable_grad() = torch::Tensor();
-  auto loss = I.loss_for(I.step);
-  loss.backward();
-  const double lr = cfg.lr_at(I.step);
-  const double norm = adamw_update(I.params, I.m, I.v, I.step, lr,
-                                   AdamW{cfg.beta1, cfg.beta2, cfg.adam_eps, cfg.weight_decay, cfg.grad_clip_norm});
-  ++I.step;
-  return {I.step, loss.item<double>(), lr, norm};
+  const std::int64_t s = I.opt.step;
+  auto loss = I.loss_for(s);
+  const double lr = cfg.lr_at(s);
+  const double norm = I.opt.apply(loss, lr, AdamW{cfg.beta1, cfg.beta2, cfg.adam_eps, cfg.weight_decay, cfg.grad_clip_norm});
+  return {I.opt.step, loss.item<double>(), lr, norm};
 }
 
 std::string Trainer::save_checkpoint(const std::string& dir) {
   auto& I = *impl_;
   char name[32];
-  std::snprintf(name, sizeof(name), "%06lld", static_cast<long long>(I.step));
+  std::snprintf(name, sizeof(name), "%06lld", static_cast<long long>(I.opt.step));
   const fs::path step_dir = fs::path(dir) / "checkpoints" / name;
   const fs::path model_dir = step_dir / "pretrained_model";
   const fs::path state_dir = step_dir / "training_state";
   fs::create_directories(state_dir);
   save_model_folder(*I.policy, *I.tokenizer, model_dir);
-  write_training_state(state_dir, I.params, I.m, I.v, I.step, I.cfg.seed);  // train_batch.h, shared with the Pi0 trainer
+  I.opt.save(state_dir, I.cfg.seed);  // train_batch.h, shared with the Pi0 trainer and the VLM stage
   point_last_at(dir, name);
   return step_dir.string();
 }
@@ -347,7 +344,7 @@ void Trainer::resume(const std::string& step_dir) {
     torch::NoGradGuard ng;
     load_parameters(*I.policy, to_tensors(st));
   }
-  I.step = read_training_state(state_dir, I.params, I.m, I.v);
+  I.opt.restore(state_dir);
 }
 
 // ---- job ----

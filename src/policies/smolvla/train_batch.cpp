@@ -233,9 +233,22 @@ Normalizer fit_mean_std(const std::vector<Demo>& demos, const std::string& state
   return n;
 }
 
-void write_training_state(const std::filesystem::path& state_dir, const std::vector<std::pair<std::string, at::Tensor>>& params,
-                          const std::vector<at::Tensor>& m, const std::vector<at::Tensor>& v, std::int64_t step,
-                          std::uint64_t seed) {
+OptimizerState::OptimizerState(std::vector<std::pair<std::string, at::Tensor>> trained) : params(std::move(trained)) {
+  for (auto& kv : params) {
+    m.push_back(torch::zeros_like(kv.second));
+    v.push_back(torch::zeros_like(kv.second));
+  }
+}
+
+double OptimizerState::apply(const at::Tensor& loss, double lr, const AdamW& opt) {
+  for (auto& kv : params) kv.second.mutable_grad() = torch::Tensor();
+  loss.backward();
+  const double norm = adamw_update(params, m, v, step, lr, opt);
+  ++step;
+  return norm;
+}
+
+void OptimizerState::save(const std::filesystem::path& state_dir, std::uint64_t seed) const {
   std::filesystem::create_directories(state_dir);
   std::map<std::string, io::StTensor> opt;
   for (std::size_t i = 0; i < params.size(); ++i) {
@@ -246,13 +259,11 @@ void write_training_state(const std::filesystem::path& state_dir, const std::vec
   std::ofstream(state_dir / "training_step.json") << nlohmann::json({{"step", step}, {"seed", seed}}).dump() << "\n";
 }
 
-std::int64_t read_training_state(const std::filesystem::path& state_dir,
-                                 const std::vector<std::pair<std::string, at::Tensor>>& params, std::vector<at::Tensor>& m,
-                                 std::vector<at::Tensor>& v) {
+void OptimizerState::restore(const std::filesystem::path& state_dir) {
   std::ifstream f(state_dir / "training_step.json");
   if (!f) throw std::runtime_error((state_dir / "training_step.json").string() + ": cannot open the file");
   const nlohmann::json j = nlohmann::json::parse(f);
-  const auto step = j.at("step").get<std::int64_t>();
+  const auto saved_step = j.at("step").get<std::int64_t>();
   const auto opt = io::read_safetensors((state_dir / "optimizer_state.safetensors").string());
   for (std::size_t i = 0; i < params.size(); ++i) {
     if (!opt.contains(params[i].first + ".exp_avg") || !opt.contains(params[i].first + ".exp_avg_sq"))
@@ -263,7 +274,7 @@ std::int64_t read_training_state(const std::filesystem::path& state_dir,
     if (m[i].sizes() != params[i].second.sizes())
       throw std::runtime_error(state_dir.string() + ": optimizer state of '" + params[i].first + "' has the wrong shape");
   }
-  return step;
+  step = saved_step;
 }
 
 void point_last_at(const std::string& dir, const std::string& name) {

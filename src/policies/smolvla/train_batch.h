@@ -74,6 +74,27 @@ struct AdamW {
 double adamw_update(std::vector<std::pair<std::string, at::Tensor>>& params, std::vector<at::Tensor>& m,
                     std::vector<at::Tensor>& v, std::int64_t step, double lr, const AdamW& opt);
 
+// What every training loop (the SmolVLA and Pi0 trainers, the VLM stage) keeps between steps:
+// the trained parameters by name, their AdamW moments and the step count; and its
+// training_state/ folder: optimizer_state.safetensors (<name>.exp_avg / .exp_avg_sq of every
+// trained parameter, metadata "step") and training_step.json {"step", "seed"}.
+struct OptimizerState {
+  std::vector<std::pair<std::string, at::Tensor>> params;
+  std::vector<at::Tensor> m, v;  // AdamW moments, zero at the start
+  std::int64_t step = 0;         // steps taken
+
+  OptimizerState() = default;
+  explicit OptimizerState(std::vector<std::pair<std::string, at::Tensor>> trained);
+  // Clears the parameters' gradients, backpropagates `loss`, takes one adamw_update at lr and
+  // counts it; returns the pre-clipping gradient norm.
+  double apply(const at::Tensor& loss, double lr, const AdamW& opt);
+  // Writes training_state/ (creating the folder).
+  void save(const std::filesystem::path& state_dir, std::uint64_t seed) const;
+  // Reads the moments and the step back (shapes checked; a parameter without state is named,
+  // as when a run froze it).
+  void restore(const std::filesystem::path& state_dir);
+};
+
 // ---- policy-neutral pieces (SmolVLA and Pi0 trainers) ----
 
 // A camera's preprocessing: uint8 HWC frames (1, h, w, 3) -> (1, 3, side, side) float.
@@ -112,15 +133,6 @@ FlowError flow_matching_terms(const at::Tensor& actions, const at::Tensor& valid
 // (a component constant over the demos gets std 1).
 Normalizer fit_mean_std(const std::vector<Demo>& demos, const std::string& state_key, const std::string& action_key);
 
-// A step folder's training_state/: optimizer_state.safetensors (<name>.exp_avg / .exp_avg_sq of
-// every trained parameter, metadata "step") and training_step.json {"step", "seed"}.
-void write_training_state(const std::filesystem::path& state_dir, const std::vector<std::pair<std::string, at::Tensor>>& params,
-                          const std::vector<at::Tensor>& m, const std::vector<at::Tensor>& v, std::int64_t step,
-                          std::uint64_t seed);
-// Reads them back into m and v (shapes checked against params); returns the step.
-std::int64_t read_training_state(const std::filesystem::path& state_dir,
-                                 const std::vector<std::pair<std::string, at::Tensor>>& params, std::vector<at::Tensor>& m,
-                                 std::vector<at::Tensor>& v);
 // Points DIR/checkpoints/last at the step folder `name` (a relative symlink).
 void point_last_at(const std::string& dir, const std::string& name);
 

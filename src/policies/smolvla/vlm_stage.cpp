@@ -125,15 +125,13 @@ struct VlmStage::Impl {
   SmolVLA* policy;
   const std::vector<Demo>* demos;
   VlmStageConfig cfg;
-  std::int64_t step = 0;
   std::unique_ptr<FrameSampler> sampler;
   std::map<std::string, TokenizedText> tokens;  // the demos' instructions and the renamed ones met so far
   std::unique_ptr<Tokenizer> tokenizer;
   std::set<std::string> held_out_wordings;       // never produced by a renaming
   std::set<std::string> multi_object;            // instructions of tasks that move two named cubes: never renamed
   torch::nn::Linear head{nullptr};
-  std::vector<std::pair<std::string, torch::Tensor>> params;  // prefix, then head
-  std::vector<torch::Tensor> m, v;
+  OptimizerState opt;  // prefix, then head
 
   // Loss of step s's batch (all groups pooled: one mean over its rows) and its two scores.
   // The head's outputs (B, kVlmHeadOutputs) on prefix inputs.
@@ -274,18 +272,15 @@ VlmStage::VlmStage(SmolVLA& policy, const Tokenizer& tokenizer, const std::vecto
     I.head->bias.copy_(torch::rand({kVlmHeadOutputs}, gen) * (2 * bound) - bound);
   }
   policy.prefix().set_trainable(true);
-  I.params = policy.prefix().named_parameters();
-  I.params.emplace_back("head.weight", I.head->weight);
-  I.params.emplace_back("head.bias", I.head->bias);
-  for (auto& kv : I.params) {
-    I.m.push_back(torch::zeros_like(kv.second));
-    I.v.push_back(torch::zeros_like(kv.second));
-  }
+  auto trained = policy.prefix().named_parameters();
+  trained.emplace_back("head.weight", I.head->weight);
+  trained.emplace_back("head.bias", I.head->bias);
+  I.opt = OptimizerState(std::move(trained));
 }
 
 VlmStage::~VlmStage() = default;
 
-std::int64_t VlmStage::steps_done() const { return impl_->step; }
+std::int64_t VlmStage::steps_done() const { return impl_->opt.step; }
 
 std::vector<std::pair<std::string, at::Tensor>> VlmStage::head_parameters() const {
   return {{"head.weight", impl_->head->weight}, {"head.bias", impl_->head->bias}};
@@ -357,13 +352,11 @@ VlmStageStep VlmStage::evaluate(std::int64_t s) {
 VlmStageStep VlmStage::step() {
   auto& I = *impl_;
   const auto& cfg = I.cfg;
-  for (auto& kv : I.params) kv.second.mutable_grad() = torch::Tensor();
-  auto [l, scores] = I.loss_for(I.step);
-  l.total.backward();
-  const double lr = cfg.lr_at(I.step);
-  const double norm = adamw_update(I.params, I.m, I.v, I.step, lr, AdamW{0.9, 0.95, 1e-8, 0.0, cfg.grad_clip_norm});
-  ++I.step;
-  VlmStageStep r = Impl::record(I.step, l, scores);
+  const std::int64_t s = I.opt.step;
+  auto [l, scores] = I.loss_for(s);
+  const double lr = cfg.lr_at(s);
+  const double norm = I.opt.apply(l.total, lr, AdamW{0.9, 0.95, 1e-8, 0.0, cfg.grad_clip_norm});
+  VlmStageStep r = Impl::record(I.opt.step, l, scores);
   r.lr = lr;
   r.grad_norm = norm;
   return r;

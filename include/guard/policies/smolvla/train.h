@@ -163,6 +163,10 @@ struct VlmStageConfig {
 // weighted squared error sum_{valid steps} sum_d w_d e_d^2 and the number of valid steps.
 struct FlowError {
   at::Tensor err_sum, valid_sum;
+  // Pools another group's sums into these (the first one added is taken as it is).
+  void add(const FlowError& group);
+  // err_sum / max(valid_sum, 1): the mean over every valid (sample, step) of the pooled groups.
+  at::Tensor mean() const;
 };
 FlowError flow_matching_error(SmolVLA& policy, const PrefixInputs& inputs, const at::Tensor& actions,
                               const at::Tensor& valid, std::int64_t flow_samples, at::Generator& gen,
