@@ -573,6 +573,12 @@ TrainStep run_train_job(const TrainJob& job, const std::function<void(std::int64
     for (const char* f : {"config.json", "model.safetensors", "tokenizer.json"})
       if (!fs::exists(from / f))
         throw std::runtime_error((from / f).string() + ": missing, init_from expects a pretrained_model folder");
+    // a VLM stage on top writes OUT/vlm_stage/pretrained_model: never the folder it starts from
+    const fs::path stage_out = fs::path(job.out_dir) / "vlm_stage" / "pretrained_model";
+    std::error_code ec;
+    if (job.vlm.steps > 0 && fs::exists(stage_out) && fs::equivalent(from, stage_out, ec))
+      throw std::invalid_argument("train job: init_from " + from.string() + " is the folder this job's VLM stage would " +
+                                  "overwrite (" + stage_out.string() + "): give another --out or --vlm-steps 0");
     policy = load_smolvla(from.string());
     tok = std::make_unique<Tokenizer>(Tokenizer::from_file((from / "tokenizer.json").string()));
     if (job.state_dims > 0 && job.state_dims != policy->config().state_dim)

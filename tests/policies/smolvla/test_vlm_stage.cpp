@@ -546,4 +546,16 @@ TEST(VlmStage, TrainJobRunsTheStageFirstWithABpeTokenizer) {
   TrainJob missing = next;
   missing.init_from = (dir / "nowhere").string();
   EXPECT_THROW(run_train_job(missing), std::runtime_error);
+  // a second stage into the run that holds the source would overwrite it: refused, source intact
+  const auto stamp = fs::last_write_time(stage_dir / "model.safetensors");
+  TrainJob onto = next;
+  onto.out_dir = (dir / "run").string();
+  onto.vlm = quick_stage(2);
+  try {
+    run_train_job(onto);
+    FAIL() << "expected std::invalid_argument";
+  } catch (const std::invalid_argument& e) {
+    EXPECT_NE(std::string(e.what()).find("is the folder this job's VLM stage would overwrite"), std::string::npos) << e.what();
+  }
+  EXPECT_EQ(fs::last_write_time(stage_dir / "model.safetensors"), stamp);
 }
