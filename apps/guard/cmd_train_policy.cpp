@@ -175,6 +175,9 @@ void setup(CLI::App& root) {
                                "(and its labels with them), so that the stage must find the named cube in the image "
                                "rather than read it off the gripper (needs demos with the cube columns)")
                    ->check(CLI::Range(0.0, 1.0))->capture_default_str());
+  smolvla_only("--vlm-xy-weight", cmd->add_option("--vlm-xy-weight", o->job.vlm.xy_weight,
+                                                  "Weight of the position term in the VLM stage's loss")
+                                      ->check(CLI::PositiveNumber)->capture_default_str());
   pi0_only("--spm-vocab",
            cmd->add_option("--spm-vocab", o->spm_vocab,
                            "Pi0: vocabulary bound of the sentencepiece tokenizer trained on the distinct instructions")

@@ -512,7 +512,7 @@ std::string train_config_json(const TrainJob& job) {
   out["vlm_stage"] = {{"steps", v.steps},         {"batch_size", v.batch_size},       {"lr", v.lr},
                       {"warmup_steps", v.warmup_steps}, {"grad_clip_norm", v.grad_clip_norm}, {"shift_pixels", v.shift_pixels},
                       {"tasks_per_batch", v.tasks_per_batch}, {"seed", v.seed}, {"head_input", v.head_input},
-                      {"colour_swap", v.colour_swap}};
+                      {"colour_swap", v.colour_swap}, {"xy_weight", v.xy_weight}};
   return out.dump(2);
 }
 

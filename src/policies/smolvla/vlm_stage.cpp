@@ -37,6 +37,8 @@ std::vector<std::string> VlmStageConfig::problems() const {
   if (head_input != "cache_values" && head_input != "hidden")
     out.push_back("vlm stage: head_input must be 'cache_values' or 'hidden', got '" + head_input + "'");
   if (log_every < 1) out.push_back("vlm stage: log_every must be >= 1, got " + std::to_string(log_every));
+  if (!(xy_weight > 0) || !std::isfinite(xy_weight))
+    out.push_back("vlm stage: xy_weight must be a finite value > 0, got " + std::to_string(xy_weight));
   if (!(colour_swap >= 0 && colour_swap <= 1))
     out.push_back("vlm stage: colour_swap must be a probability in [0, 1], got " + std::to_string(colour_swap));
   return out;
@@ -50,7 +52,7 @@ double VlmStageConfig::lr_at(std::int64_t step) const {
   return floor + 0.5 * (lr - floor) * (1 + std::cos(M_PI * p));
 }
 
-GroundingLoss grounding_loss(const at::Tensor& out, const at::Tensor& targets) {
+GroundingLoss grounding_loss(const at::Tensor& out, const at::Tensor& targets, double xy_weight) {
   if (out.dim() != 2 || out.size(1) != kVlmHeadOutputs || targets.dim() != 2 ||
       targets.size(1) < sim::kGroundingSubgoalDims || targets.size(0) != out.size(0))
     throw std::invalid_argument("grounding_loss: expected out (B, 20) and targets (B, >= 8)");
@@ -75,7 +77,7 @@ GroundingLoss grounding_loss(const at::Tensor& out, const at::Tensor& targets) {
   }
   l.held = F::binary_cross_entropy_with_logits(out.select(1, kHeldOut), targets.select(1, sim::kGroundHeld));
   l.kind = F::cross_entropy(out.narrow(1, kKindOut, sim::kNumSubgoalKinds), targets.select(1, sim::kGroundKind).to(torch::kLong));
-  l.total = l.xy + l.drawer + l.colour + l.held + l.kind;
+  l.total = xy_weight * l.xy + l.drawer + l.colour + l.held + l.kind;
   return l;
 }
 
@@ -209,7 +211,7 @@ struct VlmStage::Impl {
       targets.push_back(g.targets);
     }
     const auto out = torch::cat(outs), tgt = torch::cat(targets);
-    GroundingLoss l = grounding_loss(out, tgt);
+    GroundingLoss l = grounding_loss(out, tgt, cfg.xy_weight);
     torch::NoGradGuard ng;
     const auto colour = tgt.select(1, sim::kGroundColour);
     const auto named = colour.ge(0);

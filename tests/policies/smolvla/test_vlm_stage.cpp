@@ -102,6 +102,9 @@ TEST(VlmStage, GroundingLossClosedFormAtZeroOutput) {
   EXPECT_NEAR(l.held.item<double>(), std::log(2.0), 1e-6);
   EXPECT_NEAR(l.kind.item<double>(), std::log(10.0), 1e-6);
   EXPECT_NEAR(l.total.item<double>(), xy + 0.125 + std::log(4.0) + std::log(2.0) + std::log(10.0), 1e-5);
+  // the position term's weight scales it alone
+  EXPECT_NEAR(grounding_loss(out, t, 10.0).total.item<double>(), 10 * xy + 0.125 + std::log(4.0) + std::log(2.0) + std::log(10.0),
+              1e-5);
   auto none = t.clone();
   none.select(1, gs::kGroundColour).fill_(-1.f);
   EXPECT_EQ(grounding_loss(out, none).colour.item<double>(), 0.0);

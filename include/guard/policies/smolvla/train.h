@@ -141,6 +141,8 @@ struct VlmStageConfig {
   // permutation (vlm_stage.h, "The colour swap"), with the rows' named cube renamed to match.
   // 0: the rows as recorded. Needs the cube columns of sim/grounding.h.
   double colour_swap = 0.0;
+  // Weight of the position term L_xy in the stage's loss (vlm_stage.h).
+  double xy_weight = 1.0;
   // Instructions never renamed (tasks that move two named cubes: their current sub-goal would
   // not follow the renaming) and renamings never produced (held-out tasks' wordings: they stay
   // unseen). The command line fills both from the simulator's task table

@@ -14,7 +14,7 @@
 //   L_colour = cross-entropy of out[5:9] against the named colour, over rows that name one (0 when none do)
 //   L_held   = binary cross-entropy of out[9] against held
 //   L_kind   = cross-entropy of out[10:20] against the sub-goal kind
-//   L = L_xy + L_drawer + L_colour + L_held + L_kind
+//   L = w_xy L_xy + L_drawer + L_colour + L_held + L_kind   (w_xy = VlmStageConfig::xy_weight, 1 by default)
 // The head is dropped afterwards; the action stage starts from the prefix it trained.
 //
 // The colour swap (VlmStageConfig::colour_swap = p): in a demonstration most frames show the
@@ -58,7 +58,7 @@ struct GroundingLoss {
 // `targets` (B, 8) in the layout of sim/grounding.h.
 // Rows may have more columns (the cube columns); the first 8 are read. A place entry that is
 // NaN (a renamed row that cannot say it) is left out of L_xy's mean.
-GroundingLoss grounding_loss(const at::Tensor& out, const at::Tensor& targets);
+GroundingLoss grounding_loss(const at::Tensor& out, const at::Tensor& targets, double xy_weight = 1.0);
 
 // `text` with every whole word "red", "green", "blue", "yellow" (colour c) replaced by the
 // colour word of to[c]; everything else byte for byte.
