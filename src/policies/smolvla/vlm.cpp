@@ -29,77 +29,19 @@ namespace {
 using detail::LlamaLayer;
 using detail::RmsNorm;
 
-struct VisionAttnImpl : torch::nn::Module {
-  explicit VisionAttnImpl(std::int64_t w) {
-    q_proj = register_module("q_proj", torch::nn::Linear(w, w));
-    k_proj = register_module("k_proj", torch::nn::Linear(w, w));
-    v_proj = register_module("v_proj", torch::nn::Linear(w, w));
-    out_proj = register_module("out_proj", torch::nn::Linear(w, w));
-  }
-  torch::nn::Linear q_proj{nullptr}, k_proj{nullptr}, v_proj{nullptr}, out_proj{nullptr};
-};
-TORCH_MODULE(VisionAttn);
-
-struct VisionMlpImpl : torch::nn::Module {
-  VisionMlpImpl(std::int64_t w, std::int64_t h) {
-    fc1 = register_module("fc1", torch::nn::Linear(w, h));
-    fc2 = register_module("fc2", torch::nn::Linear(h, w));
-  }
-  torch::nn::Linear fc1{nullptr}, fc2{nullptr};
-};
-TORCH_MODULE(VisionMlp);
-
-struct VisionLayerImpl : torch::nn::Module {
-  explicit VisionLayerImpl(const VisionConfig& c) {
-    auto ln = [&] { return torch::nn::LayerNorm(torch::nn::LayerNormOptions({c.width}).eps(c.layer_norm_eps)); };
-    layer_norm1 = register_module("layer_norm1", ln());
-    self_attn = register_module("self_attn", VisionAttn(c.width));
-    layer_norm2 = register_module("layer_norm2", ln());
-    mlp = register_module("mlp", VisionMlp(c.width, c.mlp_dim));
-  }
-  torch::nn::LayerNorm layer_norm1{nullptr}, layer_norm2{nullptr};
-  VisionAttn self_attn{nullptr};
-  VisionMlp mlp{nullptr};
-};
-TORCH_MODULE(VisionLayer);
-
-struct VisionEmbeddingsImpl : torch::nn::Module {
-  explicit VisionEmbeddingsImpl(const VisionConfig& c) {
-    patch_embedding = register_module(
-        "patch_embedding", torch::nn::Conv2d(torch::nn::Conv2dOptions(3, c.width, c.patch_size).stride(c.patch_size)));
-    position_embedding = register_module("position_embedding", torch::nn::Embedding(c.n_patches(), c.width));
-  }
-  torch::nn::Conv2d patch_embedding{nullptr};
-  torch::nn::Embedding position_embedding{nullptr};
-};
-TORCH_MODULE(VisionEmbeddings);
-
-struct VisionEncoderImpl : torch::nn::Module {
-  explicit VisionEncoderImpl(const VisionConfig& c) {
-    layers = register_module("layers", torch::nn::ModuleList());
-    for (std::int64_t i = 0; i < c.n_layers; ++i) {
-      auto l = VisionLayer(c);
-      layers->push_back(l);
-      typed.push_back(l);
-    }
-  }
-  torch::nn::ModuleList layers{nullptr};
-  std::vector<VisionLayer> typed;
-};
-TORCH_MODULE(VisionEncoder);
-
-struct VisionModelImpl : torch::nn::Module {
-  explicit VisionModelImpl(const VisionConfig& c) {
-    embeddings = register_module("embeddings", VisionEmbeddings(c));
-    encoder = register_module("encoder", VisionEncoder(c));
-    post_layernorm = register_module(
-        "post_layernorm", torch::nn::LayerNorm(torch::nn::LayerNormOptions({c.width}).eps(c.layer_norm_eps)));
-  }
-  VisionEmbeddings embeddings{nullptr};
-  VisionEncoder encoder{nullptr};
-  torch::nn::LayerNorm post_layernorm{nullptr};
-};
-TORCH_MODULE(VisionModel);
+// The SigLIP tower is the shared one (src/policies/common/layers.h), under
+// the same HF names (embeddings, encoder.layers.<i>, post_layernorm).
+common::SiglipShape siglip_shape(const VisionConfig& v) {
+  common::SiglipShape s;
+  s.image_size = v.image_size;
+  s.patch_size = v.patch_size;
+  s.width = v.width;
+  s.n_layers = v.n_layers;
+  s.n_heads = v.n_heads;
+  s.mlp_dim = v.mlp_dim;
+  s.layer_norm_eps = v.layer_norm_eps;
+  return s;
+}
 
 struct ModalityProjectionImpl : torch::nn::Module {
   ModalityProjectionImpl(std::int64_t in, std::int64_t out) {
@@ -139,11 +81,11 @@ TORCH_MODULE(TextModel);
 struct VlmModelImpl : torch::nn::Module {
   explicit VlmModelImpl(const PrefixConfig& c) {
     const auto& v = c.vision;
-    vision_model = register_module("vision_model", VisionModel(v));
+    vision_model = register_module("vision_model", common::SiglipVision(siglip_shape(v)));
     connector = register_module("connector", Connector(v.width * v.scale_factor * v.scale_factor, c.text.width));
     text_model = register_module("text_model", TextModel(c.text));
   }
-  VisionModel vision_model{nullptr};
+  common::SiglipVision vision_model{nullptr};
   Connector connector{nullptr};
   TextModel text_model{nullptr};
 };
@@ -215,23 +157,8 @@ at::Tensor VlmPrefix::embed_images(const at::Tensor& images) {
                                 std::to_string(c.n_cameras) + ", 3, " + std::to_string(vc.image_size) + ", " +
                                 std::to_string(vc.image_size) + "]");
   const auto B = images.size(0), C = images.size(1);
-  auto& vm = impl_->root->vlm->vision_model;
-  auto x = images.reshape({B * C, 3, vc.image_size, vc.image_size}).to(torch::kFloat);
-  x = vm->embeddings->patch_embedding(x).flatten(2).transpose(1, 2);        // (BC, P, Dv)
-  x = x + vm->embeddings->position_embedding->weight.unsqueeze(0);
-  const auto hd = vc.width / vc.n_heads;
-  for (auto& layer : vm->encoder->typed) {
-    auto r = x;
-    auto h = layer->layer_norm1(x);
-    auto& a = layer->self_attn;
-    auto q = detail::split_heads(a->q_proj(h), vc.n_heads, hd);
-    auto k = detail::split_heads(a->k_proj(h), vc.n_heads, hd);
-    auto v = detail::split_heads(a->v_proj(h), vc.n_heads, hd);
-    auto att = detail::gqa_attention(q, k, v, torch::Tensor(), nullptr);   // (BC, P, Dv)
-    x = r + a->out_proj(att);
-    x = x + layer->mlp->fc2(torch::gelu(layer->mlp->fc1(layer->layer_norm2(x)), "tanh"));
-  }
-  x = vm->post_layernorm(x);
+  auto x = impl_->root->vlm->vision_model->forward(
+      images.reshape({B * C, 3, vc.image_size, vc.image_size}));             // (BC, P, Dv) after post_layernorm
   x = idefics_pixel_shuffle(x, vc.scale_factor);                                    // (BC, T, Dv s^2)
   x = impl_->root->vlm->connector->modality_projection->proj(x);           // (BC, T, E)
   x = x * std::sqrt(static_cast<double>(c.text.width));
