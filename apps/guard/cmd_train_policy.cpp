@@ -26,19 +26,6 @@ struct Options {
   std::vector<std::pair<std::string, CLI::Option*>> smolvla_only, pi0_only;
 };
 
-// What the VLM stage's colour swap must leave alone, from the task table: the wordings of
-// tasks that move two named cubes (never renamed) and of held-out tasks (never produced).
-void colour_swap_exclusions(guard::smolvla::VlmStageConfig& vlm) {
-  for (const guard::sim::TaskSpec& task : guard::sim::all_tasks()) {
-    int objects = 0;
-    for (const guard::sim::Subgoal& g : task.goals) objects += g.moves_object() ? 1 : 0;
-    for (const std::string& w : task.instructions) {
-      if (task.split != "train") vlm.swap_never_to.push_back(w);
-      if (objects > 1) vlm.swap_never_from.push_back(w);
-    }
-  }
-}
-
 void run(const Options& o) {
   if (o.threads > 0) at::set_num_threads(o.threads);
   // an option the chosen architecture does not take is refused, not ignored
@@ -82,7 +69,9 @@ void run(const Options& o) {
   guard::smolvla::TrainJob job = o.job;
   job.vlm.seed = job.train.seed;                  // one --seed for both stages
   job.vlm.shift_pixels = job.train.shift_pixels;  // and one augmentation
-  colour_swap_exclusions(job.vlm);
+  // what the VLM stage's colour swap leaves alone, from the task table (the policy library does not read it)
+  job.vlm.swap_never_to = guard::sim::held_out_wordings();
+  job.vlm.swap_never_from = guard::sim::multi_object_wordings();
   const auto last = guard::smolvla::run_train_job(job, progress);
   std::printf("{\"out\": \"%s\", \"steps\": %lld, \"final_loss\": %.6g, \"checkpoint\": \"%s/checkpoints/last/pretrained_model\"}\n",
               o.job.out_dir.c_str(), static_cast<long long>(last.step), last.loss, o.job.out_dir.c_str());
@@ -177,7 +166,7 @@ void setup(CLI::App& root) {
                    ->check(CLI::Range(0.0, 1.0))->capture_default_str());
   smolvla_only("--vlm-xy-weight", cmd->add_option("--vlm-xy-weight", o->job.vlm.xy_weight,
                                                   "Weight of the position term in the VLM stage's loss")
-                                      ->check(CLI::PositiveNumber)->capture_default_str());
+                                      ->check(guard_cli::Positive)->capture_default_str());
   pi0_only("--spm-vocab",
            cmd->add_option("--spm-vocab", o->spm_vocab,
                            "Pi0: vocabulary bound of the sentencepiece tokenizer trained on the distinct instructions")

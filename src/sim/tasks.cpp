@@ -620,6 +620,23 @@ const std::vector<TaskSpec>& all_tasks() {
   return tasks;
 }
 
+std::vector<std::string> held_out_wordings() {
+  std::vector<std::string> out;
+  for (const auto& t : all_tasks())
+    if (t.split != "train") out.insert(out.end(), t.instructions.begin(), t.instructions.end());
+  return out;
+}
+
+std::vector<std::string> multi_object_wordings() {
+  std::vector<std::string> out;
+  for (const auto& t : all_tasks()) {
+    int moved = 0;
+    for (const auto& g : t.goals) moved += g.moves_object() ? 1 : 0;
+    if (moved > 1) out.insert(out.end(), t.instructions.begin(), t.instructions.end());
+  }
+  return out;
+}
+
 const std::vector<TaskSpec>& suite_tasks(const std::string& suite) {
   static const auto by_suite = [] {
     std::vector<std::vector<TaskSpec>> v(suite_names().size());

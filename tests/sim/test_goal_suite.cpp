@@ -179,6 +179,26 @@ TEST(GoalSuite, HeldOutCompositionsAndWordingsAreNewButBuiltFromTrainedParts) {
 
 // Nothing in the scene names the task: every task of a family samples the same scene for the
 // same seed, under nominal and evaluation variation; only the wording index differs.
+// What a VLM stage's colour renaming must leave alone: every held-out wording (compositions and
+// rewordings) and no training one; the two-plates wordings (two moved cubes) and not a stacking
+// or drawer task (one moved cube each).
+TEST(GoalSuite, WordingsARenamingMustLeaveAlone) {
+  const auto held = held_out_wordings(), multi = multi_object_wordings();
+  auto has = [](const std::vector<std::string>& v, const std::string& w) { return std::find(v.begin(), v.end(), w) != v.end(); };
+  EXPECT_TRUE(has(held, "put the green cube on the right plate"));
+  EXPECT_TRUE(has(held, "move the red cube into the bowl"));
+  std::size_t n_held = 0;
+  for (const auto& t : suite_tasks("tabletop-goal")) {  // (a tabletop task may share a held-out wording)
+    for (const auto& w : t.instructions) EXPECT_EQ(has(held, w), t.split != "train") << t.id << ": " << w;
+    if (t.split != "train") n_held += t.instructions.size();
+  }
+  EXPECT_EQ(held.size(), n_held);
+  EXPECT_TRUE(has(multi, "put the red cube on the left plate and the green cube on the right plate"));
+  EXPECT_FALSE(has(multi, "stack the red cube on the blue cube"));
+  EXPECT_FALSE(has(multi, "open the drawer and put the red cube in it"));
+  EXPECT_FALSE(has(multi, "put the red cube in the bowl"));
+}
+
 TEST(GoalSuite, TasksOfOneFamilyShareTheirScene) {
   std::map<std::string, std::vector<const TaskSpec*>> by_family;
   for (const auto& t : suite_tasks("tabletop-goal")) by_family[t.family].push_back(&t);

@@ -161,6 +161,12 @@ int task_index(const std::string& id);
 std::vector<std::string> resolve_task_list(const std::string& list, const std::string& suite = "tabletop");
 // The suite of a task list: the suite of its tasks; throws SimError when they mix suites or the list is empty.
 std::string suite_of(const std::vector<std::string>& task_ids);
+// Every wording of every task whose split is not "train" (held-out compositions and wordings):
+// what training data, renamed or not, must never contain.
+std::vector<std::string> held_out_wordings();
+// Every wording of every task with more than one sub-goal that moves an object (the two-plates
+// tasks): renaming its colours would not rename its current sub-goal.
+std::vector<std::string> multi_object_wordings();
 
 // Samples an initial state (objects, fixtures, slot permutation, distractors,
 // drawer, gripper, the episode's wording) from the task's ranges widened by the

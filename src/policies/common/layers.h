@@ -125,6 +125,20 @@ struct SiglipShape {
   double layer_norm_eps = 1e-6;
   std::int64_t n_patches() const { return (image_size / patch_size) * (image_size / patch_size); }
 };
+// The shape of either policy's vision config (SmolVLA's VisionConfig, Pi0's SiglipConfig: the
+// same field names).
+template <class VisionFields>
+SiglipShape siglip_shape_of(const VisionFields& v) {
+  SiglipShape s;
+  s.image_size = v.image_size;
+  s.patch_size = v.patch_size;
+  s.width = v.width;
+  s.n_layers = v.n_layers;
+  s.n_heads = v.n_heads;
+  s.mlp_dim = v.mlp_dim;
+  s.layer_norm_eps = v.layer_norm_eps;
+  return s;
+}
 struct SiglipVisionImpl : torch::nn::Module {
   explicit SiglipVisionImpl(const SiglipShape& s);
   // (B, 3, S, S) -> (B, P, Dv) after post_layernorm.

@@ -16,18 +16,6 @@ using common::shape_str;
 
 namespace {
 
-common::SiglipShape siglip_shape(const SiglipConfig& v) {
-  common::SiglipShape s;
-  s.image_size = v.image_size;
-  s.patch_size = v.patch_size;
-  s.width = v.width;
-  s.n_layers = v.n_layers;
-  s.n_heads = v.n_heads;
-  s.mlp_dim = v.mlp_dim;
-  s.layer_norm_eps = v.layer_norm_eps;
-  return s;
-}
-
 struct TextModelImpl : torch::nn::Module {
   TextModelImpl(const GemmaConfig& g, std::int64_t vocab) {
     embed_tokens = register_module("embed_tokens", torch::nn::Embedding(vocab, g.width));
@@ -42,7 +30,7 @@ TORCH_MODULE(TextModel);
 
 struct PrefixRootImpl : torch::nn::Module {
   explicit PrefixRootImpl(const Pi0Config& c) {
-    vision = register_module("vision", common::SiglipVision(siglip_shape(c.vision)));
+    vision = register_module("vision", common::SiglipVision(common::siglip_shape_of(c.vision)));
     projector = register_module("projector", torch::nn::Linear(c.vision.width, c.text.width));
     text = register_module("text", TextModel(c.text, c.vocab_size));
   }

@@ -29,20 +29,8 @@ namespace {
 using detail::LlamaLayer;
 using detail::RmsNorm;
 
-// The SigLIP tower is the shared one (src/policies/common/layers.h), under
-// the same HF names (embeddings, encoder.layers.<i>, post_layernorm).
-common::SiglipShape siglip_shape(const VisionConfig& v) {
-  common::SiglipShape s;
-  s.image_size = v.image_size;
-  s.patch_size = v.patch_size;
-  s.width = v.width;
-  s.n_layers = v.n_layers;
-  s.n_heads = v.n_heads;
-  s.mlp_dim = v.mlp_dim;
-  s.layer_norm_eps = v.layer_norm_eps;
-  return s;
-}
-
+// The SigLIP tower is the shared one (src/policies/common/layers.h, SiglipVision), under the
+// same HF names (embeddings, encoder.layers.<i>, post_layernorm).
 struct ModalityProjectionImpl : torch::nn::Module {
   ModalityProjectionImpl(std::int64_t in, std::int64_t out) {
     proj = register_module("proj", torch::nn::Linear(torch::nn::LinearOptions(in, out).bias(false)));
@@ -81,7 +69,7 @@ TORCH_MODULE(TextModel);
 struct VlmModelImpl : torch::nn::Module {
   explicit VlmModelImpl(const PrefixConfig& c) {
     const auto& v = c.vision;
-    vision_model = register_module("vision_model", common::SiglipVision(siglip_shape(v)));
+    vision_model = register_module("vision_model", common::SiglipVision(common::siglip_shape_of(v)));
     connector = register_module("connector", Connector(v.width * v.scale_factor * v.scale_factor, c.text.width));
     text_model = register_module("text_model", TextModel(c.text));
   }

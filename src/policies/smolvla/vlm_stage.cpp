@@ -135,7 +135,6 @@ struct VlmStage::Impl {
   torch::nn::Linear head{nullptr};
   OptimizerState opt;  // prefix, then head
 
-  // Loss of step s's batch (all groups pooled: one mean over its rows) and its two scores.
   // The head's outputs (B, kVlmHeadOutputs) on prefix inputs.
   torch::Tensor head_out(const PrefixInputs& in) {
     const PrefixOutput po = policy->prefix().forward(in);

@@ -146,7 +146,7 @@ struct VlmStageConfig {
   // Instructions never renamed (tasks that move two named cubes: their current sub-goal would
   // not follow the renaming) and renamings never produced (held-out tasks' wordings: they stay
   // unseen). The command line fills both from the simulator's task table
-  // (colour_swap_exclusions in apps/guard); the policy library does not read the simulator.
+  // (sim::multi_object_wordings, sim::held_out_wordings); the policy library does not read it.
   std::vector<std::string> swap_never_from, swap_never_to;
 
   // Every problem with the values (empty when valid).
