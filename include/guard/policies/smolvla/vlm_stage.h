@@ -18,8 +18,9 @@
 // The head is dropped afterwards; the action stage starts from the prefix it trained.
 //
 // The colour swap (VlmStageConfig::colour_swap = p): in a demonstration most frames show the
-// gripper at or holding the named cube, so the target position can be read off the gripper
-// (and the state token) without the words; only the first frames need the colour word. With
+// gripper at or holding the named cube, so the target position can be read off the gripper in
+// the images without the words (the language positions do not see the state token); only the
+// first frames need the colour word. With
 // probability p a batch group's instruction has its colour words renamed by a uniform
 // permutation of the four colours (permute_colour_words) and its rows follow
 // (swap_grounding_row): the target becomes the renamed cube, from the rows' cube columns. The
