@@ -846,15 +846,26 @@ json premise_statistics(const RolloutDataset& data, int n_resamples, std::uint64
     return out;
   // group -> per-episode values
   struct Group {
-    std::vector<std::vector<double>> s_top, s_rnd, s_least, ordered;
+    std::vector<std::vector<double>> s_top, s_rnd, s_least, ordered, entropy, log_n, entropy_share;
   };
+  // ln N is known when every rollout has its attended positions (N >= 2: ln 1 = 0 bounds nothing)
+  const bool with_n = data.attended_positions.size() == data.set.rollouts.size() &&
+                      std::all_of(data.attended_positions.begin(), data.attended_positions.end(), [](int n) { return n >= 2; });
   std::map<std::string, Group> groups;
-  for (const auto& r : data.set.rollouts) {
+  for (std::size_t i = 0; i < data.set.rollouts.size(); ++i) {
+    const auto& r = data.set.rollouts[i];
     const auto& a = r.stream(top);
     const auto& b = r.stream(rnd);
     const auto& c = r.stream(least);
-    std::vector<double> vt, vr, vl, vo;
+    const double ln_n = with_n ? std::log(static_cast<double>(data.attended_positions[i])) : kNaN;
+    std::vector<double> vt, vr, vl, vo, ve, vn, vs;
     for (std::size_t t = 0; t < r.length(); ++t) {
+      const double e = a.step(t)[2];  // E is feature 2, the same for every variant (the original cache's attention)
+      if (with_n && std::isfinite(e)) {
+        ve.push_back(e);
+        vn.push_back(ln_n);
+        vs.push_back(e / ln_n);
+      }
       const double st = a.step(t)[0], sr = b.step(t)[0], sl = c.step(t)[0];  // S is feature 0
       if (!std::isfinite(st) || !std::isfinite(sr) || !std::isfinite(sl)) continue;
       vt.push_back(st);
@@ -870,6 +881,9 @@ json premise_statistics(const RolloutDataset& data, int n_resamples, std::uint64
       g.s_rnd.push_back(vr);
       g.s_least.push_back(vl);
       g.ordered.push_back(vo);
+      g.entropy.push_back(ve);
+      g.log_n.push_back(vn);
+      g.entropy_share.push_back(vs);
     }
   }
   std::uint64_t k = 0;
@@ -882,6 +896,12 @@ json premise_statistics(const RolloutDataset& data, int n_resamples, std::uint64
                 {"mean_S_random", interval_json(pooled_mean_interval(g.s_rnd, n_resamples, seed + 4 * k + 1))},
                 {"mean_S_least", interval_json(pooled_mean_interval(g.s_least, n_resamples, seed + 4 * k + 2))},
                 {"share_top_gt_random_gt_least", interval_json(pooled_mean_interval(g.ordered, n_resamples, seed + 4 * k + 3))}};
+    if (with_n) {  // seeds apart from the S statistics' (4 per group), so those are unchanged
+      const std::uint64_t s2 = seed + 4 * groups.size() + 3 * k;
+      out[key]["mean_E"] = interval_json(pooled_mean_interval(g.entropy, n_resamples, s2));
+      out[key]["mean_ln_N"] = interval_json(pooled_mean_interval(g.log_n, n_resamples, s2 + 1));
+      out[key]["mean_E_over_ln_N"] = interval_json(pooled_mean_interval(g.entropy_share, n_resamples, s2 + 2));
+    }
     ++k;
   }
   return out;

@@ -479,8 +479,12 @@ std::string render_report(const json& r) {
           "an input the targets still come from b.\n\n";
   variant_table("saliency_target", "Saliency and ablation target: KV cache vs token embeddings", "Target", "");
   if (r.contains("premise") && r["premise"].is_object() && !r["premise"].empty()) {
+    const json& first = *r["premise"].begin();
+    const bool entropy = first.contains("mean_E");  // files with the attended positions (ln N) known
     os << "## The premise at the probe level (no classifier)\n\n| Group | Episodes | Chunk steps | mean S, top 10 % | "
-          "mean S, random 10 % | mean S, least 10 % | share S_top > S_random > S_least (%) |\n|---|---|---|---|---|---|---|\n";
+          "mean S, random 10 % | mean S, least 10 % | share S_top > S_random > S_least (%) |"
+       << (entropy ? " mean E | ln N | E / ln N |" : "") << "\n|---|---|---|---|---|---|---|" << (entropy ? "---|---|---|" : "")
+       << "\n";
     for (auto it = r["premise"].begin(); it != r["premise"].end(); ++it) {
       auto three = [](const json& d) {
         if (!d.contains("estimate") || !d["estimate"].is_number()) return std::string("—");
@@ -490,10 +494,20 @@ std::string render_report(const json& r) {
       };
       os << "| " << it.key() << " | " << (*it)["episodes"] << " | " << (*it)["chunk_steps"] << " | " << three((*it)["mean_S_top"])
          << " | " << three((*it)["mean_S_random"]) << " | " << three((*it)["mean_S_least"]) << " | "
-         << interval_text((*it)["share_top_gt_random_gt_least"]) << " |\n";
+         << interval_text((*it)["share_top_gt_random_gt_least"]) << " |";
+      if (entropy)
+        os << " " << (it->contains("mean_E") ? three((*it)["mean_E"]) : "—") << " | "
+           << (it->contains("mean_ln_N") ? three((*it)["mean_ln_N"]) : "—") << " | "
+           << (it->contains("mean_E_over_ln_N") ? three((*it)["mean_E_over_ln_N"]) : "—") << " |";
+      os << "\n";
     }
     os << "\nS = ||r+ − r−both|| / ||r+||, the response change when the selected 10 % of visual and language cache "
-          "entries are mean-ablated; every variant from the same policy call. Intervals: bootstrap over episodes.\n\n";
+          "entries are mean-ablated; every variant from the same policy call. Intervals: bootstrap over episodes.";
+    if (entropy)
+      os << " E is the attention entropy of the expert's last cross-attention layer over the prefix cache (heads "
+            "averaged, then queries); ln N, N the positions it attends (padding excluded), is its value for uniform "
+            "attention, so E / ln N = 1 means the action head looks everywhere alike.";
+    os << "\n\n";
   }
   if (r.contains("methods") && r["methods"].contains("guard") && r["methods"]["guard"].contains("mean") &&
       r["methods"]["guard"]["mean"].contains("alpha_sweep")) {

@@ -1,5 +1,6 @@
 // The evaluation protocol on a synthetic rollout file written in the real
 // layout: splits, results.json completeness, the report.
+#include <array>
 #include <cmath>
 #include <gtest/gtest.h>
 
@@ -178,7 +179,61 @@ TEST(Dataset, StreamsFollowTheRolloutLayout) {
   EXPECT_EQ(r.calib[4], 1);
   EXPECT_EQ(r.calib[5], 0);
   EXPECT_EQ(ds.variants.size(), 6u);
+  // 12 cache positions of which the last is padding (kind 3): 11 attended, in every episode
+  ASSERT_EQ(ds.attended_positions.size(), ds.set.size());
+  for (int n : ds.attended_positions) EXPECT_EQ(n, 11);
   EXPECT_THROW(guard::eval::read_rollout_dataset("/nonexistent.h5"), std::exception);
+}
+
+// The premise statistics in closed form: two episodes with S and E chosen by hand.
+TEST(Premise, MeansSharesAndTheEntropyBoundInClosedForm) {
+  using guard::eval::variant_stream;
+  guard::eval::RolloutDataset ds;
+  ds.task_names = {"pick"};
+  // per episode: (S_top, S_random, S_least, E) per step
+  const std::vector<std::vector<std::array<float, 4>>> steps = {
+      {{0.3f, 0.2f, 0.1f, 1.0f}, {0.1f, 0.2f, 0.3f, 2.0f}},                          // ordered, not ordered
+      {{0.5f, 0.4f, 0.1f, 0.5f}, {0.6f, 0.1f, 0.05f, 0.5f}, {0.2f, 0.3f, 0.1f, 1.5f}}};  // 2 of 3 ordered
+  ds.attended_positions = {8, 20};
+  for (std::size_t e = 0; e < steps.size(); ++e) {
+    guard::RolloutFeatures r;
+    r.id = "ep_" + std::to_string(e);
+    r.failed = e == 1;
+    for (int v = 0; v < 3; ++v) {
+      guard::FeatureStream f;
+      f.step_shape = {7};
+      for (const auto& st : steps[e]) {
+        std::vector<float> row(7, 0.0f);
+        row[0] = st[static_cast<std::size_t>(v)];
+        row[2] = st[3];
+        f.data.insert(f.data.end(), row.begin(), row.end());
+      }
+      r.streams[variant_stream(v == 0 ? "kv_top_10" : (v == 1 ? "kv_random_10" : "kv_least_10"))] = f;
+    }
+    ds.set.rollouts.push_back(r);
+  }
+  const auto p = guard::eval::premise_statistics(ds, 50, 7);
+  ASSERT_TRUE(p.contains("all"));
+  const auto& all = p["all"];
+  EXPECT_EQ(all["chunk_steps"].get<int>(), 5);
+  // pooled over the 5 steps
+  EXPECT_NEAR(all["mean_S_top"]["estimate"].get<double>(), (0.3 + 0.1 + 0.5 + 0.6 + 0.2) / 5, 1e-6);
+  EXPECT_NEAR(all["share_top_gt_random_gt_least"]["estimate"].get<double>(), 3.0 / 5, 1e-12);
+  EXPECT_NEAR(all["mean_E"]["estimate"].get<double>(), (1.0 + 2.0 + 0.5 + 0.5 + 1.5) / 5, 1e-6);
+  EXPECT_NEAR(all["mean_ln_N"]["estimate"].get<double>(), (2 * std::log(8.0) + 3 * std::log(20.0)) / 5, 1e-9);
+  EXPECT_NEAR(all["mean_E_over_ln_N"]["estimate"].get<double>(),
+              ((1.0 + 2.0) / std::log(8.0) + (0.5 + 0.5 + 1.5) / std::log(20.0)) / 5, 1e-6);
+  // the failure group is episode 1 alone
+  EXPECT_NEAR(p["all/failure"]["mean_E_over_ln_N"]["estimate"].get<double>(), (2.5 / 3) / std::log(20.0), 1e-6);
+  EXPECT_NEAR(p["pick/success"]["share_top_gt_random_gt_least"]["estimate"].get<double>(), 0.5, 1e-12);
+  // the interval brackets the estimate
+  EXPECT_LE(all["mean_E"]["lo"].get<double>(), all["mean_E"]["estimate"].get<double>() + 1e-12);
+  EXPECT_GE(all["mean_E"]["hi"].get<double>(), all["mean_E"]["estimate"].get<double>() - 1e-12);
+  // without the attended positions the S statistics stay and the entropy ones are left out
+  ds.attended_positions.clear();
+  const auto q = guard::eval::premise_statistics(ds, 50, 7);
+  EXPECT_FALSE(q["all"].contains("mean_E"));
+  EXPECT_EQ(q["all"]["mean_S_top"], all["mean_S_top"]);
 }
 
 TEST(Protocol, ResultsHaveEveryMethodAndMetricAndTheReportRenders) {
@@ -274,7 +329,7 @@ TEST(Protocol, ResultsHaveEveryMethodAndMetricAndTheReportRenders) {
   const auto report = guard::eval::render_report(results);
   for (const char* needle : {"Table 1", "GUARD", "SAFE-LSTM", "STAC-single", "Table 2", "Leave-one-feature-out",
                              "conformal α = 0.05", "Policy success per task", "p vs chance, unseen",
-                             "Balanced acc. within tasks", "null distribution"})
+                             "Balanced acc. within tasks", "null distribution", "| mean E | ln N | E / ln N |"})
     EXPECT_NE(report.find(needle), std::string::npos) << needle;
   // The figures are drawn and non-empty PNGs.
   const auto dir = (fs::temp_directory_path() / ("guard_eval_fig_" + std::to_string(::getpid()))).string();

@@ -158,7 +158,10 @@ void write_scores_jsonl(const std::string& path, const std::vector<ScoreRow>& ro
 // The premise at the probe level, from the rollouts alone (no classifier): per
 // task and outcome, the mean S of the top, random and least-salient KV variants
 // at rho 10 % and the share of chunk steps where S_top > S_random > S_least,
-// each with a bootstrap interval over episodes. Empty when the file lacks a variant.
+// each with a bootstrap interval over episodes; and the attention entropy E (the
+// stream's feature 2, head-averaged over the last cross-attention layer) against
+// its bound ln N, N the episode's attended positions (data.attended_positions;
+// absent when those are not known). Empty when the file lacks a variant.
 nlohmann::json premise_statistics(const RolloutDataset& data, int n_resamples, std::uint64_t seed);
 
 // The chance row's null distribution: for draws d = 0..n_draws-1, the mean over

@@ -22,6 +22,9 @@ struct RolloutDataset {
   std::string default_variant;         // the variant behind streams::kGuard
   int n_action_steps = 0;              // actions executed per chunk (0: not recorded)
   std::string fingerprint;             // the run fingerprint (JSON, rollout_fingerprint); "" in version-1 files
+  // Per rollout (set.rollouts order): the cache positions that are not padding
+  // (guard/kinds != 3), the N of the attention entropy's bound ln N.
+  std::vector<int> attended_positions;
 };
 
 struct DatasetOptions {
