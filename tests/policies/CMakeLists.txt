@@ -16,7 +16,8 @@ policies_test(test_smolvla_text_image SOURCES smolvla/test_text_image.cpp LIBS g
 policies_test(test_smolvla_train SOURCES smolvla/test_train.cpp LIBS guard::policies LABELS unit)
 policies_test(test_smolvla_lerobot_folder SOURCES smolvla/test_lerobot_folder.cpp LIBS guard::policies LABELS unit)
 policies_test(test_bpe_trainer SOURCES smolvla/test_bpe_trainer.cpp LIBS guard::policies LABELS unit)
-policies_test(test_smolvla_vlm_stage SOURCES smolvla/test_vlm_stage.cpp LIBS guard::policies LABELS unit)
+# guard::sim: the stage's colour words are checked against the simulator's cube names.
+policies_test(test_smolvla_vlm_stage SOURCES smolvla/test_vlm_stage.cpp LIBS guard::policies guard::sim LABELS unit)
 # Pi0 (tests/policies/pi0); the tokenizer test trains a tiny sentencepiece model.
 policies_test(test_pi0_model SOURCES pi0/test_model.cpp LIBS guard::policies LABELS unit)
 policies_test(test_pi0_reference SOURCES pi0/test_reference.cpp LIBS guard::policies LABELS unit)

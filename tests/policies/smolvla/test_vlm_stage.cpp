@@ -16,6 +16,7 @@
 #include "guard/policies/smolvla/train.h"
 #include "guard/policies/smolvla/vlm_stage.h"
 #include "guard/sim/grounding.h"
+#include "guard/sim/world_state.h"
 #include "guard_test_config.h"
 #include "policies/train_fixtures.h"
 
@@ -251,6 +252,23 @@ TEST(VlmStage, ColourWordsArePermutedAsWholeWords) {
   EXPECT_EQ(permute_colour_words("a reddish redo of bluegreen", {1, 2, 3, 0}), "a reddish redo of bluegreen");
   EXPECT_EQ(permute_colour_words("open the drawer", {1, 2, 3, 0}), "open the drawer");
   EXPECT_EQ(permute_colour_words("put the green cube on the left plate", {0, 1, 2, 3}), "put the green cube on the left plate");
+}
+
+// The stage's four colour words are the simulator's: the colour part of each named cube's
+// object name, in the grounding rows' colour order (sim::Object c = colour c). A colour
+// renamed in the simulator, or reordered, fails here instead of silently never being swapped.
+TEST(VlmStage, ColourWordsAreTheSimulatorsCubeColoursInRowOrder) {
+  std::vector<std::string> word;
+  for (int c = 0; c < guard::sim::kNumNamedCubes; ++c) {
+    const std::string n = guard::sim::object_name(static_cast<guard::sim::Object>(c));
+    ASSERT_NE(n.find("_cube"), std::string::npos) << n;
+    word.push_back(n.substr(0, n.find('_')));
+  }
+  std::string all;
+  for (const auto& w : word) all += (all.empty() ? "" : " ") + w;
+  std::string shifted;
+  for (int c = 0; c < guard::sim::kNumNamedCubes; ++c) shifted += (c ? " " : "") + word[static_cast<std::size_t>((c + 1) % 4)];
+  EXPECT_EQ(permute_colour_words(all, {1, 2, 3, 0}), shifted);  // colour c -> c + 1, every word recognised
 }
 
 namespace {
