@@ -12,6 +12,7 @@
 #include "command.h"
 #include "guard/policies/pi0/train.h"
 #include "guard/policies/smolvla/train.h"
+#include "guard/policies/smolvla/vlm_stage.h"
 #include "guard/sim/tasks.h"
 
 namespace {
@@ -72,7 +73,18 @@ void run(const Options& o) {
   // what the VLM stage's colour swap leaves alone, from the task table (the policy library does not read it)
   job.vlm.swap_never_to = guard::sim::held_out_wordings();
   job.vlm.swap_never_from = guard::sim::multi_object_wordings();
-  const auto last = guard::smolvla::run_train_job(job, progress);
+  guard::smolvla::VlmStageReport stage_report;
+  stage_report.step = [&](const guard::smolvla::VlmStageStep& r, std::int64_t total) {
+    if (o.quiet) return;
+    std::fprintf(stderr, "\rvlm stage %lld/%lld loss %.4f colour acc %.2f target err %.3f m   ", static_cast<long long>(r.step),
+                 static_cast<long long>(total), r.loss, r.colour_accuracy, r.target_error_m);
+    if (r.step == total) std::fprintf(stderr, "\n");
+  };
+  stage_report.first_frames = [](const guard::smolvla::VlmStageFirstFrames& ff) {  // a result: printed even with --quiet
+    std::fprintf(stderr, "vlm stage, first frames (%lld): target error %.3f m (the cubes' centroid: %.3f m), colour accuracy %.2f\n",
+                 static_cast<long long>(ff.frames), ff.target_error_m, ff.centroid_error_m, ff.colour_accuracy);
+  };
+  const auto last = guard::smolvla::run_train_job(job, progress, stage_report);
   std::printf("{\"out\": \"%s\", \"steps\": %lld, \"final_loss\": %.6g, \"checkpoint\": \"%s/checkpoints/last/pretrained_model\"}\n",
               o.job.out_dir.c_str(), static_cast<long long>(last.step), last.loss, o.job.out_dir.c_str());
 }

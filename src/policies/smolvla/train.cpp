@@ -519,7 +519,7 @@ std::string train_config_json(const TrainJob& job) {
 namespace {
 // The VLM stage of a job: its steps, one JSON line per log_every steps in out_dir/vlm_stage.jsonl.
 void run_vlm_stage(SmolVLA& policy, const Tokenizer& tok, const std::vector<Demo>& demos, const VlmStageConfig& cfg,
-                   const std::string& out_dir) {
+                   const std::string& out_dir, const VlmStageReport& report) {
   fs::create_directories(out_dir);
   const fs::path path = fs::path(out_dir) / "vlm_stage.jsonl";
   std::ofstream log(path, std::ios::trunc);
@@ -536,12 +536,9 @@ void run_vlm_stage(SmolVLA& policy, const Tokenizer& tok, const std::vector<Demo
                  .dump()
           << "\n";
       log.flush();
-      std::fprintf(stderr, "\rvlm stage %lld/%lld loss %.4f colour acc %.2f target err %.3f m   ",
-                   static_cast<long long>(r.step), static_cast<long long>(cfg.steps), r.loss, r.colour_accuracy,
-                   r.target_error_m);
+      if (report.step) report.step(r, cfg.steps);
     }
   }
-  std::fprintf(stderr, "\n");
   // Where only the words can say which cube: the first frames (the log's last line).
   const VlmStageFirstFrames ff = stage.first_frames();
   log << json({{"first_frames", {{"frames", ff.frames}, {"target_error_m", ff.target_error_m},
@@ -549,15 +546,15 @@ void run_vlm_stage(SmolVLA& policy, const Tokenizer& tok, const std::vector<Demo
                                  {"colour_accuracy", ff.colour_accuracy}}}})
              .dump()
       << "\n";
-  std::fprintf(stderr, "vlm stage, first frames (%lld): target error %.3f m (the cubes' centroid: %.3f m), colour accuracy %.2f\n",
-               static_cast<long long>(ff.frames), ff.target_error_m, ff.centroid_error_m, ff.colour_accuracy);
+  if (report.first_frames) report.first_frames(ff);
   if (!log) throw std::runtime_error(path.string() + ": cannot write the VLM stage log");
   // The prefix as the stage left it, expert untouched: a later job can start from it (init_from).
   save_model_folder(policy, tok, fs::path(out_dir) / "vlm_stage" / "pretrained_model");
 }
 }  // namespace
 
-TrainStep run_train_job(const TrainJob& job, const std::function<void(std::int64_t, std::int64_t, double)>& progress) {
+TrainStep run_train_job(const TrainJob& job, const std::function<void(std::int64_t, std::int64_t, double)>& progress,
+                        const VlmStageReport& stage_report) {
   auto demos = load_demos(job.demos_path);
   if (job.state_dims < 0) throw std::invalid_argument("train job: state_dims must be >= 0 (0: all), got " + std::to_string(job.state_dims));
   std::unique_ptr<SmolVLA> policy;
@@ -586,7 +583,7 @@ TrainStep run_train_job(const TrainJob& job, const std::function<void(std::int64
                                   " has state_dim " + std::to_string(policy->config().state_dim));
     keep_state_dims(demos, policy->config().state_dim);
     policy->normalizer() = fit_normalizer(demos, policy->config());
-    if (job.vlm.steps > 0) run_vlm_stage(*policy, *tok, demos, job.vlm, job.out_dir);
+    if (job.vlm.steps > 0) run_vlm_stage(*policy, *tok, demos, job.vlm, job.out_dir, stage_report);
   } else {
     if (job.state_dims > 0) keep_state_dims(demos, job.state_dims);
     std::vector<std::string> texts;
@@ -603,7 +600,7 @@ TrainStep run_train_job(const TrainJob& job, const std::function<void(std::int64
     }
     policy = std::make_unique<SmolVLA>(training_config(job.config_name, demos, tok->vocab_size(), job.vision, job.text), job.train.seed);
     policy->normalizer() = fit_normalizer(demos, policy->config());
-    if (job.vlm.steps > 0) run_vlm_stage(*policy, *tok, demos, job.vlm, job.out_dir);
+    if (job.vlm.steps > 0) run_vlm_stage(*policy, *tok, demos, job.vlm, job.out_dir, stage_report);
   }
   Trainer trainer(*policy, *tok, demos, job.train);
   if (job.resume) trainer.resume(fs::canonical(last).string());

@@ -491,10 +491,20 @@ TEST(VlmStage, TrainJobRunsTheStageFirstWithABpeTokenizer) {
   job.bpe_vocab = 300;
   job.vlm = quick_stage(20);
   job.vlm.log_every = 5;
-  run_train_job(job);
+  // the stage reports what it logs, to the caller (the library prints nothing)
+  std::vector<VlmStageStep> reported;
+  std::vector<VlmStageFirstFrames> reported_ff;
+  VlmStageReport report;
+  report.step = [&](const VlmStageStep& r, std::int64_t total) {
+    EXPECT_EQ(total, 20);
+    reported.push_back(r);
+  };
+  report.first_frames = [&](const VlmStageFirstFrames& ff) { reported_ff.push_back(ff); };
+  run_train_job(job, {}, report);
   std::ifstream log(dir / "run" / "vlm_stage.jsonl");
   int lines = 0;
   nlohmann::json last_line;
+  ASSERT_EQ(reported.size(), 4u);
   for (std::string line; std::getline(log, line); ++lines) {
     const auto j = nlohmann::json::parse(line);
     if (lines == 4) {
@@ -503,10 +513,14 @@ TEST(VlmStage, TrainJobRunsTheStageFirstWithABpeTokenizer) {
     }
     EXPECT_EQ(j.at("step").get<int>(), 5 * (lines + 1));
     EXPECT_TRUE(j.contains("colour_accuracy") && j.contains("target_error_m"));
+    EXPECT_EQ(reported[static_cast<std::size_t>(lines)].step, j.at("step").get<int>());
+    EXPECT_DOUBLE_EQ(reported[static_cast<std::size_t>(lines)].loss, j.at("loss").get<double>());
   }
   EXPECT_EQ(lines, 5);  // 4 step lines, then the first-frame check
   EXPECT_EQ(last_line.at("first_frames").at("frames").get<int>(), 4);
   EXPECT_TRUE(last_line.at("first_frames").at("target_error_m").is_number());
+  ASSERT_EQ(reported_ff.size(), 1u);
+  EXPECT_DOUBLE_EQ(reported_ff[0].target_error_m, last_line.at("first_frames").at("target_error_m").get<double>());
   const auto model = dir / "run" / "checkpoints" / "last" / "pretrained_model";
   const Tokenizer back = Tokenizer::from_file((model / "tokenizer.json").string());
   EXPECT_EQ(back.model_type(), "BPE");

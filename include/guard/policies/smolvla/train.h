@@ -274,9 +274,21 @@ double trim_loss_log(const std::string& path, std::int64_t steps_done);
 // pretrained_model folder, so a checkpoint says how it was made.
 std::string train_config_json(const TrainJob& job);
 
-// Runs a job; progress(step, total, loss) is called after every step.
+struct VlmStageStep;         // vlm_stage.h
+struct VlmStageFirstFrames;  // vlm_stage.h
+
+// What a job's VLM stage reports while it runs (both may be empty: the stage is then silent
+// apart from its log file, OUT/vlm_stage.jsonl): each logged step with the stage's total
+// steps, and the first-frame check at its end.
+struct VlmStageReport {
+  std::function<void(const VlmStageStep&, std::int64_t total)> step;
+  std::function<void(const VlmStageFirstFrames&)> first_frames;
+};
+
+// Runs a job; progress(step, total, loss) is called after every action-training step.
 TrainStep run_train_job(const TrainJob& job,
-                        const std::function<void(std::int64_t, std::int64_t, double)>& progress = {});
+                        const std::function<void(std::int64_t, std::int64_t, double)>& progress = {},
+                        const VlmStageReport& stage_report = {});
 
 // The named policy configs for training ("small", "tiny"), sized to the demos
 // (cameras, frame size, state and action dims) and the vocabulary.
