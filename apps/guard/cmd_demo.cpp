@@ -1,10 +1,12 @@
-// guard demo [--out DIR] [--full]: the main job. With the shipped policy
-// (assets/policy/), collect monitored rollouts on the evaluation
+// guard demo [--out DIR] [--full] [--suite S]: the main job. With the suite's shipped
+// policy (assets/policy/), collect monitored rollouts on the evaluation
 // resets, measure GUARD's overhead on that policy, run the task-held-out
 // comparison of GUARD and the nine baselines, draw the figures and the
 // saliency overlay, and print Table 1 and the online-detection summary.
-// Reduced (default): 10 tasks x 20 episodes, 3 configurations per method;
-// --full: 50 episodes per task, 6 configurations per method. Both run 10
+// The default suite is tabletop-goal (50 tasks where the instruction decides the cube
+// and the goal; smolvla_goal_small); --suite tabletop is the first suite (10 tasks;
+// smolvla_tabletop_small). Reduced (default): 8 episodes per tabletop-goal task (20 per
+// tabletop task), 3 configurations per method; --full: 20 (50), 6 configurations. Both run 10
 // task-held-out splits on the task horizon (protocol.h), 4 actions per chunk,
 // and cap the training epochs (EvalConfig::use_quick_budget).
 // Re-running with the same --out resumes the rollout collection.
@@ -40,6 +42,9 @@
 #ifndef GUARD_DEFAULT_POLICY_DIR
 #define GUARD_DEFAULT_POLICY_DIR "assets/policy/smolvla_tabletop_small"
 #endif
+#ifndef GUARD_DEFAULT_GOAL_POLICY_DIR
+#define GUARD_DEFAULT_GOAL_POLICY_DIR "assets/policy/smolvla_goal_small"
+#endif
 
 namespace {
 
@@ -48,10 +53,10 @@ using Clock = std::chrono::steady_clock;
 
 struct Options {
   std::string out = "guard_demo";
-  std::string policy = GUARD_DEFAULT_POLICY_DIR;
-  std::string suite = "tabletop";  // benchmark suite (sim/tasks.h); all of its tasks are rolled out
+  std::string policy;                   // "": the suite's shipped policy (default_policy)
+  std::string suite = "tabletop-goal";  // benchmark suite (sim/tasks.h); all of its tasks are rolled out
   bool full = false;
-  int episodes = 0;  // per task; 0: 20 (reduced) or 50 (full)
+  int episodes = 0;  // per task; 0: default_episodes
   int jobs = 2;
   int threads = 1;
   std::uint64_t seed = 0;
@@ -61,6 +66,18 @@ struct Options {
   int n_action_steps = guard::rollout::kTabletopNActionSteps;  // executed per chunk (0: the policy's)
   guard_cli::ProtocolFlags protocol;
 };
+
+// The policy shipped for a suite: each suite's instructions and scenes are its own.
+std::string default_policy(const std::string& suite) {
+  return suite == "tabletop-goal" ? GUARD_DEFAULT_GOAL_POLICY_DIR : GUARD_DEFAULT_POLICY_DIR;
+}
+
+// Episodes per task: tabletop-goal has 50 tasks against tabletop's 10, so fewer per task
+// keep the reduced run near 400 episodes (tabletop: 200) and --full at 1000 (500).
+int default_episodes(const std::string& suite, bool full) {
+  if (suite == "tabletop-goal") return full ? 20 : 8;
+  return full ? 50 : 20;
+}
 
 double seconds_since(Clock::time_point t) { return std::chrono::duration<double>(Clock::now() - t).count(); }
 
@@ -162,10 +179,11 @@ void run(const Options& o) {
   const auto t_start = Clock::now();
   at::set_num_threads(o.threads);
   guard_cli::require_output_dir(o.out, "--out");
-  const int episodes = o.episodes > 0 ? o.episodes : (o.full ? 50 : 20);
+  const int episodes = o.episodes > 0 ? o.episodes : default_episodes(o.suite, o.full);
+  const std::string policy_dir = o.policy.empty() ? default_policy(o.suite) : o.policy;
   std::fprintf(stderr, "guard demo: %s run, policy %s, suite %s, %d episodes per task, %d job(s), output %s\n",
-               o.full ? "full" : "reduced", o.policy.c_str(), o.suite.c_str(), episodes, o.jobs, o.out.c_str());
-  auto policy = guard::rollout::load_loop_policy(o.policy, o.n_action_steps);
+               o.full ? "full" : "reduced", policy_dir.c_str(), o.suite.c_str(), episodes, o.jobs, o.out.c_str());
+  auto policy = guard::rollout::load_loop_policy(policy_dir, o.n_action_steps);
 
   // 1. monitored rollouts (resumable)
   stage(1, "monitored rollouts on the evaluation resets");
@@ -212,7 +230,7 @@ void run(const Options& o) {
   auto results = guard::eval::run_protocol(data, ec, &scores);
   guard::eval::write_scores_jsonl((fs::path(o.out) / "scores.jsonl").string(), scores);
   results["overhead"] = overhead;
-  results["demo"] = {{"mode", o.full ? "full" : "reduced"}, {"policy", o.policy}, {"suite", o.suite}, {"episodes_per_task", episodes},
+  results["demo"] = {{"mode", o.full ? "full" : "reduced"}, {"policy", policy_dir}, {"suite", o.suite}, {"episodes_per_task", episodes},
                      {"jobs", o.jobs}, {"seed", o.seed}};
 
   // 4. report first (nothing computed is lost if a figure fails), then the figures
@@ -243,11 +261,16 @@ void setup(CLI::App& root) {
   auto o = std::make_shared<Options>();
   auto* cmd = root.add_subcommand("demo", "The end-to-end demo: rollouts of the shipped policy, the comparison, report and figures");
   cmd->add_option("--out", o->out, "Output folder (rollouts.h5, results.json, report.md, figures/); re-running resumes");
-  cmd->add_flag("--full", o->full, "Paper-scale run: 50 episodes per task, 6 configurations per method (epochs capped; reduced: 20 and 3)");
-  cmd->add_option("--policy", o->policy, "Policy checkpoint folder (default: the shipped policy)");
-  cmd->add_option("--suite", o->suite, "Benchmark suite whose tasks are rolled out: tabletop or tabletop-goal")
+  cmd->add_flag("--full", o->full,
+                "Paper-scale run: 20 episodes per tabletop-goal task (50 per tabletop task), 6 configurations per method "
+                "(epochs capped; reduced: 8 (20) and 3)");
+  cmd->add_option("--policy", o->policy, "Policy checkpoint folder (default: the suite's shipped policy, "
+                                         "assets/policy/smolvla_goal_small or smolvla_tabletop_small)");
+  cmd->add_option("--suite", o->suite, "Benchmark suite whose tasks are rolled out: tabletop-goal or tabletop")
+      ->check(CLI::IsMember({"tabletop-goal", "tabletop"}))
       ->capture_default_str();
-  cmd->add_option("--episodes", o->episodes, "Episodes per task (default 20, or 50 with --full)")->check(guard_cli::NonNegative);
+  cmd->add_option("--episodes", o->episodes, "Episodes per task (default 8 on tabletop-goal, 20 on tabletop; "
+                                             "with --full 20 and 50)")->check(guard_cli::NonNegative);
   cmd->add_option("--jobs", o->jobs, "Episodes run in parallel")->check(guard_cli::Positive);
   cmd->add_option("--threads", o->threads, "libtorch threads per job");
   cmd->add_option("--seed", o->seed, "Seed of the resets, sampling, probes and splits");
