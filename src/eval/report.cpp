@@ -495,10 +495,9 @@ std::string render_report(const json& r) {
       os << "| " << it.key() << " | " << (*it)["episodes"] << " | " << (*it)["chunk_steps"] << " | " << three((*it)["mean_S_top"])
          << " | " << three((*it)["mean_S_random"]) << " | " << three((*it)["mean_S_least"]) << " | "
          << interval_text((*it)["share_top_gt_random_gt_least"]) << " |";
-      if (entropy)
-        os << " " << (it->contains("mean_E") ? three((*it)["mean_E"]) : "—") << " | "
-           << (it->contains("mean_ln_N") ? three((*it)["mean_ln_N"]) : "—") << " | "
-           << (it->contains("mean_E_over_ln_N") ? three((*it)["mean_E_over_ln_N"]) : "—") << " |";
+      if (entropy)  // three() shows "—" for a group without the column
+        for (const char* k : {"mean_E", "mean_ln_N", "mean_E_over_ln_N"})
+          os << " " << three(it->contains(k) ? (*it)[k] : json::object()) << " |";
       os << "\n";
     }
     os << "\nS = ||r+ − r−both|| / ||r+||, the response change when the selected 10 % of visual and language cache "

@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <stdexcept>
 
+#include "guard/core/kv_cache.h"
 #include "guard/io/hdf5.h"
 #include "guard/io/record_store.h"
 #include "guard/probe/guard_probe.h"
@@ -83,8 +84,9 @@ RolloutDataset read_rollout_dataset(const std::string& path, const DatasetOption
     }
     if (static_cast<int>(ds.task_names.size()) <= r.task_id) ds.task_names.resize(r.task_id + 1);
     ds.task_names[r.task_id] = r.task_name;
-    ds.attended_positions.push_back(static_cast<int>(
-        std::count_if(r.kinds.begin(), r.kinds.end(), [](std::uint8_t k) { return k != 3; })));  // 3: padding
+    ds.attended_positions.push_back(static_cast<int>(std::count_if(r.kinds.begin(), r.kinds.end(), [](std::uint8_t k) {
+      return k != static_cast<std::uint8_t>(TokenKind::kPadding);
+    })));
     ds.set.rollouts.push_back(std::move(rf));
   }
   if (ds.set.rollouts.empty()) throw io::Hdf5Error(path + ": /data: no complete episode");
