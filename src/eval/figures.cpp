@@ -98,15 +98,16 @@ std::vector<std::string> render_figures(const json& r, const RolloutDataset& dat
       long lse = -1;
       for (std::size_t t = 0; t < T; ++t) {
         const float* x = g.step(t);
-        (ro.failed ? bad : ok) << x[2] << " " << x[0] << "\n";
-        e_max = std::max(e_max, double(x[2]));
-        s_max = std::max(s_max, double(x[0]));
+        (ro.failed ? bad : ok) << x[kGuardFeatureE] << " " << x[kGuardFeatureS] << "\n";
+        e_max = std::max(e_max, double(x[kGuardFeatureE]));
+        s_max = std::max(s_max, double(x[kGuardFeatureS]));
         if (lse < 0 && x[kGuardFeatureB] > 0.5) lse = static_cast<long>(t);
       }
       if (ro.failed && lse >= 0)
         for (std::size_t t = 0; t < T; ++t) {
           const float* x = g.step(t);
-          aligned[static_cast<int>(static_cast<long>(t) - lse)].push_back({x[0], x[4], x[2], x[1], x[3]});
+          aligned[static_cast<int>(static_cast<long>(t) - lse)].push_back(
+              {x[kGuardFeatureS], x[kGuardFeatureTheta], x[kGuardFeatureE], x[kGuardFeatureBias], x[kGuardFeatureG]});
         }
     }
     ok.close();

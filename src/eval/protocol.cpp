@@ -860,13 +860,13 @@ json premise_statistics(const RolloutDataset& data, int n_resamples, std::uint64
     const double ln_n = with_n ? std::log(static_cast<double>(data.attended_positions[i])) : kNaN;
     std::vector<double> vt, vr, vl, vo, ve, vn, vs;
     for (std::size_t t = 0; t < r.length(); ++t) {
-      const double e = a.step(t)[2];  // E is feature 2, the same for every variant (the original cache's attention)
+      const double e = a.step(t)[kGuardFeatureE];  // the same for every variant (the original cache's attention)
       if (with_n && std::isfinite(e)) {
         ve.push_back(e);
         vn.push_back(ln_n);
         vs.push_back(e / ln_n);
       }
-      const double st = a.step(t)[0], sr = b.step(t)[0], sl = c.step(t)[0];  // S is feature 0
+      const double st = a.step(t)[kGuardFeatureS], sr = b.step(t)[kGuardFeatureS], sl = c.step(t)[kGuardFeatureS];
       if (!std::isfinite(st) || !std::isfinite(sr) || !std::isfinite(sl)) continue;
       vt.push_back(st);
       vr.push_back(sr);

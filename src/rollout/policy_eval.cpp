@@ -21,6 +21,47 @@
 
 namespace guard::rollout {
 
+namespace {
+// The object a task's instruction names first (its first object sub-goal), -1 when none.
+int named_object(const sim::TaskSpec& t) {
+  for (const auto& g : t.goals)
+    if (g.moves_object()) return static_cast<int>(g.object);
+  return -1;
+}
+// The kind of that sub-goal (meaningful only when named_object(t) >= 0).
+sim::Subgoal::Kind named_kind(const sim::TaskSpec& t) {
+  for (const auto& g : t.goals)
+    if (g.moves_object()) return g.kind;
+  return sim::Subgoal::Kind::kInBowl;
+}
+// How far above its start the named cube must be once to count as lifted (m).
+constexpr double kLiftedM = 0.02;
+}  // namespace
+
+const std::vector<std::string>& failure_phases() {
+  static const std::vector<std::string> p = {"wrong object at a goal", "first step met, second not", "first step never met",
+                                             "goal not reached",       "another object grasped first", "named cube never touched",
+                                             "pushed, not on the target", "touched, never grasped", "grasped, never lifted",
+                                             "lifted, not placed"};
+  return p;
+}
+
+std::string failure_phase(const sim::TaskSpec& task, const PlainEpisode& e) {
+  const auto& p = failure_phases();
+  if (e.success) return "";
+  if (e.wrong_object) return p[0];
+  if (task.n_subgoals > 1 && !e.subgoals_ever.empty() && e.subgoals_ever[0]) return p[1];
+  const int named = named_object(task);
+  if (named < 0) return p[3];
+  if (task.n_subgoals > 1 && !task.goals.front().moves_object()) return p[2];
+  if (e.first_grasped >= 0 && e.first_grasped != named) return p[4];
+  if (!e.named_touched) return p[5];
+  if (named_kind(task) == sim::Subgoal::Kind::kOnTarget) return p[6];
+  if (!e.named_grasped) return p[7];
+  if (!e.named_lifted) return p[8];
+  return p[9];
+}
+
 PlainEpisode run_plain_episode(LoopPolicy& policy, const RolloutConfig& cfg, int global_index) {
   torch::NoGradGuard no_grad;
   sim::Env env(episode_env_config(cfg, global_index));
@@ -46,16 +87,28 @@ PlainEpisode run_plain_episode(LoopPolicy& policy, const RolloutConfig& cfg, int
     }
     void after_action(const sim::Env& env) override {
       if (task.n_subgoals > 1) track();
+      const auto ws = env.world_state();
       if (e.first_grasped < 0) {
-        const auto ws = env.world_state();
         for (std::size_t k = 0; k < sim::kNumObjects; ++k)
           if (ws.objects[k].active && ws.objects[k].grasped()) {
             e.first_grasped = static_cast<int>(k);
             break;
           }
       }
+      if (named >= 0) {
+        const auto& c = ws.objects[static_cast<std::size_t>(named)];
+        if (first_step) start_z = c.pos[2];  // after one action: still where the reset put it
+        first_step = false;
+        e.named_touched = e.named_touched || c.touching_left || c.touching_right;
+        e.named_grasped = e.named_grasped || c.grasped();
+        e.named_lifted = e.named_lifted || c.pos[2] > start_z + kLiftedM;
+      }
     }
+    int named = -1;
+    bool first_step = true;
+    double start_z = 0;
   } plain(e, task, track);
+  plain.named = named_object(task);
   e.n_chunks = run_closed_loop(policy, env, reset_seed(cfg, global_index), {&plain}).n_chunks;
   e.subgoals_end = track();
   e.end_state = env.world_state();
@@ -143,12 +196,6 @@ std::vector<std::pair<std::string, SplitTotal>> split_totals(const std::vector<E
 }  // namespace
 
 namespace {
-// The object a task's instruction names first (its first object sub-goal), -1 when none.
-int named_object(const sim::TaskSpec& t) {
-  for (const auto& g : t.goals)
-    if (g.moves_object()) return static_cast<int>(g.object);
-  return -1;
-}
 // The place key of a task's first object sub-goal (skill, kind, plate, base): tasks that differ
 // only in the colour they name share it.
 std::string place_key(const sim::TaskSpec& t) {
@@ -211,6 +258,37 @@ nlohmann::json PolicyEvalResult::grounding_json(int episodes_per_task) const {
   return j;
 }
 
+nlohmann::json PolicyEvalResult::failure_phases_json() const {
+  std::vector<std::string> skills;
+  std::map<std::string, std::map<std::string, int>> counts;  // skill ("all") -> phase ("failures") -> n
+  for (const auto& o : outcomes) {
+    const auto& t = sim::find_task(o.task);
+    if (!counts.count(t.skill)) skills.push_back(t.skill);
+    auto& c = counts[t.skill];
+    c["failures"] += 0;
+    const std::string ph = failure_phase(t, o.episode);
+    if (ph.empty()) continue;
+    ++c["failures"];
+    ++c[ph];
+    ++counts["all"]["failures"];
+    ++counts["all"][ph];
+  }
+  skills.push_back("all");
+  nlohmann::json j;
+  j["phases"] = failure_phases();
+  j["by_skill"] = nlohmann::json::object();
+  for (const auto& sk : skills) {
+    nlohmann::json row = {{"failures", counts[sk]["failures"]}};
+    for (const auto& ph : failure_phases()) row[ph] = counts[sk][ph];
+    if (sk == "all")
+      j["all"] = row;
+    else
+      j["by_skill"][sk] = row;
+  }
+  j["skill_order"] = std::vector<std::string>(skills.begin(), skills.end() - 1);
+  return j;
+}
+
 std::string PolicyEvalResult::to_json() const {
   nlohmann::json j;
   j["tasks"] = nlohmann::json::array();
@@ -231,6 +309,7 @@ std::string PolicyEvalResult::to_json() const {
                            {"wrong_object", t.wrong_object}};
   }
   j["overall"] = {{"episodes", episodes}, {"successes", successes}, {"success_rate", rate()}};
+  j["failure_phases"] = failure_phases_json();
   j["wall_s"] = wall_s;
   return j.dump(2);
 }
@@ -266,9 +345,12 @@ std::string PolicyEvalResult::episodes_jsonl() const {
   std::string out;
   for (const auto& o : outcomes) {
     const PlainEpisode& e = o.episode;
+    const std::string phase = failure_phase(sim::find_task(o.task), e);
     nlohmann::json j = {{"global_index", e.global_index}, {"task", o.task},         {"instruction", e.instruction},
                         {"seed", o.seed},                 {"success", e.success},   {"wrong_object", e.wrong_object},
+                        {"failure_phase", phase.empty() ? nlohmann::json() : nlohmann::json(phase)},
                         {"first_grasped", e.first_grasped >= 0 ? nlohmann::json(sim::object_name(static_cast<sim::Object>(e.first_grasped))) : nlohmann::json()},
+                        {"named_touched", e.named_touched}, {"named_grasped", e.named_grasped}, {"named_lifted", e.named_lifted},
                         {"length", e.length},             {"n_chunks", e.n_chunks},
                         {"subgoals_end", e.subgoals_end}, {"subgoals_ever", e.subgoals_ever},
                         {"end", world_json(e.end_state)}};
@@ -299,6 +381,25 @@ std::string PolicyEvalResult::to_markdown() const {
   }
   std::snprintf(buf, sizeof buf, "| **all** | %d/%d | %.0f %% | | |\n", successes, episodes, 100.0 * rate());
   os << buf;
+  // where the failures stopped: the phases that occur, one row per skill
+  const auto fp = failure_phases_json();
+  std::vector<std::string> cols;
+  for (const auto& ph : failure_phases())
+    if (fp["all"][ph].get<int>() > 0) cols.push_back(ph);
+  if (!cols.empty()) {
+    os << "\nWhere the failures stopped (failure_phase in episodes.jsonl):\n\n| skill | failures |";
+    for (const auto& c : cols) os << " " << c << " |";
+    os << "\n|---|---|";
+    for (std::size_t k = 0; k < cols.size(); ++k) os << "---|";
+    os << "\n";
+    auto row = [&](const std::string& name, const nlohmann::json& r) {
+      os << "| " << name << " | " << r["failures"].get<int>() << " |";
+      for (const auto& c : cols) os << " " << r[c].get<int>() << " |";
+      os << "\n";
+    };
+    for (const auto& sk : fp["skill_order"]) row("`" + sk.get<std::string>() + "`", fp["by_skill"][sk.get<std::string>()]);
+    row("**all**", fp["all"]);
+  }
   return os.str();
 }
 

@@ -4,6 +4,7 @@
 #include <hdf5.h>
 #include <torch/torch.h>
 
+#include <algorithm>
 #include <chrono>
 #include <cmath>
 #include <cstdlib>
@@ -13,6 +14,7 @@
 #include <functional>
 #include <memory>
 #include <numeric>
+#include <set>
 #include <sstream>
 #include <thread>
 
@@ -1065,4 +1067,179 @@ TEST(PolicyEvalGrounding, PairedScenesFirstGraspsAndTheSwappedColourCheck) {
   o.task = "pick_place_bowl";
   old.outcomes.push_back(o);
   EXPECT_TRUE(old.grounding_json(2).is_null());
+}
+
+#include "guard/sim/expert.h"
+
+namespace {
+
+// A LoopPolicy that executes a scripted expert: it steps a shadow Env reset like the
+// episode's own (same config, same seed; the physics is deterministic, so the shadow
+// stays the episode's twin) and returns the expert's actions for the shadow's state,
+// whatever the chunk says. The expert may be another task's (same scene, other goal).
+class ShadowExpertPolicy : public guard::testing::TinyLoopPolicy {
+ public:
+  ShadowExpertPolicy(const guard::rollout::RolloutConfig& cfg, int global_index, const std::string& expert_task)
+      : TinyLoopPolicy(5), shadow_(guard::rollout::episode_env_config(cfg, global_index)),
+        expert_(guard::sim::make_expert(expert_task)) {
+    shadow_.reset(guard::rollout::reset_seed(cfg, global_index));
+    expert_->reset();
+  }
+  std::vector<guard::sim::Action> to_env_actions(const at::Tensor&, int n) override {
+    std::vector<guard::sim::Action> out;
+    for (int i = 0; i < n; ++i) {
+      out.push_back(expert_->act(shadow_.world_state()));
+      shadow_.step(out.back());
+    }
+    return out;
+  }
+
+ private:
+  guard::sim::Env shadow_;
+  std::unique_ptr<guard::sim::Expert> expert_;
+};
+
+}  // namespace
+
+// Each phase of failure_phase() from hand-set episodes, in the documented order of checks,
+// and the per-skill counts (hand count: pick_place 3 failures of 4, two_step 2 of 2).
+TEST(PolicyEvalFailurePhases, EachPhaseFromHandSetEpisodes) {
+  using guard::rollout::failure_phase;
+  const auto& pp = guard::sim::find_task("goal_put_red_bowl");
+  const auto& push = guard::sim::find_task("goal_push_green");
+  const auto& plates = guard::sim::find_task("goal_plates_red_green");
+  const auto& drawer = guard::sim::find_task("goal_drawer_blue");
+  const auto& button = guard::sim::find_task("goal_press_button");
+  guard::rollout::PlainEpisode e;
+  e.subgoals_ever = {false};
+  EXPECT_EQ(failure_phase(pp, e), "named cube never touched");
+  e.named_touched = true;
+  EXPECT_EQ(failure_phase(pp, e), "touched, never grasped");
+  EXPECT_EQ(failure_phase(push, e), "pushed, not on the target");  // a push needs no grasp
+  e.named_grasped = true;
+  EXPECT_EQ(failure_phase(pp, e), "grasped, never lifted");
+  e.named_lifted = true;
+  EXPECT_EQ(failure_phase(pp, e), "lifted, not placed");
+  e.first_grasped = static_cast<int>(guard::sim::Object::kBlueCube);  // before the named cube's progress
+  EXPECT_EQ(failure_phase(pp, e), "another object grasped first");
+  e.first_grasped = static_cast<int>(guard::sim::Object::kRedCube);
+  EXPECT_EQ(failure_phase(pp, e), "lifted, not placed");
+  EXPECT_EQ(failure_phase(button, e), "goal not reached");
+  e.subgoals_ever = {false, false};
+  EXPECT_EQ(failure_phase(drawer, e), "first step never met");  // the drawer was never opened
+  EXPECT_EQ(failure_phase(plates, e), "lifted, not placed");  // plates: the red cube comes first
+  e.first_grasped = static_cast<int>(guard::sim::Object::kGreenCube);
+  EXPECT_EQ(failure_phase(plates, e), "another object grasped first");
+  e.subgoals_ever = {true, false};
+  EXPECT_EQ(failure_phase(plates, e), "first step met, second not");
+  e.wrong_object = true;
+  EXPECT_EQ(failure_phase(plates, e), "wrong object at a goal");
+  e.success = true;
+  EXPECT_EQ(failure_phase(plates, e), "");
+  // every phase returned is listed, once
+  const auto& all = guard::rollout::failure_phases();
+  EXPECT_EQ(all.size(), 10u);
+  EXPECT_EQ(std::set<std::string>(all.begin(), all.end()).size(), all.size());
+
+  guard::rollout::PolicyEvalResult res;
+  auto add = [&](const std::string& task, bool success, bool touched, bool grasped, std::vector<bool> ever) {
+    guard::rollout::EpisodeOutcome o;
+    o.task = task;
+    o.episode.success = success;
+    o.episode.named_touched = touched;
+    o.episode.named_grasped = grasped;
+    o.episode.subgoals_ever = std::move(ever);
+    res.outcomes.push_back(o);
+  };
+  add("goal_put_red_bowl", false, false, false, {false});
+  add("goal_put_green_bowl", false, true, false, {false});
+  add("goal_put_blue_bowl", false, true, false, {false});
+  add("goal_put_blue_bowl", true, true, true, {true});
+  add("goal_plates_red_green", false, true, true, {true, false});
+  add("goal_drawer_red", false, false, false, {false, false});
+  const auto j = res.failure_phases_json();
+  EXPECT_EQ(j.at("skill_order"), nlohmann::json::array({"pick_place", "two_step"}));
+  const auto& p = j.at("by_skill").at("pick_place");
+  EXPECT_EQ(p.at("failures").get<int>(), 3);
+  EXPECT_EQ(p.at("named cube never touched").get<int>(), 1);
+  EXPECT_EQ(p.at("touched, never grasped").get<int>(), 2);
+  EXPECT_EQ(p.at("lifted, not placed").get<int>(), 0);
+  const auto& t = j.at("by_skill").at("two_step");
+  EXPECT_EQ(t.at("failures").get<int>(), 2);
+  EXPECT_EQ(t.at("first step met, second not").get<int>(), 1);
+  EXPECT_EQ(t.at("first step never met").get<int>(), 1);
+  EXPECT_EQ(j.at("all").at("failures").get<int>(), 5);
+  int sum = 0;
+  for (const auto& ph : all) sum += j.at("all").at(ph).get<int>();
+  EXPECT_EQ(sum, 5);
+  const auto md = res.to_markdown();
+  EXPECT_NE(md.find("| skill | failures | first step met, second not | first step never met | named cube never touched | "
+                    "touched, never grasped |"),
+            std::string::npos);  // only the phases that occur, in failure_phases() order
+  EXPECT_NE(md.find("| `pick_place` | 3 | 0 | 0 | 1 | 2 |"), std::string::npos);
+}
+
+// The flags behind the phases, measured in the closed loop: a scripted expert driven through
+// run_plain_episode succeeds with the named cube touched, grasped and lifted; cut short by
+// --horizon-scale, its episodes stop at phases that never go backwards as the limit grows,
+// and each cut's flags equal those of the expert run directly in the simulator for as many
+// steps (a second code path); the expert of another colour's task ends on a wrong object.
+TEST(PolicyEvalFailurePhases, ScriptedExpertThroughTheClosedLoop) {
+  guard::rollout::RolloutConfig cfg;
+  cfg.tasks = {"goal_put_red_bowl"};
+  cfg.episodes_per_task = 1;
+  cfg.seed = 3;
+  const auto& task = guard::sim::find_task("goal_put_red_bowl");
+  {
+    ShadowExpertPolicy expert(cfg, 0, "goal_put_red_bowl");
+    const auto e = guard::rollout::run_plain_episode(expert, cfg, 0);
+    ASSERT_TRUE(e.success);
+    EXPECT_TRUE(e.named_touched && e.named_grasped && e.named_lifted);
+    EXPECT_EQ(e.first_grasped, static_cast<int>(guard::sim::Object::kRedCube));
+    EXPECT_EQ(guard::rollout::failure_phase(task, e), "");
+  }
+  const auto& phases = guard::rollout::failure_phases();
+  auto rank = [&](const std::string& p) { return std::find(phases.begin(), phases.end(), p) - phases.begin(); };
+  std::set<std::string> seen;
+  std::ptrdiff_t last = -1;
+  for (double scale : {0.05, 0.1, 0.15, 0.2, 0.3, 0.4}) {
+    cfg.horizon_scale = scale;
+    ShadowExpertPolicy expert(cfg, 0, "goal_put_red_bowl");
+    const auto e = guard::rollout::run_plain_episode(expert, cfg, 0);
+    // the direct path: the same expert in its own Env for e.length steps
+    guard::sim::Env env(guard::rollout::episode_env_config(cfg, 0));
+    env.reset(guard::rollout::reset_seed(cfg, 0));
+    auto direct = guard::sim::make_expert("goal_put_red_bowl");
+    direct->reset();
+    bool touched = false, grasped = false, lifted = false;
+    double z0 = 0;
+    for (int s = 0; s < e.length; ++s) {
+      env.step(direct->act(env.world_state()));
+      const auto& c = env.world_state().objects[0];
+      if (s == 0) z0 = c.pos[2];
+      touched = touched || c.touching_left || c.touching_right;
+      grasped = grasped || (c.touching_left && c.touching_right);
+      lifted = lifted || c.pos[2] > z0 + 0.02;
+    }
+    EXPECT_EQ(e.named_touched, touched) << scale;
+    EXPECT_EQ(e.named_grasped, grasped) << scale;
+    EXPECT_EQ(e.named_lifted, lifted) << scale;
+    const auto ph = guard::rollout::failure_phase(task, e);
+    seen.insert(ph);
+    if (!ph.empty()) {
+      EXPECT_GE(rank(ph), last) << scale << ": " << ph;
+      last = rank(ph);
+    } else {
+      last = static_cast<std::ptrdiff_t>(phases.size());
+    }
+  }
+  EXPECT_TRUE(seen.count("named cube never touched"));
+  EXPECT_GE(seen.size(), 3u);  // the cuts stop at several phases
+  cfg.horizon_scale = 1;
+  ShadowExpertPolicy other(cfg, 0, "goal_put_green_bowl");  // the green cube's expert, on the red cube's task
+  const auto e = guard::rollout::run_plain_episode(other, cfg, 0);
+  EXPECT_FALSE(e.success);
+  EXPECT_TRUE(e.wrong_object);
+  EXPECT_EQ(e.first_grasped, static_cast<int>(guard::sim::Object::kGreenCube));
+  EXPECT_EQ(guard::rollout::failure_phase(task, e), "wrong object at a goal");
 }

@@ -29,7 +29,14 @@ namespace guard {
 
 // Names of the seven features, in order.
 constexpr std::array<const char*, 7> kGuardFeatureNames = {"S", "B", "E", "G", "theta", "c", "b"};
-// Index of the calibration flag and of the low-sensitivity event in x_t.
+// Index of each feature in x_t: sensitivity S, modality bias B, attention entropy E,
+// grounding efficiency G, the threshold theta, the calibration flag c and the
+// low-sensitivity event b (kGuardFeatureB is b, the event; the bias is kGuardFeatureBias).
+constexpr int kGuardFeatureS = 0;
+constexpr int kGuardFeatureBias = 1;
+constexpr int kGuardFeatureE = 2;
+constexpr int kGuardFeatureG = 3;
+constexpr int kGuardFeatureTheta = 4;
 constexpr int kGuardFeatureC = 5;
 constexpr int kGuardFeatureB = 6;
 

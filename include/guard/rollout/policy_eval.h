@@ -13,6 +13,7 @@
 
 #include "guard/rollout/loop_policy.h"
 #include "guard/rollout/rollout_config.h"
+#include "guard/sim/tasks.h"
 #include "guard/sim/world_state.h"
 
 namespace guard::rollout {
@@ -32,7 +33,20 @@ struct PlainEpisode {
   std::string instruction;            // the episode's wording
   bool wrong_object = false;          // ended with a wrong object at a goal's place (tabletop-goal)
   int first_grasped = -1;             // the first object held by both fingers (sim::Object), -1: none
+  // The cube the instruction names first (its first object sub-goal) at some control step:
+  // touched by a finger, held by both, lifted 2 cm above where it started (how far it got).
+  bool named_touched = false, named_grasped = false, named_lifted = false;
 };
+
+// Where a failed episode stopped on its way to the goal, from the flags above (one of
+// failure_phases(); "" for a success). In the order checked: a wrong object at a goal's
+// place; a two-step task's first step met but not the second, or (a first step that moves
+// no cube, the drawer) never met; a task naming no cube: "goal not reached"; another object
+// grasped first; then the named cube's progress: never touched, touched but never grasped
+// (pushed but not on the target, for a push), grasped but never lifted, lifted but not placed.
+std::string failure_phase(const sim::TaskSpec& task, const PlainEpisode& e);
+// Every phase failure_phase() returns, in that order.
+const std::vector<std::string>& failure_phases();
 
 // Runs episode `global_index` exactly as run_episode() executes it (same
 // reset seed, same per-chunk noise, plain Euler sampling, no probes).
@@ -64,15 +78,21 @@ struct PolicyEvalResult {
   // {"tasks": [{"task", "episodes", "successes", "success_rate", "mean_length",
   //   "subgoals_end", "subgoals_ever"}],
   //  "splits": {split: {"episodes", "successes", "success_rate", "wrong_object"}} (tabletop-goal),
-  //  "overall": {"episodes", "successes", "success_rate"}, "wall_s"}
+  //  "overall": {"episodes", "successes", "success_rate"},
+  //  "failure_phases": {"phases": [...], "by_skill": {skill: {"failures", phase: count}}, "all": {...}},
+  //  "wall_s"}
   std::string to_json() const;
   // A markdown table: task | success | rate | mean length | sub-goals met at the
   // end (ever), the last for tasks with more than one sub-goal; then one row per
   // split of the tabletop-goal suite present (train, held-out compositions, held-out
-  // wordings) and the overall row.
+  // wordings) and the overall row; then where the failures stopped: one row per skill
+  // (and all), one column per phase that occurs.
   std::string to_markdown() const;
+  // Failures per skill (in first-appearance order of the outcomes, then "all") and phase.
+  nlohmann::json failure_phases_json() const;
   // One JSON object per line and episode: global_index, task, instruction, seed, success,
-  // wrong_object, length, n_chunks,
+  // wrong_object, failure_phase (null for a success), first_grasped, named_touched / named_grasped /
+  // named_lifted, length, n_chunks,
   // subgoals_end / subgoals_ever, and "end": the final world (tcp, gripper_opening,
   // drawer_opening, button_depth, every object on the table with pos and grasped, every
   // fixture with pos), to see how failures end without replaying them.
