@@ -386,8 +386,11 @@ std::string render_settings(const json& r) {
   os << "- Episodes: " << r["dataset"].value("episodes", 0) << " monitored rollouts, policy success "
      << pct(at(r, "/dataset/success_rate")) << " %; " << r["dataset"].value("n_action_steps", 0)
      << " actions executed per chunk.\n";
-  os << "- Splits: " << p.value("n_splits", 0) << " task-held-out splits, " << p.value("n_unseen", 0)
-     << " unseen tasks each (listed in results.json); seen tasks' episodes " << pct(p.value("train_fraction", 0.0))
+  const bool skills = p.value("hold_out", std::string("tasks")) == "skills";
+  os << "- Splits: " << p.value("n_splits", 0) << (skills ? " skill-held-out splits, " : " task-held-out splits, ")
+     << p.value("n_unseen", 0)
+     << (skills ? " unseen skill(s) each, every task of it held out" : " unseen tasks each")
+     << " (listed in results.json); seen tasks' episodes " << pct(p.value("train_fraction", 0.0))
      << " % train / " << pct(p.value("selection_fraction", 0.0)) << " % selection / the rest seen-test, stratified by task and outcome.\n";
   os << "- Selection: " << p.value("selection", std::string()) << ".\n";
   const int step_cap = p.value("optimizer_steps", 0);

@@ -331,6 +331,16 @@ TEST(Protocol, ResultsHaveEveryMethodAndMetricAndTheReportRenders) {
                              "conformal α = 0.05", "Policy success per task", "p vs chance, unseen",
                              "Balanced acc. within tasks", "null distribution", "| mean E | ln N | E / ln N |"})
     EXPECT_NE(report.find(needle), std::string::npos) << needle;
+  // The settings name what a split holds out: tasks here, whole skills with --hold-out skills.
+  EXPECT_NE(report.find(" task-held-out splits, "), std::string::npos);
+  {
+    auto by_skill = results;
+    by_skill["protocol"]["hold_out"] = "skills";
+    const auto r = guard::eval::render_report(by_skill);
+    EXPECT_NE(r.find(" skill-held-out splits, "), std::string::npos);
+    EXPECT_NE(r.find(" unseen skill(s) each, every task of it held out"), std::string::npos);
+    EXPECT_EQ(r.find(" task-held-out splits, "), std::string::npos);
+  }
   // The figures are drawn and non-empty PNGs.
   const auto dir = (fs::temp_directory_path() / ("guard_eval_fig_" + std::to_string(::getpid()))).string();
   auto pngs = guard::eval::render_figures(results, ds, dir);
