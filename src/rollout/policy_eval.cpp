@@ -22,17 +22,16 @@
 namespace guard::rollout {
 
 namespace {
-// The object a task's instruction names first (its first object sub-goal), -1 when none.
-int named_object(const sim::TaskSpec& t) {
+// A task's first object sub-goal (the cube its instruction names first), nullptr when none.
+const sim::Subgoal* first_object_goal(const sim::TaskSpec& t) {
   for (const auto& g : t.goals)
-    if (g.moves_object()) return static_cast<int>(g.object);
-  return -1;
+    if (g.moves_object()) return &g;
+  return nullptr;
 }
-// The kind of that sub-goal (meaningful only when named_object(t) >= 0).
-sim::Subgoal::Kind named_kind(const sim::TaskSpec& t) {
-  for (const auto& g : t.goals)
-    if (g.moves_object()) return g.kind;
-  return sim::Subgoal::Kind::kInBowl;
+// The object of that sub-goal, -1 when none.
+int named_object(const sim::TaskSpec& t) {
+  const sim::Subgoal* g = first_object_goal(t);
+  return g ? static_cast<int>(g->object) : -1;
 }
 // How far above its start the named cube must be once to count as lifted (m).
 constexpr double kLiftedM = 0.02;
@@ -51,12 +50,12 @@ std::string failure_phase(const sim::TaskSpec& task, const PlainEpisode& e) {
   if (e.success) return "";
   if (e.wrong_object) return p[0];
   if (task.n_subgoals > 1 && !e.subgoals_ever.empty() && e.subgoals_ever[0]) return p[1];
-  const int named = named_object(task);
-  if (named < 0) return p[3];
+  const sim::Subgoal* named = first_object_goal(task);
+  if (!named) return p[3];
   if (task.n_subgoals > 1 && !task.goals.front().moves_object()) return p[2];
-  if (e.first_grasped >= 0 && e.first_grasped != named) return p[4];
+  if (e.first_grasped >= 0 && e.first_grasped != static_cast<int>(named->object)) return p[4];
   if (!e.named_touched) return p[5];
-  if (named_kind(task) == sim::Subgoal::Kind::kOnTarget) return p[6];
+  if (named->kind == sim::Subgoal::Kind::kOnTarget) return p[6];
   if (!e.named_grasped) return p[7];
   if (!e.named_lifted) return p[8];
   return p[9];
@@ -69,8 +68,8 @@ PlainEpisode run_plain_episode(LoopPolicy& policy, const RolloutConfig& cfg, int
   e.global_index = global_index;
   const auto& task = env.task();
   e.subgoals_ever.assign(static_cast<std::size_t>(task.n_subgoals), false);
-  auto track = [&] {
-    const auto now = task.subgoals(env.world_state());
+  auto track = [&](const sim::WorldState& ws) {
+    const auto now = task.subgoals(ws);
     for (std::size_t k = 0; k < now.size() && k < e.subgoals_ever.size(); ++k)
       if (now[k]) e.subgoals_ever[k] = true;
     return now;
@@ -79,15 +78,16 @@ PlainEpisode run_plain_episode(LoopPolicy& policy, const RolloutConfig& cfg, int
   struct Plain : LoopObserver {
     PlainEpisode& e;
     const sim::TaskSpec& task;
-    std::function<std::vector<bool>()> track;
-    Plain(PlainEpisode& ep, const sim::TaskSpec& ts, std::function<std::vector<bool>()> tr) : e(ep), task(ts), track(std::move(tr)) {}
+    std::function<std::vector<bool>(const sim::WorldState&)> track;
+    Plain(PlainEpisode& ep, const sim::TaskSpec& ts, std::function<std::vector<bool>(const sim::WorldState&)> tr)
+        : e(ep), task(ts), track(std::move(tr)) {}
     bool before_execute(ChunkStep& step) override {
       for (const auto& a : step.actions) e.executed_chunk.insert(e.executed_chunk.end(), a.begin(), a.end());
       return true;
     }
     void after_action(const sim::Env& env) override {
-      if (task.n_subgoals > 1) track();
-      const auto ws = env.world_state();
+      const auto ws = env.world_state();  // one per control step, for the sub-goals and the grasps
+      if (task.n_subgoals > 1) track(ws);
       if (e.first_grasped < 0) {
         for (std::size_t k = 0; k < sim::kNumObjects; ++k)
           if (ws.objects[k].active && ws.objects[k].grasped()) {
@@ -110,8 +110,8 @@ PlainEpisode run_plain_episode(LoopPolicy& policy, const RolloutConfig& cfg, int
   } plain(e, task, track);
   plain.named = named_object(task);
   e.n_chunks = run_closed_loop(policy, env, reset_seed(cfg, global_index), {&plain}).n_chunks;
-  e.subgoals_end = track();
   e.end_state = env.world_state();
+  e.subgoals_end = track(e.end_state);
   e.length = env.steps();
   e.success = env.success();
   e.instruction = env.instruction();
@@ -199,12 +199,11 @@ namespace {
 // The place key of a task's first object sub-goal (skill, kind, plate, base): tasks that differ
 // only in the colour they name share it.
 std::string place_key(const sim::TaskSpec& t) {
-  for (const auto& g : t.goals)
-    if (g.moves_object())
-      return t.family + "|" + t.skill + "|" + std::to_string(static_cast<int>(g.kind)) + "|" +
-             std::to_string(static_cast<int>(g.fixture)) + "|" + std::to_string(t.goals.size()) +
-             (g.kind == sim::Subgoal::Kind::kStackedOn ? "|" + std::to_string(static_cast<int>(g.base)) : "");
-  return "";
+  const sim::Subgoal* g = first_object_goal(t);
+  if (!g) return "";
+  return t.family + "|" + t.skill + "|" + std::to_string(static_cast<int>(g->kind)) + "|" +
+         std::to_string(static_cast<int>(g->fixture)) + "|" + std::to_string(t.goals.size()) +
+         (g->kind == sim::Subgoal::Kind::kStackedOn ? "|" + std::to_string(static_cast<int>(g->base)) : "");
 }
 }  // namespace
 
@@ -264,8 +263,7 @@ nlohmann::json PolicyEvalResult::failure_phases_json() const {
   for (const auto& o : outcomes) {
     const auto& t = sim::find_task(o.task);
     if (!counts.count(t.skill)) skills.push_back(t.skill);
-    auto& c = counts[t.skill];
-    c["failures"] += 0;
+    auto& c = counts[t.skill];  // a skill without failures still gets its row
     const std::string ph = failure_phase(t, o.episode);
     if (ph.empty()) continue;
     ++c["failures"];
