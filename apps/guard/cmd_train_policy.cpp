@@ -4,6 +4,7 @@
 // log and (SmolVLA) a loss plot (see docs/policies.md, docs/pi0.md).
 #include <ATen/Parallel.h>
 
+#include <algorithm>
 #include <chrono>
 #include <cstdio>
 #include <memory>
@@ -28,7 +29,13 @@ struct Options {
 };
 
 void run(const Options& o) {
-  if (o.threads > 0) at::set_num_threads(o.threads);
+  // SmolVLA: --threads workers over the batch's groups, one libtorch thread each (the groups'
+  // small forwards gain nothing from intra-op threads); Pi0: libtorch's intra-op threads.
+  if (o.arch == "pi0") {
+    if (o.threads > 0) at::set_num_threads(o.threads);
+  } else {
+    at::set_num_threads(1);
+  }
   // an option the chosen architecture does not take is refused, not ignored
   for (const auto& [name, opt] : o.arch == "pi0" ? o.smolvla_only : o.pi0_only)
     if (opt->count() > 0)
@@ -70,6 +77,7 @@ void run(const Options& o) {
   guard::smolvla::TrainJob job = o.job;
   job.vlm.seed = job.train.seed;                  // one --seed for both stages
   job.vlm.shift_pixels = job.train.shift_pixels;  // and one augmentation
+  job.train.threads = job.vlm.threads = std::max(1, o.threads);
   // what the VLM stage's colour swap leaves alone, from the task table (the policy library does not read it)
   job.vlm.swap_never_to = guard::sim::held_out_wordings();
   job.vlm.swap_never_from = guard::sim::multi_object_wordings();
@@ -186,7 +194,10 @@ void setup(CLI::App& root) {
   cmd->add_option("--seed", o->job.train.seed, "Seed of the weights, batches, noise and augmentation (and of the VLM stage)");
   cmd->add_option("--log-every", o->job.train.log_every, "Steps between loss.jsonl lines")->check(guard_cli::Positive);
   cmd->add_option("--save-every", o->job.train.save_every, "Steps between checkpoints (0: only at the end)");
-  cmd->add_option("--threads", o->threads, "libtorch threads (0: library default)");
+  cmd->add_option("--threads", o->threads,
+                  "SmolVLA: worker threads over a batch's instruction groups, one libtorch thread each (the result does "
+                  "not depend on it; use the machine's cores for one job alone). Pi0: libtorch intra-op threads (0: library default)")
+      ->check(guard_cli::NonNegative);
   cmd->add_flag("--resume", o->job.resume, "Continue from OUT/checkpoints/last");
   cmd->add_flag("--quiet", o->quiet, "No progress bar");
   cmd->callback([o] { run(*o); });

@@ -10,3 +10,7 @@ set_tests_properties(Cli.CheckRollouts PROPERTIES LABELS unit TIMEOUT 120)
 add_test(NAME Cli.TasksListing
          COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/tasks.sh $<TARGET_FILE:guard_cli> /usr/bin/python3)
 set_tests_properties(Cli.TasksListing PROPERTIES LABELS unit TIMEOUT 120)
+# guard bench train: 1, 2 and 3 worker threads take the same training steps.
+add_test(NAME Cli.BenchTrainThreadsTakeTheSameSteps
+         COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/bench_train.sh $<TARGET_FILE:guard_cli> /usr/bin/python3)
+set_tests_properties(Cli.BenchTrainThreadsTakeTheSameSteps PROPERTIES LABELS unit TIMEOUT 120)

@@ -42,6 +42,8 @@ expect_error "--hold-out: bogus not in {tasks,skills}" evaluate --rollouts "$fil
 expect_error "--freeze: text not in {none,vision,vlm}" train-policy --demos "$file" --out "$dir" --freeze text
 expect_error "--vlm-colour-swap: Value 1.5 not in range" train-policy --demos "$file" --out "$dir" --vlm-colour-swap 1.5
 expect_error "--vlm-xy-weight: expected a number > 0, got '0'" train-policy --demos "$file" --out "$dir" --vlm-xy-weight 0
+expect_error "--threads: expected a number >= 0" train-policy --demos "$file" --out "$dir" --threads -1
+expect_error "bench train: --threads must list counts >= 1" bench train --threads 1,0
 expect_error "--suite: tabletop_goal not in {tabletop-goal,tabletop}" demo --out "$dir/demo" --suite tabletop_goal
 # an unknown command names the closest one
 expect_error "unknown command 'rolout' (did you mean 'rollout'?)" rolout --episodes 1

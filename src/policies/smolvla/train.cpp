@@ -135,6 +135,7 @@ std::vector<std::string> TrainConfig::problems() const {
   if (sampling != "demos" && sampling != "frames")
     out.push_back("train config: sampling must be 'demos' or 'frames', got '" + sampling + "'");
   if (tasks_per_batch < 1) out.push_back("train config: tasks_per_batch must be >= 1, got " + std::to_string(tasks_per_batch));
+  if (threads < 1) out.push_back("train config: threads must be >= 1, got " + std::to_string(threads));
   if (freeze != "none" && freeze != "vision" && freeze != "vlm")
     out.push_back("train config: freeze must be 'none', 'vision' or 'vlm', got '" + freeze + "'");
   if (log_every <= 0) out.push_back("train config: log_every must be > 0");
@@ -192,16 +193,32 @@ void FlowError::add(const FlowError& group) {
 
 at::Tensor FlowError::mean() const { return err_sum / valid_sum.clamp_min(1.0); }
 
+namespace {
+// The expert's velocity on the prefix of `inputs`, encoded once and its cache tiled over the M draws.
+VelocityFn expert_velocity(SmolVLA& policy, const PrefixInputs& inputs, std::int64_t M) {
+  return [&policy, &inputs, M](const torch::Tensor& x_t, const torch::Tensor& t) {
+    const auto cache = policy.encode(inputs).cache.tile_batch(M);
+    return policy.expert().velocity(x_t, t, cache, nullptr);
+  };
+}
+}  // namespace
+
 FlowError flow_matching_error(SmolVLA& policy, const PrefixInputs& inputs, const torch::Tensor& actions,
                               const torch::Tensor& valid, std::int64_t M, at::Generator& gen,
                               const torch::Tensor& dim_weights) {
   // the draws and the loss are train_batch.h's (shared with the Pi0 trainer); the prefix is
   // encoded once and its cache tiled over the M draws
-  return flow_matching_terms(actions, valid, M, gen, dim_weights, [&](const torch::Tensor& x_t, const torch::Tensor& t) {
-    const auto cache = policy.encode(inputs).cache.tile_batch(M);
-    return policy.expert().velocity(x_t, t, cache, nullptr);
-  });
+  return flow_matching_terms(actions, valid, M, gen, dim_weights, expert_velocity(policy, inputs, M));
 }
+
+namespace {
+// flow_matching_error on a draw made beforehand (draw_flow).
+FlowError flow_matching_error(SmolVLA& policy, const PrefixInputs& inputs, const torch::Tensor& actions,
+                              const torch::Tensor& valid, std::int64_t M, const FlowDraw& draw,
+                              const torch::Tensor& dim_weights) {
+  return flow_matching_terms(actions, valid, M, draw, dim_weights, expert_velocity(policy, inputs, M));
+}
+}  // namespace
 
 struct Trainer::Impl {
   SmolVLA* policy;
@@ -232,6 +249,37 @@ struct Trainer::Impl {
       out.push_back(std::move(b));
     }
     return out;
+  }
+
+  // The same loss as loss_for(s) and its gradients over the trained parameters, the groups
+  // run as units on cfg.threads workers (train_batch.h): every group's noise and times drawn
+  // in group order first, as loss_for draws them.
+  UnitGradients gradients_for(std::int64_t s) {
+    const auto& c = policy->config();
+    const auto dim_weights = padding_weights(c.action_dim, c.expert.max_action_dim, cfg.padding_loss);
+    auto gen = at::detail::createCPUGenerator(mix(cfg.seed ^ 0xf10f, static_cast<std::uint64_t>(s)));
+    const auto batch = batch_for(s);
+    std::vector<FlowDraw> flow;
+    torch::Tensor valid_sum = torch::zeros({});
+    for (const auto& b : batch) {
+      flow.push_back(draw_flow(b.actions, cfg.flow_samples, gen));
+      valid_sum = valid_sum + b.valid.sum() * static_cast<double>(cfg.flow_samples);
+    }
+    const auto outs = run_units(batch.size(), cfg.threads, [&](std::size_t u) {
+      return flow_matching_error(*policy, batch[u].inputs, batch[u].actions, batch[u].valid, cfg.flow_samples, flow[u],
+                                 dim_weights)
+          .err_sum;
+    });
+    std::vector<torch::Tensor> params;
+    for (auto& kv : opt.params) params.push_back(kv.second);
+    return unit_gradients(
+        outs,
+        [&](const std::vector<torch::Tensor>& leaves) {
+          torch::Tensor sum = leaves[0];
+          for (std::size_t u = 1; u < leaves.size(); ++u) sum = sum + leaves[u];
+          return sum / valid_sum.clamp_min(1.0);
+        },
+        params, cfg.threads);
   }
 
   // Mean over every valid (sample, step) of the step's batch, whatever its grouping, of the
@@ -315,10 +363,11 @@ TrainStep Trainer::step() {
   auto& I = *impl_;
   const auto& cfg = I.cfg;
   const std::int64_t s = I.opt.step;
-  auto loss = I.loss_for(s);
+  auto g = I.gradients_for(s);
   const double lr = cfg.lr_at(s);
-  const double norm = I.opt.apply(loss, lr, AdamW{cfg.beta1, cfg.beta2, cfg.adam_eps, cfg.weight_decay, cfg.grad_clip_norm});
-  return {I.opt.step, loss.item<double>(), lr, norm};
+  const double norm =
+      I.opt.apply_gradients(g.grads, lr, AdamW{cfg.beta1, cfg.beta2, cfg.adam_eps, cfg.weight_decay, cfg.grad_clip_norm});
+  return {I.opt.step, g.loss.item<double>(), lr, norm};
 }
 
 std::string Trainer::save_checkpoint(const std::string& dir) {

@@ -11,6 +11,7 @@
 #include <set>
 #include <sstream>
 #include <stdexcept>
+#include <thread>
 
 #include "guard/io/safetensors.h"
 #include "guard/policies/smolvla/preprocess.h"
@@ -170,7 +171,18 @@ ActionChunks group_action_chunks(const std::vector<Demo>& demos, const BatchDraw
   return out;
 }
 
-FlowError flow_matching_terms(const at::Tensor& actions_in, const at::Tensor& valid_in, std::int64_t M, at::Generator& gen,
+FlowDraw draw_flow(const at::Tensor& actions, std::int64_t M, at::Generator& gen) {
+  if (M < 1) throw std::invalid_argument("flow_matching_error: flow_samples must be >= 1, got " + std::to_string(M));
+  const auto n = actions.size(0) * M;
+  FlowDraw d;
+  d.noise = torch::randn({n, actions.size(1), actions.size(2)}, gen, torch::kFloat);
+  // Beta(1.5, 1) by inversion: CDF x^1.5 -> u^(1/1.5).
+  auto u = torch::rand({n}, gen, torch::kFloat);
+  d.t = torch::pow(u, 1.0 / 1.5) * 0.999 + 0.001;
+  return d;
+}
+
+FlowError flow_matching_terms(const at::Tensor& actions_in, const at::Tensor& valid_in, std::int64_t M, const FlowDraw& draw,
                               const at::Tensor& dim_weights, const VelocityFn& velocity) {
   if (M < 1) throw std::invalid_argument("flow_matching_error: flow_samples must be >= 1, got " + std::to_string(M));
   if (valid_in.dim() != 3 || valid_in.size(2) != 1) {
@@ -181,19 +193,24 @@ FlowError flow_matching_terms(const at::Tensor& actions_in, const at::Tensor& va
   auto actions = M > 1 ? actions_in.repeat({M, 1, 1}) : actions_in;
   auto valid = M > 1 ? valid_in.repeat({M, 1, 1}) : valid_in;
   const auto n = actions.size(0);
-  auto noise = torch::randn(actions.sizes(), gen, torch::kFloat);
-  // Beta(1.5, 1) by inversion: CDF x^1.5 -> u^(1/1.5).
-  auto u = torch::rand({n}, gen, torch::kFloat);
-  auto t = torch::pow(u, 1.0 / 1.5) * 0.999 + 0.001;
-  auto tt = t.view({n, 1, 1});
+  if (draw.noise.sizes() != actions.sizes() || draw.t.dim() != 1 || draw.t.size(0) != n)
+    throw std::invalid_argument("flow_matching_error: the draw does not match the tiled batch");
+  const auto& noise = draw.noise;
+  auto tt = draw.t.view({n, 1, 1});
   auto x_t = tt * noise + (1 - tt) * actions;
   auto target = noise - actions;
-  auto v = velocity(x_t, t);
+  auto v = velocity(x_t, draw.t);
   // Every dimension, weighted: with the padding's weight > 0 the zero-padded targets train it
   // toward 0 (LeRobot/openpi), so the padded inputs at low t look as they did in training.
   if (dim_weights.dim() != 1 || dim_weights.size(0) != v.size(2))
     throw std::invalid_argument("flow_matching_error: dim_weights must have " + std::to_string(v.size(2)) + " entries");
   return {((v - target).pow(2) * valid * dim_weights.view({1, 1, -1})).sum(), valid.sum()};
+}
+
+FlowError flow_matching_terms(const at::Tensor& actions, const at::Tensor& valid, std::int64_t M, at::Generator& gen,
+                              const at::Tensor& dim_weights, const VelocityFn& velocity) {
+  if (valid.dim() != 3 || valid.size(2) != 1) return flow_matching_terms(actions, valid, M, FlowDraw{}, dim_weights, velocity);
+  return flow_matching_terms(actions, valid, M, draw_flow(actions, M, gen), dim_weights, velocity);
 }
 
 Normalizer fit_mean_std(const std::vector<Demo>& demos, const std::string& state_key, const std::string& action_key) {
@@ -246,6 +263,67 @@ double OptimizerState::apply(const at::Tensor& loss, double lr, const AdamW& opt
   const double norm = adamw_update(params, m, v, step, lr, opt);
   ++step;
   return norm;
+}
+
+double OptimizerState::apply_gradients(const std::vector<at::Tensor>& grads, double lr, const AdamW& opt) {
+  if (grads.size() != params.size())
+    throw std::invalid_argument("apply_gradients: " + std::to_string(grads.size()) + " gradients for " +
+                                std::to_string(params.size()) + " parameters");
+  for (std::size_t i = 0; i < params.size(); ++i) params[i].second.mutable_grad() = grads[i];
+  const double norm = adamw_update(params, m, v, step, lr, opt);
+  ++step;
+  return norm;
+}
+
+std::vector<at::Tensor> run_units(std::size_t n, int threads, const std::function<at::Tensor(std::size_t)>& forward) {
+  if (threads < 1) throw std::invalid_argument("run_units: threads must be >= 1, got " + std::to_string(threads));
+  std::vector<at::Tensor> out(n);
+  const auto workers = std::min<std::size_t>(static_cast<std::size_t>(threads), n);
+  if (workers <= 1) {
+    for (std::size_t u = 0; u < n; ++u) out[u] = forward(u);
+    return out;
+  }
+  const bool grad = at::GradMode::is_enabled();
+  std::vector<std::exception_ptr> errors(workers);
+  std::vector<std::thread> pool;
+  for (std::size_t w = 0; w < workers; ++w)
+    pool.emplace_back([&, w] {
+      try {
+        at::set_num_threads(1);  // this thread's OpenMP team (a new thread starts at the core count)
+        at::AutoGradMode mode(grad);
+        for (std::size_t u = w; u < n; u += workers) out[u] = forward(u);
+      } catch (...) {
+        errors[w] = std::current_exception();
+      }
+    });
+  for (auto& t : pool) t.join();
+  for (auto& e : errors)
+    if (e) std::rethrow_exception(e);
+  return out;
+}
+
+UnitGradients unit_gradients(const std::vector<at::Tensor>& outs,
+                             const std::function<at::Tensor(const std::vector<at::Tensor>& leaves)>& combine,
+                             const std::vector<at::Tensor>& params, int threads) {
+  std::vector<at::Tensor> leaves;
+  for (const auto& o : outs) leaves.push_back(o.detach().requires_grad_(true));
+  UnitGradients r;
+  r.loss = combine(leaves);
+  const auto d_outs = torch::autograd::grad({r.loss}, leaves, {}, /*retain_graph=*/false, /*create_graph=*/false,
+                                            /*allow_unused=*/true);
+  std::vector<std::vector<at::Tensor>> per_unit(outs.size());
+  run_units(outs.size(), threads, [&](std::size_t u) {
+    if (d_outs[u].defined() && outs[u].requires_grad())
+      per_unit[u] = torch::autograd::grad({outs[u]}, params, {d_outs[u]}, /*retain_graph=*/false,
+                                             /*create_graph=*/false, /*allow_unused=*/true);
+    return at::Tensor();
+  });
+  r.grads.assign(params.size(), at::Tensor());
+  for (const auto& g : per_unit)
+    for (std::size_t i = 0; i < g.size(); ++i)
+      if (g[i].defined()) r.grads[i] = r.grads[i].defined() ? r.grads[i] + g[i] : g[i];
+  r.loss = r.loss.detach();
+  return r;
 }
 
 void OptimizerState::save(const std::filesystem::path& state_dir, std::uint64_t seed) const {

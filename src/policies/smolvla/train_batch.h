@@ -88,12 +88,40 @@ struct OptimizerState {
   // Clears the parameters' gradients, backpropagates `loss`, takes one adamw_update at lr and
   // counts it; returns the pre-clipping gradient norm.
   double apply(const at::Tensor& loss, double lr, const AdamW& opt);
+  // The same step from gradients computed elsewhere (unit_gradients; by params' index,
+  // undefined = no gradient).
+  double apply_gradients(const std::vector<at::Tensor>& grads, double lr, const AdamW& opt);
   // Writes training_state/ (creating the folder).
   void save(const std::filesystem::path& state_dir, std::uint64_t seed) const;
   // Reads the moments and the step back (shapes checked; a parameter without state is named,
   // as when a run froze it).
   void restore(const std::filesystem::path& state_dir);
 };
+
+// ---- data parallelism over a batch's units (its groups) ----
+// A step's groups are independent until the loss pools them, so each can run its forward and
+// backward on its own thread. The result does not depend on the number of threads: unit u's
+// output and gradients are the same computation whichever worker runs it, and the per-unit
+// gradients are summed in unit order.
+
+// Runs forward(u) for every u in [0, n) on `threads` workers (unit u on worker u % threads; one
+// worker = the calling thread, nothing spawned), each with one libtorch intra-op thread and the
+// caller's grad mode. Returns the outputs by unit; a worker's exception is rethrown here once
+// every worker has joined.
+std::vector<at::Tensor> run_units(std::size_t n, int threads, const std::function<at::Tensor(std::size_t)>& forward);
+
+// The gradients of a loss pooled from unit outputs. outs[u] carries unit u's graph; combine(leaves)
+// builds the scalar loss from detached copies of them (so its backward stops there); then each
+// unit is backpropagated on its worker with d loss / d outs[u] (torch::autograd::grad into fresh
+// tensors: no .grad is written concurrently) and the gradients of `params` summed in unit order
+// (undefined where no unit reaches a parameter). Returns the loss and the gradients.
+struct UnitGradients {
+  at::Tensor loss;
+  std::vector<at::Tensor> grads;  // by params' index
+};
+UnitGradients unit_gradients(const std::vector<at::Tensor>& outs,
+                             const std::function<at::Tensor(const std::vector<at::Tensor>& leaves)>& combine,
+                             const std::vector<at::Tensor>& params, int threads);
 
 // ---- policy-neutral pieces (SmolVLA and Pi0 trainers) ----
 
@@ -128,6 +156,15 @@ ActionChunks group_action_chunks(const std::vector<Demo>& demos, const BatchDraw
 using VelocityFn = std::function<at::Tensor(const at::Tensor& x_t, const at::Tensor& t)>;
 FlowError flow_matching_terms(const at::Tensor& actions, const at::Tensor& valid, std::int64_t flow_samples,
                               at::Generator& gen, const at::Tensor& dim_weights, const VelocityFn& velocity);
+// The same in two parts, so that a step can draw every group's noise and times in order
+// before its groups run in parallel: draw_flow draws the tiled batch's noise (M B, H, A), then
+// u (M B), from gen and returns noise and t; the second overload evaluates the error on them.
+struct FlowDraw {
+  at::Tensor noise, t;
+};
+FlowDraw draw_flow(const at::Tensor& actions, std::int64_t flow_samples, at::Generator& gen);
+FlowError flow_matching_terms(const at::Tensor& actions, const at::Tensor& valid, std::int64_t flow_samples,
+                              const FlowDraw& draw, const at::Tensor& dim_weights, const VelocityFn& velocity);
 
 // MEAN_STD statistics of the demos' states under state_key and actions under action_key
 // (a component constant over the demos gets std 1).

@@ -9,6 +9,7 @@
 #include <map>
 #include <set>
 #include <stdexcept>
+#include <tuple>
 
 #include "guard/sim/grounding.h"
 #include "guard/policies/smolvla/preprocess.h"
@@ -34,6 +35,7 @@ std::vector<std::string> VlmStageConfig::problems() const {
   if (warmup_steps < 0) out.push_back("vlm stage: warmup_steps must be >= 0, got " + std::to_string(warmup_steps));
   if (shift_pixels < 0) out.push_back("vlm stage: shift_pixels must be >= 0, got " + std::to_string(shift_pixels));
   if (tasks_per_batch < 1) out.push_back("vlm stage: tasks_per_batch must be >= 1, got " + std::to_string(tasks_per_batch));
+  if (threads < 1) out.push_back("vlm stage: threads must be >= 1, got " + std::to_string(threads));
   if (head_input != "cache_values" && head_input != "hidden")
     out.push_back("vlm stage: head_input must be 'cache_values' or 'hidden', got '" + head_input + "'");
   if (log_every < 1) out.push_back("vlm stage: log_every must be >= 1, got " + std::to_string(log_every));
@@ -209,7 +211,38 @@ struct VlmStage::Impl {
       outs.push_back(head_out(g.in));
       targets.push_back(g.targets);
     }
-    const auto out = torch::cat(outs), tgt = torch::cat(targets);
+    return pooled_loss(torch::cat(outs), torch::cat(targets));
+  }
+
+  // The same loss and its gradients over the trained parameters, the groups run as units on
+  // cfg.threads workers (train_batch.h).
+  struct StepResult {
+    GroundingLoss loss;
+    std::pair<double, double> scores;
+    std::vector<torch::Tensor> grads;
+  };
+  StepResult gradients_for(std::int64_t s) {
+    const auto groups = groups_for(s);
+    std::vector<torch::Tensor> targets;
+    for (const Group& g : groups) targets.push_back(g.targets);
+    const auto tgt = torch::cat(targets);
+    const auto outs = run_units(groups.size(), cfg.threads, [&](std::size_t u) { return head_out(groups[u].in); });
+    std::vector<torch::Tensor> params;
+    for (auto& kv : opt.params) params.push_back(kv.second);
+    StepResult r;
+    auto g = unit_gradients(
+        outs,
+        [&](const std::vector<torch::Tensor>& leaves) {
+          std::tie(r.loss, r.scores) = pooled_loss(torch::cat(leaves), tgt);
+          return r.loss.total;
+        },
+        params, cfg.threads);
+    r.grads = std::move(g.grads);
+    return r;
+  }
+
+  // The loss of the pooled head outputs `out` against their rows `tgt`, and its two scores.
+  std::pair<GroundingLoss, std::pair<double, double>> pooled_loss(const torch::Tensor& out, const torch::Tensor& tgt) {
     GroundingLoss l = grounding_loss(out, tgt, cfg.xy_weight);
     torch::NoGradGuard ng;
     const auto colour = tgt.select(1, sim::kGroundColour);
@@ -354,10 +387,10 @@ VlmStageStep VlmStage::step() {
   auto& I = *impl_;
   const auto& cfg = I.cfg;
   const std::int64_t s = I.opt.step;
-  auto [l, scores] = I.loss_for(s);
+  auto g = I.gradients_for(s);
   const double lr = cfg.lr_at(s);
-  const double norm = I.opt.apply(l.total, lr, AdamW{0.9, 0.95, 1e-8, 0.0, cfg.grad_clip_norm});
-  VlmStageStep r = Impl::record(I.opt.step, l, scores);
+  const double norm = I.opt.apply_gradients(g.grads, lr, AdamW{0.9, 0.95, 1e-8, 0.0, cfg.grad_clip_norm});
+  VlmStageStep r = Impl::record(I.opt.step, g.loss, g.scores);
   r.lr = lr;
   r.grad_norm = norm;
   return r;

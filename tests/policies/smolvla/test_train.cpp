@@ -459,6 +459,46 @@ TEST(SmolvlaTrain, FreezeKeepsThePrefixPartsFixed) {
   EXPECT_NE(bad.problems()[0].find("freeze"), std::string::npos);
 }
 
+// A step's instruction groups run on TrainConfig::threads workers, one libtorch thread each,
+// their gradients summed in group order: 1, 2 and 3 workers (more than the batch's two groups)
+// take bit-identical steps. The step's loss is loss_of_step's, which runs the groups one after
+// the other through one graph (the second code path), and a step moves the parameters as with
+// one worker whatever the count.
+TEST(SmolvlaTrain, WorkerThreadsTakeBitIdenticalSteps) {
+  std::vector<double> losses1, norms1;
+  std::vector<torch::Tensor> params1;
+  for (int threads : {1, 2, 3}) {
+    TrainSetup a(6);
+    auto cfg = quick(4);
+    cfg.tasks_per_batch = 2;
+    cfg.threads = threads;
+    Trainer t(*a.policy, a.tok, a.demos, cfg);
+    ASSERT_EQ(t.batch_tasks(0).size(), 2u);
+    std::vector<double> losses, norms;
+    for (int i = 0; i < 4; ++i) {
+      const double serial = t.loss_of_step(i);
+      const auto s = t.step();
+      EXPECT_NEAR(s.loss, serial, 1e-6 * std::abs(serial)) << "threads " << threads << " step " << i;
+      losses.push_back(s.loss);
+      norms.push_back(s.grad_norm);
+    }
+    std::vector<torch::Tensor> params;
+    for (const auto& kv : a.policy->named_parameters()) params.push_back(kv.second.detach().clone());
+    if (threads == 1) {
+      losses1 = losses, norms1 = norms, params1 = params;
+      continue;
+    }
+    EXPECT_EQ(losses, losses1) << "threads " << threads;
+    EXPECT_EQ(norms, norms1) << "threads " << threads;
+    ASSERT_EQ(params.size(), params1.size());
+    for (std::size_t i = 0; i < params.size(); ++i) EXPECT_TRUE(torch::equal(params[i], params1[i])) << threads << " " << i;
+  }
+  auto bad = quick(1);
+  bad.threads = 0;
+  ASSERT_EQ(bad.problems().size(), 1u);
+  EXPECT_NE(bad.problems()[0].find("threads"), std::string::npos);
+}
+
 TEST(SmolvlaTrain, ResumeContinuesExactly) {
   const auto dir = tmp_dir("train_resume");
   TrainSetup a(4);

@@ -183,6 +183,40 @@ TEST(VlmStage, LearnsMovesOnlyThePrefixAndIsDeterministic) {
   for (std::size_t i = 0; i < losses.size(); ++i) ASSERT_EQ(stage2.step().loss, losses[i]) << "step " << i;
 }
 
+// The stage's groups run on VlmStageConfig::threads workers (as the action stage's): 1, 2 and
+// 5 workers (more than its 4 groups) take bit-identical steps, and a step's loss is
+// evaluate()'s, which pools the groups through one graph.
+TEST(VlmStage, WorkerThreadsTakeBitIdenticalSteps) {
+  const auto demos = grounded_demos(8, 6, 1);
+  const Tokenizer tok = Tokenizer::train_byte_level_bpe(instructions_of(demos), 300);
+  std::vector<double> losses1;
+  std::vector<torch::Tensor> params1;
+  for (int threads : {1, 2, 5}) {
+    auto policy = tiny_policy(demos, tok, 5);
+    auto cfg = quick_stage(3);
+    cfg.threads = threads;
+    VlmStage stage(*policy, tok, demos, cfg);
+    std::vector<double> losses;
+    while (stage.steps_done() < 3) {
+      const double serial = stage.evaluate(stage.steps_done()).loss;
+      const double loss = stage.step().loss;
+      EXPECT_NEAR(loss, serial, 1e-6 * std::abs(serial)) << threads;
+      losses.push_back(loss);
+    }
+    std::vector<torch::Tensor> params;
+    for (const auto& kv : policy->named_parameters()) params.push_back(kv.second.detach().clone());
+    if (threads == 1) {
+      losses1 = losses, params1 = params;
+      continue;
+    }
+    EXPECT_EQ(losses, losses1) << threads;
+    for (std::size_t i = 0; i < params.size(); ++i) EXPECT_TRUE(torch::equal(params[i], params1[i])) << threads << " " << i;
+  }
+  auto bad = quick_stage(1);
+  bad.threads = 0;
+  ASSERT_EQ(bad.problems().size(), 1u);
+}
+
 // What the head reads decides what the stage can train. On the last layer's cached values
 // (default) the loss cannot depend on that layer's queries, output projection, MLP or the
 // final norm, so they stay bit-exact while its k / v projections move; on the final hidden

@@ -82,6 +82,10 @@ struct TrainConfig {
   // (the prefix shares one language mask per forward), so a step's gradient mixes
   // tasks. 1 = every batch from one task.
   std::int64_t tasks_per_batch = 1;
+  // Worker threads of a step: its groups run their forward and backward in parallel, one
+  // libtorch thread each, and their gradients are summed in group order, so the result does
+  // not depend on the count (1 = the calling thread; a single-group batch gains nothing).
+  int threads = 1;
   // How a batch's (demo, start frame) pairs are drawn. "demos": a task weighted by its number
   // of demos, then a demo of it and a start frame uniformly (every task equally often when they
   // have equally many demos, whatever their length). "frames": every frame of the dataset
@@ -128,6 +132,7 @@ struct VlmStageConfig {
   double grad_clip_norm = 10.0;      // global L2 norm; <= 0 disables
   std::int64_t shift_pixels = 0;     // random-shift augmentation (as TrainConfig)
   std::int64_t tasks_per_batch = 4;  // instructions per batch (as TrainConfig)
+  int threads = 1;                   // worker threads over the batch's groups (as TrainConfig)
   std::uint64_t seed = 0;            // batches, augmentation and the head's initial weights
   std::int64_t log_every = 10;
   // What the head reads, masked-mean over the real language positions:
