@@ -201,6 +201,13 @@ VelocityFn expert_velocity(SmolVLA& policy, const PrefixInputs& inputs, std::int
     return policy.expert().velocity(x_t, t, cache, nullptr);
   };
 }
+
+// flow_matching_error on a draw made beforehand (draw_flow).
+FlowError flow_matching_error(SmolVLA& policy, const PrefixInputs& inputs, const torch::Tensor& actions,
+                              const torch::Tensor& valid, std::int64_t M, const FlowDraw& draw,
+                              const torch::Tensor& dim_weights) {
+  return flow_matching_terms(actions, valid, M, draw, dim_weights, expert_velocity(policy, inputs, M));
+}
 }  // namespace
 
 FlowError flow_matching_error(SmolVLA& policy, const PrefixInputs& inputs, const torch::Tensor& actions,
@@ -210,15 +217,6 @@ FlowError flow_matching_error(SmolVLA& policy, const PrefixInputs& inputs, const
   // encoded once and its cache tiled over the M draws
   return flow_matching_terms(actions, valid, M, gen, dim_weights, expert_velocity(policy, inputs, M));
 }
-
-namespace {
-// flow_matching_error on a draw made beforehand (draw_flow).
-FlowError flow_matching_error(SmolVLA& policy, const PrefixInputs& inputs, const torch::Tensor& actions,
-                              const torch::Tensor& valid, std::int64_t M, const FlowDraw& draw,
-                              const torch::Tensor& dim_weights) {
-  return flow_matching_terms(actions, valid, M, draw, dim_weights, expert_velocity(policy, inputs, M));
-}
-}  // namespace
 
 struct Trainer::Impl {
   SmolVLA* policy;
