@@ -284,6 +284,7 @@ std::vector<at::Tensor> run_units(std::size_t n, int threads, const std::functio
     return out;
   }
   const bool grad = at::GradMode::is_enabled();
+  const int caller_threads = at::get_num_threads();
   std::vector<std::exception_ptr> errors(workers);
   std::vector<std::thread> pool;
   for (std::size_t w = 0; w < workers; ++w)
@@ -297,6 +298,8 @@ std::vector<at::Tensor> run_units(std::size_t n, int threads, const std::functio
       }
     });
   for (auto& t : pool) t.join();
+  // the workers' set_num_threads also wrote libtorch's process-wide count: give the caller its own back
+  at::set_num_threads(caller_threads);
   for (auto& e : errors)
     if (e) std::rethrow_exception(e);
   return out;

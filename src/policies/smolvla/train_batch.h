@@ -106,8 +106,8 @@ struct OptimizerState {
 
 // Runs forward(u) for every u in [0, n) on `threads` workers (unit u on worker u % threads; one
 // worker = the calling thread, nothing spawned), each with one libtorch intra-op thread and the
-// caller's grad mode. Returns the outputs by unit; a worker's exception is rethrown here once
-// every worker has joined.
+// caller's grad mode; the caller's libtorch thread count is the same afterwards. Returns the
+// outputs by unit; a worker's exception is rethrown here once every worker has joined.
 std::vector<at::Tensor> run_units(std::size_t n, int threads, const std::function<at::Tensor(std::size_t)>& forward);
 
 // The gradients of a loss pooled from unit outputs. outs[u] carries unit u's graph; combine(leaves)

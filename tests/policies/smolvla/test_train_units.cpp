@@ -7,6 +7,7 @@
 
 #include <stdexcept>
 #include <string>
+#include <thread>
 #include <vector>
 
 #include "policies/smolvla/train_batch.h"
@@ -77,7 +78,15 @@ TEST(TrainUnits, WorkersKeepTheCallersGradModeAndReportTheirErrors) {
     const auto outs = run_units(toy.xs.size(), 2, [&](std::size_t u) { return toy.forward(u); });
     for (const auto& o : outs) EXPECT_FALSE(o.requires_grad());
   }
+  // the workers run one libtorch thread each; the caller keeps its own count
+  const int before = at::get_num_threads();
+  at::set_num_threads(2);
   const auto outs = run_units(toy.xs.size(), 2, [&](std::size_t u) { return toy.forward(u); });
+  EXPECT_EQ(at::get_num_threads(), 2);
+  int in_new_thread = 0;  // a thread started later takes libtorch's process-wide count
+  std::thread([&] { in_new_thread = at::get_num_threads(); }).join();
+  EXPECT_EQ(in_new_thread, 2);
+  at::set_num_threads(before);
   for (const auto& o : outs) EXPECT_TRUE(o.requires_grad());
   for (int threads : {1, 2}) {
     try {
