@@ -64,6 +64,7 @@ struct Options {
   int calib_start = guard::rollout::kTabletopCalibStart;  // GUARD's calibration window (chunk steps)
   int calib_end = guard::rollout::kTabletopCalibEnd;
   int n_action_steps = guard::rollout::kTabletopNActionSteps;  // executed per chunk (0: the policy's)
+  std::string gripper;  // how the chunk's grip value is executed (loop_policy.h); "": the suite's (default_gripper)
   guard_cli::ProtocolFlags protocol;
 };
 
@@ -71,6 +72,10 @@ struct Options {
 std::string default_policy(const std::string& suite) {
   return suite == "tabletop-goal" ? GUARD_DEFAULT_GOAL_POLICY_DIR : GUARD_DEFAULT_POLICY_DIR;
 }
+
+// How the suite's shipped policy is deployed: the goal policy was chosen with the binary
+// gripper on its validation resets (docs/policies.md); tabletop's runs keep the continuous one.
+std::string default_gripper(const std::string& suite) { return suite == "tabletop-goal" ? "binary" : "continuous"; }
 
 // Episodes per task: tabletop-goal has 50 tasks against tabletop's 10, so fewer per task
 // keep the reduced run near 400 episodes (tabletop: 200) and --full at 1000 (500).
@@ -183,7 +188,8 @@ void run(const Options& o) {
   const std::string policy_dir = o.policy.empty() ? default_policy(o.suite) : o.policy;
   std::fprintf(stderr, "guard demo: %s run, policy %s, suite %s, %d episodes per task, %d job(s), output %s\n",
                o.full ? "full" : "reduced", policy_dir.c_str(), o.suite.c_str(), episodes, o.jobs, o.out.c_str());
-  auto policy = guard::rollout::load_loop_policy(policy_dir, o.n_action_steps);
+  const std::string gripper = o.gripper.empty() ? default_gripper(o.suite) : o.gripper;
+  auto policy = guard::rollout::load_loop_policy(policy_dir, o.n_action_steps, guard::rollout::parse_gripper_mode(gripper));
 
   // 1. monitored rollouts (resumable)
   stage(1, "monitored rollouts on the evaluation resets");
@@ -231,7 +237,7 @@ void run(const Options& o) {
   guard::eval::write_scores_jsonl((fs::path(o.out) / "scores.jsonl").string(), scores);
   results["overhead"] = overhead;
   results["demo"] = {{"mode", o.full ? "full" : "reduced"}, {"policy", policy_dir}, {"suite", o.suite}, {"episodes_per_task", episodes},
-                     {"jobs", o.jobs}, {"seed", o.seed}};
+                     {"jobs", o.jobs}, {"seed", o.seed}, {"gripper", gripper}};
 
   // 4. report first (nothing computed is lost if a figure fails), then the figures
   stage(4, "report and figures");
@@ -278,6 +284,11 @@ void setup(CLI::App& root) {
   cmd->add_option("--calib-end", o->calib_end, "GUARD calibration window end (chunk step, inclusive)")->check(guard_cli::NonNegative);
   cmd->add_option("--overhead-reps", o->overhead_reps, "Timed repetitions of the overhead measurement")->check(guard_cli::Positive);
   cmd->add_option("--n-action-steps", o->n_action_steps, "Actions executed per chunk (0: the policy's)")->check(guard_cli::NonNegative)->capture_default_str();
+  cmd->add_option("--gripper", o->gripper,
+                  "How the chunk's grip value is executed: continuous (clipped to [-1, 1]) or binary (+1 where > 0, "
+                  "else -1, the expert's two commands); default binary on tabletop-goal (its shipped policy was "
+                  "chosen with it), continuous on tabletop")
+      ->check(CLI::IsMember({"continuous", "binary"}));
   o->protocol.add_to(cmd);
   cmd->callback([o] { run(*o); });
 }

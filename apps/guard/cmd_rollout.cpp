@@ -58,6 +58,7 @@ struct Options {
   std::string variation;  // JSON object of VariationConfig fields overriding the chosen setting
   int calib_start = guard::rollout::kTabletopCalibStart, calib_end = guard::rollout::kTabletopCalibEnd;
   int n_action_steps = 0;
+  std::string gripper = "continuous";  // how the chunk's grip value is executed (loop_policy.h)
   double horizon_scale = 1.0;  // eval-policy only
   int saliency_steps = 0;
   int threads = 1;
@@ -69,11 +70,12 @@ struct Options {
 };
 
 std::unique_ptr<guard::rollout::LoopPolicy> make_policy(const Options& o) {
-  if (!o.policy_dir.empty()) return guard::rollout::load_loop_policy(o.policy_dir, o.n_action_steps);  // smolvla | pi0
+  const auto gripper = guard::rollout::parse_gripper_mode(o.gripper);
+  if (!o.policy_dir.empty()) return guard::rollout::load_loop_policy(o.policy_dir, o.n_action_steps, gripper);  // smolvla | pi0
   if (o.random_policy != "tiny") throw std::invalid_argument("give --policy DIR (or --random-policy tiny for a smoke run)");
   auto spec = guard::rollout::tiny_tabletop_spec();
   return std::make_unique<guard::rollout::SmolVlaLoopPolicy>(std::make_unique<guard::smolvla::SmolVLA>(spec.config, o.seed),
-                                                             std::move(spec.tokenizer), o.n_action_steps);
+                                                             std::move(spec.tokenizer), o.n_action_steps, gripper);
 }
 
 // The chosen reset setting before --variation: its name in outputs and its fields.
@@ -280,6 +282,7 @@ void run_eval_policy(const Options& o, const std::string& out_dir) {
   j["seed"] = o.seed;
   j["variation"] = variation_label(o);
   j["n_action_steps"] = policy->n_action_steps();
+  j["gripper"] = guard::rollout::gripper_mode_name(policy->gripper_mode());
   j["horizon_scale"] = o.horizon_scale;
   j["paired_scenes"] = o.paired_scenes;
   const auto grounding = res.grounding_json(o.paired_scenes ? cfg.episodes_per_task : 0);
@@ -322,6 +325,10 @@ void add_common(CLI::App* cmd, const std::shared_ptr<Options>& o) {
                   "'{\"n_distractors\": 1, \"position_range_scale\": 1.25}' (fields: docs/sim.md)");
   cmd->add_option("--n-action-steps", o->n_action_steps, "Actions executed per chunk (0: the policy's)")
       ->check(guard_cli::NonNegative);
+  cmd->add_option("--gripper", o->gripper,
+                  "How the chunk's grip value is executed: continuous (clipped to [-1, 1]) or binary (+1 where > 0, "
+                  "else -1, the expert's two commands)")
+      ->check(CLI::IsMember({"continuous", "binary"}))->capture_default_str();
   cmd->add_option("--threads", o->threads, "libtorch threads per job")->check(guard_cli::Positive);
   cmd->add_option("--jobs", o->jobs, "Episodes run in parallel (threads sharing the policy)")->check(guard_cli::Positive);
 }

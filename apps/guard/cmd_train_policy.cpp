@@ -187,6 +187,11 @@ void setup(CLI::App& root) {
   smolvla_only("--vlm-xy-weight", cmd->add_option("--vlm-xy-weight", o->job.vlm.xy_weight,
                                                   "Weight of the position term in the VLM stage's loss")
                                       ->check(guard_cli::Positive)->capture_default_str());
+  smolvla_only("--vlm-offset-weight",
+               cmd->add_option("--vlm-offset-weight", o->job.vlm.offset_weight,
+                               "Weight of the VLM stage's offset term: where the target and the place are from the "
+                               "gripper (0: no offset outputs)")
+                   ->check(guard_cli::NonNegative)->capture_default_str());
   pi0_only("--spm-vocab",
            cmd->add_option("--spm-vocab", o->spm_vocab,
                            "Pi0: vocabulary bound of the sentencepiece tokenizer trained on the distinct instructions")

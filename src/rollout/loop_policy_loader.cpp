@@ -28,9 +28,17 @@ std::string policy_folder_type(const std::string& dir) {
   return t.get<std::string>();
 }
 
-std::unique_ptr<LoopPolicy> load_loop_policy(const std::string& dir, int n_action_steps) {
-  if (policy_folder_type(dir) == kPolicyTypePi0) return Pi0LoopPolicy::load(dir, n_action_steps);
-  return SmolVlaLoopPolicy::load(dir, n_action_steps);
+std::unique_ptr<LoopPolicy> load_loop_policy(const std::string& dir, int n_action_steps, GripperMode gripper) {
+  if (policy_folder_type(dir) == kPolicyTypePi0) return Pi0LoopPolicy::load(dir, n_action_steps, gripper);
+  return SmolVlaLoopPolicy::load(dir, n_action_steps, gripper);
 }
+
+GripperMode parse_gripper_mode(const std::string& s) {
+  if (s == "continuous") return GripperMode::kContinuous;
+  if (s == "binary") return GripperMode::kBinary;
+  throw std::invalid_argument("gripper mode: expected 'continuous' or 'binary', got '" + s + "'");
+}
+
+const char* gripper_mode_name(GripperMode m) { return m == GripperMode::kBinary ? "binary" : "continuous"; }
 
 }  // namespace guard::rollout

@@ -28,8 +28,9 @@ std::unordered_map<std::uint64_t, std::shared_ptr<pi0::Pi0Head>>& thread_binding
 
 }  // namespace
 
-Pi0LoopPolicy::Pi0LoopPolicy(std::unique_ptr<pi0::Pi0> model, pi0::Pi0Tokenizer tokenizer, int n_action_steps)
-    : model_(std::move(model)), tokenizer_(std::move(tokenizer)), serial_(next_serial.fetch_add(1)) {
+Pi0LoopPolicy::Pi0LoopPolicy(std::unique_ptr<pi0::Pi0> model, pi0::Pi0Tokenizer tokenizer, int n_action_steps,
+                             GripperMode gripper)
+    : model_(std::move(model)), tokenizer_(std::move(tokenizer)), gripper_(gripper), serial_(next_serial.fetch_add(1)) {
   if (!model_) throw std::invalid_argument("pi0 loop policy: no model");
   const auto& c = model_->config();
   n_action_steps_ = n_action_steps > 0 ? n_action_steps : static_cast<int>(c.n_action_steps);
@@ -47,10 +48,10 @@ Pi0LoopPolicy::Pi0LoopPolicy(std::unique_ptr<pi0::Pi0> model, pi0::Pi0Tokenizer 
 
 Pi0LoopPolicy::~Pi0LoopPolicy() { thread_bindings().erase(serial_); }
 
-std::unique_ptr<Pi0LoopPolicy> Pi0LoopPolicy::load(const std::string& dir, int n_action_steps) {
+std::unique_ptr<Pi0LoopPolicy> Pi0LoopPolicy::load(const std::string& dir, int n_action_steps, GripperMode gripper) {
   // DIR/tokenizer.model or DIR/tokenizer/tokenizer.model; one line naming the folder otherwise
   const std::string tok = pi0::find_pi0_tokenizer(dir);
-  return std::make_unique<Pi0LoopPolicy>(pi0::load_pi0(dir), pi0::Pi0Tokenizer(tok), n_action_steps);
+  return std::make_unique<Pi0LoopPolicy>(pi0::load_pi0(dir), pi0::Pi0Tokenizer(tok), n_action_steps, gripper);
 }
 
 std::string Pi0LoopPolicy::identity() {
@@ -59,6 +60,7 @@ std::string Pi0LoopPolicy::identity() {
     digest::parameters(f, model_->named_parameters());
     digest::normalizer(f, model_->normalizer());
     f.value<std::int64_t>(n_action_steps_);
+    if (gripper_ == GripperMode::kBinary) f.value<std::int64_t>(1);  // continuous: the digest of every run before the option
     const auto L = model_->config().tokenizer_max_length;
     for (const auto& t : sim::tabletop_tasks()) {
       const auto tokens = tokenizer_.encode(t.instruction, L);
@@ -160,7 +162,7 @@ HeadFeatures Pi0LoopPolicy::head_features(const at::Tensor& x_t, const at::Tenso
 
 std::vector<sim::Action> Pi0LoopPolicy::to_env_actions(const at::Tensor& chunk, int n) {
   torch::NoGradGuard ng;
-  return detail::env_actions(model_->unnormalize_actions(chunk), n);
+  return detail::env_actions(model_->unnormalize_actions(chunk), n, gripper_);
 }
 
 }  // namespace guard::rollout

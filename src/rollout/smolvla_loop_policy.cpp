@@ -16,8 +16,8 @@
 namespace guard::rollout {
 
 SmolVlaLoopPolicy::SmolVlaLoopPolicy(std::unique_ptr<smolvla::SmolVLA> model, smolvla::Tokenizer tokenizer,
-                                     int n_action_steps)
-    : model_(std::move(model)), tokenizer_(std::move(tokenizer)) {
+                                     int n_action_steps, GripperMode gripper)
+    : model_(std::move(model)), tokenizer_(std::move(tokenizer)), gripper_(gripper) {
   const auto& c = model_->config();
   n_action_steps_ = n_action_steps > 0 ? n_action_steps : static_cast<int>(c.n_action_steps);
   if (n_action_steps_ > c.expert.chunk_size)
@@ -42,11 +42,11 @@ TinyTabletopSpec tiny_tabletop_spec() {
   return s;
 }
 
-std::unique_ptr<SmolVlaLoopPolicy> SmolVlaLoopPolicy::load(const std::string& dir, int n_action_steps) {
+std::unique_ptr<SmolVlaLoopPolicy> SmolVlaLoopPolicy::load(const std::string& dir, int n_action_steps, GripperMode gripper) {
   // DIR/tokenizer/tokenizer.json (newer LeRobot) or DIR/tokenizer.json; one line naming what is missing otherwise.
   const std::string tok = smolvla::find_tokenizer_file(dir);
   return std::make_unique<SmolVlaLoopPolicy>(smolvla::load_smolvla(dir), smolvla::Tokenizer::from_file(tok),
-                                             n_action_steps);
+                                             n_action_steps, gripper);
 }
 
 std::string SmolVlaLoopPolicy::identity() {
@@ -55,6 +55,7 @@ std::string SmolVlaLoopPolicy::identity() {
     digest::parameters(f, model_->named_parameters());
     digest::normalizer(f, model_->normalizer());
     f.value<std::int64_t>(n_action_steps_);
+    if (gripper_ == GripperMode::kBinary) f.value<std::int64_t>(1);  // continuous: the digest of every run before the option
     for (const auto& t : sim::tabletop_tasks())
       for (auto id : tokenizer_.encode(t.instruction)) f.value<std::int64_t>(id);
     identity_ = f.tag("smolvla");
@@ -105,7 +106,7 @@ HeadFeatures SmolVlaLoopPolicy::head_features(const at::Tensor& x_t, const at::T
 
 std::vector<sim::Action> SmolVlaLoopPolicy::to_env_actions(const at::Tensor& chunk, int n) {
   torch::NoGradGuard ng;
-  return detail::env_actions(model_->unnormalize_actions(chunk), n);
+  return detail::env_actions(model_->unnormalize_actions(chunk), n, gripper_);
 }
 
 }  // namespace guard::rollout

@@ -42,6 +42,9 @@ expect_error "--hold-out: bogus not in {tasks,skills}" evaluate --rollouts "$fil
 expect_error "--freeze: text not in {none,vision,vlm}" train-policy --demos "$file" --out "$dir" --freeze text
 expect_error "--vlm-colour-swap: Value 1.5 not in range" train-policy --demos "$file" --out "$dir" --vlm-colour-swap 1.5
 expect_error "--vlm-xy-weight: expected a number > 0, got '0'" train-policy --demos "$file" --out "$dir" --vlm-xy-weight 0
+expect_error "--vlm-offset-weight: expected a number >= 0, got '-1'" train-policy --demos "$file" --out "$dir" --vlm-offset-weight -1
+expect_error "--gripper: half not in {continuous,binary}" eval-policy --random-policy tiny --episodes 1 --gripper half
+expect_error "--gripper: half not in {continuous,binary}" demo --out "$dir/demo" --gripper half
 expect_error "--threads: expected a number >= 0" train-policy --demos "$file" --out "$dir" --threads -1
 expect_error "bench train: --threads must list counts >= 1" bench train --threads 1,0
 expect_error "--suite: tabletop_goal not in {tabletop-goal,tabletop}" demo --out "$dir/demo" --suite tabletop_goal

@@ -1015,6 +1015,40 @@ TEST(SmolVlaLoop, TinyCheckpointRunsTheMonitoredLoop) {
   auto again = guard::rollout::run_episode(*policy, rc, 0);
   EXPECT_EQ(again.executed_chunk, r.executed_chunk);
   EXPECT_EQ(again.variants[1].features, r.variants[1].features);
+  // The binary gripper: the same chunk executes with the same moves and the grip made +-1 by
+  // its sign; the first chunk of an episode (same reset, same noise) is the continuous one's
+  // with every grip so replaced. The mode enters the identity; continuous keeps the old one.
+  {
+    auto binary = guard::rollout::SmolVlaLoopPolicy::load(dir, 0, guard::rollout::GripperMode::kBinary);
+    EXPECT_EQ(binary->gripper_mode(), guard::rollout::GripperMode::kBinary);
+    EXPECT_EQ(policy->gripper_mode(), guard::rollout::GripperMode::kContinuous);
+    EXPECT_NE(binary->identity(), policy->identity());
+    EXPECT_EQ(guard::rollout::SmolVlaLoopPolicy::load(dir, 0, guard::rollout::GripperMode::kContinuous)->identity(),
+              policy->identity());
+    const auto H = policy->head().chunk_size(), A = policy->head().action_dim();
+    auto chunk = guard::gaussian_noise({1, H, A}, 21);
+    for (std::int64_t h = 0; h < H; ++h) chunk[0][h][3] = h % 2 ? -0.3f * static_cast<float>(h) : 0.2f * static_cast<float>(h + 1);
+    const auto c = policy->to_env_actions(chunk, static_cast<int>(H));
+    const auto b = binary->to_env_actions(chunk, static_cast<int>(H));
+    ASSERT_EQ(b.size(), c.size());
+    int closed = 0;
+    for (std::size_t h = 0; h < c.size(); ++h) {
+      for (int d = 0; d < 3; ++d) EXPECT_EQ(b[h][static_cast<std::size_t>(d)], c[h][static_cast<std::size_t>(d)]);
+      EXPECT_EQ(b[h][3], c[h][3] > 0 ? 1.0f : -1.0f) << h;
+      closed += b[h][3] > 0;
+    }
+    EXPECT_GT(closed, 0);  // both commands met
+    EXPECT_LT(closed, static_cast<int>(c.size()));
+    const auto rb = guard::rollout::run_episode(*binary, rc, 0);
+    for (int k = 0; k < 6 * 4; ++k) {
+      const auto v = r.executed_chunk[static_cast<std::size_t>(k)];
+      EXPECT_EQ(rb.executed_chunk[static_cast<std::size_t>(k)], k % 4 == 3 ? (v > 0 ? 1.0f : -1.0f) : v) << k;
+    }
+    for (std::size_t k = 3; k < rb.executed_chunk.size(); k += 4) EXPECT_EQ(std::abs(rb.executed_chunk[k]), 1.0f) << k;
+    EXPECT_THROW(guard::rollout::parse_gripper_mode("half"), std::invalid_argument);
+    EXPECT_EQ(guard::rollout::parse_gripper_mode("binary"), guard::rollout::GripperMode::kBinary);
+    EXPECT_STREQ(guard::rollout::gripper_mode_name(guard::rollout::GripperMode::kContinuous), "continuous");
+  }
   // A folder without tokenizer.json is refused with the file named.
   fs::remove(fs::path(dir) / "tokenizer.json");
   try {

@@ -37,6 +37,16 @@ struct EncodedObservation {
   std::shared_ptr<FlowActionHead> head;
 };
 
+// How a chunk's gripper dimension becomes the simulator's grip command (to_env_actions):
+//   kContinuous  the value, clipped to [-1, 1] (the default; every run before this option);
+//   kBinary      +1 (close) where the value is > 0, else -1 (open): the two commands the
+//                scripted expert sends, so a value the flow leaves between them (a weaker
+//                squeeze: the fingers are position-controlled) is not executed as such.
+enum class GripperMode { kContinuous, kBinary };
+// "continuous" / "binary"; parse throws std::invalid_argument naming the expected values.
+GripperMode parse_gripper_mode(const std::string& s);
+const char* gripper_mode_name(GripperMode m);
+
 // The expert's outputs at one flow step, with the baselines' features.
 struct HeadFeatures {
   at::Tensor velocity;      // (B, H, A)
@@ -76,6 +86,8 @@ class LoopPolicy {
 
   // Actions executed from each chunk before the next policy call.
   virtual int n_action_steps() const = 0;
+  // How to_env_actions turns the gripper dimension into the grip command (fixed at construction).
+  virtual GripperMode gripper_mode() const { return GripperMode::kContinuous; }
   // Euler steps K of action generation.
   virtual int n_flow_steps() const = 0;
 

@@ -20,7 +20,8 @@ inline constexpr const char* kPolicyTypePi0 = "pi0";
 std::string policy_folder_type(const std::string& dir);
 
 // SmolVlaLoopPolicy::load or Pi0LoopPolicy::load by policy_folder_type(dir);
-// n_action_steps <= 0 uses the folder's config.
-std::unique_ptr<LoopPolicy> load_loop_policy(const std::string& dir, int n_action_steps = 0);
+// n_action_steps <= 0 uses the folder's config; `gripper` as in loop_policy.h.
+std::unique_ptr<LoopPolicy> load_loop_policy(const std::string& dir, int n_action_steps = 0,
+                                             GripperMode gripper = GripperMode::kContinuous);
 
 }  // namespace guard::rollout

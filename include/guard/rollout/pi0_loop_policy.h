@@ -46,11 +46,14 @@ class Pi0LoopPolicy : public LoopPolicy {
   // Takes a model and its tokenizer; n_action_steps <= 0 uses the model's config.
   // Throws std::invalid_argument when n_action_steps exceeds the chunk, the model
   // executes fewer than 4 action dims or the tokenizer's ids exceed the vocabulary.
-  Pi0LoopPolicy(std::unique_ptr<pi0::Pi0> model, pi0::Pi0Tokenizer tokenizer, int n_action_steps = 0);
+  // `gripper`: how to_env_actions makes the grip command (loop_policy.h).
+  Pi0LoopPolicy(std::unique_ptr<pi0::Pi0> model, pi0::Pi0Tokenizer tokenizer, int n_action_steps = 0,
+                GripperMode gripper = GripperMode::kContinuous);
   ~Pi0LoopPolicy() override;
   // Loads a LeRobot pi0 folder (pi0/checkpoint.h) and its tokenizer.model; throws
   // naming the folder when the tokenizer is missing.
-  static std::unique_ptr<Pi0LoopPolicy> load(const std::string& dir, int n_action_steps = 0);
+  static std::unique_ptr<Pi0LoopPolicy> load(const std::string& dir, int n_action_steps = 0,
+                                             GripperMode gripper = GripperMode::kContinuous);
 
   EncodedObservation encode(const sim::Observation& obs) override;
   KVCache cache_from_embeddings(const at::Tensor& embeddings, const std::vector<TokenKind>& kinds) override;
@@ -63,6 +66,7 @@ class Pi0LoopPolicy : public LoopPolicy {
   HeadFeatures head_features(const at::Tensor& x_t, const at::Tensor& t, const EncodedObservation& enc) override;
   std::vector<sim::Action> to_env_actions(const at::Tensor& chunk, int n) override;
   int n_action_steps() const override { return n_action_steps_; }
+  GripperMode gripper_mode() const override { return gripper_; }
   int n_flow_steps() const override { return static_cast<int>(model_->config().num_steps); }
   // "pi0-<16 hex>": FNV-1a over every parameter (name, shape, float32 bytes), the
   // normaliser's statistics, n_action_steps and the token ids and masks of the ten
@@ -85,6 +89,7 @@ class Pi0LoopPolicy : public LoopPolicy {
   std::unique_ptr<pi0::Pi0> model_;
   pi0::Pi0Tokenizer tokenizer_;
   int n_action_steps_;
+  GripperMode gripper_;
   std::uint64_t serial_;  // this policy's key in the per-thread bindings (never reused)
   std::once_flag identity_once_;
   std::string identity_;

@@ -17,11 +17,14 @@ namespace guard::rollout {
 
 class SmolVlaLoopPolicy : public LoopPolicy {
  public:
-  // Takes a model and its tokenizer; n_action_steps <= 0 uses the model's config.
-  SmolVlaLoopPolicy(std::unique_ptr<smolvla::SmolVLA> model, smolvla::Tokenizer tokenizer, int n_action_steps = 0);
+  // Takes a model and its tokenizer; n_action_steps <= 0 uses the model's config; `gripper`:
+  // how to_env_actions makes the grip command (loop_policy.h).
+  SmolVlaLoopPolicy(std::unique_ptr<smolvla::SmolVLA> model, smolvla::Tokenizer tokenizer, int n_action_steps = 0,
+                    GripperMode gripper = GripperMode::kContinuous);
   // Loads a LeRobot-layout checkpoint folder and its tokenizer.json; throws
   // naming the file when the tokenizer is missing.
-  static std::unique_ptr<SmolVlaLoopPolicy> load(const std::string& dir, int n_action_steps = 0);
+  static std::unique_ptr<SmolVlaLoopPolicy> load(const std::string& dir, int n_action_steps = 0,
+                                                 GripperMode gripper = GripperMode::kContinuous);
 
   EncodedObservation encode(const sim::Observation& obs) override;
   KVCache cache_from_embeddings(const at::Tensor& embeddings, const std::vector<TokenKind>& kinds) override;
@@ -30,10 +33,11 @@ class SmolVlaLoopPolicy : public LoopPolicy {
   HeadFeatures head_features(const at::Tensor& x_t, const at::Tensor& t, const EncodedObservation& enc) override;
   std::vector<sim::Action> to_env_actions(const at::Tensor& chunk, int n) override;
   int n_action_steps() const override { return n_action_steps_; }
+  GripperMode gripper_mode() const override { return gripper_; }
   int n_flow_steps() const override { return static_cast<int>(model_->config().num_steps); }
   // "smolvla-<16 hex>": FNV-1a over every parameter (name, shape, float32 bytes),
-  // the normaliser's statistics, n_action_steps and the token ids of the ten
-  // tabletop instructions; computed once (thread-safe).
+  // the normaliser's statistics, n_action_steps, a binary gripper mode and the token ids
+  // of the ten tabletop instructions; computed once (thread-safe).
   std::string identity() override;
 
   // The model and its tokenizer.
@@ -44,6 +48,7 @@ class SmolVlaLoopPolicy : public LoopPolicy {
   std::unique_ptr<smolvla::SmolVLA> model_;
   smolvla::Tokenizer tokenizer_;
   int n_action_steps_;
+  GripperMode gripper_;
   std::once_flag identity_once_;
   std::string identity_;
 };

@@ -559,7 +559,7 @@ std::string train_config_json(const TrainJob& job) {
   out["vlm_stage"] = {{"steps", v.steps},         {"batch_size", v.batch_size},       {"lr", v.lr},
                       {"warmup_steps", v.warmup_steps}, {"grad_clip_norm", v.grad_clip_norm}, {"shift_pixels", v.shift_pixels},
                       {"tasks_per_batch", v.tasks_per_batch}, {"seed", v.seed}, {"head_input", v.head_input},
-                      {"colour_swap", v.colour_swap}, {"xy_weight", v.xy_weight}};
+                      {"colour_swap", v.colour_swap}, {"xy_weight", v.xy_weight}, {"offset_weight", v.offset_weight}};
   return out.dump(2);
 }
 
@@ -576,12 +576,15 @@ void run_vlm_stage(SmolVLA& policy, const Tokenizer& tok, const std::vector<Demo
     const VlmStageStep r = stage.step();
     if (!std::isfinite(r.loss)) throw std::runtime_error("vlm stage diverged: loss is not finite at step " + std::to_string(r.step));
     if (r.step % cfg.log_every == 0 || r.step == cfg.steps) {
-      log << json({{"step", r.step}, {"loss", r.loss}, {"xy", r.xy}, {"drawer", r.drawer}, {"colour", r.colour},
+      json line = {{"step", r.step}, {"loss", r.loss}, {"xy", r.xy}, {"drawer", r.drawer}, {"colour", r.colour},
                    {"held", r.held}, {"kind", r.kind}, {"colour_accuracy", r.colour_accuracy},
                    {"target_error_m", r.target_error_m}, {"lr", r.lr}, {"grad_norm", r.grad_norm},
-                   {"seconds", std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count()}})
-                 .dump()
-          << "\n";
+                   {"seconds", std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count()}};
+      if (cfg.offset_weight > 0) {  // only then: the lines of a stage without it stay as they were
+        line["offset"] = r.offset;
+        line["offset_error_m"] = r.offset_error_m;
+      }
+      log << line.dump() << "\n";
       log.flush();
       if (report.step) report.step(r, cfg.steps);
     }

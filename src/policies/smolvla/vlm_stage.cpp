@@ -41,6 +41,8 @@ std::vector<std::string> VlmStageConfig::problems() const {
   if (log_every < 1) out.push_back("vlm stage: log_every must be >= 1, got " + std::to_string(log_every));
   if (!(xy_weight > 0) || !std::isfinite(xy_weight))
     out.push_back("vlm stage: xy_weight must be a finite value > 0, got " + std::to_string(xy_weight));
+  if (!(offset_weight >= 0) || !std::isfinite(offset_weight))
+    out.push_back("vlm stage: offset_weight must be a finite value >= 0, got " + std::to_string(offset_weight));
   if (!(colour_swap >= 0 && colour_swap <= 1))
     out.push_back("vlm stage: colour_swap must be a probability in [0, 1], got " + std::to_string(colour_swap));
   return out;
@@ -54,20 +56,33 @@ double VlmStageConfig::lr_at(std::int64_t step) const {
   return floor + 0.5 * (lr - floor) * (1 + std::cos(M_PI * p));
 }
 
-GroundingLoss grounding_loss(const at::Tensor& out, const at::Tensor& targets, double xy_weight) {
-  if (out.dim() != 2 || out.size(1) != kVlmHeadOutputs || targets.dim() != 2 ||
+std::array<float, 4> grounding_offsets(const float* row, const float* state) {
+  const float tx = state[0] / static_cast<float>(sim::kGroundingScale), ty = state[1] / static_cast<float>(sim::kGroundingScale);
+  return {row[sim::kGroundTargetX] - tx, row[sim::kGroundTargetY] - ty, row[sim::kGroundPlaceX] - tx, row[sim::kGroundPlaceY] - ty};
+}
+
+namespace {
+// Mean square of (pred - target) over the entries whose target is finite (0 when none is).
+at::Tensor masked_mse(const at::Tensor& pred, const at::Tensor& target) {
+  const auto known = target.isfinite();
+  if (known.all().item<bool>()) return (pred - target).pow(2).mean();
+  return (pred - target.nan_to_num(0.0)).pow(2).masked_fill(~known, 0.0).sum() / known.sum().clamp_min(1).to(pred.scalar_type());
+}
+}  // namespace
+
+GroundingLoss grounding_loss(const at::Tensor& out, const at::Tensor& targets, double xy_weight, const at::Tensor& offsets,
+                             double offset_weight) {
+  const std::int64_t n_out = kVlmHeadOutputs + (offset_weight > 0 ? kVlmOffsetOutputs : 0);
+  if (out.dim() != 2 || out.size(1) != n_out || targets.dim() != 2 ||
       targets.size(1) < sim::kGroundingSubgoalDims || targets.size(0) != out.size(0))
-    throw std::invalid_argument("grounding_loss: expected out (B, 20) and targets (B, >= 8)");
+    throw std::invalid_argument("grounding_loss: expected out (B, " + std::to_string(n_out) + ") and targets (B, >= 8)");
+  if (offset_weight > 0 && (!offsets.defined() || offsets.dim() != 2 || offsets.size(0) != out.size(0) ||
+                            offsets.size(1) != kVlmOffsetOutputs))
+    throw std::invalid_argument("grounding_loss: an offset weight needs offsets (B, 4)");
   namespace F = torch::nn::functional;
   GroundingLoss l;
-  const auto pos_t = targets.narrow(1, sim::kGroundTargetX, 4);
-  const auto known = pos_t.isfinite();  // a place the row cannot say is NaN and left out
-  if (known.all().item<bool>()) {
-    l.xy = (out.narrow(1, kPos, 4) - pos_t).pow(2).mean();
-  } else {
-    l.xy = (out.narrow(1, kPos, 4) - pos_t.nan_to_num(0.0)).pow(2).masked_fill(~known, 0.0).sum() /
-           known.sum().clamp_min(1).to(out.scalar_type());
-  }
+  // a place the row cannot say is NaN and left out
+  l.xy = masked_mse(out.narrow(1, kPos, 4), targets.narrow(1, sim::kGroundTargetX, 4));
   l.drawer = (out.select(1, kDrawerOut) - targets.select(1, sim::kGroundDrawer)).pow(2).mean();
   const auto colour = targets.select(1, sim::kGroundColour).to(torch::kLong);
   const auto named = colour.ge(0);
@@ -80,6 +95,12 @@ GroundingLoss grounding_loss(const at::Tensor& out, const at::Tensor& targets, d
   l.held = F::binary_cross_entropy_with_logits(out.select(1, kHeldOut), targets.select(1, sim::kGroundHeld));
   l.kind = F::cross_entropy(out.narrow(1, kKindOut, sim::kNumSubgoalKinds), targets.select(1, sim::kGroundKind).to(torch::kLong));
   l.total = xy_weight * l.xy + l.drawer + l.colour + l.held + l.kind;
+  if (offset_weight > 0) {
+    l.offset = masked_mse(out.narrow(1, kVlmHeadOutputs, kVlmOffsetOutputs), offsets.to(out.scalar_type()));
+    l.total = l.total + offset_weight * l.offset;
+  } else {
+    l.offset = torch::zeros({}, out.options());
+  }
   return l;
 }
 
@@ -155,11 +176,19 @@ struct VlmStage::Impl {
     return head->forward(f);
   }
 
+  // A batch's readable scores (before the update): colour accuracy of the rows that name one,
+  // RMS target-position error and RMS target-offset error (metres; 0 without offset outputs).
+  struct Scores {
+    double colour_accuracy = 0, target_error_m = 0, offset_error_m = 0;
+  };
+
   // One batch group of step s: its prefix inputs, the instruction it reads and its rows.
   struct Group {
     PrefixInputs in;
     std::string text;
+    std::vector<std::pair<std::size_t, std::int64_t>> samples;  // (demo, frame) of each row
     torch::Tensor targets;  // (n, kGroundingSubgoalDims)
+    torch::Tensor offsets;  // (n, kVlmOffsetOutputs): grounding_offsets of the rows as answered
   };
 
   // The groups step s sees (deterministic given the seed and s).
@@ -170,6 +199,7 @@ struct VlmStage::Impl {
       Group g;
       g.in = frame_inputs(*policy, *demos, draw, tokens.at(draw.instruction), cfg.shift_pixels, 0.0, gen);
       g.text = draw.instruction;
+      g.samples = draw.samples;
       // The colour swap: the group's instruction with its colour words renamed by a uniform
       // permutation, and the rows' cube named accordingly (drawn after the frames, so that a
       // stage without swaps draws what it always drew).
@@ -192,12 +222,15 @@ struct VlmStage::Impl {
         }
       }
       g.targets = torch::empty({static_cast<std::int64_t>(draw.samples.size()), sim::kGroundingSubgoalDims});
+      g.offsets = torch::empty({static_cast<std::int64_t>(draw.samples.size()), kVlmOffsetOutputs});
       for (std::size_t i = 0; i < draw.samples.size(); ++i) {
         const auto [di, t0] = draw.samples[i];
         const Demo& d = (*demos)[di];
         std::vector<float> row(d.grounding.begin() + t0 * d.grounding_dim, d.grounding.begin() + (t0 + 1) * d.grounding_dim);
         if (swapped) swap_grounding_row(row.data(), to);
         g.targets[static_cast<std::int64_t>(i)].copy_(torch::from_blob(row.data(), {sim::kGroundingSubgoalDims}, torch::kFloat));
+        auto off = grounding_offsets(row.data(), d.state.data() + t0 * d.state_dim);
+        g.offsets[static_cast<std::int64_t>(i)].copy_(torch::from_blob(off.data(), {kVlmOffsetOutputs}, torch::kFloat));
       }
       out.push_back(std::move(g));
     }
@@ -205,27 +238,31 @@ struct VlmStage::Impl {
   }
 
   // Loss of step s's batch (all groups pooled: one mean over its rows) and its two scores.
-  std::pair<GroundingLoss, std::pair<double, double>> loss_for(std::int64_t s) {
-    std::vector<torch::Tensor> outs, targets;
+  std::pair<GroundingLoss, Scores> loss_for(std::int64_t s) {
+    std::vector<torch::Tensor> outs, targets, offsets;
     for (const Group& g : groups_for(s)) {
       outs.push_back(head_out(g.in));
       targets.push_back(g.targets);
+      offsets.push_back(g.offsets);
     }
-    return pooled_loss(torch::cat(outs), torch::cat(targets));
+    return pooled_loss(torch::cat(outs), torch::cat(targets), torch::cat(offsets));
   }
 
   // The same loss and its gradients over the trained parameters, the groups run as units on
   // cfg.threads workers (train_batch.h).
   struct StepResult {
     GroundingLoss loss;
-    std::pair<double, double> scores;
+    Scores scores;
     std::vector<torch::Tensor> grads;
   };
   StepResult gradients_for(std::int64_t s) {
     const auto groups = groups_for(s);
-    std::vector<torch::Tensor> targets;
-    for (const Group& g : groups) targets.push_back(g.targets);
-    const auto tgt = torch::cat(targets);
+    std::vector<torch::Tensor> targets, offsets;
+    for (const Group& g : groups) {
+      targets.push_back(g.targets);
+      offsets.push_back(g.offsets);
+    }
+    const auto tgt = torch::cat(targets), off = torch::cat(offsets);
     const auto outs = run_units(groups.size(), cfg.threads, [&](std::size_t u) { return head_out(groups[u].in); });
     std::vector<torch::Tensor> params;
     for (auto& kv : opt.params) params.push_back(kv.second);
@@ -233,7 +270,7 @@ struct VlmStage::Impl {
     auto g = unit_gradients(
         outs,
         [&](const std::vector<torch::Tensor>& leaves) {
-          std::tie(r.loss, r.scores) = pooled_loss(torch::cat(leaves), tgt);
+          std::tie(r.loss, r.scores) = pooled_loss(torch::cat(leaves), tgt, off);
           return r.loss.total;
         },
         params, cfg.threads);
@@ -241,9 +278,10 @@ struct VlmStage::Impl {
     return r;
   }
 
-  // The loss of the pooled head outputs `out` against their rows `tgt`, and its two scores.
-  std::pair<GroundingLoss, std::pair<double, double>> pooled_loss(const torch::Tensor& out, const torch::Tensor& tgt) {
-    GroundingLoss l = grounding_loss(out, tgt, cfg.xy_weight);
+  // The loss of the pooled head outputs `out` against their rows `tgt` and offsets `off`, and its scores.
+  std::pair<GroundingLoss, Scores> pooled_loss(const torch::Tensor& out, const torch::Tensor& tgt,
+                                                                  const torch::Tensor& off) {
+    GroundingLoss l = grounding_loss(out, tgt, cfg.xy_weight, off, cfg.offset_weight);
     torch::NoGradGuard ng;
     const auto colour = tgt.select(1, sim::kGroundColour);
     const auto named = colour.ge(0);
@@ -252,10 +290,14 @@ struct VlmStage::Impl {
     const double acc = n_named > 0 ? (pred.eq(colour) & named).sum().item<double>() / n_named : 0.0;
     const double err = (out.narrow(1, kPos, 2) - tgt.narrow(1, sim::kGroundTargetX, 2)).pow(2).sum(1).mean().sqrt().item<double>() *
                        sim::kGroundingScale;
-    return {l, {acc, err}};
+    const double off_err =
+        cfg.offset_weight > 0
+            ? (out.narrow(1, kVlmHeadOutputs, 2) - off.narrow(1, 0, 2)).pow(2).sum(1).mean().sqrt().item<double>() * sim::kGroundingScale
+            : 0.0;
+    return {l, {acc, err, off_err}};
   }
 
-  static VlmStageStep record(std::int64_t step, const GroundingLoss& l, std::pair<double, double> scores) {
+  static VlmStageStep record(std::int64_t step, const GroundingLoss& l, const Scores& scores) {
     VlmStageStep r;
     r.step = step;
     r.loss = l.total.item<double>();
@@ -264,8 +306,10 @@ struct VlmStage::Impl {
     r.colour = l.colour.item<double>();
     r.held = l.held.item<double>();
     r.kind = l.kind.item<double>();
-    r.colour_accuracy = scores.first;
-    r.target_error_m = scores.second;
+    r.colour_accuracy = scores.colour_accuracy;
+    r.target_error_m = scores.target_error_m;
+    r.offset = l.offset.item<double>();
+    r.offset_error_m = scores.offset_error_m;
     return r;
   }
 };
@@ -285,6 +329,11 @@ VlmStage::VlmStage(SmolVLA& policy, const Tokenizer& tokenizer, const std::vecto
                                   std::to_string(need) + " columns" +
                                   (config.colour_swap > 0 ? " (the colour swap needs every cube's position)" : "") +
                                   " (collect the demonstrations with this version of guard collect-demos)");
+  if (config.offset_weight > 0)
+    for (std::size_t i = 0; i < demos.size(); ++i)
+      if (demos[i].state_dim < 2)
+        throw std::invalid_argument("vlm stage: demo " + std::to_string(i) + " has a state of " + std::to_string(demos[i].state_dim) +
+                                    " dims; the offset term needs the tcp's x, y (its first two)");
   auto& I = *impl_;
   I.policy = &policy;
   I.demos = &demos;
@@ -297,13 +346,19 @@ VlmStage::VlmStage(SmolVLA& policy, const Tokenizer& tokenizer, const std::vecto
   // the head's initial weights: PyTorch's Linear default, U(-1/sqrt(E), 1/sqrt(E)), from the stage's seed
   const auto& text = policy.config().prefix.text;
   const auto E = config.head_input == "hidden" ? text.width : text.n_kv_heads * text.head_dim;
-  I.head = torch::nn::Linear(E, kVlmHeadOutputs);
+  const std::int64_t n_out = kVlmHeadOutputs + (config.offset_weight > 0 ? kVlmOffsetOutputs : 0);
+  I.head = torch::nn::Linear(E, n_out);
   {
     torch::NoGradGuard ng;
     auto gen = at::detail::createCPUGenerator(detail::mix(config.seed, 0x4ead));
     const double bound = 1.0 / std::sqrt(static_cast<double>(E));
-    I.head->weight.copy_(torch::rand({kVlmHeadOutputs, E}, gen) * (2 * bound) - bound);
-    I.head->bias.copy_(torch::rand({kVlmHeadOutputs}, gen) * (2 * bound) - bound);
+    // the first 20 rows drawn as they always were; the offset rows after them
+    I.head->weight.narrow(0, 0, kVlmHeadOutputs).copy_(torch::rand({kVlmHeadOutputs, E}, gen) * (2 * bound) - bound);
+    I.head->bias.narrow(0, 0, kVlmHeadOutputs).copy_(torch::rand({kVlmHeadOutputs}, gen) * (2 * bound) - bound);
+    if (n_out > kVlmHeadOutputs) {
+      I.head->weight.narrow(0, kVlmHeadOutputs, kVlmOffsetOutputs).copy_(torch::rand({kVlmOffsetOutputs, E}, gen) * (2 * bound) - bound);
+      I.head->bias.narrow(0, kVlmHeadOutputs, kVlmOffsetOutputs).copy_(torch::rand({kVlmOffsetOutputs}, gen) * (2 * bound) - bound);
+    }
   }
   policy.prefix().set_trainable(true);
   auto trained = policy.prefix().named_parameters();
@@ -323,12 +378,15 @@ std::vector<std::pair<std::string, at::Tensor>> VlmStage::head_parameters() cons
 VlmStageBatch VlmStage::batch(std::int64_t s) {
   torch::NoGradGuard ng;
   VlmStageBatch b;
-  std::vector<torch::Tensor> t;
+  std::vector<torch::Tensor> t, o;
   for (const auto& g : impl_->groups_for(s)) {
     b.instructions.insert(b.instructions.end(), static_cast<std::size_t>(g.targets.size(0)), g.text);
     t.push_back(g.targets);
+    o.push_back(g.offsets);
+    b.samples.insert(b.samples.end(), g.samples.begin(), g.samples.end());
   }
   b.targets = torch::cat(t);
+  b.offsets = torch::cat(o);
   return b;
 }
 

@@ -156,6 +156,116 @@ TEST(VlmStage, GroundingLossMatchesAnIndependentComputation) {
   EXPECT_NEAR(l.total.item<double>(), xy + dr + col + hl + kd, 1e-4);
 }
 
+// The offset term (offset_weight > 0): with the 24 outputs at 0, L_off is the mean square of
+// the finite offsets (a NaN place left out), added to the total with its weight; the 20-output
+// terms are those of the stage without it. A row's offsets are its target and place minus
+// the tcp's x, y (metres / 0.3).
+TEST(VlmStage, OffsetTermClosedFormAndTheOffsetsOfARow) {
+  auto t = torch::tensor({{0.2f, -0.4f, 0.6f, 0.1f, 0.5f, 2.f, 1.f, 3.f},
+                          {-0.3f, 0.1f, 0.0f, 0.8f, 0.0f, -1.f, 0.f, 9.f}});
+  const float nan = std::nanf("");
+  const auto off = torch::tensor({{0.1f, -0.2f, 0.3f, nan}, {0.5f, 0.0f, -0.4f, 0.2f}});
+  const auto out = torch::zeros({2, kVlmHeadOutputs + kVlmOffsetOutputs});
+  const auto base = grounding_loss(torch::zeros({2, kVlmHeadOutputs}), t);
+  const auto l = grounding_loss(out, t, 1.0, off, 2.5);
+  const double mse = (0.01 + 0.04 + 0.09 + 0.25 + 0.0 + 0.16 + 0.04) / 7;
+  EXPECT_NEAR(l.offset.item<double>(), mse, 1e-6);
+  EXPECT_NEAR(l.xy.item<double>(), base.xy.item<double>(), 1e-7);
+  EXPECT_NEAR(l.total.item<double>(), base.total.item<double>() + 2.5 * mse, 1e-5);
+  EXPECT_EQ(base.offset.item<double>(), 0.0);
+  EXPECT_THROW(grounding_loss(torch::zeros({2, kVlmHeadOutputs}), t, 1.0, off, 1.0), std::invalid_argument);  // no offset outputs
+  EXPECT_THROW(grounding_loss(out, t, 1.0, {}, 1.0), std::invalid_argument);                                 // no offsets
+  EXPECT_THROW(grounding_loss(out, t), std::invalid_argument);  // offset outputs without a weight
+  const float row[gs::kGroundingSubgoalDims] = {0.2f, -0.4f, 0.6f, 0.1f, 0.f, 0.f, 0.f, 0.f};
+  const float state[4] = {0.03f, -0.06f, 0.1f, 0.02f};  // tcp (0.1, -0.2) in units of 0.3 m
+  const auto o = grounding_offsets(row, state);
+  EXPECT_NEAR(o[0], 0.1f, 1e-6);
+  EXPECT_NEAR(o[1], -0.2f, 1e-6);
+  EXPECT_NEAR(o[2], 0.5f, 1e-6);
+  EXPECT_NEAR(o[3], 0.3f, 1e-6);
+}
+
+// A stage with an offset weight: every batch row's offsets are its (possibly renamed) target
+// and place minus its own frame's tcp, recomputed here from the demo and frame the batch
+// names; the head has 24 outputs whose first 20 rows start where the stage without the term
+// starts; a step's loss is the weighted sum of its logged parts; bad values are refused.
+TEST(VlmStage, OffsetsFollowEachFrameAndTheColourSwap) {
+  auto demos = grounded_demos(8, 6, 1);
+  std::mt19937_64 rng(4);
+  std::uniform_real_distribution<float> u(-0.25f, 0.25f);
+  for (auto& d : demos)
+    for (std::int64_t f = 0; f < d.steps; ++f) {
+      d.state[static_cast<std::size_t>(f * 4)] = u(rng);  // tcp x, y (m)
+      d.state[static_cast<std::size_t>(f * 4 + 1)] = u(rng);
+      float* row = d.grounding.data() + f * d.grounding_dim;
+      const int c = static_cast<int>(row[gs::kGroundColour]);
+      for (int k = 0; k < 4; ++k) {  // cube columns: the named cube where the row says, the others anywhere
+        row[gs::kGroundCubesX + 2 * k] = k == c ? row[gs::kGroundTargetX] : 3 * u(rng);
+        row[gs::kGroundCubesX + 2 * k + 1] = k == c ? row[gs::kGroundTargetY] : 3 * u(rng);
+      }
+    }
+  const Tokenizer tok = Tokenizer::train_byte_level_bpe(instructions_of(demos), 300);
+  auto policy = tiny_policy(demos, tok, 5);
+  auto cfg = quick_stage(3);
+  cfg.offset_weight = 2.0;
+  cfg.colour_swap = 0.5;
+  cfg.xy_weight = 3.0;
+  VlmStage stage(*policy, tok, demos, cfg);
+  int swapped = 0, rows = 0;
+  for (std::int64_t s = 0; s < 6; ++s) {
+    const auto b = stage.batch(s);
+    ASSERT_EQ(b.samples.size(), static_cast<std::size_t>(b.targets.size(0)));
+    ASSERT_EQ(b.offsets.size(1), kVlmOffsetOutputs);
+    for (std::size_t i = 0; i < b.samples.size(); ++i) {
+      const auto [di, f] = b.samples[i];
+      const Demo& d = demos[di];
+      const double tx = d.state[static_cast<std::size_t>(f * 4)] / gs::kGroundingScale;
+      const double ty = d.state[static_cast<std::size_t>(f * 4 + 1)] / gs::kGroundingScale;
+      const auto row = b.targets[static_cast<std::int64_t>(i)];
+      const auto o = b.offsets[static_cast<std::int64_t>(i)];
+      EXPECT_NEAR(o[0].item<double>(), row[gs::kGroundTargetX].item<double>() - tx, 1e-5);
+      EXPECT_NEAR(o[1].item<double>(), row[gs::kGroundTargetY].item<double>() - ty, 1e-5);
+      EXPECT_NEAR(o[2].item<double>(), row[gs::kGroundPlaceX].item<double>() - tx, 1e-5);
+      EXPECT_NEAR(o[3].item<double>(), row[gs::kGroundPlaceY].item<double>() - ty, 1e-5);
+      swapped += b.instructions[i] != d.instruction;
+      ++rows;
+    }
+  }
+  EXPECT_GT(swapped, 0);  // renamed rows were checked too
+  EXPECT_LT(swapped, rows);
+  const auto head = stage.head_parameters();
+  ASSERT_EQ(head[0].second.size(0), kVlmHeadOutputs + kVlmOffsetOutputs);
+  auto plain_policy = tiny_policy(demos, tok, 5);
+  auto plain_cfg = cfg;
+  plain_cfg.offset_weight = 0.0;
+  VlmStage plain(*plain_policy, tok, demos, plain_cfg);
+  const auto plain_head = plain.head_parameters();
+  ASSERT_EQ(plain_head[0].second.size(0), kVlmHeadOutputs);
+  EXPECT_TRUE(torch::equal(head[0].second.narrow(0, 0, kVlmHeadOutputs), plain_head[0].second));
+  EXPECT_TRUE(torch::equal(head[1].second.narrow(0, 0, kVlmHeadOutputs), plain_head[1].second));
+  const VlmStageStep r = stage.step();
+  EXPECT_GT(r.offset, 0.0);
+  EXPECT_GT(r.offset_error_m, 0.0);
+  EXPECT_NEAR(r.loss, 3.0 * r.xy + r.drawer + r.colour + r.held + r.kind + 2.0 * r.offset, 1e-5 * (1 + r.loss));
+  EXPECT_EQ(plain.step().offset, 0.0);
+  auto bad = quick_stage(1);
+  bad.offset_weight = -1;
+  ASSERT_EQ(bad.problems().size(), 1u);
+  auto flat = demos;
+  for (auto& d : flat) {
+    std::vector<float> x;
+    for (std::int64_t f = 0; f < d.steps; ++f) x.push_back(d.state[static_cast<std::size_t>(f * 4)]);
+    d.state = x;
+    d.state_dim = 1;
+  }
+  try {
+    VlmStage refused(*plain_policy, tok, flat, cfg);
+    ADD_FAILURE() << "expected a refusal";
+  } catch (const std::invalid_argument& e) {
+    EXPECT_NE(std::string(e.what()).find("the offset term needs the tcp's x, y"), std::string::npos) << e.what();
+  }
+}
+
 // 80 steps on a tiny model: the loss of a fixed batch falls to under half, only the prefix
 // (and the head) move, the action expert is bit-for-bit untouched, and a second run from the
 // same seeds repeats every step's loss exactly.

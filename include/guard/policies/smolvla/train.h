@@ -148,6 +148,9 @@ struct VlmStageConfig {
   double colour_swap = 0.0;
   // Weight of the position term L_xy in the stage's loss (vlm_stage.h).
   double xy_weight = 1.0;
+  // Weight of the offset term L_off (vlm_stage.h): where the target and the place are from the
+  // gripper. 0: no offset outputs, the stage as before.
+  double offset_weight = 0.0;
   // Instructions never renamed (tasks that move two named cubes: their current sub-goal would
   // not follow the renaming) and renamings never produced (held-out tasks' wordings: they stay
   // unseen). The command line fills both from the simulator's task table

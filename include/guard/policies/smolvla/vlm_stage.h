@@ -15,6 +15,13 @@
 //   L_held   = binary cross-entropy of out[9] against held
 //   L_kind   = cross-entropy of out[10:20] against the sub-goal kind
 //   L = w_xy L_xy + L_drawer + L_colour + L_held + L_kind   (w_xy = VlmStageConfig::xy_weight, 1 by default)
+// With VlmStageConfig::offset_weight = w_off > 0 the head has kVlmOffsetOutputs more outputs and
+// the stage also asks where the target and the place are from the gripper:
+//   L_off    = mean over B and 4 columns of (out[20:24] - [target - tcp, place - tcp] (x, y))^2
+//   L += w_off L_off
+// (tcp = the frame's state x, y / kGroundingScale; entries whose place is NaN are left out). The
+// absolute positions need the whole agentview to be read to a few centimetres; the offsets are
+// what a grasp needs, and near the object the wrist camera shows them directly.
 // The head is dropped afterwards; the action stage starts from the prefix it trained.
 //
 // The colour swap (VlmStageConfig::colour_swap = p): in a demonstration most frames show the
@@ -48,18 +55,27 @@ namespace smolvla {
 
 // Outputs of the stage's head: 4 positions, drawer, 4 colour logits, held logit, 10 kind logits.
 inline constexpr std::int64_t kVlmHeadOutputs = 20;
+// Extra outputs with an offset weight > 0: target - tcp and place - tcp (x, y), / kGroundingScale.
+inline constexpr std::int64_t kVlmOffsetOutputs = 4;
 
 // VlmStageConfig (its hyper-parameters) is in train.h, beside TrainConfig.
 
 // The loss of one batch and its parts.
 struct GroundingLoss {
   at::Tensor total, xy, drawer, colour, held, kind;  // scalars; total carries the graph
+  at::Tensor offset;                                 // L_off (0 when offset_weight is 0)
 };
 // The objective above for head outputs `out` (B, kVlmHeadOutputs) and grounding rows
 // `targets` (B, 8) in the layout of sim/grounding.h.
 // Rows may have more columns (the cube columns); the first 8 are read. A place entry that is
 // NaN (a renamed row that cannot say it) is left out of L_xy's mean.
-GroundingLoss grounding_loss(const at::Tensor& out, const at::Tensor& targets, double xy_weight = 1.0);
+// offset_weight > 0: `out` has kVlmHeadOutputs + kVlmOffsetOutputs columns and `offsets` (B, 4)
+// holds [target - tcp, place - tcp] (x, y); NaN entries are left out of L_off's mean.
+GroundingLoss grounding_loss(const at::Tensor& out, const at::Tensor& targets, double xy_weight = 1.0,
+                             const at::Tensor& offsets = {}, double offset_weight = 0.0);
+// The offsets row of a grounding row and its frame's state: [target - tcp, place - tcp] (x, y)
+// in grounding units (the state's first two entries are the tcp's x, y in metres).
+std::array<float, 4> grounding_offsets(const float* row, const float* state);
 
 // `text` with every whole word "red", "green", "blue", "yellow" (colour c) replaced by the
 // colour word of to[c]; everything else byte for byte.
@@ -76,6 +92,8 @@ struct VlmStageStep {
   double loss = 0, xy = 0, drawer = 0, colour = 0, held = 0, kind = 0, lr = 0, grad_norm = 0;
   double colour_accuracy = 0;  // of the rows that name a colour (before the update)
   double target_error_m = 0;   // RMS distance of the predicted target position (metres, before the update)
+  double offset = 0;           // L_off (offset_weight > 0)
+  double offset_error_m = 0;   // RMS distance of the predicted target - tcp offset (metres, offset_weight > 0)
 };
 
 // What one step's batch asks: per row, the instruction the prefix reads (renamed or as
@@ -83,6 +101,8 @@ struct VlmStageStep {
 struct VlmStageBatch {
   std::vector<std::string> instructions;
   at::Tensor targets;
+  at::Tensor offsets;  // (B, 4): grounding_offsets of each row and its frame's state
+  std::vector<std::pair<std::size_t, std::int64_t>> samples;  // each row's (demo index, frame)
 };
 
 // The head on the first frame of every demo whose first row names a cube, with its recorded
@@ -115,7 +135,7 @@ class VlmStage {
   VlmStageStep evaluate(std::int64_t s);
   // Steps done so far.
   std::int64_t steps_done() const;
-  // The head's parameters ("head.weight" (20, E), "head.bias" (20)).
+  // The head's parameters ("head.weight" (20, E), "head.bias" (20); 24 rows with an offset weight).
   std::vector<std::pair<std::string, at::Tensor>> head_parameters() const;
 
  private:
