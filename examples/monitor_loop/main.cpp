@@ -16,6 +16,7 @@
 #include <cstdlib>
 #include <exception>
 #include <string>
+#include <utility>
 
 int main(int argc, char** argv) {
   if (argc < 3) {
@@ -29,6 +30,17 @@ int main(int argc, char** argv) {
     // fixed for the run: the detector and the policy (executing the detector's actions per chunk)
     const guard::DetectorBundle bundle = guard::load_detector_bundle(argv[2]);
     auto policy = guard::rollout::load_loop_policy(argv[1], bundle.n_action_steps);  // SmolVLA or Pi0 folder
+    // The detector knows the deployment it was fitted on through the policy identity it
+    // records: rollouts with the binary grip (guard demo's default on tabletop-goal) need it here.
+    if (!bundle.policy_identity.empty() && policy->identity() != bundle.policy_identity) {
+      auto binary = guard::rollout::load_loop_policy(argv[1], bundle.n_action_steps, guard::rollout::GripperMode::kBinary);
+      if (binary->identity() != bundle.policy_identity) {
+        std::fprintf(stderr, "monitor_loop: the detector was fitted on policy %s; this folder is %s (continuous grip), %s (binary grip)\n",
+                     bundle.policy_identity.c_str(), policy->identity().c_str(), binary->identity().c_str());
+        return 1;
+      }
+      policy = std::move(binary);
+    }
     if (policy->n_flow_steps() != bundle.probe.n_flow_steps) {
       std::fprintf(stderr, "monitor_loop: the detector was fitted with K = %d flow steps, the policy has %d\n",
                    bundle.probe.n_flow_steps, policy->n_flow_steps());
