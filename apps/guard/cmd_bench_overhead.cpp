@@ -76,7 +76,7 @@ std::unique_ptr<guard::DetectorBundle> timing_detector(const guard::ProbeConfig&
   w.per_episode = 8;
   std::vector<guard::ScoreCurve> curves = {{std::vector<double>(40, 0.4), 2}, {std::vector<double>(40, 0.6), 2}};
   guard::Detector det(c, norm, w, guard::FeatureLayout{}, guard::FunctionalConformalBand::fit(curves, {}), 0.1, 40);
-  return std::make_unique<guard::DetectorBundle>(guard::DetectorBundle{det, probe, "", n_action_steps, "{}", "timing"});
+  return std::make_unique<guard::DetectorBundle>(guard::DetectorBundle{det, probe, "", n_action_steps, "{}", "timing", ""});
 }
 
 void run_loop(const Options& o) {

@@ -1,7 +1,11 @@
 // guard collect-demos: runs the scripted experts of the tabletop suite and
 // appends their successful episodes to an HDF5 file (robomimic/LIBERO layout,
 // see docs/sim.md), with a progress bar on stderr. A killed run loses at most
-// the episode in flight; --resume continues it.
+// the episode in flight; --resume continues it. With --takeover-policy a policy
+// drives each episode's start and the expert's part from the handover is recorded
+// (rollout/takeover.h).
+#include <ATen/Parallel.h>
+
 #include <algorithm>
 #include <chrono>
 #include <cstdio>
@@ -10,6 +14,8 @@
 #include <string>
 
 #include "command.h"
+#include "guard/rollout/loop_policy_loader.h"
+#include "guard/rollout/takeover.h"
 #include "guard/sim/demos.h"
 
 namespace {
@@ -29,6 +35,11 @@ struct Options {
   double action_noise = -1;  // < 0: the variation's own
   double action_push = -1;   // < 0: the variation's own
   int gzip = 4;
+  std::string takeover_policy;  // a policy folder: takeover demonstrations
+  int takeover_min = 4, takeover_max = 120;
+  int n_action_steps = 4;
+  std::string gripper = "continuous";
+  int threads = 0;  // libtorch threads (0: libtorch's default)
 };
 
 std::string hms(double s) {
@@ -82,6 +93,16 @@ void run(const Options& o) {
   cfg.gzip_level = o.gzip;
   cfg.video_dir = o.video;
   cfg.video_episodes = o.video_episodes;
+  std::unique_ptr<guard::rollout::LoopPolicy> lead_policy;
+  if (!o.takeover_policy.empty()) {
+    if (o.threads > 0) at::set_num_threads(o.threads);
+    lead_policy = guard::rollout::load_loop_policy(o.takeover_policy, o.n_action_steps, guard::rollout::parse_gripper_mode(o.gripper));
+    const guard::rollout::TakeoverOptions to{o.takeover_min, o.takeover_max};
+    cfg.lead = guard::rollout::policy_lead(*lead_policy, to);
+    cfg.lead_json = guard::rollout::policy_lead_json(*lead_policy, to);
+    std::fprintf(stderr, "takeover: %s drives each episode until a step in [%d, %d], then the expert; only its part is recorded\n",
+                 cfg.lead_json.c_str(), o.takeover_min, o.takeover_max);
+  }
   cfg.validate();
 
   int start_total = -1;
@@ -106,14 +127,20 @@ void run(const Options& o) {
   std::fprintf(stderr, "\n");
   if (result.removed_incomplete > 0)
     std::printf("removed %d incomplete demo group(s) left by an interrupted run\n", result.removed_incomplete);
-  std::printf("%-30s %7s %9s %13s\n", "task", "demos", "attempts", "expert_rate");
-  int demos = 0, attempts = 0;
+  const bool takeover = static_cast<bool>(cfg.lead);
+  std::printf("%-30s %7s %9s %13s%s\n", "task", "demos", "attempts", "expert_rate", takeover ? "  lead_ended" : "");
+  int demos = 0, attempts = 0, ended = 0;
   for (const auto& t : result.tasks) {
-    std::printf("%-30s %7d %9d %12.1f%%\n", t.task_id.c_str(), t.demos, t.attempts, 100.0 * t.success_rate());
+    std::printf("%-30s %7d %9d %12.1f%%", t.task_id.c_str(), t.demos, t.attempts, 100.0 * t.success_rate());
+    if (takeover) std::printf("  %10d", t.lead_ended);
+    std::printf("\n");
     demos += t.demos;
     attempts += t.attempts;
+    ended += t.lead_ended;
   }
-  std::printf("%-30s %7d %9d %12.1f%%\n", "all", demos, attempts, attempts ? 100.0 * demos / attempts : 0.0);
+  std::printf("%-30s %7d %9d %12.1f%%", "all", demos, attempts, attempts ? 100.0 * demos / attempts : 0.0);
+  if (takeover) std::printf("  %10d", ended);
+  std::printf("\n");
   std::printf("wrote %d demos to %s in %s\n", result.written, cfg.out_path.c_str(), hms(secs).c_str());
 }
 
@@ -144,6 +171,16 @@ void setup(CLI::App& root) {
                   "re-centring from offsets). Default: the variation's (0)")
       ->check(CLI::Range(0.0, 1.0));
   cmd->add_option("--gzip", opts->gzip, "Deflate level of the image datasets (-1 = none)")->check(CLI::Range(-1, 9));
+  auto* takeover = cmd->add_option("--takeover-policy", opts->takeover_policy,
+                  "Takeover demonstrations (DAgger-style): this policy folder drives each episode until a handover "
+                  "step drawn from the seed, then the expert takes over and only its part is recorded (a task stops "
+                  "at 4x its episodes + 20 attempts)");
+  cmd->add_option("--takeover-min", opts->takeover_min, "Earliest handover (control step)")->check(guard_cli::NonNegative)->capture_default_str()->needs(takeover);
+  cmd->add_option("--takeover-max", opts->takeover_max, "Latest handover (control step)")->check(guard_cli::NonNegative)->capture_default_str()->needs(takeover);
+  cmd->add_option("--n-action-steps", opts->n_action_steps, "With --takeover-policy: actions executed per chunk")
+      ->check(guard_cli::Positive)->capture_default_str()->needs(takeover);
+  guard_cli::add_gripper_option(cmd, &opts->gripper, "with --takeover-policy; default continuous")->needs(takeover);
+  cmd->add_option("--threads", opts->threads, "With --takeover-policy: libtorch threads")->check(guard_cli::Positive)->needs(takeover);
   cmd->callback([opts] { run(*opts); });
 }
 

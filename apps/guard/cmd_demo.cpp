@@ -284,11 +284,9 @@ void setup(CLI::App& root) {
   cmd->add_option("--calib-end", o->calib_end, "GUARD calibration window end (chunk step, inclusive)")->check(guard_cli::NonNegative);
   cmd->add_option("--overhead-reps", o->overhead_reps, "Timed repetitions of the overhead measurement")->check(guard_cli::Positive);
   cmd->add_option("--n-action-steps", o->n_action_steps, "Actions executed per chunk (0: the policy's)")->check(guard_cli::NonNegative)->capture_default_str();
-  cmd->add_option("--gripper", o->gripper,
-                  "How the chunk's grip value is executed: continuous (clipped to [-1, 1]) or binary (+1 where > 0, "
-                  "else -1, the expert's two commands); default binary on tabletop-goal (its shipped policy was "
-                  "chosen with it), continuous on tabletop")
-      ->check(CLI::IsMember({"continuous", "binary"}));
+  guard_cli::add_gripper_option(cmd, &o->gripper,
+                                "default binary on tabletop-goal (its shipped policy was chosen with it), "
+                                "continuous on tabletop");
   o->protocol.add_to(cmd);
   cmd->callback([o] { run(*o); });
 }

@@ -325,10 +325,7 @@ void add_common(CLI::App* cmd, const std::shared_ptr<Options>& o) {
                   "'{\"n_distractors\": 1, \"position_range_scale\": 1.25}' (fields: docs/sim.md)");
   cmd->add_option("--n-action-steps", o->n_action_steps, "Actions executed per chunk (0: the policy's)")
       ->check(guard_cli::NonNegative);
-  cmd->add_option("--gripper", o->gripper,
-                  "How the chunk's grip value is executed: continuous (clipped to [-1, 1]) or binary (+1 where > 0, "
-                  "else -1, the expert's two commands)")
-      ->check(CLI::IsMember({"continuous", "binary"}))->capture_default_str();
+  guard_cli::add_gripper_option(cmd, &o->gripper, "default continuous");
   cmd->add_option("--threads", o->threads, "libtorch threads per job")->check(guard_cli::Positive);
   cmd->add_option("--jobs", o->jobs, "Episodes run in parallel (threads sharing the policy)")->check(guard_cli::Positive);
 }

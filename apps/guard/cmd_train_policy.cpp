@@ -106,6 +106,10 @@ void setup(CLI::App& root) {
   cmd->add_option("--arch", o->arch, "Policy architecture: smolvla | pi0 (docs/pi0.md, \"Training\")")
       ->check(CLI::IsMember({"smolvla", "pi0"}))->capture_default_str();
   cmd->add_option("--demos", o->job.demos_path, "HDF5 demonstrations (data/demo_<i>/...)")->required();
+  smolvla_only("--extra-demos",
+               cmd->add_option("--extra-demos", o->job.extra_demos_paths,
+                               "More demonstration files for the action training only (repeatable; e.g. takeover demos "
+                               "from collect-demos --takeover-policy): the normaliser and the VLM stage use --demos alone"));
   cmd->add_option("--out", o->job.out_dir, "Output folder (checkpoints/, loss.jsonl, loss.png)")->required();
   cmd->add_option("--config", o->job.config_name, "Policy size: small | tiny")->check(CLI::IsMember({"small", "tiny"}));
   smolvla_only("--vision-width",

@@ -42,6 +42,15 @@ inline const CLI::Validator OpenUnitInterval([](std::string& s) { return unit_in
 inline const CLI::Validator NonNegative([](std::string& s) { return number_problem(s, false); }, "NUMBER>=0");
 inline const CLI::Validator Positive([](std::string& s) { return number_problem(s, true); }, "NUMBER>0");
 
+// --gripper of rollout, eval-policy and demo (GripperMode, loop_policy.h): one help text and one
+// check, so the commands cannot drift apart. `default_note` ends the help (each command's default).
+inline CLI::Option* add_gripper_option(CLI::App* cmd, std::string* target, const std::string& default_note) {
+  return cmd->add_option("--gripper", *target,
+                         "How the chunk's grip value is executed: continuous (clipped to [-1, 1]) or binary (+1 where "
+                         "> 0, else -1, the expert's two commands); " + default_note)
+      ->check(CLI::IsMember({"continuous", "binary"}));
+}
+
 // Writes text to path (replacing it); a file that cannot be opened, fully written or closed
 // throws an error naming it, so a command never reports results it did not write.
 void write_text(const std::filesystem::path& path, const std::string& text);

@@ -16,7 +16,6 @@
 #include <cstdlib>
 #include <exception>
 #include <string>
-#include <utility>
 
 int main(int argc, char** argv) {
   if (argc < 3) {
@@ -27,19 +26,16 @@ int main(int argc, char** argv) {
     const std::string task = argc > 3 ? argv[3] : "press_button";
     const std::uint64_t seed = argc > 4 ? std::strtoull(argv[4], nullptr, 10) : 0;
 
-    // fixed for the run: the detector and the policy (executing the detector's actions per chunk)
+    // fixed for the run: the detector and the policy, deployed as the detector's streams were
+    // (its actions per chunk and grip mode: guard demo's tabletop-goal runs use the binary grip)
     const guard::DetectorBundle bundle = guard::load_detector_bundle(argv[2]);
-    auto policy = guard::rollout::load_loop_policy(argv[1], bundle.n_action_steps);  // SmolVLA or Pi0 folder
-    // The detector knows the deployment it was fitted on through the policy identity it
-    // records: rollouts with the binary grip (guard demo's default on tabletop-goal) need it here.
+    const auto grip = bundle.gripper.empty() ? guard::rollout::GripperMode::kContinuous  // older folders: continuous
+                                             : guard::rollout::parse_gripper_mode(bundle.gripper);
+    auto policy = guard::rollout::load_loop_policy(argv[1], bundle.n_action_steps, grip);  // SmolVLA or Pi0 folder
     if (!bundle.policy_identity.empty() && policy->identity() != bundle.policy_identity) {
-      auto binary = guard::rollout::load_loop_policy(argv[1], bundle.n_action_steps, guard::rollout::GripperMode::kBinary);
-      if (binary->identity() != bundle.policy_identity) {
-        std::fprintf(stderr, "monitor_loop: the detector was fitted on policy %s; this folder is %s (continuous grip), %s (binary grip)\n",
-                     bundle.policy_identity.c_str(), policy->identity().c_str(), binary->identity().c_str());
-        return 1;
-      }
-      policy = std::move(binary);
+      std::fprintf(stderr, "monitor_loop: the detector was fitted on policy %s; this folder, with the %s grip, is %s\n",
+                   bundle.policy_identity.c_str(), guard::rollout::gripper_mode_name(grip), policy->identity().c_str());
+      return 1;
     }
     if (policy->n_flow_steps() != bundle.probe.n_flow_steps) {
       std::fprintf(stderr, "monitor_loop: the detector was fitted with K = %d flow steps, the policy has %d\n",

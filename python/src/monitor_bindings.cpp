@@ -32,6 +32,7 @@ void bind_monitor(py::module_& m) {
       .def_readonly("probe", &DetectorBundle::probe)
       .def_readonly("policy_identity", &DetectorBundle::policy_identity)
       .def_readonly("n_action_steps", &DetectorBundle::n_action_steps)
+      .def_readonly("gripper", &DetectorBundle::gripper)
       .def_readonly("info_json", &DetectorBundle::info_json)
       .def_readonly("digest", &DetectorBundle::digest)
       .def("probe_differences", &DetectorBundle::probe_differences, py::arg("other"));

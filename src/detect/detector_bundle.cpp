@@ -118,6 +118,7 @@ void save_detector_bundle(const DetectorBundle& b, const std::string& dir, const
                   {"probe", probe_json(b.probe)},
                   {"policy_identity", b.policy_identity},
                   {"n_action_steps", b.n_action_steps},
+                  {"gripper", b.gripper},
                   {"features", {"S", "B", "E", "G", "theta", "c", "b"}},
                   {"info", info}};
   write_text(fs::path(dir) / "guard.json", j.dump(2) + "\n");
@@ -152,8 +153,14 @@ DetectorBundle load_detector_bundle(const std::string& dir) {
     throw std::runtime_error(dp.string() + ": the classifier reads " + std::to_string(det.n_features()) +
                              " features, a GUARD stream has 7 [S, B, E, G, theta, c, b]");
   DetectorBundle b{std::move(det), probe, field<std::string>(j, "policy_identity", where), field<int>(j, "n_action_steps", where),
-                   j.contains("info") ? j["info"].dump() : std::string("{}"), std::string()};
+                   j.contains("info") ? j["info"].dump() : std::string("{}"), std::string(), std::string()};
   if (b.n_action_steps < 0) throw std::runtime_error(where + ": field n_action_steps: expected >= 0");
+  if (j.contains("gripper")) {  // absent in folders written before the field: unknown
+    b.gripper = field<std::string>(j, "gripper", where);
+    if (!b.gripper.empty() && b.gripper != "continuous" && b.gripper != "binary")
+      throw std::runtime_error(where + ": field gripper: expected \"continuous\", \"binary\" or \"\" (unknown), found \"" +
+                               b.gripper + "\"");
+  }
   std::uint64_t h = 1469598103934665603ull;
   for (const fs::path& p : {gp, dp, fs::path(dir) / "detector.safetensors"}) {
     std::ifstream in(p, std::ios::binary);

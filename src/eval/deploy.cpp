@@ -125,8 +125,9 @@ std::string model_card_markdown(const json& c) {
     first = false;
   }
   md << "\n- episodes: " << c["data"]["episodes"] << " (" << c["data"]["failures"] << " failures)\n";
+  const std::string grip = c["data"].value("gripper", std::string());
   md << "- policy: `" << c["data"]["policy"].get<std::string>() << "`, " << c["data"]["n_action_steps"]
-     << " actions per chunk\n";
+     << " actions per chunk, " << (grip.empty() ? std::string("grip mode not recorded") : grip + " grip") << "\n";
   md << "- probe variant: `" << c["data"]["variant"].get<std::string>() << "`\n";
   if (!c["data"]["left_out_tasks"].empty()) md << "- left out (monitored for too few chunk steps): " << c["data"]["left_out_tasks"].dump() << "\n";
   md << "\n## Split (per task and outcome, seed " << c["split"]["seed"] << ")\n\n";
@@ -278,6 +279,7 @@ DeployResult fit_deployable_detector(const RolloutDataset& data, const EvalConfi
         {"failures", std::count_if(full.rollouts.begin(), full.rollouts.end(), [](const auto& r) { return r.failed; })},
         {"policy", fp.value("policy", std::string("unidentified"))},
         {"n_action_steps", fp.value("n_action_steps", 0)},
+        {"gripper", fp.value("gripper", std::string())},
         {"variant", data.default_variant},
         {"fingerprint", fp}}},
       {"split",
@@ -302,7 +304,8 @@ DeployResult fit_deployable_detector(const RolloutDataset& data, const EvalConfi
   DeployResult out;
   const std::string policy = fp.value("policy", std::string());
   out.bundle = std::make_unique<DetectorBundle>(DetectorBundle{*best->detector(), probe, policy == "unidentified" ? "" : policy,
-                                                               fp.value("n_action_steps", 0), card.dump(), std::string()});
+                                                               fp.value("n_action_steps", 0), card.dump(), std::string(),
+                                                               fp.value("gripper", std::string())});
   out.card_json = card.dump(2);
   out.model_card = model_card_markdown(card);
   return out;

@@ -15,8 +15,10 @@ add_library(guard_rollout STATIC
   merge.cpp
   smolvla_loop_policy.cpp
   pi0_loop_policy.cpp
+  loop_policy.cpp
   loop_policy_loader.cpp
   policy_eval.cpp
+  takeover.cpp
 )
 add_library(guard::rollout ALIAS guard_rollout)
 target_include_directories(guard_rollout PUBLIC ${PROJECT_SOURCE_DIR}/include PRIVATE ${PROJECT_SOURCE_DIR}/src)

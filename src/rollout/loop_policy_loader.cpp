@@ -33,12 +33,4 @@ std::unique_ptr<LoopPolicy> load_loop_policy(const std::string& dir, int n_actio
   return SmolVlaLoopPolicy::load(dir, n_action_steps, gripper);
 }
 
-GripperMode parse_gripper_mode(const std::string& s) {
-  if (s == "continuous") return GripperMode::kContinuous;
-  if (s == "binary") return GripperMode::kBinary;
-  throw std::invalid_argument("gripper mode: expected 'continuous' or 'binary', got '" + s + "'");
-}
-
-const char* gripper_mode_name(GripperMode m) { return m == GripperMode::kBinary ? "binary" : "continuous"; }
-
 }  // namespace guard::rollout

@@ -128,6 +128,10 @@ std::size_t monitored_variant(LoopPolicy& policy, const RolloutConfig& cfg) {
   const int K = policy.n_flow_steps();
   ProbeConfig want = b.probe;
   if (want.saliency_steps > K) want.saliency_steps = K;
+  const std::string grip = gripper_mode_name(policy.gripper_mode());
+  if (!b.gripper.empty() && b.gripper != grip)
+    throw std::invalid_argument("--detector: fitted on streams with the " + b.gripper + " grip, this run executes the " + grip +
+                                " grip (--gripper " + b.gripper + ")");
   if (!b.policy_identity.empty() && !policy.identity().empty() && b.policy_identity != policy.identity())
     throw std::invalid_argument("--detector: fitted on the streams of policy " + b.policy_identity + ", this run's policy is " +
                                 policy.identity() + " (fit a detector on rollouts of this policy)");
@@ -359,6 +363,7 @@ std::string rollout_fingerprint(LoopPolicy& policy, const RolloutConfig& cfg) {
         {"calib_end", p.calib_end}, {"eps", p.eps}, {"saliency_steps", p.saliency_steps}, {"seed", p.seed}}},
       {"policy", identity.empty() ? "unidentified" : identity},
       {"n_action_steps", policy.n_action_steps()},
+      {"gripper", gripper_mode_name(policy.gripper_mode())},
       {"n_flow_steps", policy.n_flow_steps()},
       {"threads", at::get_num_threads()},
       {"mujoco", sim::mujoco_version()},
@@ -381,8 +386,11 @@ std::vector<std::string> fingerprint_differences(const std::string& stored, cons
   std::set<std::string> keys;
   for (auto it = a.begin(); it != a.end(); ++it) keys.insert(it.key());
   for (auto it = b.begin(); it != b.end(); ++it) keys.insert(it.key());
+  // Fields added after files were written, with the value every earlier file had.
+  const std::map<std::string, nlohmann::json> before_field = {{"gripper", "continuous"}};
   for (const auto& k : keys) {
-    const nlohmann::json x = a.contains(k) ? a[k] : nlohmann::json("(none)");
+    const auto d = before_field.find(k);
+    const nlohmann::json x = a.contains(k) ? a[k] : d != before_field.end() ? d->second : nlohmann::json("(none)");
     const nlohmann::json y = b.contains(k) ? b[k] : nlohmann::json("(none)");
     if (x != y) out.push_back(k + " (file " + x.dump() + ", this run " + y.dump() + ")");
   }

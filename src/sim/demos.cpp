@@ -65,7 +65,7 @@ std::string tasks_json(const std::string& suite) {
 
 // The content of one demo's group.
 void fill_episode(Hdf5Group& g, const std::string& task_id, const std::string& instruction, std::uint64_t seed,
-                  int attempt, const std::string& env_config, const ExpertEpisode& ep, int size, int gzip) {
+                  int attempt, const std::string& env_config, const ExpertEpisode& ep, int size, int gzip, bool takeover) {
   const std::int64_t T = static_cast<std::int64_t>(ep.actions.size());
   const std::size_t frame = static_cast<std::size_t>(size) * size * 3;
   std::vector<std::uint8_t> agent(static_cast<std::size_t>(T) * frame), wrist(static_cast<std::size_t>(T) * frame);
@@ -106,17 +106,18 @@ void fill_episode(Hdf5Group& g, const std::string& task_id, const std::string& i
   g.set_attr("num_samples", T);
   g.set_attr("env_config", env_config);
   g.set_attr("success", std::int64_t{1});
+  if (takeover) g.set_attr("handover", static_cast<std::int64_t>(ep.handover));
 }
 
 // Writes one episode as data/<name>, crash-consistently (io::append_record), and
 // adds its samples to data's "total" in the same session.
 void write_episode(Hdf5File& f, const std::string& name, const std::string& task_id, const std::string& instruction,
                    std::uint64_t seed, int attempt, const std::string& env_config, const ExpertEpisode& ep, int size,
-                   int gzip) {
+                   int gzip, bool takeover) {
   Hdf5Group data = f.open_group("data");
   const std::int64_t n_samples = static_cast<std::int64_t>(ep.actions.size());
   io::append_record(data, name, [&](Hdf5Group& g) {
-    fill_episode(g, task_id, instruction, seed, attempt, env_config, ep, size, gzip);
+    fill_episode(g, task_id, instruction, seed, attempt, env_config, ep, size, gzip, takeover);
   });
   data.set_attr("total", (data.has_attr("total") ? data.attr_int64("total") : 0) + n_samples);
 }
@@ -167,6 +168,10 @@ std::vector<std::string> DemoCollectConfig::problems() const {
   if (video_episodes < 0) out.push_back("video_episodes: expected >= 0, got " + std::to_string(video_episodes));
   if (!(busy_wait_s >= 0)) out.push_back("busy_wait_s: expected >= 0 seconds, got " + std::to_string(busy_wait_s));
   if (!env.render) out.push_back("env.render: demonstrations need rendered images (render = true)");
+  if (lead) {
+    const auto j = nlohmann::json::parse(lead_json, nullptr, /*allow_exceptions=*/false);
+    if (j.is_discarded() || !j.is_object()) out.push_back("lead_json: expected a JSON object naming the lead, got '" + lead_json + "'");
+  }
   EnvConfig e = env;
   if (!tasks.empty()) e.task_id = tasks.front();
   for (const auto& p : e.problems())
@@ -212,6 +217,11 @@ DemoCollectResult collect_demos(const DemoCollectConfig& cfg, const std::functio
       if (stored != cfg.seed)
         throw SimError(path + ": --resume refused: the file was collected with --seed " + std::to_string(stored) +
                        ", this run has " + std::to_string(cfg.seed) + "; resume with the file's seed or collect into a new --out");
+      const std::string lead_stored = data.has_attr("lead") ? data.attr_string("lead") : std::string();
+      if (lead_stored != (cfg.lead ? cfg.lead_json : std::string()))
+        throw SimError(path + ": /data/lead: the file's episodes were started by " +
+                       (lead_stored.empty() ? std::string("the expert") : lead_stored) + ", this run's by " +
+                       (cfg.lead ? cfg.lead_json : std::string("the expert")) + "; resume with the same lead or collect into a new --out");
     } else {
       data.set_attr("suite", cfg.suite);
       data.set_attr("env_args", args);
@@ -219,6 +229,7 @@ DemoCollectResult collect_demos(const DemoCollectConfig& cfg, const std::functio
       data.set_attr("format_version", kFormatVersion);
       data.set_attr("seed", static_cast<std::int64_t>(cfg.seed));
       data.set_attr("total", std::int64_t{0});
+      if (cfg.lead) data.set_attr("lead", cfg.lead_json);
     }
     // what a killed writer left (the file's journal already restored its last committed state)
     result.removed_incomplete = static_cast<int>(io::sweep_incomplete(data).removed.size());
@@ -256,12 +267,16 @@ DemoCollectResult collect_demos(const DemoCollectConfig& cfg, const std::functio
       auto expert = make_expert(task_id);
       int videos = 0;
       while (stats.demos < wanted) {
-        if (stats.attempts >= cfg.max_attempts(task_id))
+        if (stats.attempts >= cfg.max_attempts(task_id)) {
+          if (cfg.lead) break;  // takeover: the lead finished or spoiled too many of them; go on
           throw SimError(path + ": task '" + task_id + "': only " + std::to_string(stats.demos) + " successful episodes in " +
                          std::to_string(stats.attempts) + " attempts (expected " + std::to_string(wanted) + ")");
+        }
         const int attempt = stats.attempts++;
         const std::uint64_t seed = cfg.seed + 100000ull * static_cast<std::uint64_t>(ti) + static_cast<std::uint64_t>(attempt);
-        ExpertEpisode ep = run_expert_episode(env, *expert, seed, /*record=*/true);
+        ExpertEpisode ep = cfg.lead ? run_takeover_episode(env, *expert, seed, cfg.lead)
+                                    : run_expert_episode(env, *expert, seed, /*record=*/true);
+        stats.lead_ended += ep.lead_ended ? 1 : 0;
         if (ep.success) {
           const std::string name = "demo_" + std::to_string(next_index++);
           // A reader may hold the file (HDF5's lock): wait for it rather than lose the run.
@@ -269,7 +284,8 @@ DemoCollectResult collect_demos(const DemoCollectConfig& cfg, const std::functio
           for (;;) {
             try {
               Hdf5File f = Hdf5File::open(path, FileMode::kReadWrite);
-              write_episode(f, name, task_id, env.instruction(), seed, attempt, env_config, ep, ec.image_size, cfg.gzip_level);
+              write_episode(f, name, task_id, env.instruction(), seed, attempt, env_config, ep, ec.image_size, cfg.gzip_level,
+                            static_cast<bool>(cfg.lead));
               f.close();
               break;
             } catch (const io::Hdf5BusyError&) {

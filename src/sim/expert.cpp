@@ -6,6 +6,7 @@
 #include <cmath>
 #include <functional>
 #include <memory>
+#include <utility>
 #include <vector>
 
 namespace guard::sim {
@@ -417,10 +418,9 @@ std::unique_ptr<Expert> make_expert(const std::string& task_id) {
   });
 }
 
-ExpertEpisode run_expert_episode(Env& env, Expert& expert, std::uint64_t seed, bool record) {
-  ExpertEpisode ep;
-  Observation obs = env.reset(seed);
-  expert.reset();
+namespace {
+// The expert from the current state to done(), recording its steps into ep.
+void run_expert_from(Env& env, Expert& expert, Observation obs, bool record, ExpertEpisode& ep) {
   while (!env.done()) {
     const WorldState ws = env.world_state();
     const Action a = expert.act(ws);
@@ -433,6 +433,37 @@ ExpertEpisode run_expert_episode(Env& env, Expert& expert, std::uint64_t seed, b
   }
   ep.success = env.success();
   ep.steps = env.steps();
+}
+}  // namespace
+
+ExpertEpisode run_expert_episode(Env& env, Expert& expert, std::uint64_t seed, bool record) {
+  ExpertEpisode ep;
+  Observation obs = env.reset(seed);
+  expert.reset();
+  run_expert_from(env, expert, std::move(obs), record, ep);
+  return ep;
+}
+
+ExpertEpisode run_takeover_episode(Env& env, Expert& expert, std::uint64_t seed, const EpisodeLead& lead) {
+  ExpertEpisode ep;
+  Observation obs = env.reset(seed);
+  expert.reset();
+  while (!env.done()) {
+    const std::vector<Action> actions = lead(obs, env.steps(), seed);
+    if (actions.empty()) break;
+    for (const Action& a : actions) {
+      if (env.done()) break;
+      (void)expert.act(env.world_state());  // the expert follows the state; the lead's action executes
+      obs = env.step(a);
+      ++ep.handover;
+    }
+  }
+  if (env.done()) {
+    ep.lead_ended = true;
+    ep.steps = env.steps();
+    return ep;
+  }
+  run_expert_from(env, expert, std::move(obs), /*record=*/true, ep);
   return ep;
 }
 

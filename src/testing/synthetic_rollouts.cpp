@@ -41,7 +41,7 @@ int write_synthetic_rollouts(const std::string& path, const SyntheticRolloutConf
          {{"lambda_p", pc.lambda_p}, {"gamma", pc.gamma}, {"mu", pc.mu}, {"calib_start", pc.calib_start},
           {"calib_end", pc.calib_end}, {"eps", pc.eps}, {"saliency_steps", pc.saliency_steps}, {"seed", pc.seed}}},
         {"policy", "synthetic-" + std::to_string(c.seed)}, {"n_action_steps", 2}, {"n_flow_steps", pc.n_flow_steps},
-        {"threads", 1}};
+        {"threads", 1}, {"gripper", "binary"}};
     f.set_attr("version", 2);
     f.set_attr("fingerprint", fp.dump());
   }

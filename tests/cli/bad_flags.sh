@@ -46,6 +46,8 @@ expect_error "--vlm-offset-weight: expected a number >= 0, got '-1'" train-polic
 expect_error "--gripper: half not in {continuous,binary}" eval-policy --random-policy tiny --episodes 1 --gripper half
 expect_error "--gripper: half not in {continuous,binary}" demo --out "$dir/demo" --gripper half
 expect_error "--threads: expected a number >= 0" train-policy --demos "$file" --out "$dir" --threads -1
+expect_error "--takeover-min requires --takeover-policy" collect-demos --out "$dir/t.h5" --takeover-min 8
+expect_error "--extra-demos applies to --arch smolvla only" train-policy --arch pi0 --demos "$file" --out "$dir" --extra-demos "$file"
 expect_error "bench train: --threads must list counts >= 1" bench train --threads 1,0
 expect_error "--suite: tabletop_goal not in {tabletop-goal,tabletop}" demo --out "$dir/demo" --suite tabletop_goal
 # an unknown command names the closest one

@@ -89,6 +89,7 @@ TEST(Deploy, FitRecordsTheRunAndTheSplit) {
   EXPECT_EQ(b.probe.selection, guard::SelectionMode::kTop);
   EXPECT_EQ(b.policy_identity, "synthetic-7");
   EXPECT_EQ(b.n_action_steps, 2);
+  EXPECT_EQ(b.gripper, "binary");  // the file's fingerprint says how its streams executed the grip
   EXPECT_DOUBLE_EQ(b.detector.alpha(), 0.2);
   const auto card = json::parse(res.card_json);
   const auto& sp = card["split"];
@@ -97,6 +98,8 @@ TEST(Deploy, FitRecordsTheRunAndTheSplit) {
   EXPECT_EQ(card["search"].size(), 2u);
   EXPECT_GT(card["scores"]["held_out"]["n"].get<int>(), 0);
   EXPECT_NE(res.model_card.find("| held_out |"), std::string::npos);
+  EXPECT_EQ(card["data"]["gripper"], "binary");
+  EXPECT_NE(res.model_card.find("2 actions per chunk, binary grip"), std::string::npos);
   // the synthetic failures carry GUARD's signal: the held-out part ranks them above chance
   EXPECT_GT(card["scores"]["held_out"]["within_task_auc"].get<double>(), 0.6);
 }
@@ -110,6 +113,8 @@ TEST(Deploy, SavedFolderGivesTheSameScoresAndTheMonitorEqualsOffline) {
   const guard::DetectorBundle back = guard::load_detector_bundle(dir);
   EXPECT_TRUE(back.probe_differences(res.bundle->probe).empty());
   EXPECT_EQ(back.policy_identity, res.bundle->policy_identity);
+  EXPECT_EQ(back.gripper, "binary");
+  EXPECT_EQ(back.n_action_steps, 2);
   EXPECT_EQ(json::parse(back.info_json), json::parse(res.bundle->info_json));
 
   guard::eval::DatasetOptions o;
@@ -180,6 +185,8 @@ TEST(Deploy, DamagedFoldersAreOneLineErrors) {
       {"detector.json: missing", [](const fs::path& d) { fs::remove(d / "detector.json"); }},
       {"detector.safetensors", [](const fs::path& d) { fs::remove(d / "detector.safetensors"); }},
       {"guard.json: not valid JSON", [](const fs::path& d) { std::ofstream(d / "guard.json", std::ios::trunc) << "{\"format\":"; }},
+      {"guard.json: field gripper: expected \"continuous\", \"binary\" or \"\" (unknown), found \"half\"",
+       [&](const fs::path& d) { edit_json(d / "guard.json", [](json& j) { j["gripper"] = "half"; }); }},
   };
   for (const auto& c : cases) {
     const auto dir = deploy_dir("damaged");
@@ -191,6 +198,14 @@ TEST(Deploy, DamagedFoldersAreOneLineErrors) {
     EXPECT_EQ(msg.find('\n'), std::string::npos) << msg;
   }
   EXPECT_NE(error_of([&] { guard::load_detector_bundle(good + "/guard.json"); }).find("not a folder"), std::string::npos);
+  // a folder written before the gripper field loads, its grip mode unknown ("")
+  const auto older = deploy_dir("older");
+  fs::remove_all(older);
+  fs::copy(good, older, fs::copy_options::recursive);
+  edit_json(fs::path(older) / "guard.json", [](json& j) { j.erase("gripper"); });
+  const guard::DetectorBundle ob = guard::load_detector_bundle(older);
+  EXPECT_EQ(ob.gripper, "");
+  EXPECT_EQ(ob.policy_identity, res.bundle->policy_identity);
 }
 
 TEST(Deploy, RefusesAFileWithoutFingerprintAndUnknownTasks) {

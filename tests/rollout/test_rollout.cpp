@@ -12,6 +12,7 @@
 #include <fstream>
 #include <nlohmann/json.hpp>
 #include <functional>
+#include <map>
 #include <memory>
 #include <numeric>
 #include <set>
@@ -29,6 +30,7 @@
 #include "guard/rollout/embedding_target.h"
 #include "guard/rollout/policy_eval.h"
 #include "guard/rollout/runner.h"
+#include "guard/rollout/takeover.h"
 #include "guard/sim/demos.h"
 #include "guard_test_config.h"
 #include "h5py_holder.h"
@@ -422,7 +424,7 @@ std::shared_ptr<guard::DetectorBundle> tiny_detector(const std::vector<EpisodeRe
   guard::Detector det(c, norm, w, guard::FeatureLayout{}, guard::FunctionalConformalBand::fit(curves, {}), 0.2, 30);
   guard::ProbeConfig pc = tiny_config().probe;  // the default variant's settings as run_episode gives them
   pc.n_flow_steps = 4;
-  return std::make_shared<guard::DetectorBundle>(guard::DetectorBundle{det, pc, "tiny-loop-3", 10, "{}", "test"});
+  return std::make_shared<guard::DetectorBundle>(guard::DetectorBundle{det, pc, "tiny-loop-3", 10, "{}", "test", "continuous"});
 }
 
 }  // namespace
@@ -503,6 +505,20 @@ TEST_F(RolloutTest, OnlineAlarmsAreRecordedAndEqualTheOfflineScores) {
   } catch (const std::invalid_argument& e) {
     EXPECT_NE(std::string(e.what()).find("policy smolvla-0123, this run's policy is tiny-loop-3"), std::string::npos) << e.what();
   }
+  // a detector of binary-grip streams on a continuous-grip run: refused naming both modes
+  // (the identity would differ too; the grip is the difference a user can mend with a flag)
+  other = std::make_shared<guard::DetectorBundle>(*tiny_detector(plain, false));
+  other->gripper = "binary";
+  cfg.detector = other;
+  try {
+    guard::rollout::collect_rollouts(*policy_, cfg, path, false);
+    ADD_FAILURE() << "expected a refusal";
+  } catch (const std::invalid_argument& e) {
+    EXPECT_NE(std::string(e.what()).find("with the binary grip, this run executes the continuous grip (--gripper binary)"),
+              std::string::npos)
+        << e.what();
+  }
+  EXPECT_FALSE(fs::exists(path));
 }
 
 // GUARD off the control path: AsyncMonitor's results equal Monitor::step's, step by step
@@ -654,9 +670,20 @@ TEST(RolloutFingerprint, DifferencesNameTheKeyAndBothValues) {
   const auto j = nlohmann::json::parse(fa);
   for (const char* key : {"format_version", "suite", "tasks", "episodes_per_task", "seed", "variation", "image_size",
                           "record_frames", "n_samples", "variants", "probe", "policy", "n_action_steps", "n_flow_steps",
-                          "threads"})
+                          "threads", "gripper"})
     EXPECT_TRUE(j.contains(key)) << key;
   EXPECT_EQ(j["policy"], "tiny-loop-3");
+  EXPECT_EQ(j["gripper"], "continuous");
+  // a file written before the gripper field executed the continuous grip: no difference;
+  // a binary-grip file differs in that key alone
+  auto old = j;
+  old.erase("gripper");
+  EXPECT_TRUE(guard::rollout::fingerprint_differences(old.dump(), fa).empty());
+  auto bin = j;
+  bin["gripper"] = "binary";
+  const auto db = guard::rollout::fingerprint_differences(bin.dump(), fa);
+  ASSERT_EQ(db.size(), 1u);
+  EXPECT_EQ(db[0], "gripper (file \"binary\", this run \"continuous\")");
   EXPECT_EQ(j["threads"], at::get_num_threads());
 }
 
@@ -1276,4 +1303,59 @@ TEST(PolicyEvalFailurePhases, ScriptedExpertThroughTheClosedLoop) {
   EXPECT_TRUE(e.wrong_object);
   EXPECT_EQ(e.first_grasped, static_cast<int>(guard::sim::Object::kGreenCube));
   EXPECT_EQ(guard::rollout::failure_phase(task, e), "wrong object at a goal");
+}
+
+// The handover of a takeover episode: a multiple of the actions per chunk in the range, the
+// same for the same seed, and every allowed step about equally often (20000 seeds over 15
+// steps: each count within 20 % of the mean, 5 binomial standard deviations).
+TEST(Takeover, HandoverStepIsUniformOverWholeChunksInTheRange) {
+  const guard::rollout::TakeoverOptions o{5, 120};
+  std::map<int, int> counts;
+  for (std::uint64_t s = 0; s < 20000; ++s) {
+    const int h = guard::rollout::takeover_step(s, o, 8);
+    ASSERT_EQ(h % 8, 0) << h;
+    ASSERT_GE(h, 8);
+    ASSERT_LE(h, 120);
+    ASSERT_EQ(h, guard::rollout::takeover_step(s, o, 8));
+    ++counts[h];
+  }
+  ASSERT_EQ(counts.size(), 15u);  // 8, 16, ..., 120
+  for (const auto& [h, n] : counts) EXPECT_NEAR(n, 20000.0 / 15, 0.2 * 20000.0 / 15) << h;
+  EXPECT_EQ(guard::rollout::takeover_step(3, {16, 16}, 4), 16);
+  EXPECT_THROW(guard::rollout::takeover_step(3, {5, 7}, 4), std::invalid_argument);  // no multiple of 4 in [5, 7]
+  EXPECT_THROW(guard::rollout::takeover_step(3, {-1, 8}, 4), std::invalid_argument);
+}
+
+// The policy's lead is the evaluation loop: with the handover past the step limit it ends the
+// episode exactly where run_plain_episode ends it (same length, same final tcp and grip); with
+// a handover at 20 steps the lead executes two chunks and the expert records the rest.
+TEST_F(RolloutTest, PolicyLeadIsThePlainLoopUntilTheHandover) {
+  const auto cfg = tiny_config();
+  for (int i : {0, 2}) {
+    const auto e = guard::rollout::run_plain_episode(*policy_, cfg, i);
+    guard::sim::Env env(guard::rollout::episode_env_config(cfg, i));
+    auto expert = guard::sim::make_expert(env.task_id());
+    const auto lead = guard::rollout::policy_lead(*policy_, {100000, 100000});
+    const auto ep = guard::sim::run_takeover_episode(env, *expert, guard::rollout::reset_seed(cfg, i), lead);
+    EXPECT_TRUE(ep.lead_ended);
+    EXPECT_EQ(ep.handover, e.length) << i;
+    EXPECT_EQ(env.steps(), e.length) << i;
+    EXPECT_EQ(env.success(), e.success) << i;
+    EXPECT_EQ(env.world_state().tcp_pos, e.end_state.tcp_pos) << i;
+    EXPECT_EQ(env.world_state().gripper_opening, e.end_state.gripper_opening) << i;
+
+    auto expert2 = guard::sim::make_expert(env.task_id());
+    const auto ep2 = guard::sim::run_takeover_episode(env, *expert2, guard::rollout::reset_seed(cfg, i),
+                                                      guard::rollout::policy_lead(*policy_, {20, 20}));
+    ASSERT_GT(e.length, 20);
+    EXPECT_EQ(ep2.handover, 20);
+    EXPECT_FALSE(ep2.lead_ended);
+    EXPECT_EQ(static_cast<int>(ep2.actions.size()), env.steps() - 20);
+  }
+  const auto j = nlohmann::json::parse(guard::rollout::policy_lead_json(*policy_, {20, 40}));
+  EXPECT_EQ(j["policy"], "tiny-loop-3");
+  EXPECT_EQ(j["gripper"], "continuous");
+  EXPECT_EQ(j["n_action_steps"], policy_->n_action_steps());
+  EXPECT_EQ(j["handover"], nlohmann::json::array({20, 40}));
+  EXPECT_THROW(guard::rollout::policy_lead(*policy_, {11, 19}), std::invalid_argument);  // 10 actions per chunk
 }

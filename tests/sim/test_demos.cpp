@@ -394,3 +394,112 @@ TEST(Demos, BadInputGivesClearErrors) {
   std::ofstream(junk) << "junk";
   EXPECT_THROW(list_demos(junk), guard::io::Hdf5Error);
 }
+
+// Takeover episodes: a lead that is a second copy of the task's expert executes what the
+// expert would, so the episode is the expert's own and the recorded part is the expert
+// episode from the handover on, action for action. That holds only because the taking-over
+// expert was shown every state the lead went through (a fresh expert at the handover would
+// start its first skill's first phase again). A lead that never hands over ends the episode
+// itself: nothing recorded, not a success.
+TEST(Demos, TakeoverByTheExpertItselfRecordsTheExpertEpisodeFromTheHandover) {
+  EnvConfig ec;
+  ec.task_id = "pick_place_bowl";
+  Env env(ec), ref_env(ec);
+  const std::uint64_t seed = 11;
+  auto ref_expert = make_expert(ec.task_id);
+  const ExpertEpisode ref = run_expert_episode(ref_env, *ref_expert, seed, /*record=*/true);
+  ASSERT_TRUE(ref.success);
+  ASSERT_GT(ref.steps, 40);
+  for (const int h : {1, 23, 37}) {
+    auto lead_expert = make_expert(ec.task_id), expert = make_expert(ec.task_id);
+    const EpisodeLead lead = [&](const Observation&, int step, std::uint64_t) -> std::vector<Action> {
+      if (step == 0) lead_expert->reset();
+      if (step >= h) return {};
+      return {lead_expert->act(env.world_state())};
+    };
+    const ExpertEpisode ep = run_takeover_episode(env, *expert, seed, lead);
+    EXPECT_EQ(ep.handover, h);
+    EXPECT_FALSE(ep.lead_ended);
+    EXPECT_TRUE(ep.success);
+    EXPECT_EQ(ep.steps, ref.steps);
+    ASSERT_EQ(ep.actions.size(), static_cast<std::size_t>(ref.steps - h)) << "h " << h;
+    for (std::size_t t = 0; t < ep.actions.size(); ++t) {
+      ASSERT_EQ(ep.actions[t], ref.actions[t + static_cast<std::size_t>(h)]) << "h " << h << " t " << t;
+      ASSERT_EQ(ep.observations[t].robot_state, ref.observations[t + static_cast<std::size_t>(h)].robot_state) << t;
+    }
+    ASSERT_EQ(ep.grounding.size(), ep.actions.size());
+    EXPECT_EQ(ep.grounding.front(), ref.grounding[static_cast<std::size_t>(h)]);
+  }
+  // a fresh expert at the handover (what the shadowing prevents) is not the expert's episode
+  {
+    auto lead_expert = make_expert(ec.task_id), expert = make_expert(ec.task_id);
+    const int h = 37;
+    Observation obs = env.reset(seed);
+    lead_expert->reset();
+    for (int t = 0; t < h; ++t) obs = env.step(lead_expert->act(env.world_state()));
+    expert->reset();
+    EXPECT_NE(expert->act(env.world_state()), ref.actions[static_cast<std::size_t>(h)])
+        << "the test's handover falls where a fresh expert happens to agree: pick another step";
+  }
+  // the lead never hands over: it ends the episode (here by the expert's success)
+  auto lead_expert = make_expert(ec.task_id), expert = make_expert(ec.task_id);
+  const ExpertEpisode all = run_takeover_episode(env, *expert, seed, [&](const Observation&, int step, std::uint64_t) {
+    if (step == 0) lead_expert->reset();
+    return std::vector<Action>{lead_expert->act(env.world_state())};
+  });
+  EXPECT_TRUE(all.lead_ended);
+  EXPECT_FALSE(all.success);
+  EXPECT_TRUE(all.actions.empty());
+  EXPECT_EQ(all.handover, ref.steps);
+  EXPECT_EQ(all.steps, ref.steps);
+}
+
+// A takeover collection: each demo starts where the lead handed over (here: the gripper held
+// still for 6 steps, then the expert), records the handover and the lead, and a resume must
+// name the same lead; an expert file cannot be continued as a takeover one.
+TEST(Demos, TakeoverCollectionRecordsTheHandoverAndTheLead) {
+  const std::string out = temp_path("takeover.h5");
+  DemoCollectConfig cfg = small_config(out);
+  cfg.tasks = {"press_button"};
+  cfg.lead = [](const Observation&, int step, std::uint64_t) {
+    return step < 6 ? std::vector<Action>{Action{0.f, 0.f, 0.f, -1.f}, Action{0.f, 0.f, 0.f, -1.f}} : std::vector<Action>{};
+  };
+  cfg.lead_json = R"({"lead":"hold still"})";
+  const DemoCollectResult r = collect_demos(cfg);
+  ASSERT_EQ(r.written, 2);
+  EXPECT_EQ(r.tasks.front().lead_ended, 0);
+  const auto names = list_demos(out);
+  ASSERT_EQ(names.size(), 2u);
+  {
+    auto f = guard::io::Hdf5File::open(out, guard::io::FileMode::kReadOnly);
+    EXPECT_EQ(f.open_group("data").attr_string("lead"), cfg.lead_json);
+    for (const auto& n : names) EXPECT_EQ(f.open_group("data/" + n).attr_int64("handover"), 6) << n;
+  }
+  // the first frame is the state after the 6 held steps, not the reset
+  const DemoEpisode d = read_demo(out, names.front());
+  Env env(EnvConfig::from_json(d.env_config));
+  Observation o = env.reset(d.seed);
+  const std::vector<float> reset_state(o.robot_state.begin(), o.robot_state.end());
+  for (int t = 0; t < 6; ++t) o = env.step(Action{0.f, 0.f, 0.f, -1.f});
+  EXPECT_TRUE(std::equal(o.robot_state.begin(), o.robot_state.end(), d.robot_state.begin()));
+  EXPECT_TRUE(std::equal(o.agentview_rgb.begin(), o.agentview_rgb.end(), d.agentview_rgb.begin()));
+  // a resume with another lead, or without one, is refused naming /data/lead; the file is unchanged
+  for (const std::string other : {std::string(R"({"lead":"another"})"), std::string()}) {
+    DemoCollectConfig again = cfg;
+    again.resume = true;
+    again.episodes_per_task = 3;
+    if (other.empty()) again.lead = nullptr;
+    else again.lead_json = other;
+    try {
+      collect_demos(again);
+      ADD_FAILURE() << "expected a refusal";
+    } catch (const SimError& e) {
+      EXPECT_NE(std::string(e.what()).find("/data/lead"), std::string::npos) << e.what();
+    }
+    EXPECT_EQ(list_demos(out).size(), 2u);
+  }
+  // a lead needs a JSON object naming it
+  DemoCollectConfig bad = cfg;
+  bad.lead_json = "hold still";
+  EXPECT_NE(bad.problems().back().find("lead_json: expected a JSON object"), std::string::npos);
+}

@@ -4,7 +4,7 @@
 // (`guard fit-detector --out DIR`):
 //
 //   DIR/guard.json            format "guard-detector-bundle", version, probe settings,
-//                             policy identity, n_action_steps, free-form info (data,
+//                             policy identity, n_action_steps, gripper mode, free-form info (data,
 //                             splits, search, held-out scores)
 //   DIR/detector.json         the Detector (classifier, window, layout, normaliser, band)
 //   DIR/detector.safetensors  the classifier's weights (F32)
@@ -32,6 +32,9 @@ struct DetectorBundle {
   int n_action_steps = 0;       // actions executed per chunk in those streams (0 unknown)
   std::string info_json = "{}"; // provenance and held-out scores (a JSON object, saved as is)
   std::string digest;           // set by load: FNV-1a of the folder's three files (a run fingerprint names it)
+  // How those streams executed the grip ("continuous" / "binary", GripperMode in
+  // rollout/loop_policy.h; "" unknown: a bundle or rollout file older than the field).
+  std::string gripper;
 
   // The differences between this bundle's probe settings and `other`, one
   // "name (detector X, this run Y)" each; empty when they agree.

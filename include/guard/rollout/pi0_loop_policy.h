@@ -69,8 +69,8 @@ class Pi0LoopPolicy : public LoopPolicy {
   GripperMode gripper_mode() const override { return gripper_; }
   int n_flow_steps() const override { return static_cast<int>(model_->config().num_steps); }
   // "pi0-<16 hex>": FNV-1a over every parameter (name, shape, float32 bytes), the
-  // normaliser's statistics, n_action_steps and the token ids and masks of the ten
-  // tabletop instructions; computed once (thread-safe).
+  // normaliser's statistics, n_action_steps, a binary gripper mode and the token ids and
+  // masks of the ten tabletop instructions; computed once (thread-safe).
   std::string identity() override;
 
   // The model inputs of an observation (images preprocessed, tokens, camera presence).

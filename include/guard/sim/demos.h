@@ -1,8 +1,10 @@
 // Expert demonstrations in the robomimic/LIBERO HDF5 layout:
 //
-//   data/                       attrs: suite, env_args (JSON), tasks (JSON), total, format_version
+//   data/                       attrs: suite, env_args (JSON), tasks (JSON), total, format_version,
+//                                      lead (JSON, takeover files only: what drove the episodes' start)
 //     demo_<i>/                 attrs: task_id, instruction, seed, attempt, num_samples,
-//                                      env_config (JSON), success, complete (commit marker, written last)
+//                                      env_config (JSON), success, complete (commit marker, written last),
+//                                      handover (takeover files only: control steps the lead drove)
 //       obs/agentview_rgb       (T, H, W, 3) uint8, gzip
 //       obs/eye_in_hand_rgb     (T, H, W, 3) uint8, gzip
 //       obs/robot_state         (T, 8) float32 (layout: Observation::robot_state)
@@ -13,7 +15,8 @@
 //       dones                   (T) int64, 1 at the final step
 //
 // obs[t] is the observation before actions[t]. Only successful episodes are
-// kept. Crash safety: each episode is simulated in memory while the file is
+// kept. A takeover file (DemoCollectConfig::lead) holds the expert's part of episodes
+// another controller started: obs[0] is the state at the handover, not a reset. Crash safety: each episode is simulated in memory while the file is
 // closed, then written as one group whose "complete" attribute is set last,
 // and the file is closed (flushed) again; a killed run loses at most the
 // episode in flight, and resume deletes a group without the marker.
@@ -26,6 +29,7 @@
 #include <vector>
 
 #include "guard/sim/env.h"
+#include "guard/sim/expert.h"
 
 namespace guard::sim {
 
@@ -49,6 +53,13 @@ struct DemoCollectConfig {
   // writer waits for it, retrying every 0.5 s, up to this long; then the collection stops with
   // an error naming the file (the demos written so far are kept; --resume continues).
   double busy_wait_s = 600;
+  // Takeover demonstrations (run_takeover_episode): when set, every attempt starts with this
+  // lead and only the expert's part from the handover is recorded. A task then stops at its
+  // attempt limit (lead_attempts) without an error: where the lead often finishes the task
+  // itself, fewer of its attempts are handed over. `lead_json` (a JSON object naming what drove
+  // the lead) goes to /data's attribute "lead", and a resume must give the same.
+  EpisodeLead lead;
+  std::string lead_json;
 
   // Lists every problem; empty when valid.
   std::vector<std::string> problems() const;
@@ -59,8 +70,10 @@ struct DemoCollectConfig {
     const auto it = episodes_for.find(task_id);
     return it == episodes_for.end() ? episodes_per_task : it->second;
   }
-  // Attempts allowed for one task before giving up: 2 * its episodes + 10.
-  int max_attempts(const std::string& task_id) const { return 2 * episodes_of(task_id) + 10; }
+  // Attempts allowed for one task before giving up: 2 * its episodes + 10 (takeover: 4 * + 20).
+  int max_attempts(const std::string& task_id) const {
+    return lead ? 4 * episodes_of(task_id) + 20 : 2 * episodes_of(task_id) + 10;
+  }
 };
 
 // Progress of a collection (passed to the callback after every attempt).
@@ -78,6 +91,7 @@ struct TaskDemoStats {
   std::string task_id;
   int demos = 0;     // kept (successful) episodes in the file
   int attempts = 0;  // expert episodes run for them (this run and earlier ones)
+  int lead_ended = 0;  // takeover: attempts of this run that ended before the handover
   // Success rate of the expert, demos / attempts (0 when no attempt).
   double success_rate() const { return attempts ? static_cast<double>(demos) / attempts : 0.0; }
 };

@@ -3,8 +3,10 @@
 // fixture poses, the gripper), never the success predicate or future noise.
 #pragma once
 
+#include <functional>
 #include <memory>
 #include <string>
+#include <vector>
 
 #include "guard/sim/env.h"
 #include "guard/sim/grounding.h"
@@ -35,10 +37,27 @@ struct ExpertEpisode {
   std::vector<Observation> observations;  // (T) observation before each action (only if record)
   std::vector<Action> actions;            // (T)
   std::vector<std::array<float, kGroundingDims>> grounding;  // (T) grounding_labels of the state before each action (only if record)
+  int handover = 0;         // takeover episodes: control steps the lead executed before the recorded part
+  bool lead_ended = false;  // takeover episodes: the episode ended while the lead drove (nothing recorded)
 };
 
 // Resets env with seed and runs the task's expert until done(). When record
 // is false only success and steps are filled.
 ExpertEpisode run_expert_episode(Env& env, Expert& expert, std::uint64_t seed, bool record);
+
+// Another controller that drives the start of a takeover episode (a policy: demonstrations
+// from the states it reaches, as DAgger / HG-DAgger's expert interventions). Given the
+// current observation, the control steps taken and the episode seed, it returns the actions
+// to execute next; an empty vector hands the episode to the expert.
+using EpisodeLead = std::function<std::vector<Action>(const Observation& obs, int step, std::uint64_t seed)>;
+
+// Resets env with seed and lets `lead` drive until it hands over; the expert is shown the
+// state before every lead action (its act() result is dropped), so its skill and phase
+// follow what happened (a placed first cube, a failed grasp). From the handover the expert
+// runs to done(), and only its part is recorded as run_expert_episode records it (obs[0] is
+// the observation at the handover). ep.handover counts the lead's control steps; when the
+// episode ends while the lead drives (it succeeded, moved a wrong object, ran out of steps)
+// ep.lead_ended is set, ep.success is false and nothing is recorded.
+ExpertEpisode run_takeover_episode(Env& env, Expert& expert, std::uint64_t seed, const EpisodeLead& lead);
 
 }  // namespace guard::sim

@@ -10,6 +10,7 @@
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
+#include <iterator>
 #include <map>
 #include <random>
 #include <set>
@@ -540,7 +541,8 @@ nlohmann::json train_config_fields(const TrainConfig& t) {
 std::string train_config_json(const TrainJob& job) {
   const TrainConfig& t = job.train;
   const json j = {
-      {"dataset", {{"demos", job.demos_path}, {"state_dims", job.state_dims}}},
+      {"dataset", {{"demos", job.demos_path}, {"extra_demos", job.extra_demos_paths}, {"state_dims", job.state_dims}}},
+      {"threads", t.threads},
       {"policy",
        {{"type", "smolvla"},
         {"config", job.config_name},
@@ -651,6 +653,11 @@ TrainStep run_train_job(const TrainJob& job, const std::function<void(std::int64
     policy = std::make_unique<SmolVLA>(training_config(job.config_name, demos, tok->vocab_size(), job.vision, job.text), job.train.seed);
     policy->normalizer() = fit_normalizer(demos, policy->config());
     if (job.vlm.steps > 0) run_vlm_stage(*policy, *tok, demos, job.vlm, job.out_dir, stage_report);
+  }
+  for (const std::string& path : job.extra_demos_paths) {  // the action training's extra data
+    auto extra = load_demos(path);
+    keep_state_dims(extra, policy->config().state_dim);
+    demos.insert(demos.end(), std::make_move_iterator(extra.begin()), std::make_move_iterator(extra.end()));
   }
   Trainer trainer(*policy, *tok, demos, job.train);
   if (job.resume) trainer.resume(fs::canonical(last).string());

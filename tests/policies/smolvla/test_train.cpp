@@ -779,3 +779,59 @@ TEST(SmolvlaTrain, PaddingLossWeightsTheDimensions) {
   bad.padding_loss = "padded";
   EXPECT_EQ(bad.problems().size(), 1u);
 }
+
+// --extra-demos: the extra files join the action training only. The job's policy, tokenizer
+// and normaliser are those of --demos alone, and its steps are those of a Trainer built by
+// hand on the demos of both files (a second code path: same losses at the logged steps).
+TEST(SmolvlaTrain, ExtraDemosJoinTheActionTrainingOnly) {
+  const auto dir = tmp_dir("train_extra");
+  TrainJob job = tiny_job(dir, 2, 4);
+  const std::string extra = dir + "/extra.h5";
+  write_demo_file(extra, synthetic_demos(3, 10, 9), 2);  // other states and actions, more frames
+  job.extra_demos_paths = {extra};
+  run_train_job(job, {});
+
+  // by hand: the fresh-policy path of run_train_job on --demos, then both files' demos
+  auto demos = load_demos(job.demos_path);
+  std::vector<std::string> texts;
+  for (const auto& d : demos) texts.push_back(d.instruction);
+  const Tokenizer tok = Tokenizer::build_word_level(texts);
+  SmolVLA policy(training_config(job.config_name, demos, tok.vocab_size(), job.vision, job.text), job.train.seed);
+  policy.normalizer() = fit_normalizer(demos, policy.config());
+  const Normalizer fitted = policy.normalizer();
+  for (auto& d : load_demos(extra)) demos.push_back(std::move(d));
+  ASSERT_EQ(demos.size(), 5u);
+  Trainer trainer(policy, tok, demos, job.train);
+  std::map<std::int64_t, double> by_hand;
+  for (int s = 0; s < 4; ++s) {
+    const TrainStep st = trainer.step();
+    by_hand[st.step] = st.loss;
+  }
+  std::ifstream log(job.out_dir + "/loss.jsonl");
+  int compared = 0;
+  for (std::string line; std::getline(log, line);) {
+    const auto j = nlohmann::json::parse(line);
+    const auto step = j.at("step").get<std::int64_t>();
+    ASSERT_TRUE(by_hand.count(step)) << step;
+    EXPECT_NEAR(j.at("loss").get<double>(), by_hand[step], 1e-6 * (1 + by_hand[step])) << step;
+    ++compared;
+  }
+  EXPECT_GE(compared, 1);  // at least the last step is logged
+  {  // and the extra demos made a difference: --demos alone gives another last loss
+    auto alone = load_demos(job.demos_path);
+    SmolVLA p2(training_config(job.config_name, alone, tok.vocab_size(), job.vision, job.text), job.train.seed);
+    p2.normalizer() = fitted;
+    Trainer t2(p2, tok, alone, job.train);
+    TrainStep last;
+    for (int s = 0; s < 4; ++s) last = t2.step();
+    EXPECT_GT(std::abs(last.loss - by_hand[4]), 1e-4 * (1 + by_hand[4]));
+  }
+  // the saved normaliser is the one fitted on --demos alone, not on both files
+  auto saved = load_smolvla(job.out_dir + "/checkpoints/last/pretrained_model");
+  EXPECT_EQ(saved->normalizer().flat(), fitted.flat());
+  EXPECT_NE(fit_normalizer(demos, policy.config()).flat(), fitted.flat());  // both files' would differ
+  std::ifstream in(job.out_dir + "/checkpoints/last/pretrained_model/train_config.json");
+  const auto c = nlohmann::json::parse(in);
+  EXPECT_EQ(c.at("dataset").at("extra_demos"), nlohmann::json::array({extra}));
+  EXPECT_EQ(c.at("threads").get<int>(), job.train.threads);
+}

@@ -249,6 +249,10 @@ struct TextSize {
 // the policy and its WordLevel tokenizer, trains, logs, checkpoints, plots.
 struct TrainJob {
   std::string demos_path;
+  // More demonstration files for the action training only (for example takeover
+  // demonstrations, rollout/takeover.h, whose first frame is not a reset): appended to the
+  // demos after the normaliser is fitted and after the VLM stage, which see demos_path alone.
+  std::vector<std::string> extra_demos_paths;
   std::string out_dir;
   std::string config_name = "small";  // "small" | "tiny"
   VisionSize vision;                  // optional overrides of the config's vision tower
