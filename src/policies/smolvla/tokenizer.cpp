@@ -150,6 +150,12 @@ Tokenizer Tokenizer::from_json(const std::string& text, const std::string& what)
       const auto id = a.int64_or("id", -1, 0, kMaxTokenId);
       if (content.empty() || id < 0) fail(what, a.path() + " " + a.value().dump(-1, ' ', false, json::error_handler_t::replace) +
                                                     " lacks content or id");
+      // one id per added content: a second entry with another id would encode as one of them
+      // and write back as the other (a round trip that changes the encoding; fuzz finding)
+      for (const auto& prev : t.added_)
+        if (prev.content == content && prev.id != id)
+          fail(what, a.path() + ": content " + json(content).dump(-1, ' ', false, json::error_handler_t::replace) +
+                         " is already an added token with id " + std::to_string(prev.id) + ", found id " + std::to_string(id));
       t.added_.push_back({content, id, a.bool_or("special", false)});  // Hugging Face's default: not special
       t.vocab_[content] = id;
       t.max_id_ = std::max(t.max_id_, id);
