@@ -156,12 +156,27 @@ TEST(SmolvlaTokenizer, TypeErrorsNameTheFileAndField) {
       {"{" + ok_model + R"(,"padding":{"pad_id":3}})", "t.json: padding.pad_id: expected an id of the vocabulary (0..2), found 3"},
       // found by fuzz_tokenizer: an empty vocabulary loaded, and its to_json() (pad id 0) did not load back
       {R"({"model": {"type": "WordLevel", "vocab": {}}})", "t.json: model.vocab: expected at least one token (or added_tokens), found none"},
+      // found by fuzz_tokenizer: one content added with two ids encoded as one and wrote back as the other
+      {"{" + ok_model + R"(,"added_tokens":[{"id":1,"content":"<x>"},{"id":2,"content":"<x>"}]})",
+       "t.json: added_tokens[1]: content \"<x>\" is already an added token with id 1, found id 2"},
   };
   for (const auto& c : cases) {
     const auto e = tokenizer_error(c.first);
     EXPECT_EQ(e, c.second) << c.first;
     EXPECT_EQ(e.find("json.exception"), std::string::npos) << e;
   }
+}
+
+// The same added token listed twice with one id is harmless and still loads; its
+// to_json() loads back and encodes the same (the refusal above is for two ids only).
+TEST(SmolvlaTokenizer, RepeatedAddedTokenWithOneIdRoundTrips) {
+  const auto t = Tokenizer::from_json(R"({"model":{"type":"WordLevel","vocab":{"[PAD]":0,"red":1,"cube":2},"unk_token":"[PAD]"},
+    "added_tokens":[{"id":3,"content":"<x>"},{"id":3,"content":"<x>"}]})", "t.json");
+  const std::vector<std::int64_t> want = {1, 3, 2};
+  EXPECT_EQ(t.encode("red <x> cube"), want);
+  const auto back = Tokenizer::from_json(t.to_json(), "back.json");
+  EXPECT_EQ(back.encode("red <x> cube"), want);
+  EXPECT_EQ(back.to_json(), t.to_json());
 }
 
 // Token ids beyond 2^31 - 1 (or negative) are refused: vocab_size() = max id + 1
