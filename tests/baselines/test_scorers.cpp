@@ -20,6 +20,7 @@
 #include "guard/baselines/stac.h"
 #include "guard/testing/synthetic_features.h"
 #include "guard_test_config.h"
+#include "scratch_dir.h"
 
 using namespace guard::baselines;
 using nlohmann::json;
@@ -290,7 +291,7 @@ TEST(Fiper, EpisodeScoresDoNotDependOnCalibration) {
   EXPECT_TRUE(t1.first != t2.first || t1.second != t2.second);  // the thresholds did move
   for (std::size_t i = 100; i < 150; ++i) EXPECT_EQ(m->episode_score(data().rollouts[i]), before[i - 100]);
   // and a saved and loaded scorer scores the same
-  const auto prefix = (std::filesystem::temp_directory_path() / ("guard_fiper_scales_" + std::to_string(::getpid()))).string();
+  const auto prefix = (guard::testing::scratch_dir("guard_test_scorers_") / "fiper_scales").string();
   m->save(prefix);
   auto back = load_scorer(prefix);
   for (std::size_t i = 100; i < 150; ++i) EXPECT_EQ(back->episode_score(data().rollouts[i]), before[i - 100]);

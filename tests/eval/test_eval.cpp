@@ -26,6 +26,7 @@
 #include "guard/detect/targets.h"
 #include "guard/probe/guard_probe.h"
 #include "guard/testing/synthetic_rollouts.h"
+#include "scratch_dir.h"
 
 namespace fs = std::filesystem;
 
@@ -52,7 +53,7 @@ void drop_seconds(nlohmann::json& j) {
 
 std::string synthetic_file() {
   static std::string path = [] {
-    auto p = (fs::temp_directory_path() / ("guard_eval_test_" + std::to_string(::getpid()) + ".h5")).string();
+    auto p = (guard::testing::scratch_dir("guard_eval_test_") / "synthetic.h5").string();
     guard::eval::SyntheticRolloutConfig c;
     c.seed = 5;
     guard::eval::write_synthetic_rollouts(p, c);
@@ -342,7 +343,7 @@ TEST(Protocol, ResultsHaveEveryMethodAndMetricAndTheReportRenders) {
     EXPECT_EQ(r.find(" task-held-out splits, "), std::string::npos);
   }
   // The figures are drawn and non-empty PNGs.
-  const auto dir = (fs::temp_directory_path() / ("guard_eval_fig_" + std::to_string(::getpid()))).string();
+  const auto dir = (guard::testing::scratch_dir("guard_eval_test_") / "figures").string();
   auto pngs = guard::eval::render_figures(results, ds, dir);
   EXPECT_EQ(pngs.size(), 4u);
   for (const auto& p : pngs) {
@@ -447,7 +448,7 @@ TEST(Dataset, GuardOnlyReadLeavesTheBaselinesStreamsOnDisk) {
 
 TEST(Protocol, LengthAloneGivesChanceUnderTheTaskHorizon) {
   at::set_num_threads(1);
-  auto p = (fs::temp_directory_path() / ("guard_eval_leak_" + std::to_string(::getpid()) + ".h5")).string();
+  auto p = (guard::testing::scratch_dir("guard_eval_test_") / "leak.h5").string();
   guard::eval::SyntheticRolloutConfig sc;
   sc.seed = 9;
   sc.signal = 0.0;
@@ -715,7 +716,7 @@ TEST(Protocol, SearchUnitsMergeToTheOneProcessResults) {
   for (const auto& m : cfg.methods) EXPECT_EQ(one["methods"][m].dump(), merged["methods"][m].dump()) << m;
   EXPECT_EQ(one.dump(), merged.dump());
   ASSERT_EQ(rows_one.size(), rows_merged.size());
-  const auto tmp = fs::temp_directory_path() / ("guard_units_" + std::to_string(::getpid()));
+  const auto tmp = guard::testing::scratch_dir("guard_eval_test_") / "units";
   fs::create_directories(tmp);
   const auto a = (tmp / "scores_one.jsonl").string(), b = (tmp / "scores_merged.jsonl").string();
   guard::eval::write_scores_jsonl(a, rows_one);

@@ -16,6 +16,7 @@
 
 #include "guard/io/hdf5.h"
 #include "guard_test_config.h"
+#include "scratch_dir.h"
 
 namespace fs = std::filesystem;
 using namespace guard::io;
@@ -23,9 +24,7 @@ using namespace guard::io;
 namespace {
 
 std::string temp_file(const std::string& name) {
-  const fs::path dir = fs::temp_directory_path() / ("guard_test_io_" + std::to_string(::getpid()));
-  fs::create_directories(dir);
-  const fs::path p = dir / name;
+  const fs::path p = guard::testing::scratch_dir("guard_test_io_") / name;
   fs::remove(p);
   return p.string();
 }

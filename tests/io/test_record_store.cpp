@@ -15,6 +15,7 @@
 
 #include "fault_injection.h"
 #include "guard/io/record_store.h"
+#include "scratch_dir.h"
 
 namespace fs = std::filesystem;
 using namespace guard::io;
@@ -22,9 +23,7 @@ using namespace guard::io;
 namespace {
 
 std::string temp_dir() {
-  const fs::path dir = fs::temp_directory_path() / ("guard_test_records_" + std::to_string(::getpid()));
-  fs::create_directories(dir);
-  return dir.string();
+  return guard::testing::scratch_dir("guard_test_records_").string();
 }
 
 // Record i: a few datasets of distinct sizes and attributes, as an episode has.

@@ -36,6 +36,7 @@
 #include "h5py_holder.h"
 #include "fault_injection.h"
 #include "tiny_loop_policy.h"
+#include "scratch_dir.h"
 
 namespace fs = std::filesystem;
 using guard::rollout::EpisodeRecord;
@@ -55,9 +56,7 @@ guard::rollout::RolloutConfig tiny_config() {
 }
 
 std::string tmp_path(const std::string& name) {
-  auto dir = fs::temp_directory_path() / ("guard_rollout_test_" + std::to_string(::getpid()));
-  fs::create_directories(dir);
-  return (dir / name).string();
+  return (guard::testing::scratch_dir("guard_rollout_test_") / name).string();
 }
 
 std::vector<EpisodeRecord> read_all(const std::string& path) {

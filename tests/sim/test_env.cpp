@@ -11,6 +11,7 @@
 
 #include "guard/sim/env.h"
 #include "guard/sim/expert.h"
+#include "scratch_dir.h"
 
 using namespace guard::sim;
 namespace fs = std::filesystem;
@@ -26,9 +27,7 @@ Env make_env(const std::string& task, bool render = true, int size = 64) {
 }
 
 std::string temp_path(const std::string& name) {
-  const fs::path dir = fs::temp_directory_path() / ("guard_test_sim_" + std::to_string(::getpid()));
-  fs::create_directories(dir);
-  return (dir / name).string();
+  return (guard::testing::scratch_dir("guard_test_sim_") / name).string();
 }
 
 const std::uint8_t* pixel(const std::vector<std::uint8_t>& img, int size, int r, int c) {

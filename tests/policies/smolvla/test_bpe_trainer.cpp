@@ -20,6 +20,7 @@
 
 #include "guard/policies/smolvla/tokenizer.h"
 #include "guard_test_config.h"
+#include "scratch_dir.h"
 
 using namespace guard::smolvla;
 namespace fs = std::filesystem;
@@ -105,7 +106,7 @@ std::string invalid_argument_of(const std::vector<std::string>& texts, std::int6
 }
 
 std::string tmp_dir(const std::string& name) {
-  const auto d = fs::temp_directory_path() / ("guard_test_bpe_trainer_" + name);
+  const auto d = guard::testing::scratch_dir("guard_test_bpe_trainer_") / name;
   fs::remove_all(d);
   fs::create_directories(d);
   return d.string();
