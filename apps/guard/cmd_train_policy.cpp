@@ -91,6 +91,12 @@ void run(const Options& o) {
   stage_report.first_frames = [](const guard::smolvla::VlmStageFirstFrames& ff) {  // a result: printed even with --quiet
     std::fprintf(stderr, "vlm stage, first frames (%lld): target error %.3f m (the cubes' centroid: %.3f m), colour accuracy %.2f\n",
                  static_cast<long long>(ff.frames), ff.target_error_m, ff.centroid_error_m, ff.colour_accuracy);
+    if (!guard::smolvla::first_frames_localise(ff))
+      std::fprintf(stderr,
+                   "vlm stage: warning: the head did not find the named cube on the first frames (target error above %.1f x "
+                   "the centroid's); the action stage may not learn where to go. Another --seed or more --vlm-steps "
+                   "(docs/policies.md, \"Twice the demonstrations, and a second seed\")\n",
+                   guard::smolvla::kFirstFramesLocalisedRatio);
   };
   const auto last = guard::smolvla::run_train_job(job, progress, stage_report);
   std::printf("{\"out\": \"%s\", \"steps\": %lld, \"final_loss\": %.6g, \"checkpoint\": \"%s/checkpoints/last/pretrained_model\"}\n",

@@ -595,7 +595,7 @@ void run_vlm_stage(SmolVLA& policy, const Tokenizer& tok, const std::vector<Demo
   const VlmStageFirstFrames ff = stage.first_frames();
   log << json({{"first_frames", {{"frames", ff.frames}, {"target_error_m", ff.target_error_m},
                                  {"centroid_error_m", std::isnan(ff.centroid_error_m) ? json(nullptr) : json(ff.centroid_error_m)},
-                                 {"colour_accuracy", ff.colour_accuracy}}}})
+                                 {"colour_accuracy", ff.colour_accuracy}, {"localised", first_frames_localise(ff)}}}})
              .dump()
       << "\n";
   if (report.first_frames) report.first_frames(ff);

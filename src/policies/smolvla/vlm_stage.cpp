@@ -390,6 +390,11 @@ VlmStageBatch VlmStage::batch(std::int64_t s) {
   return b;
 }
 
+bool first_frames_localise(const VlmStageFirstFrames& ff) {
+  return ff.frames > 0 && std::isfinite(ff.centroid_error_m) && ff.centroid_error_m > 0 && std::isfinite(ff.target_error_m) &&
+         ff.target_error_m <= kFirstFramesLocalisedRatio * ff.centroid_error_m;
+}
+
 VlmStageFirstFrames VlmStage::first_frames(std::int64_t batch) {
   auto& I = *impl_;
   torch::NoGradGuard ng;

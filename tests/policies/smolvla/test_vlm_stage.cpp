@@ -665,6 +665,7 @@ TEST(VlmStage, TrainJobRunsTheStageFirstWithABpeTokenizer) {
   EXPECT_TRUE(last_line.at("first_frames").at("target_error_m").is_number());
   ASSERT_EQ(reported_ff.size(), 1u);
   EXPECT_DOUBLE_EQ(reported_ff[0].target_error_m, last_line.at("first_frames").at("target_error_m").get<double>());
+  EXPECT_EQ(last_line.at("first_frames").at("localised").get<bool>(), first_frames_localise(reported_ff[0]));
   const auto model = dir / "run" / "checkpoints" / "last" / "pretrained_model";
   const Tokenizer back = Tokenizer::from_file((model / "tokenizer.json").string());
   EXPECT_EQ(back.model_type(), "BPE");
@@ -737,4 +738,28 @@ TEST(VlmStage, TrainJobRunsTheStageFirstWithABpeTokenizer) {
     EXPECT_NE(std::string(e.what()).find("is the folder this job's VLM stage would overwrite"), std::string::npos) << e.what();
   }
   EXPECT_EQ(fs::last_write_time(stage_dir / "model.safetensors"), stamp);
+}
+
+// The first-frame check's verdict: the target error at most half the centroid's, on the numbers
+// of docs/policies.md (a grounded stage 0.034 / 0.132 m, a seed that never localised 0.131 /
+// 0.132 m), at the boundary, and false where the check has nothing to compare.
+TEST(VlmStageFirstFrames, LocalisedMeansAtMostHalfTheCentroidsError) {
+  auto ff = [](std::int64_t frames, double target, double centroid) {
+    VlmStageFirstFrames f;
+    f.frames = frames;
+    f.target_error_m = target;
+    f.centroid_error_m = centroid;
+    f.colour_accuracy = 1.0;
+    return f;
+  };
+  EXPECT_TRUE(first_frames_localise(ff(1400, 0.034, 0.132)));
+  EXPECT_TRUE(first_frames_localise(ff(2800, 0.040, 0.131)));
+  EXPECT_FALSE(first_frames_localise(ff(1400, 0.131, 0.132)));
+  EXPECT_FALSE(first_frames_localise(ff(1400, 0.115, 0.132)));
+  EXPECT_TRUE(first_frames_localise(ff(10, 0.0625, 0.125)));   // exactly half (both exact in binary)
+  EXPECT_FALSE(first_frames_localise(ff(10, 0.0626, 0.125)));
+  EXPECT_FALSE(first_frames_localise(ff(0, 0.0, 0.132)));      // no frames
+  EXPECT_FALSE(first_frames_localise(ff(10, 0.01, std::nan(""))));  // no cube columns
+  EXPECT_FALSE(first_frames_localise(ff(10, std::nan(""), 0.132)));
+  EXPECT_FALSE(first_frames_localise(ff(10, 0.0, 0.0)));
 }

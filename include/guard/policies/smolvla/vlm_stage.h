@@ -115,6 +115,15 @@ struct VlmStageFirstFrames {
   double colour_accuracy = 0;   // of the named colour
 };
 
+// Whether the stage's head found the named cube on the first frames: its target error is at
+// most kFirstFramesLocalisedRatio of the centroid's (the answer that knows the scene but not the
+// word). Measured on tabletop-goal (docs/policies.md): the stages behind grounded policies ended
+// at 0.26 and 0.31 of the centroid's error; one with another seed at 0.99 and a 4000-step one at
+// 0.87, and the latter's policy did not read the colour word. False without cube columns (NaN
+// centroid) or frames.
+inline constexpr double kFirstFramesLocalisedRatio = 0.5;
+bool first_frames_localise(const VlmStageFirstFrames& ff);
+
 // The stage: fixed policy, demos and config; per-run state = step count, head, AdamW moments.
 class VlmStage {
  public:
