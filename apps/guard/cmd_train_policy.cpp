@@ -6,6 +6,7 @@
 
 #include <algorithm>
 #include <chrono>
+#include <cmath>
 #include <cstdio>
 #include <memory>
 #include <string>
@@ -91,7 +92,7 @@ void run(const Options& o) {
   stage_report.first_frames = [](const guard::smolvla::VlmStageFirstFrames& ff) {  // a result: printed even with --quiet
     std::fprintf(stderr, "vlm stage, first frames (%lld): target error %.3f m (the cubes' centroid: %.3f m), colour accuracy %.2f\n",
                  static_cast<long long>(ff.frames), ff.target_error_m, ff.centroid_error_m, ff.colour_accuracy);
-    if (!guard::smolvla::first_frames_localise(ff))
+    if (std::isfinite(ff.centroid_error_m) && !guard::smolvla::first_frames_localise(ff))  // NaN: no cube columns, no verdict
       std::fprintf(stderr,
                    "vlm stage: warning: the head did not find the named cube on the first frames (target error above %.1f x "
                    "the centroid's); the action stage may not learn where to go. Another --seed or more --vlm-steps "

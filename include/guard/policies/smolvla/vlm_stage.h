@@ -119,7 +119,7 @@ struct VlmStageFirstFrames {
 // most kFirstFramesLocalisedRatio of the centroid's (the answer that knows the scene but not the
 // word). Measured on tabletop-goal (docs/policies.md): the stages behind grounded policies ended
 // at 0.26 and 0.31 of the centroid's error; one with another seed at 0.99 and a 4000-step one at
-// 0.87, and the latter's policy did not read the colour word. False without cube columns (NaN
+// 0.87, and neither of their policies read the colour word. False without cube columns (NaN
 // centroid) or frames.
 inline constexpr double kFirstFramesLocalisedRatio = 0.5;
 bool first_frames_localise(const VlmStageFirstFrames& ff);
