@@ -16,6 +16,7 @@
 #include "guard/sim/expert.h"
 #include "guard/sim/grounding.h"
 #include "guard/sim/tasks.h"
+#include "scratch_dir.h"
 
 using namespace guard::sim;
 
@@ -413,7 +414,7 @@ TEST(GoalSuite, GroundingLabelsFollowTheCurrentSubgoal) {
 // Demonstration files carry the rows: obs/grounding of a recorded two-plates demo starts with
 // the row of the reset state, names red first and green last.
 TEST(GoalSuite, DemosRecordTheGroundingRows) {
-  const std::string path = "/tmp/guard_test_goal_grounding.h5";
+  const std::string path = (guard::testing::scratch_dir("guard_test_goal_suite_") / "grounding.h5").string();
   std::remove(path.c_str());
   DemoCollectConfig cfg;
   cfg.suite = "tabletop-goal";
@@ -438,5 +439,4 @@ TEST(GoalSuite, DemosRecordTheGroundingRows) {
   EXPECT_EQ(rows.data[kGroundColour], 0.f);
   EXPECT_EQ(rows.data[static_cast<std::size_t>((T - 1) * kGroundingDims + kGroundColour)], 1.f);
   f.close();
-  std::remove(path.c_str());
 }
