@@ -78,6 +78,7 @@ void run(const Options& o) {
   guard::smolvla::TrainJob job = o.job;
   job.vlm.seed = job.train.seed;                  // one --seed for both stages
   job.vlm.shift_pixels = job.train.shift_pixels;  // and one augmentation
+  job.vlm.camera_shift_pixels = job.train.camera_shift_pixels;
   job.train.threads = job.vlm.threads = std::max(1, o.threads);
   // what the VLM stage's colour swap leaves alone, from the task table (the policy library does not read it)
   job.vlm.swap_never_to = guard::sim::held_out_wordings();
@@ -145,6 +146,11 @@ void setup(CLI::App& root) {
   cmd->add_option("--decay-lr", o->job.train.decay_lr, "Final learning rate of the cosine decay");
   cmd->add_option("--clip", o->job.train.grad_clip_norm, "Gradient clipping norm (<= 0: off)");
   cmd->add_option("--shift", o->job.train.shift_pixels, "Random-shift augmentation in pixels (0: off)");
+  cmd->add_option("--camera-shift", o->job.train.camera_shift_pixels,
+                  "Per-camera shifts instead of --shift, one per camera in the policy's camera order, e.g. 4,0 (agentview "
+                  "shifted, the wrist camera not)")
+      ->delimiter(',')
+      ->check(CLI::NonNegativeNumber);
   cmd->add_option("--state-noise", o->job.train.state_noise,
                   "Std of Gaussian noise on the normalised training state (0: off; inference sees the clean state)");
   cmd->add_option("--tasks-per-batch", o->job.train.tasks_per_batch,

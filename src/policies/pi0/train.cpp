@@ -142,6 +142,7 @@ struct Pi0Trainer::Impl {
   Pi0* policy = nullptr;
   const std::vector<Demo>* demos = nullptr;
   smolvla::TrainConfig cfg;
+  std::vector<std::int64_t> shifts;  // per camera (smolvla::camera_shifts)
   smolvla::OptimizerState opt;  // the trained parameters, their AdamW moments, the step count
   std::unique_ptr<smolvla::FrameSampler> sampler;
   std::map<std::string, Pi0Tokens> tokens;  // instruction -> tokens
@@ -158,7 +159,7 @@ struct Pi0Trainer::Impl {
       b.instruction = draw.instruction;
       b.inputs.images = smolvla::group_images(
           *demos, draw, c.n_cameras, c.vision.image_size,
-          [](const at::Tensor& f, std::int64_t side) { return preprocess_frames_u8(f, side); }, cfg.shift_pixels, gen);
+          [](const at::Tensor& f, std::int64_t side) { return preprocess_frames_u8(f, side); }, shifts, gen);
       b.state = policy->normalize_state(smolvla::group_states(*demos, draw, c.state_dim));
       smolvla::add_state_noise(b.state, c.state_dim, cfg.state_noise, gen);
       const Pi0Tokens& tok = tokens.at(draw.instruction);
@@ -204,6 +205,7 @@ Pi0Trainer::Pi0Trainer(Pi0& policy, const Pi0Tokenizer& tokenizer, const std::ve
   impl_->policy = &policy;
   impl_->demos = &demos;
   impl_->cfg = config;
+  impl_->shifts = smolvla::camera_shifts(config.shift_pixels, config.camera_shift_pixels, c.n_cameras);
   impl_->sampler =
       std::make_unique<smolvla::FrameSampler>(demos, config.sampling, config.batch_size, config.tasks_per_batch, config.seed);
   for (const auto& d : demos)

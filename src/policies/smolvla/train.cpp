@@ -117,6 +117,17 @@ Normalizer fit_normalizer(const std::vector<Demo>& demos, const SmolVLAConfig& c
 
 // ---- config ----
 
+std::vector<std::int64_t> camera_shifts(std::int64_t shift_pixels, const std::vector<std::int64_t>& per_camera,
+                                        std::int64_t n_cameras) {
+  if (per_camera.empty()) return std::vector<std::int64_t>(static_cast<std::size_t>(std::max<std::int64_t>(n_cameras, 0)), shift_pixels);
+  if (static_cast<std::int64_t>(per_camera.size()) != n_cameras)
+    throw std::invalid_argument("camera_shift_pixels: " + std::to_string(per_camera.size()) + " values for a policy with " +
+                                std::to_string(n_cameras) + " cameras (expected one per camera, in its camera order)");
+  for (auto v : per_camera)
+    if (v < 0) throw std::invalid_argument("camera_shift_pixels: " + std::to_string(v) + " (expected shifts >= 0)");
+  return per_camera;
+}
+
 std::vector<std::string> TrainConfig::problems() const {
   std::vector<std::string> out;
   if (steps <= 0) out.push_back("train config: steps must be > 0");
@@ -128,6 +139,8 @@ std::vector<std::string> TrainConfig::problems() const {
   if (warmup_steps < 0 || decay_steps < 0) out.push_back("train config: warmup_steps and decay_steps must be >= 0");
   if (!(decay_lr >= 0 && decay_lr <= lr)) out.push_back("train config: decay_lr must be in [0, lr]");
   if (shift_pixels < 0) out.push_back("train config: shift_pixels must be >= 0");
+  for (auto v : camera_shift_pixels)
+    if (v < 0) out.push_back("train config: camera_shift_pixels must be >= 0, got " + std::to_string(v));
   if (!(state_noise >= 0) || !std::isfinite(state_noise))
     out.push_back("train config: state_noise must be a finite value >= 0, got " + std::to_string(state_noise));
   if (flow_samples < 1) out.push_back("train config: flow_samples must be >= 1, got " + std::to_string(flow_samples));
@@ -224,6 +237,7 @@ struct Trainer::Impl {
   const Tokenizer* tokenizer;
   const std::vector<Demo>* demos;
   TrainConfig cfg;
+  std::vector<std::int64_t> shifts;  // per camera (camera_shifts)
   OptimizerState opt;  // the trained parameters, their AdamW moments, the step count
   std::unique_ptr<FrameSampler> sampler;
   std::map<std::string, TokenizedText> tokens;  // instruction -> tokens
@@ -239,7 +253,7 @@ struct Trainer::Impl {
     for (const BatchDraw& draw : draws_for(s)) {
       Batch b;
       b.instruction = draw.instruction;
-      b.inputs = frame_inputs(*policy, *demos, draw, tokens.at(draw.instruction), cfg.shift_pixels, cfg.state_noise, gen);
+      b.inputs = frame_inputs(*policy, *demos, draw, tokens.at(draw.instruction), shifts, cfg.state_noise, gen);
       auto chunks = group_action_chunks(*demos, draw, H, A, c.action_dim, [&](const torch::Tensor& chunk) {
         return policy->normalizer().normalize(c.action_key, chunk);
       });
@@ -328,6 +342,7 @@ Trainer::Trainer(SmolVLA& policy, const Tokenizer& tokenizer, const std::vector<
   impl_->tokenizer = &tokenizer;
   impl_->demos = &demos;
   impl_->cfg = config;
+  impl_->shifts = camera_shifts(config.shift_pixels, config.camera_shift_pixels, c.prefix.n_cameras);
   impl_->sampler = std::make_unique<FrameSampler>(demos, config.sampling, config.batch_size, config.tasks_per_batch, config.seed);
   impl_->tokens = encode_instructions(tokenizer, demos, c.tokenizer_max_length);
   policy.set_trainable(true);
@@ -531,7 +546,8 @@ nlohmann::json train_config_fields(const TrainConfig& t) {
         {"decay_lr", t.decay_lr},
         {"num_warmup_steps", t.warmup_steps},
         {"num_decay_steps", t.decay_steps > 0 ? t.decay_steps : t.steps}}},
-      {"augmentation", {{"shift_pixels", t.shift_pixels}, {"state_noise", t.state_noise}}},
+      {"augmentation",
+       {{"shift_pixels", t.shift_pixels}, {"camera_shift_pixels", t.camera_shift_pixels}, {"state_noise", t.state_noise}}},
       {"tasks_per_batch", t.tasks_per_batch},
       {"sampling", t.sampling},
       {"flow_samples", t.flow_samples},
@@ -560,7 +576,7 @@ std::string train_config_json(const TrainJob& job) {
   const VlmStageConfig& v = job.vlm;
   out["vlm_stage"] = {{"steps", v.steps},         {"batch_size", v.batch_size},       {"lr", v.lr},
                       {"warmup_steps", v.warmup_steps}, {"grad_clip_norm", v.grad_clip_norm}, {"shift_pixels", v.shift_pixels},
-                      {"tasks_per_batch", v.tasks_per_batch}, {"seed", v.seed}, {"head_input", v.head_input},
+                      {"camera_shift_pixels", v.camera_shift_pixels}, {"tasks_per_batch", v.tasks_per_batch}, {"seed", v.seed}, {"head_input", v.head_input},
                       {"colour_swap", v.colour_swap}, {"xy_weight", v.xy_weight}, {"offset_weight", v.offset_weight}};
   return out.dump(2);
 }

@@ -109,7 +109,10 @@ std::map<std::string, TokenizedText> encode_instructions(const Tokenizer& tokeni
 }
 
 at::Tensor group_images(const std::vector<Demo>& demos, const BatchDraw& draw, std::int64_t C, std::int64_t S,
-                        const FramePreprocess& preprocess, std::int64_t shift_pixels, at::Generator& gen) {
+                        const FramePreprocess& preprocess, const std::vector<std::int64_t>& shifts, at::Generator& gen) {
+  if (static_cast<std::int64_t>(shifts.size()) != C)
+    throw std::invalid_argument("group_images: " + std::to_string(shifts.size()) + " shifts for " + std::to_string(C) +
+                                " cameras");
   const auto n_g = static_cast<std::int64_t>(draw.samples.size());
   auto images = torch::empty({n_g, C, 3, S, S});
   for (std::int64_t i = 0; i < n_g; ++i) {
@@ -120,8 +123,8 @@ at::Tensor group_images(const std::vector<Demo>& demos, const BatchDraw& draw, s
       auto f = torch::from_blob(const_cast<std::uint8_t*>(frames.data()) + t0 * d.height * d.width * 3,
                                 {1, d.height, d.width, 3}, torch::kUInt8);
       auto img = preprocess(f, S);  // (1, 3, S, S)
-      if (shift_pixels > 0) {
-        const auto p = shift_pixels;
+      const auto p = shifts[static_cast<std::size_t>(cam)];
+      if (p > 0) {
         auto padded =
             torch::nn::functional::pad(img, torch::nn::functional::PadFuncOptions({p, p, p, p}).mode(torch::kReplicate));
         auto off = torch::randint(2 * p + 1, {2}, gen, torch::kLong);
@@ -381,13 +384,13 @@ void check_demos_fit(const std::vector<Demo>& demos, std::int64_t n_cameras, std
 }
 
 PrefixInputs frame_inputs(SmolVLA& policy, const std::vector<Demo>& demos, const BatchDraw& draw,
-                          const TokenizedText& tokens, std::int64_t shift_pixels, double state_noise, at::Generator& gen) {
+                          const TokenizedText& tokens, const std::vector<std::int64_t>& shifts, double state_noise,
+                          at::Generator& gen) {
   const auto& c = policy.config();
   const auto n_g = static_cast<std::int64_t>(draw.samples.size());
   PrefixInputs in;
   in.images = group_images(demos, draw, c.prefix.n_cameras, c.prefix.vision.image_size,
-                           [](const at::Tensor& f, std::int64_t side) { return preprocess_frames_u8(f, side); }, shift_pixels,
-                           gen);
+                           [](const at::Tensor& f, std::int64_t side) { return preprocess_frames_u8(f, side); }, shifts, gen);
   in.state = policy.normalize_state(group_states(demos, draw, c.state_dim));
   add_state_noise(in.state, c.state_dim, state_noise, gen);
   auto lang = language_tensors(tokens, n_g);

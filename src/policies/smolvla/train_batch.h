@@ -128,10 +128,12 @@ UnitGradients unit_gradients(const std::vector<at::Tensor>& outs,
 // A camera's preprocessing: uint8 HWC frames (1, h, w, 3) -> (1, 3, side, side) float.
 using FramePreprocess = std::function<at::Tensor(const at::Tensor& frames_u8, std::int64_t side)>;
 // The group's images (n_g, n_cameras, 3, side, side): per sample, per camera, the frame at the
-// sample's start preprocessed, then shifted by up to shift_pixels (replicate padding, two
-// offsets drawn from gen per camera, samples then cameras in order; shift 0 draws nothing).
+// sample's start preprocessed, then shifted by up to shifts[camera] pixels (replicate padding,
+// two offsets drawn from gen per shifted camera, samples then cameras in order; a camera with
+// shift 0 draws nothing, so equal shifts draw what one shift for all cameras drew).
+// shifts: one per camera (camera_shifts).
 at::Tensor group_images(const std::vector<Demo>& demos, const BatchDraw& draw, std::int64_t n_cameras, std::int64_t side,
-                        const FramePreprocess& preprocess, std::int64_t shift_pixels, at::Generator& gen);
+                        const FramePreprocess& preprocess, const std::vector<std::int64_t>& shifts, at::Generator& gen);
 // The raw states (n_g, state_dim) at the group's start frames.
 at::Tensor group_states(const std::vector<Demo>& demos, const BatchDraw& draw, std::int64_t state_dim);
 // Adds N(0, sd^2) drawn from gen to the first state_dim columns of normalised states (n_g, >= state_dim)
@@ -202,11 +204,12 @@ std::map<std::string, TokenizedText> encode_instructions(const Tokenizer& tokeni
                                                          std::int64_t max_length);
 
 // The prefix inputs of one group: per sample its cameras' frames (random shift of up to
-// shift_pixels, replicate padding, two offsets drawn from gen per camera), its normalised
+// shifts[camera], as group_images), its normalised
 // state (+ N(0, state_noise^2) on the policy's own components, drawn after the frames), and
 // the group's tokens.
 PrefixInputs frame_inputs(SmolVLA& policy, const std::vector<Demo>& demos, const BatchDraw& draw,
-                          const TokenizedText& tokens, std::int64_t shift_pixels, double state_noise, at::Generator& gen);
+                          const TokenizedText& tokens, const std::vector<std::int64_t>& shifts, double state_noise,
+                          at::Generator& gen);
 
 }  // namespace smolvla
 }  // namespace guard

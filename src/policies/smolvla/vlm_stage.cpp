@@ -34,6 +34,8 @@ std::vector<std::string> VlmStageConfig::problems() const {
   if (!(lr > 0) || !std::isfinite(lr)) out.push_back("vlm stage: lr must be a finite value > 0, got " + std::to_string(lr));
   if (warmup_steps < 0) out.push_back("vlm stage: warmup_steps must be >= 0, got " + std::to_string(warmup_steps));
   if (shift_pixels < 0) out.push_back("vlm stage: shift_pixels must be >= 0, got " + std::to_string(shift_pixels));
+  for (auto s : camera_shift_pixels)
+    if (s < 0) out.push_back("vlm stage: camera_shift_pixels must be >= 0, got " + std::to_string(s));
   if (tasks_per_batch < 1) out.push_back("vlm stage: tasks_per_batch must be >= 1, got " + std::to_string(tasks_per_batch));
   if (threads < 1) out.push_back("vlm stage: threads must be >= 1, got " + std::to_string(threads));
   if (head_input != "cache_values" && head_input != "hidden")
@@ -150,6 +152,7 @@ struct VlmStage::Impl {
   SmolVLA* policy;
   const std::vector<Demo>* demos;
   VlmStageConfig cfg;
+  std::vector<std::int64_t> shifts;  // per camera (camera_shifts)
   std::unique_ptr<FrameSampler> sampler;
   std::map<std::string, TokenizedText> tokens;  // the demos' instructions and the renamed ones met so far
   std::unique_ptr<Tokenizer> tokenizer;
@@ -197,7 +200,7 @@ struct VlmStage::Impl {
     std::vector<Group> out;
     for (const BatchDraw& draw : sampler->draws_for(s)) {
       Group g;
-      g.in = frame_inputs(*policy, *demos, draw, tokens.at(draw.instruction), cfg.shift_pixels, 0.0, gen);
+      g.in = frame_inputs(*policy, *demos, draw, tokens.at(draw.instruction), shifts, 0.0, gen);
       g.text = draw.instruction;
       g.samples = draw.samples;
       // The colour swap: the group's instruction with its colour words renamed by a uniform
@@ -338,6 +341,7 @@ VlmStage::VlmStage(SmolVLA& policy, const Tokenizer& tokenizer, const std::vecto
   I.policy = &policy;
   I.demos = &demos;
   I.cfg = config;
+  I.shifts = camera_shifts(config.shift_pixels, config.camera_shift_pixels, policy.config().prefix.n_cameras);
   I.sampler = std::make_unique<FrameSampler>(demos, "demos", config.batch_size, config.tasks_per_batch, config.seed);
   I.tokens = encode_instructions(tokenizer, demos, policy.config().tokenizer_max_length);
   I.tokenizer = std::make_unique<Tokenizer>(tokenizer);
@@ -413,7 +417,8 @@ VlmStageFirstFrames VlmStage::first_frames(std::int64_t batch) {
       BatchDraw draw;
       draw.instruction = text;
       for (std::size_t j = from; j < std::min(idx.size(), from + static_cast<std::size_t>(batch)); ++j) draw.samples.emplace_back(idx[j], 0);
-      const auto out = I.head_out(frame_inputs(*I.policy, *I.demos, draw, I.tokens.at(text), 0, 0.0, gen));
+      const auto out = I.head_out(frame_inputs(*I.policy, *I.demos, draw, I.tokens.at(text),
+                                               std::vector<std::int64_t>(I.shifts.size(), 0), 0.0, gen));
       for (std::size_t j = 0; j < draw.samples.size(); ++j) {
         const Demo& d = (*I.demos)[draw.samples[j].first];
         const float* row = d.grounding.data();

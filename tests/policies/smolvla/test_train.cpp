@@ -391,6 +391,20 @@ TEST(SmolvlaTrain, StateNoisePerturbsOnlyTheState) {
   }
 }
 
+// Per-camera shifts reach the trainer: equal ones are the single shift (same loss, same draws),
+// a count other than the policy's cameras is refused before any step.
+TEST(SmolvlaTrain, CameraShiftsAreCheckedAgainstThePolicysCameras) {
+  TrainSetup a(4);
+  auto one = quick(1);
+  const double l0 = Trainer(*a.policy, a.tok, a.demos, one).loss_of_step(3);
+  auto same = one;
+  same.camera_shift_pixels = {one.shift_pixels, one.shift_pixels};
+  EXPECT_EQ(Trainer(*a.policy, a.tok, a.demos, same).loss_of_step(3), l0);
+  auto wrong = one;
+  wrong.camera_shift_pixels = {2};
+  EXPECT_THROW(Trainer(*a.policy, a.tok, a.demos, wrong), std::invalid_argument);
+}
+
 // LeRobot's switches: "vision" keeps the vision tower bit-exact while the connector, text
 // layers, state_proj and expert move; "vlm" keeps vision, connector and text layers and
 // moves only state_proj and the expert. Freezing changes no batch (same first loss) and
@@ -555,6 +569,7 @@ TEST(SmolvlaTrain, TrainJobWritesLogCheckpointsAndResumes) {
     EXPECT_EQ(c.at("scheduler").at("num_warmup_steps").get<std::int64_t>(), job.train.warmup_steps);
     EXPECT_EQ(c.at("scheduler").at("num_decay_steps").get<std::int64_t>(), 4);  // decay_steps 0: = steps
     EXPECT_EQ(c.at("augmentation").at("shift_pixels").get<std::int64_t>(), job.train.shift_pixels);
+    EXPECT_TRUE(c.at("augmentation").at("camera_shift_pixels").empty());  // --shift for every camera
     EXPECT_EQ(c.at("sampling").get<std::string>(), job.train.sampling);
     EXPECT_FALSE(c.at("resume").get<bool>());
   }

@@ -74,6 +74,11 @@ struct TrainConfig {
   std::int64_t decay_steps = 0;       // cosine decay length (0: = steps)
   double decay_lr = 2.5e-6;           // floor of the cosine decay
   std::int64_t shift_pixels = 4;      // random-shift augmentation in model pixels (0: off)
+  // Per camera, in the config's camera order, the shift that camera gets instead of
+  // shift_pixels (empty: shift_pixels for every camera). A wrist camera's frame is the hand's
+  // own frame: shifting it moves where "centred under the fingers" is by up to the shift, about
+  // 1 cm at the approach height of the tabletop scenes, which the actions do not follow.
+  std::vector<std::int64_t> camera_shift_pixels;
   // Std of Gaussian noise added to the normalised state of every training sample (0: off), so
   // the policy cannot steer by its own proprioception alone and has to look (the copycat problem
   // of behaviour cloning). Inference always sees the clean state.
@@ -123,6 +128,12 @@ struct TrainConfig {
   double lr_at(std::int64_t step) const;
 };
 
+// The shift of each of n_cameras cameras: per_camera where given (one value per camera, each
+// >= 0), else shift_pixels for all. Throws std::invalid_argument naming camera_shift_pixels when
+// per_camera has another length or a negative value.
+std::vector<std::int64_t> camera_shifts(std::int64_t shift_pixels, const std::vector<std::int64_t>& per_camera,
+                                        std::int64_t n_cameras);
+
 // Hyper-parameters of the VLM stage (vlm_stage.h).
 struct VlmStageConfig {
   std::int64_t steps = 0;            // optimisation steps (0: no stage)
@@ -131,6 +142,7 @@ struct VlmStageConfig {
   std::int64_t warmup_steps = 50;    // linear warm-up, then cosine decay to lr / 10 at `steps`
   double grad_clip_norm = 10.0;      // global L2 norm; <= 0 disables
   std::int64_t shift_pixels = 0;     // random-shift augmentation (as TrainConfig)
+  std::vector<std::int64_t> camera_shift_pixels;  // per camera (as TrainConfig)
   std::int64_t tasks_per_batch = 4;  // instructions per batch (as TrainConfig)
   int threads = 1;                   // worker threads over the batch's groups (as TrainConfig)
   std::uint64_t seed = 0;            // batches, augmentation and the head's initial weights
