@@ -119,7 +119,8 @@ Normalizer fit_normalizer(const std::vector<Demo>& demos, const SmolVLAConfig& c
 
 std::vector<std::int64_t> camera_shifts(std::int64_t shift_pixels, const std::vector<std::int64_t>& per_camera,
                                         std::int64_t n_cameras) {
-  if (per_camera.empty()) return std::vector<std::int64_t>(static_cast<std::size_t>(std::max<std::int64_t>(n_cameras, 0)), shift_pixels);
+  if (per_camera.empty())
+    return std::vector<std::int64_t>(static_cast<std::size_t>(std::max<std::int64_t>(n_cameras, 0)), shift_pixels);
   if (static_cast<std::int64_t>(per_camera.size()) != n_cameras)
     throw std::invalid_argument("camera_shift_pixels: " + std::to_string(per_camera.size()) + " values for a policy with " +
                                 std::to_string(n_cameras) + " cameras (expected one per camera, in its camera order)");
@@ -576,7 +577,8 @@ std::string train_config_json(const TrainJob& job) {
   const VlmStageConfig& v = job.vlm;
   out["vlm_stage"] = {{"steps", v.steps},         {"batch_size", v.batch_size},       {"lr", v.lr},
                       {"warmup_steps", v.warmup_steps}, {"grad_clip_norm", v.grad_clip_norm}, {"shift_pixels", v.shift_pixels},
-                      {"camera_shift_pixels", v.camera_shift_pixels}, {"tasks_per_batch", v.tasks_per_batch}, {"seed", v.seed}, {"head_input", v.head_input},
+                      {"camera_shift_pixels", v.camera_shift_pixels}, {"tasks_per_batch", v.tasks_per_batch},
+                      {"seed", v.seed}, {"head_input", v.head_input},
                       {"colour_swap", v.colour_swap}, {"xy_weight", v.xy_weight}, {"offset_weight", v.offset_weight}};
   return out.dump(2);
 }

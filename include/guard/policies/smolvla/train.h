@@ -77,7 +77,8 @@ struct TrainConfig {
   // Per camera, in the config's camera order, the shift that camera gets instead of
   // shift_pixels (empty: shift_pixels for every camera). A wrist camera's frame is the hand's
   // own frame: shifting it moves where "centred under the fingers" is by up to the shift, about
-  // 1 cm at the approach height of the tabletop scenes, which the actions do not follow.
+  // 1 cm at the approach height of the tabletop scenes, which the actions do not follow. (Measured
+  // on tabletop-goal: leaving the wrist camera unshifted did far worse; docs/policies.md.)
   std::vector<std::int64_t> camera_shift_pixels;
   // Std of Gaussian noise added to the normalised state of every training sample (0: off), so
   // the policy cannot steer by its own proprioception alone and has to look (the copycat problem
