@@ -412,13 +412,13 @@ VlmStageFirstFrames VlmStage::first_frames(std::int64_t batch) {
   double err = 0, base = 0;
   std::int64_t hits = 0, n_base = 0;
   auto gen = at::detail::createCPUGenerator(0);  // unused: no augmentation here
+  const std::vector<std::int64_t> no_shift(I.shifts.size(), 0);
   for (const auto& [text, idx] : by_text)
     for (std::size_t from = 0; from < idx.size(); from += static_cast<std::size_t>(batch)) {
       BatchDraw draw;
       draw.instruction = text;
       for (std::size_t j = from; j < std::min(idx.size(), from + static_cast<std::size_t>(batch)); ++j) draw.samples.emplace_back(idx[j], 0);
-      const auto out = I.head_out(frame_inputs(*I.policy, *I.demos, draw, I.tokens.at(text),
-                                               std::vector<std::int64_t>(I.shifts.size(), 0), 0.0, gen));
+      const auto out = I.head_out(frame_inputs(*I.policy, *I.demos, draw, I.tokens.at(text), no_shift, 0.0, gen));
       for (std::size_t j = 0; j < draw.samples.size(); ++j) {
         const Demo& d = (*I.demos)[draw.samples[j].first];
         const float* row = d.grounding.data();

@@ -7,7 +7,6 @@
 #include <torch/torch.h>
 
 #include <random>
-
 #include <stdexcept>
 #include <string>
 #include <thread>
