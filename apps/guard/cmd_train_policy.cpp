@@ -172,6 +172,10 @@ void setup(CLI::App& root) {
   smolvla_only("--init", cmd->add_option("--init", o->job.init_from,
                   "Start from a pretrained_model folder's weights and tokenizer (e.g. OUT/vlm_stage/pretrained_model "
                   "of an earlier run) with a fresh optimizer and schedule"));
+  smolvla_only("--ema-decay", cmd->add_option("--ema-decay", o->job.train.ema_decay,
+                  "Keep a moving average of the weights with this decay, e.g. 0.999, and write it as the checkpoint's "
+                  "pretrained_model (the optimised weights go to training_state/raw_model; 0: none)")
+                  ->check(CLI::Range(0.0, 0.999999)));
   cmd->add_option("--flow-samples", o->job.train.flow_samples,
                   "Flow-matching (time, noise) draws per sample, sharing the sample's prefix cache (1: one)")
       ->check(guard_cli::Positive);

@@ -14,6 +14,7 @@ policies_test(test_smolvla_checkpoint SOURCES smolvla/test_checkpoint.cpp LIBS g
 policies_test(test_smolvla_flops SOURCES smolvla/test_flops.cpp LIBS guard::policies LABELS unit)
 policies_test(test_smolvla_text_image SOURCES smolvla/test_text_image.cpp LIBS guard::policies LABELS unit)
 policies_test(test_smolvla_train SOURCES smolvla/test_train.cpp LIBS guard::policies LABELS unit)
+target_include_directories(test_smolvla_train PRIVATE ${PROJECT_SOURCE_DIR}/src)
 # the data-parallel step's helpers are private to guard_policies (src/policies/smolvla/train_batch.h)
 policies_test(test_smolvla_train_units SOURCES smolvla/test_train_units.cpp LIBS guard::policies LABELS unit)
 target_include_directories(test_smolvla_train_units PRIVATE ${PROJECT_SOURCE_DIR}/src)

@@ -196,6 +196,8 @@ Pi0Trainer::Pi0Trainer(Pi0& policy, const Pi0Tokenizer& tokenizer, const std::ve
   if (!p.empty()) throw std::invalid_argument(p[0]);
   if (config.freeze != "none")
     throw std::invalid_argument("pi0 trainer: freeze '" + config.freeze + "' is SmolVLA's (its parts); Pi0 trains every parameter");
+  if (config.ema_decay != 0)
+    throw std::invalid_argument("pi0 trainer: ema_decay is the SmolVLA trainer's; Pi0's keeps no moving average (0)");
   if (demos.empty()) throw std::invalid_argument("pi0 trainer: no demonstrations");
   const auto& c = policy.config();
   smolvla::check_demos_fit(demos, c.n_cameras, c.state_dim, c.action_dim, "pi0 trainer");

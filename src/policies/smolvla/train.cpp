@@ -155,6 +155,8 @@ std::vector<std::string> TrainConfig::problems() const {
     out.push_back("train config: freeze must be 'none', 'vision' or 'vlm', got '" + freeze + "'");
   if (log_every <= 0) out.push_back("train config: log_every must be > 0");
   if (save_every < 0) out.push_back("train config: save_every must be >= 0");
+  if (!(ema_decay >= 0 && ema_decay < 1))
+    out.push_back("train config: ema_decay must be in [0, 1) (0: no moving average), got " + std::to_string(ema_decay));
   return out;
 }
 
@@ -355,6 +357,7 @@ Trainer::Trainer(SmolVLA& policy, const Tokenizer& tokenizer, const std::vector<
       trained.push_back(kv);
   }
   impl_->opt = OptimizerState(std::move(trained));
+  if (config.ema_decay > 0) impl_->opt.enable_ema(config.ema_decay);
 }
 
 Trainer::~Trainer() = default;
@@ -393,7 +396,19 @@ std::string Trainer::save_checkpoint(const std::string& dir) {
   const fs::path model_dir = step_dir / "pretrained_model";
   const fs::path state_dir = step_dir / "training_state";
   fs::create_directories(state_dir);
-  save_model_folder(*I.policy, *I.tokenizer, model_dir);
+  if (!I.opt.ema.empty()) {
+    save_model_folder(*I.policy, *I.tokenizer, state_dir / "raw_model");
+    I.opt.swap_ema();  // pretrained_model/ is the average
+    try {
+      save_model_folder(*I.policy, *I.tokenizer, model_dir);
+    } catch (...) {
+      I.opt.swap_ema();
+      throw;
+    }
+    I.opt.swap_ema();
+  } else {
+    save_model_folder(*I.policy, *I.tokenizer, model_dir);
+  }
   I.opt.save(state_dir, I.cfg.seed);  // train_batch.h, shared with the Pi0 trainer and the VLM stage
   point_last_at(dir, name);
   return step_dir.string();
@@ -403,10 +418,20 @@ void Trainer::resume(const std::string& step_dir) {
   auto& I = *impl_;
   const fs::path sd(step_dir);
   const fs::path state_dir = sd / "training_state";
+  const fs::path raw = state_dir / "raw_model" / "model.safetensors";
+  if (I.opt.ema.empty() && fs::exists(raw))
+    throw std::invalid_argument(raw.string() + ": the run kept a moving average of its weights; resume it with its " +
+                                "ema_decay (--ema-decay)");
+  if (!I.opt.ema.empty() && !fs::exists(raw))
+    throw std::invalid_argument(raw.string() + ": missing; the run kept no moving average (resume without --ema-decay)");
   const auto st = io::read_safetensors((sd / "pretrained_model" / "model.safetensors").string());
   {
     torch::NoGradGuard ng;
     load_parameters(*I.policy, to_tensors(st));
+    if (!I.opt.ema.empty()) {  // pretrained_model/ is the average; the optimised weights are raw_model/'s
+      for (std::size_t i = 0; i < I.opt.ema.size(); ++i) I.opt.ema[i].copy_(I.opt.params[i].second);
+      load_parameters(*I.policy, to_tensors(io::read_safetensors(raw.string())));
+    }
   }
   I.opt.restore(state_dir);
 }
@@ -552,6 +577,7 @@ nlohmann::json train_config_fields(const TrainConfig& t) {
       {"tasks_per_batch", t.tasks_per_batch},
       {"sampling", t.sampling},
       {"flow_samples", t.flow_samples},
+      {"ema_decay", t.ema_decay},
       {"padding_loss", t.padding_loss}};
 }
 

@@ -253,6 +253,37 @@ Normalizer fit_mean_std(const std::vector<Demo>& demos, const std::string& state
   return n;
 }
 
+namespace {
+void update_ema(OptimizerState& o) {
+  if (o.ema.empty()) return;
+  const double d = OptimizerState::ema_decay_at(o.ema_decay, o.step);
+  torch::NoGradGuard no_grad;
+  for (std::size_t i = 0; i < o.params.size(); ++i) o.ema[i].mul_(d).add_(o.params[i].second.detach(), 1.0 - d);
+}
+}  // namespace
+
+double OptimizerState::ema_decay_at(double decay, std::int64_t n) {
+  return std::min(decay, (1.0 + static_cast<double>(n)) / (10.0 + static_cast<double>(n)));
+}
+
+void OptimizerState::enable_ema(double decay) {
+  if (!(decay > 0 && decay < 1))
+    throw std::invalid_argument("enable_ema: decay must be in (0, 1), got " + std::to_string(decay));
+  ema_decay = decay;
+  ema.clear();
+  torch::NoGradGuard no_grad;
+  for (auto& kv : params) ema.push_back(kv.second.detach().clone());
+}
+
+void OptimizerState::swap_ema() {
+  torch::NoGradGuard no_grad;
+  for (std::size_t i = 0; i < ema.size(); ++i) {
+    at::Tensor held = params[i].second.detach().clone();
+    params[i].second.copy_(ema[i]);
+    ema[i].copy_(held);
+  }
+}
+
 OptimizerState::OptimizerState(std::vector<std::pair<std::string, at::Tensor>> trained) : params(std::move(trained)) {
   for (auto& kv : params) {
     m.push_back(torch::zeros_like(kv.second));
@@ -265,6 +296,7 @@ double OptimizerState::apply(const at::Tensor& loss, double lr, const AdamW& opt
   loss.backward();
   const double norm = adamw_update(params, m, v, step, lr, opt);
   ++step;
+  update_ema(*this);
   return norm;
 }
 
@@ -275,6 +307,7 @@ double OptimizerState::apply_gradients(const std::vector<at::Tensor>& grads, dou
   for (std::size_t i = 0; i < params.size(); ++i) params[i].second.mutable_grad() = grads[i];
   const double norm = adamw_update(params, m, v, step, lr, opt);
   ++step;
+  update_ema(*this);
   return norm;
 }
 

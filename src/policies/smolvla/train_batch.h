@@ -96,6 +96,20 @@ struct OptimizerState {
   // Reads the moments and the step back (shapes checked; a parameter without state is named,
   // as when a run froze it).
   void restore(const std::filesystem::path& state_dir);
+
+  // An exponential moving average (EMA) of the trained parameters, by params' index (empty:
+  // none). After the n-th step (n = step after it) ema <- d ema + (1 - d) param with
+  // d = min(ema_decay, (1 + n) / (10 + n)), so the weights the average starts from are forgotten
+  // early (the usual warm-up of the decay) and it then spans about 1 / (1 - ema_decay) steps.
+  std::vector<at::Tensor> ema;
+  double ema_decay = 0;
+  // Starts the average at the parameters' current values; decay in (0, 1).
+  void enable_ema(double decay);
+  // Exchanges the parameters' values with the average's (twice: as before), so a checkpoint
+  // can be written from the average.
+  void swap_ema();
+  // The decay the n-th step uses (see ema).
+  static double ema_decay_at(double decay, std::int64_t n);
 };
 
 // ---- data parallelism over a batch's units (its groups) ----

@@ -238,6 +238,14 @@ TEST(Pi0Train, RefusesSmolvlaFreezeAndMisfittingDemos) {
   TrainConfig cfg = quick(1);
   cfg.freeze = "vision";
   EXPECT_THROW(Pi0Trainer(*s.policy, s.tok, s.demos, cfg), std::invalid_argument);
+  cfg = quick(1);
+  cfg.ema_decay = 0.99;  // the SmolVLA trainer's moving average: refused, not ignored
+  try {
+    Pi0Trainer(*s.policy, s.tok, s.demos, cfg);
+    ADD_FAILURE() << "ema_decay accepted";
+  } catch (const std::invalid_argument& e) {
+    EXPECT_STREQ(e.what(), "pi0 trainer: ema_decay is the SmolVLA trainer's; Pi0's keeps no moving average (0)");
+  }
   auto demos = s.demos;
   guard::smolvla::keep_state_dims(demos, 3);
   EXPECT_THROW(Pi0Trainer(*s.policy, s.tok, demos, quick(1)), std::invalid_argument);
@@ -362,7 +370,8 @@ TEST(Pi0Train, CliTrainsPi0AndRefusesSmolvlaOnlyOptions) {
     return pclose(p);
   };
   std::string out;
-  for (const std::string& opt : std::vector<std::string>{"--vlm-steps 5", "--tokenizer bpe", "--text-width 128", "--init " + dir}) {
+  for (const std::string& opt : std::vector<std::string>{"--vlm-steps 5", "--tokenizer bpe", "--text-width 128", "--init " + dir,
+                                                           "--ema-decay 0.999"}) {
     EXPECT_NE(run(base + " " + opt, out), 0) << opt;
     const std::string name = opt.substr(0, opt.find(' '));
     EXPECT_NE(out.find(name + " applies to --arch smolvla only"), std::string::npos) << out;

@@ -17,6 +17,7 @@
 #include "guard/policies/smolvla/preprocess.h"
 #include "guard/policies/smolvla/train.h"
 #include "guard_test_config.h"
+#include "policies/smolvla/train_batch.h"
 #include "policies/train_fixtures.h"
 
 using namespace guard::smolvla;
@@ -849,4 +850,91 @@ TEST(SmolvlaTrain, ExtraDemosJoinTheActionTrainingOnly) {
   const auto c = nlohmann::json::parse(in);
   EXPECT_EQ(c.at("dataset").at("extra_demos"), nlohmann::json::array({extra}));
   EXPECT_EQ(c.at("threads").get<int>(), job.train.threads);
+}
+
+TEST(SmolvlaTrain, EmaDecayWarmsUpThenHolds) {
+  EXPECT_DOUBLE_EQ(OptimizerState::ema_decay_at(0.999, 1), 2.0 / 11.0);
+  EXPECT_DOUBLE_EQ(OptimizerState::ema_decay_at(0.999, 90), 91.0 / 100.0);
+  EXPECT_DOUBLE_EQ(OptimizerState::ema_decay_at(0.9, 80), 0.9);  // 81 / 90 = 0.9 exactly from n = 80 on
+  EXPECT_DOUBLE_EQ(OptimizerState::ema_decay_at(0.9, 5000), 0.9);
+  auto cfg = quick(4);
+  cfg.ema_decay = 1.0;
+  ASSERT_FALSE(cfg.problems().empty());
+  EXPECT_EQ(cfg.problems()[0], "train config: ema_decay must be in [0, 1) (0: no moving average), got 1.000000");
+  cfg.ema_decay = -0.5;
+  EXPECT_FALSE(cfg.problems().empty());
+  cfg.ema_decay = 0.99;
+  EXPECT_TRUE(cfg.problems().empty());
+}
+
+// With ema_decay the optimisation is the same (raw weights bit-identical to a run without it), the
+// checkpoint's pretrained_model holds the average computed by hand from the weights after every
+// step, training_state/raw_model the raw weights, and a resumed run continues both exactly.
+TEST(SmolvlaTrain, EmaCheckpointHoldsTheAverageAndResumesExactly) {
+  const auto dir = tmp_dir("train_ema");
+  auto cfg = quick(6);
+  cfg.ema_decay = 0.6;  // reached at step 13.5: steps 1-6 use the warm-up (1 + n) / (10 + n)
+  TrainSetup plain(4);
+  Trainer tp(*plain.policy, plain.tok, plain.demos, quick(6));
+  TrainSetup a(4);
+  Trainer ta(*a.policy, a.tok, a.demos, cfg);
+  std::vector<torch::Tensor> avg;
+  for (const auto& kv : a.policy->named_parameters()) avg.push_back(kv.second.detach().clone().to(torch::kFloat64));
+  for (int n = 1; n <= 6; ++n) {
+    tp.step();
+    ta.step();
+    const double d = std::min(0.6, (1.0 + n) / (10.0 + n));
+    auto ps = a.policy->named_parameters();
+    for (std::size_t i = 0; i < ps.size(); ++i) avg[i] = d * avg[i] + (1 - d) * ps[i].second.detach().to(torch::kFloat64);
+  }
+  const auto pp = plain.policy->named_parameters(), pa = a.policy->named_parameters();
+  for (std::size_t i = 0; i < pa.size(); ++i) ASSERT_TRUE(torch::equal(pp[i].second, pa[i].second)) << pa[i].first;
+  const auto step_dir = fs::path(ta.save_checkpoint(dir + "/a"));
+  // saving left the live weights raw
+  for (std::size_t i = 0; i < pa.size(); ++i) ASSERT_TRUE(torch::equal(pp[i].second, pa[i].second)) << pa[i].first;
+  auto averaged = load_smolvla((step_dir / "pretrained_model").string());
+  auto raw = load_smolvla((step_dir / "training_state" / "raw_model").string());
+  const auto pv = averaged->named_parameters(), pr = raw->named_parameters();
+  double moved = 0;
+  for (std::size_t i = 0; i < pa.size(); ++i) {
+    EXPECT_TRUE(torch::equal(pr[i].second, pa[i].second)) << pa[i].first;
+    EXPECT_TRUE(torch::allclose(pv[i].second.to(torch::kFloat64), avg[i], 1e-5, 1e-6)) << pa[i].first;
+    moved = std::max(moved, (pv[i].second - pa[i].second).abs().max().item<double>());
+  }
+  EXPECT_GT(moved, 1e-4);  // the average is not the raw weights
+
+  // 3 steps, a checkpoint, 3 more from it in a fresh trainer: the same average and raw weights
+  TrainSetup b(4);
+  Trainer tb(*b.policy, b.tok, b.demos, cfg);
+  for (int i = 0; i < 3; ++i) tb.step();
+  const auto mid = tb.save_checkpoint(dir + "/b");
+  TrainSetup c(99);
+  Trainer tc(*c.policy, c.tok, c.demos, cfg);
+  tc.resume(mid);
+  for (int i = 0; i < 3; ++i) tc.step();
+  const auto end = fs::path(tc.save_checkpoint(dir + "/c"));
+  auto averaged_c = load_smolvla((end / "pretrained_model").string());
+  const auto pc = c.policy->named_parameters(), pvc = averaged_c->named_parameters();
+  for (std::size_t i = 0; i < pa.size(); ++i) {
+    EXPECT_TRUE(torch::equal(pc[i].second, pa[i].second)) << pa[i].first;
+    EXPECT_TRUE(torch::equal(pvc[i].second, pv[i].second)) << pa[i].first;
+  }
+
+  // a run's checkpoint resumes only with its own choice
+  TrainSetup d(4);
+  Trainer without(*d.policy, d.tok, d.demos, quick(6));
+  try {
+    without.resume(mid);
+    ADD_FAILURE() << "resumed an averaged run without ema_decay";
+  } catch (const std::invalid_argument& e) {
+    EXPECT_NE(std::string(e.what()).find("raw_model/model.safetensors: the run kept a moving average"), std::string::npos)
+        << e.what();
+  }
+  Trainer plain_saver(*d.policy, d.tok, d.demos, quick(6));
+  plain_saver.step();
+  const auto plain_dir = plain_saver.save_checkpoint(dir + "/plain");
+  EXPECT_FALSE(fs::exists(fs::path(plain_dir) / "training_state" / "raw_model"));
+  TrainSetup e(4);
+  Trainer with(*e.policy, e.tok, e.demos, cfg);
+  EXPECT_THROW(with.resume(plain_dir), std::invalid_argument);
 }

@@ -17,7 +17,9 @@
 //   DIR/loss.png                                 gnuplot plot of loss.jsonl (when gnuplot is installed)
 //   DIR/checkpoints/<step>/pretrained_model/     LeRobot layout + tokenizer.json (load_smolvla reads it)
 //                                                + train_config.json (the job's settings, train_config_json)
-//   DIR/checkpoints/<step>/training_state/       optimizer_state.safetensors, training_step.json
+//   DIR/checkpoints/<step>/training_state/       optimizer_state.safetensors, training_step.json;
+//                                                with ema_decay > 0 also raw_model/ (the optimised weights,
+//                                                while pretrained_model/ holds their moving average)
 //   DIR/checkpoints/last                         symlink to the newest step folder
 #pragma once
 
@@ -119,6 +121,11 @@ struct TrainConfig {
   //             only state_proj and the action expert train, so a prefix learned by the VLM
   //             stage keeps what it learned. Frozen parameters get no gradient and no moments.
   std::string freeze = "none";
+  // Decay of an exponential moving average of the trained weights (0: none). With one, a
+  // checkpoint's pretrained_model/ holds the average (what deploys) and training_state/raw_model/
+  // the optimised weights themselves (a pretrained_model folder too, what a resumed run continues
+  // from). The decay warms up as (1 + n) / (10 + n) over the first steps (OptimizerState::ema).
+  double ema_decay = 0;
   std::uint64_t seed = 0;             // batches, noise, times, augmentation
   std::int64_t log_every = 10;        // loss.jsonl cadence
   std::int64_t save_every = 0;        // checkpoint cadence (0: only at the end)
