@@ -407,6 +407,7 @@ std::string Trainer::save_checkpoint(const std::string& dir) {
     }
     I.opt.swap_ema();
   } else {
+    fs::remove_all(state_dir / "raw_model");  // an averaged run's, when one used the folder before
     save_model_folder(*I.policy, *I.tokenizer, model_dir);
   }
   I.opt.save(state_dir, I.cfg.seed);  // train_batch.h, shared with the Pi0 trainer and the VLM stage
@@ -553,7 +554,7 @@ double trim_loss_log(const std::string& path, std::int64_t steps_done) {
 }
 
 nlohmann::json train_config_fields(const TrainConfig& t) {
-  return {
+  nlohmann::json out = {
       {"seed", t.seed},
       {"steps", t.steps},
       {"batch_size", t.batch_size},
@@ -577,8 +578,9 @@ nlohmann::json train_config_fields(const TrainConfig& t) {
       {"tasks_per_batch", t.tasks_per_batch},
       {"sampling", t.sampling},
       {"flow_samples", t.flow_samples},
-      {"ema_decay", t.ema_decay},
       {"padding_loss", t.padding_loss}};
+  if (t.ema_decay > 0) out["ema_decay"] = t.ema_decay;  // only then: a run without one records what it did before
+  return out;
 }
 
 std::string train_config_json(const TrainJob& job) {
@@ -721,7 +723,12 @@ TrainStep run_train_job(const TrainJob& job, const std::function<void(std::int64
   TrainLoop loop;
   loop.step = [&] { return trainer.step(); };
   loop.steps_done = [&] { return trainer.steps_done(); };
-  loop.save = [&] { write_train_config(fs::path(trainer.save_checkpoint(job.out_dir)) / "pretrained_model", config_text); };
+  loop.save = [&] {
+    const fs::path step_dir(trainer.save_checkpoint(job.out_dir));
+    write_train_config(step_dir / "pretrained_model", config_text);
+    if (fs::exists(step_dir / "training_state" / "raw_model"))
+      write_train_config(step_dir / "training_state" / "raw_model", config_text);
+  };
   return run_training_loop(job.out_dir, job.train, job.resume, loop, progress);
 }
 

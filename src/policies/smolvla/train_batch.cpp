@@ -373,7 +373,9 @@ void OptimizerState::save(const std::filesystem::path& state_dir, std::uint64_t 
     opt[params[i].first + ".exp_avg_sq"] = from_tensor(v[i]);
   }
   io::write_safetensors((state_dir / "optimizer_state.safetensors").string(), opt, {{"step", std::to_string(step)}});
-  std::ofstream(state_dir / "training_step.json") << nlohmann::json({{"step", step}, {"seed", seed}}).dump() << "\n";
+  nlohmann::json j{{"step", step}, {"seed", seed}};
+  if (!ema.empty()) j["ema_decay"] = ema_decay;
+  std::ofstream(state_dir / "training_step.json") << j.dump() << "\n";
 }
 
 void OptimizerState::restore(const std::filesystem::path& state_dir) {
@@ -381,6 +383,12 @@ void OptimizerState::restore(const std::filesystem::path& state_dir) {
   if (!f) throw std::runtime_error((state_dir / "training_step.json").string() + ": cannot open the file");
   const nlohmann::json j = nlohmann::json::parse(f);
   const auto saved_step = j.at("step").get<std::int64_t>();
+  const double saved_decay = j.value("ema_decay", 0.0);
+  if (saved_decay != (ema.empty() ? 0.0 : ema_decay))
+    throw std::invalid_argument((state_dir / "training_step.json").string() + ": the run kept " +
+                                (saved_decay > 0 ? "a moving average with ema_decay " + std::to_string(saved_decay)
+                                                 : std::string("no moving average")) +
+                                "; resume it with the same --ema-decay");
   const auto opt = io::read_safetensors((state_dir / "optimizer_state.safetensors").string());
   for (std::size_t i = 0; i < params.size(); ++i) {
     if (!opt.contains(params[i].first + ".exp_avg") || !opt.contains(params[i].first + ".exp_avg_sq"))

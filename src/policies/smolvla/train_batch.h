@@ -77,7 +77,8 @@ double adamw_update(std::vector<std::pair<std::string, at::Tensor>>& params, std
 // What every training loop (the SmolVLA and Pi0 trainers, the VLM stage) keeps between steps:
 // the trained parameters by name, their AdamW moments and the step count; and its
 // training_state/ folder: optimizer_state.safetensors (<name>.exp_avg / .exp_avg_sq of every
-// trained parameter, metadata "step") and training_step.json {"step", "seed"}.
+// trained parameter, metadata "step") and training_step.json {"step", "seed"} (+ "ema_decay"
+// when a moving average is kept).
 struct OptimizerState {
   std::vector<std::pair<std::string, at::Tensor>> params;
   std::vector<at::Tensor> m, v;  // AdamW moments, zero at the start
@@ -94,13 +95,15 @@ struct OptimizerState {
   // Writes training_state/ (creating the folder).
   void save(const std::filesystem::path& state_dir, std::uint64_t seed) const;
   // Reads the moments and the step back (shapes checked; a parameter without state is named,
-  // as when a run froze it).
+  // as when a run froze it; a moving average's decay, recorded in training_step.json, must be
+  // this state's: none where none was kept).
   void restore(const std::filesystem::path& state_dir);
 
   // An exponential moving average (EMA) of the trained parameters, by params' index (empty:
   // none). After the n-th step (n = step after it) ema <- d ema + (1 - d) param with
   // d = min(ema_decay, (1 + n) / (10 + n)), so the weights the average starts from are forgotten
-  // early (the usual warm-up of the decay) and it then spans about 1 / (1 - ema_decay) steps.
+  // early (the usual warm-up of the decay). It spans about min(1 / (1 - ema_decay), (10 + n) / 9)
+  // steps: the decay takes over from step (10 ema_decay - 1) / (1 - ema_decay) on, 8991 for 0.999.
   std::vector<at::Tensor> ema;
   double ema_decay = 0;
   // Starts the average at the parameters' current values; decay in (0, 1).

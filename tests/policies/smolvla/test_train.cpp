@@ -873,7 +873,7 @@ TEST(SmolvlaTrain, EmaDecayWarmsUpThenHolds) {
 TEST(SmolvlaTrain, EmaCheckpointHoldsTheAverageAndResumesExactly) {
   const auto dir = tmp_dir("train_ema");
   auto cfg = quick(6);
-  cfg.ema_decay = 0.6;  // reached at step 13.5: steps 1-6 use the warm-up (1 + n) / (10 + n)
+  cfg.ema_decay = 0.6;  // reached at step 12.5: steps 1-6 use the warm-up (1 + n) / (10 + n)
   TrainSetup plain(4);
   Trainer tp(*plain.policy, plain.tok, plain.demos, quick(6));
   TrainSetup a(4);
@@ -936,5 +936,58 @@ TEST(SmolvlaTrain, EmaCheckpointHoldsTheAverageAndResumesExactly) {
   EXPECT_FALSE(fs::exists(fs::path(plain_dir) / "training_state" / "raw_model"));
   TrainSetup e(4);
   Trainer with(*e.policy, e.tok, e.demos, cfg);
-  EXPECT_THROW(with.resume(plain_dir), std::invalid_argument);
+  try {
+    with.resume(plain_dir);
+    ADD_FAILURE() << "resumed a plain run with ema_decay";
+  } catch (const std::invalid_argument& e) {
+    EXPECT_NE(std::string(e.what()).find("raw_model/model.safetensors: missing"), std::string::npos) << e.what();
+  }
+  auto other = cfg;
+  other.ema_decay = 0.7;
+  TrainSetup f(4);
+  Trainer other_decay(*f.policy, f.tok, f.demos, other);
+  try {
+    other_decay.resume(mid);
+    ADD_FAILURE() << "resumed with another decay";
+  } catch (const std::invalid_argument& e) {
+    EXPECT_NE(std::string(e.what()).find("training_step.json: the run kept a moving average with ema_decay 0.6"),
+              std::string::npos)
+        << e.what();
+  }
+  // a plain run saved into a folder an averaged run used leaves no stale raw_model behind
+  Trainer plain_again(*d.policy, d.tok, d.demos, quick(6));
+  const auto over = fs::path(plain_again.save_checkpoint(dir + "/b"));
+  EXPECT_FALSE(fs::exists(over / "training_state" / "raw_model"));
+}
+
+// The job records the decay in train_config.json (both model folders) and a resumed averaged job
+// ends where an uninterrupted one does.
+TEST(SmolvlaTrain, EmaJobRecordsTheDecayAndResumes) {
+  const auto dir = tmp_dir("train_ema_job");
+  auto job = tiny_job(dir, 2, 4);
+  job.train.ema_decay = 0.9;
+  const auto straight = run_train_job(job);
+  const auto last = fs::path(job.out_dir) / "checkpoints" / "last";
+  for (const char* folder : {"pretrained_model", "training_state/raw_model"}) {
+    std::ifstream f(last / folder / "train_config.json");
+    ASSERT_TRUE(f) << folder;
+    EXPECT_DOUBLE_EQ(nlohmann::json::parse(f).at("ema_decay").get<double>(), 0.9) << folder;
+  }
+  const auto averaged = load_smolvla((last / "pretrained_model").string());
+  auto half = job;
+  half.out_dir = dir + "/half";
+  half.train.steps = 2;
+  run_train_job(half);
+  half.train.steps = 4;
+  half.resume = true;
+  const auto resumed = run_train_job(half);
+  EXPECT_EQ(resumed.loss, straight.loss);
+  const auto again = load_smolvla((fs::path(half.out_dir) / "checkpoints" / "last" / "pretrained_model").string());
+  const auto pa = averaged->named_parameters(), pb = again->named_parameters();
+  for (std::size_t i = 0; i < pa.size(); ++i) EXPECT_TRUE(torch::equal(pa[i].second, pb[i].second)) << pa[i].first;
+  fs::create_directories(dir + "/p");
+  const auto plain = tiny_job(dir + "/p", 2, 1);
+  run_train_job(plain);
+  std::ifstream f(fs::path(plain.out_dir) / "checkpoints" / "last" / "pretrained_model" / "train_config.json");
+  EXPECT_FALSE(nlohmann::json::parse(f).contains("ema_decay"));  // a run without one records what it did before
 }

@@ -124,7 +124,8 @@ struct TrainConfig {
   // Decay of an exponential moving average of the trained weights (0: none). With one, a
   // checkpoint's pretrained_model/ holds the average (what deploys) and training_state/raw_model/
   // the optimised weights themselves (a pretrained_model folder too, what a resumed run continues
-  // from). The decay warms up as (1 + n) / (10 + n) over the first steps (OptimizerState::ema).
+  // from). The decay warms up as (1 + n) / (10 + n) and reaches 0.999 at step 8991
+  // (OptimizerState::ema): shorter runs average over about (10 + n) / 9 steps whatever the decay.
   double ema_decay = 0;
   std::uint64_t seed = 0;             // batches, noise, times, augmentation
   std::int64_t log_every = 10;        // loss.jsonl cadence
