@@ -258,7 +258,7 @@ void update_ema(OptimizerState& o) {
   if (o.ema.empty()) return;
   const double d = OptimizerState::ema_decay_at(o.ema_decay, o.step);
   torch::NoGradGuard no_grad;
-  for (std::size_t i = 0; i < o.params.size(); ++i) o.ema[i].mul_(d).add_(o.params[i].second.detach(), 1.0 - d);
+  for (std::size_t i = 0; i < o.params.size(); ++i) o.ema[i].lerp_(o.params[i].second.detach(), 1.0 - d);  // a weight that did not move stays exact
 }
 }  // namespace
 
