@@ -258,7 +258,8 @@ void update_ema(OptimizerState& o) {
   if (o.ema.empty()) return;
   const double d = OptimizerState::ema_decay_at(o.ema_decay, o.step);
   torch::NoGradGuard no_grad;
-  for (std::size_t i = 0; i < o.params.size(); ++i) o.ema[i].lerp_(o.params[i].second.detach(), 1.0 - d);  // a weight that did not move stays exact
+  // as a lerp, ema + (1 - d) (param - ema): a weight that did not move stays exact
+  for (std::size_t i = 0; i < o.params.size(); ++i) o.ema[i].lerp_(o.params[i].second.detach(), 1.0 - d);
 }
 }  // namespace
 
